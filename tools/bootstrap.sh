@@ -36,7 +36,12 @@ import numpy, scipy
 print(f"numpy=={numpy.__version__}")
 print(f"scipy=={scipy.__version__}")
 PY
-    .venv/bin/python -m pip install -q --disable-pip-version-check -c .venv/constraints.txt -e ".[dev]"
+    if ! .venv/bin/python -m pip install -q --disable-pip-version-check -c .venv/constraints.txt -e ".[dev]" \
+            > .venv/pip.log 2>&1; then
+        tail -n 30 .venv/pip.log
+        echo "bootstrap: pip install failed (full log: .venv/pip.log)" >&2
+        exit 1
+    fi
     .venv/bin/python -c "import dolfinx, numpy, numba, gmsh; print('bootstrap: dolfinx', dolfinx.__version__, 'numpy', numpy.__version__, 'numba', numba.__version__)"
     rm -f .venv/.bootstrap-*
     touch "$stamp"
