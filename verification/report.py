@@ -1,0 +1,165 @@
+"""The report: regenerated from saved results (``results/SCENE/LEVEL/summary.json``) alone.
+
+Writes ``reports/index.html`` and its Markdown twin ``reports/REPORT.md``, with the figures each
+scene saved copied under ``reports/figures/``. Every number in the report is read from a
+summary file, whose path is printed next to it.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import html
+import json
+import os
+import platform
+import shutil
+from pathlib import Path
+from typing import Any
+
+from verification.registry import SCENES
+
+
+def environment() -> dict[str, str]:
+    """Machine, versions and threads for the report's header."""
+    info = {
+        "date": _dt.datetime.now().strftime("%Y-%m-%d %H:%M"),
+        "machine": f"{platform.node()} ({platform.machine()}, {os.cpu_count()} cores)",
+        "python": platform.python_version(),
+    }
+    try:
+        info["debian"] = Path("/etc/debian_version").read_text().strip()
+    except OSError:
+        pass
+    for mod in ("dolfinx", "numba", "numpy", "scipy", "gmsh"):
+        try:
+            info[mod] = __import__(mod).__version__
+        except Exception:  # a missing optional package is reported, not fatal
+            info[mod] = "not available"
+    try:
+        import numba
+
+        info["threads"] = str(numba.get_num_threads())
+    except Exception:
+        pass
+    return info
+
+
+def load_results(results: Path, level: str) -> list[tuple[Path, dict[str, Any]]]:
+    """(summary path, summary) for every scene that has a result at ``level``, suite order."""
+    out = []
+    for name in SCENES:
+        path = results / name / level / "summary.json"
+        if path.is_file():
+            out.append((path, json.loads(path.read_text())))
+    return out
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _scene_markdown(path: Path, s: dict[str, Any], figs: list[str]) -> list[str]:
+    verdict = "PASSED" if s["passed"] else "FAILED"
+    lines = [f"## {s['scene']} — {verdict}", "", f"Source: `{path}`", ""]
+    lines += ["| metric | value | limit | ok | why this limit |", "|---|---|---|---|---|"]
+    for name, t in s.get("tolerances", {}).items():
+        lines.append(f"| {name} | {_fmt(s['metrics'].get(name))} | {t['limit']:g} | "
+                     f"{'yes' if t['ok'] else '**no**'} | {t['reason']} |")
+    other = {k: v for k, v in s["metrics"].items() if k not in s.get("tolerances", {})}
+    for k, v in other.items():
+        if not isinstance(v, (dict, list)):
+            lines.append(f"| {k} | {_fmt(v)} | | | |")
+    lines += ["", "| method | wall s | particles | bonds | steps | dofs |", "|---|---|---|---|---|---|"]
+    for m, st in s["methods"].items():
+        lines.append(f"| {m} | {_fmt(st.get('wall_s'))} | {st.get('particles', '')} | "
+                     f"{st.get('bonds', '')} | {st.get('steps', '')} | {st.get('dofs', '')} |")
+    if s.get("convergence"):
+        keys = list(s["convergence"][0])
+        lines += ["", "Convergence / speed against error:", "",
+                  "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+        for row in s["convergence"]:
+            lines.append("| " + " | ".join(_fmt(row.get(k)) for k in keys) + " |")
+    for n in s.get("notes", []):
+        lines.append(f"- {n}")
+    lines.append("")
+    for f in figs:
+        lines += [f"![{Path(f).stem}]({f})", ""]
+    return lines
+
+
+def write_report(results: Path, level: str, out: Path) -> Path:
+    """Write ``out/REPORT.md`` and ``out/index.html`` from the saved results; returns the HTML path."""
+    out.mkdir(parents=True, exist_ok=True)
+    fig_dir = out / "figures" / level
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    env = environment()
+    entries = load_results(results, level)
+    md = [f"# DC-DLSM verification report ({level})", ""]
+    md += ["| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in env.items()] + [""]
+    md += ["| scene | verdict | DLSM wall s | FEM wall s |", "|---|---|---|---|"]
+    for _, s in entries:
+        d, f = s["methods"].get("dlsm", {}), s["methods"].get("fem", {})
+        md.append(f"| {s['scene']} | {'PASSED' if s['passed'] else '**FAILED**'} | "
+                  f"{_fmt(d.get('wall_s', ''))} | {_fmt(f.get('wall_s', ''))} |")
+    missing = [n for n in SCENES if n not in {s['scene'] for _, s in entries}]
+    if missing:
+        md += ["", f"No results at this level for: {', '.join(missing)}."]
+    md.append("")
+    for path, s in entries:
+        figs = []
+        for f in s.get("files", []):
+            src = path.parent / f
+            if src.suffix == ".png" and src.is_file():
+                dst = fig_dir / f"{s['scene']}_{src.name}"
+                shutil.copyfile(src, dst)
+                figs.append(str(dst.relative_to(out)))
+        md += _scene_markdown(path, s, figs)
+    (out / "REPORT.md").write_text("\n".join(md) + "\n")
+    html_path = out / "index.html"
+    html_path.write_text(_markdown_to_html("\n".join(md)))
+    return html_path
+
+
+def _markdown_to_html(md: str) -> str:
+    """The small Markdown subset the report uses (headings, tables, images, bullets)."""
+    body, in_table = [], False
+    for line in md.splitlines():
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if all(set(c) <= {"-"} for c in cells):
+                continue
+            if not in_table:
+                body.append("<table>")
+                in_table = True
+            body.append("<tr>" + "".join(f"<td>{_inline(c)}</td>" for c in cells) + "</tr>")
+            continue
+        if in_table:
+            body.append("</table>")
+            in_table = False
+        if line.startswith("# "):
+            body.append(f"<h1>{html.escape(line[2:])}</h1>")
+        elif line.startswith("## "):
+            body.append(f"<h2>{html.escape(line[3:])}</h2>")
+        elif line.startswith("!["):
+            src = line[line.index("(") + 1:-1]
+            body.append(f'<p><img src="{html.escape(src)}" style="max-width:900px"></p>')
+        elif line.startswith("- "):
+            body.append(f"<li>{_inline(line[2:])}</li>")
+        elif line.strip():
+            body.append(f"<p>{_inline(line)}</p>")
+    if in_table:
+        body.append("</table>")
+    style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto}"
+             "table{border-collapse:collapse;margin:1em 0}td{border:1px solid #ccc;padding:2px 8px}")
+    return f"<!doctype html><html><head><meta charset='utf-8'><title>DC-DLSM report</title><style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n"
+
+
+def _inline(text: str) -> str:
+    t = html.escape(text)
+    while "**" in t:
+        t = t.replace("**", "<b>", 1).replace("**", "</b>", 1)
+    while t.count("`") >= 2:
+        t = t.replace("`", "<code>", 1).replace("`", "</code>", 1)
+    return t
