@@ -1,0 +1,83 @@
+"""The DLSM lattice: regular simple-cubic builder, clipping by a scene, quality figures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dlsm.errors import InputError
+from dlsm.lattice import ALPHA3D_SC18_TIMES_H, cubic_box_lattice
+
+
+def _analytic_box_alpha(n: tuple[int, int, int], h: float) -> float:
+    """Eq. 13 on the finite n_x x n_y x n_z box, counted by hand: face bonds along x number
+    (n_x-1) n_y n_z (length h); edge-diagonal bonds in the xy planes 2 (n_x-1)(n_y-1) n_z
+    (length sqrt(2) h); likewise for the other axes."""
+    nx, ny, nz = n
+    face = (nx - 1) * ny * nz + nx * (ny - 1) * nz + nx * ny * (nz - 1)
+    edge = 2 * ((nx - 1) * (ny - 1) * nz + (nx - 1) * ny * (nz - 1) + nx * (ny - 1) * (nz - 1))
+    return (face * h**2 + edge * 2 * h**2) / (nx * ny * nz * h**3)
+
+
+@pytest.mark.parametrize("n", [(1, 1, 1), (2, 3, 4), (7, 5, 6)])
+def test_box_alpha3d_analytic(n):
+    h = 0.001
+    lat = cubic_box_lattice(n, h)
+    # pure counting and l^2 = h^2, 2h^2 exactly: only round-off (1e-12 relative) may differ
+    assert lat.alpha3d == pytest.approx(_analytic_box_alpha(n, h), rel=1e-12)
+
+
+def test_box_alpha3d_tends_to_unbounded_value():
+    # the boundary deficit of alpha_3D is a surface effect, O(1/n): within 15 % at n = 20, and
+    # the bounded value approaches 15/h monotonically from below
+    h = 0.5
+    prev = 0.0
+    for n in (5, 10, 20, 40):
+        a = cubic_box_lattice((n, n, n), h).alpha3d * h
+        assert prev < a < ALPHA3D_SC18_TIMES_H
+        prev = a
+    assert prev == pytest.approx(ALPHA3D_SC18_TIMES_H, rel=3 * 1.5 / 40)  # deficit ~ 3*1.5/n
+
+
+def test_box_bonds_csr_sets():
+    n, h = (5, 6, 7), 0.01
+    lat = cubic_box_lattice(n, h)
+    assert np.all(lat.bond_i < lat.bond_j)
+    coord = np.diff(lat.nbr_ptr)
+    interior = np.all((lat.x0 > h) & (lat.x0 < np.array(n) * h - h), axis=1)
+    assert np.all(coord[interior] == 18)  # 6 face + 12 edge neighbours
+    assert coord.min() == 6  # a corner particle: 3 face + 3 edge neighbours
+    # CSR is consistent with the bond list
+    for p in (0, 17, lat.n_particles - 1):
+        nb = lat.nbr_idx[lat.nbr_ptr[p]:lat.nbr_ptr[p + 1]]
+        bd = lat.nbr_bond[lat.nbr_ptr[p]:lat.nbr_ptr[p + 1]]
+        assert np.all((lat.bond_i[bd] == p) & (lat.bond_j[bd] == nb) | (lat.bond_j[bd] == p) & (lat.bond_i[bd] == nb))
+    # bond vectors agree with positions
+    d = lat.x0[lat.bond_j] - lat.x0[lat.bond_i]
+    np.testing.assert_allclose(d, lat.n0 * lat.l0[:, None], atol=1e-12)
+    # faces: outermost layer, area sums to the face area, outward normals
+    L = np.array(n) * h
+    for axis, c in enumerate("xyz"):
+        for side in (0, 1):
+            key = f"{c}{side}"
+            ids = lat.sets[key]
+            other = [a for a in range(3) if a != axis]
+            assert lat.set_area[key].sum() == pytest.approx(L[other[0]] * L[other[1]], rel=1e-12)
+            expect = h / 2 if side == 0 else L[axis] - h / 2
+            np.testing.assert_allclose(lat.x0[ids, axis], expect, atol=1e-12)
+            assert np.all(lat.set_normal[key][:, axis] == (1.0 if side else -1.0))
+    assert lat.volume.sum() == pytest.approx(np.prod(L), rel=1e-12)
+    assert np.all(lat.region == 1) and lat.sets["solid"].size == lat.n_particles
+
+
+def test_box_deterministic():
+    a, b = cubic_box_lattice((6, 5, 4), 0.1), cubic_box_lattice((6, 5, 4), 0.1)
+    for f in ("x0", "bond_i", "bond_j", "l0", "n0", "nbr_ptr", "nbr_idx", "nbr_bond", "volume"):
+        assert np.array_equal(getattr(a, f), getattr(b, f))
+
+
+def test_box_bad_input():
+    with pytest.raises(InputError):
+        cubic_box_lattice((0, 2, 2), 0.1)
+    with pytest.raises(InputError):
+        cubic_box_lattice((2, 2, 2), -1.0)
