@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dlsm.errors import InputError
+from dlsm.geometry.mesh import SceneMesh
 
 
 @dataclass
@@ -175,4 +176,156 @@ def cubic_box_lattice(n: tuple[int, int, int], h: float) -> Lattice:
             normal = np.zeros(3)
             normal[axis] = 1.0 if side else -1.0
             lat.set_normal[key] = np.tile(normal, (ids.shape[0], 1))
+    return lat
+
+
+# --- a regular lattice clipped by a scene's tetrahedral mesh ---------------------------------
+
+def _grid_dims(extent: np.ndarray, h: float) -> tuple[int, int, int]:
+    """Cells per axis: the extent divided by h, rounded when it is a whole number (to 1e-6)."""
+    r = extent / h
+    n = np.where(np.abs(r - np.round(r)) < 1e-6, np.round(r), np.ceil(r))
+    return tuple(int(max(1, v)) for v in n)
+
+
+def _tri_normals_outward(points: np.ndarray, tetra: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Area vectors (K, 3) of the triangles, oriented out of the tetrahedron they bound.
+
+    Each triangle is matched to the tetrahedron face with the same three nodes; the normal is
+    flipped when it points towards that tetrahedron's fourth node.
+    """
+    a, b, c = (points[tri[:, k]] for k in range(3))
+    area_vec = 0.5 * np.cross(b - a, c - a)
+    faces = np.concatenate([tetra[:, [1, 2, 3]], tetra[:, [0, 2, 3]], tetra[:, [0, 1, 3]], tetra[:, [0, 1, 2]]])
+    opposite = np.concatenate([tetra[:, 0], tetra[:, 1], tetra[:, 2], tetra[:, 3]])
+    n = np.int64(points.shape[0])
+    fs = np.sort(faces, axis=1)
+    ts = np.sort(tri, axis=1)
+    if float(n) ** 3 < 2.0**62:
+        fkey = (fs[:, 0] * n + fs[:, 1]) * n + fs[:, 2]
+        tkey = (ts[:, 0] * n + ts[:, 1]) * n + ts[:, 2]
+    else:  # pragma: no cover - meshes beyond 1.6e6 nodes
+        fkey = np.array([hash(tuple(r)) for r in fs]); tkey = np.array([hash(tuple(r)) for r in ts])
+    order = np.argsort(fkey, kind="stable")
+    pos = np.searchsorted(fkey[order], tkey)
+    pos = np.minimum(pos, order.size - 1)
+    found = fkey[order][pos] == tkey
+    if not np.all(found):
+        raise ValueError(f"{int((~found).sum())} boundary triangles bound no tetrahedron")
+    d = points[opposite[order][pos]]
+    flip = np.einsum("ij,ij->i", d - a, area_vec) > 0
+    area_vec[flip] *= -1.0
+    return area_vec
+
+
+def _triangle_samples(points: np.ndarray, tri: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroids of a uniform m x m subdivision of each triangle (m from its longest edge, so
+    sub-triangles are smaller than ``spacing``). Returns (samples (S,3), weight (S,) area m^2,
+    triangle index (S,)); the weights of one triangle sum to its area exactly."""
+    a, b, c = (points[tri[:, k]] for k in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    edge = np.max(np.stack([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                            np.linalg.norm(a - c, axis=1)]), axis=0)
+    m_all = np.maximum(1, np.ceil(edge / spacing)).astype(np.int64)
+    xs, ws, ts = [], [], []
+    for m in np.unique(m_all):
+        sel = np.nonzero(m_all == m)[0]
+        # barycentric centroids of the m^2 sub-triangles (m(m+1)/2 upward, m(m-1)/2 downward)
+        bc = []
+        for i in range(m):
+            for j in range(m - i):
+                bc.append(((i + 1 / 3) / m, (j + 1 / 3) / m))
+                if j < m - i - 1:
+                    bc.append(((i + 2 / 3) / m, (j + 2 / 3) / m))
+        bc = np.array(bc)
+        w1, w2 = bc[:, 0], bc[:, 1]
+        w0 = 1.0 - w1 - w2
+        x = (w0[None, :, None] * a[sel, None, :] + w1[None, :, None] * b[sel, None, :]
+             + w2[None, :, None] * c[sel, None, :])
+        xs.append(x.reshape(-1, 3))
+        ws.append(np.repeat(area[sel] / (m * m), bc.shape[0]))
+        ts.append(np.repeat(sel, bc.shape[0]))
+    if not xs:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64)
+    return np.concatenate(xs), np.concatenate(ws), np.concatenate(ts)
+
+
+def _line_set(x0: np.ndarray, ends: np.ndarray, h: float) -> np.ndarray:
+    """Particles whose cell the segment ``ends`` passes through (perpendicular offset <= h/2 in
+    each axis the line does not run along), sorted by index."""
+    a, b = ends
+    d = b - a
+    L = float(np.linalg.norm(d))
+    u = d / L
+    s = (x0 - a) @ u
+    perp = (x0 - a) - s[:, None] * u
+    ok = (s >= -0.5 * h) & (s <= L + 0.5 * h) & np.all(np.abs(perp) <= 0.5 * h * (1 + 1e-9), axis=1)
+    return np.nonzero(ok)[0].astype(np.int64)
+
+
+def build_lattice(mesh: SceneMesh, particle_size_m: float) -> Lattice:
+    """The default DLSM lattice of a scene: regular simple cubic (18 neighbours), clipped by the
+    scene's tetrahedral mesh.
+
+    The grid of cells of size h = ``particle_size_m`` starts at the mesh's bounding-box minimum;
+    a particle sits at every cell centre inside a tetrahedron (first containing tetrahedron wins),
+    represents the volume h^3 and takes that tetrahedron's region tag. Sets: one per 3-D group
+    (particles of that region); one per 2-D group (the boundary particles nearest to the group's
+    triangles, sampled finer than h, each with its tributary area, m^2 — the areas sum to the
+    group's area exactly — and the area-weighted outward normal); one per monitoring line
+    (particles whose cell the line crosses); one per ``mesh.meta["points"]`` entry (the nearest
+    particle). Deterministic: the same mesh and size give the same lattice bit for bit.
+    """
+    from scipy.spatial import cKDTree
+
+    from dlsm.geometry.raster import rasterise_tets
+
+    h = float(particle_size_m)
+    if not (np.isfinite(h) and h > 0):
+        raise InputError(f"particle size must be a positive length in metres, got {particle_size_m!r}")
+    if mesh.tetra.shape[0] == 0:
+        raise InputError(f"scene {mesh.name}: the mesh has no tetrahedra")
+    lo = mesh.points.min(axis=0)
+    hi = mesh.points.max(axis=0)
+    dims = _grid_dims(hi - lo, h)
+    n_cells = dims[0] * dims[1] * dims[2]
+    if n_cells > 400_000_000:
+        raise InputError(f"--size {h} m gives a grid of {n_cells} cells for scene {mesh.name}: too fine")
+    owner = rasterise_tets(np.ascontiguousarray(mesh.points, dtype=np.float64),
+                           np.ascontiguousarray(mesh.tetra, dtype=np.int64),
+                           lo.astype(np.float64), h, dims[0], dims[1], dims[2], 1e-9)
+    cells = np.nonzero(owner >= 0)[0]
+    if cells.size == 0:
+        raise InputError(f"scene {mesh.name}: particle size {h} m leaves no particle inside the solid")
+    ijk = np.stack(np.unravel_index(cells, dims), axis=1).astype(np.int64)
+    region = mesh.cell_tags[owner[cells]].astype(np.int32)
+    lat = regular_lattice(ijk, dims, lo, h, region=region, plane_axis=mesh.plane_axis)
+
+    for gname, (dim, tag) in mesh.groups.items():
+        if dim == 3:
+            lat.sets[gname] = np.nonzero(region == tag)[0].astype(np.int64)
+    # faces: boundary particles only (fewer than 18 neighbours) are candidates
+    boundary = np.nonzero(np.diff(lat.nbr_ptr) < HALF_OFFSETS_18.shape[0] * 2)[0]
+    tree = cKDTree(lat.x0[boundary])
+    area_vec = _tri_normals_outward(mesh.points, mesh.tetra, mesh.triangles)
+    unit = area_vec / np.linalg.norm(area_vec, axis=1)[:, None]
+    for gname, (dim, tag) in mesh.groups.items():
+        if dim != 2:
+            continue
+        tri_ids = np.nonzero(mesh.facet_tags == tag)[0]
+        xs, w, t = _triangle_samples(mesh.points, mesh.triangles[tri_ids], 0.25 * h)
+        _, nearest = tree.query(xs)
+        pid = boundary[nearest]
+        ids, inv = np.unique(pid, return_inverse=True)
+        lat.sets[gname] = ids.astype(np.int64)
+        lat.set_area[gname] = np.bincount(inv, weights=w, minlength=ids.size)
+        nv = np.stack([np.bincount(inv, weights=w * unit[tri_ids[t], k], minlength=ids.size)
+                       for k in range(3)], axis=1)
+        lat.set_normal[gname] = nv / np.linalg.norm(nv, axis=1)[:, None]
+    for lname, ends in mesh.lines.items():
+        lat.sets[lname] = _line_set(lat.x0, np.asarray(ends, dtype=np.float64), h)
+    full = cKDTree(lat.x0)
+    for pname, xyz in mesh.meta.get("points", {}).items():
+        _, p = full.query(np.asarray(xyz, dtype=np.float64))
+        lat.sets[pname] = np.array([int(p)], dtype=np.int64)
     return lat
