@@ -1,0 +1,117 @@
+"""``dlsm fit`` and ``dlsm predict``: Duncan-Chang parameters from triaxial CSV files, and curves from them."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from dlsm.errors import InputError
+from dlsm.material.calibration import FitResult, cap_report, fit_dc
+from dlsm.material.driver import predict_curves
+from dlsm.material.duncan_chang import DCParams, DCSettings
+from dlsm.material.triaxial_data import read_triaxial_csv
+
+
+def add_fit_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("data", metavar="DATA.csv", help="triaxial curves: test_id,sigma3_kpa,eps_axial,q_kpa,eps_vol")
+    p.add_argument("-o", "--output", metavar="params.json", help="write the fitted parameters as JSON")
+    p.add_argument("--plot", metavar="fit.png", help="plot data against fitted curves")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--strain-unit", choices=("fraction", "percent"), default="fraction",
+                   help="unit of eps_axial and eps_vol in the file (default fraction)")
+    p.add_argument("--no-refine", action="store_true", help="keep the closed-form estimate (no least-squares refinement)")
+
+
+def _table(res: FitResult, caps: list[dict]) -> str:
+    p = res.params
+    out = ["Duncan-Chang parameters (compression positive, kPa):",
+           f"  c = {p.c_kpa:.4f} kPa   phi = {p.phi_deg:.4f} deg   K = {p.K:.4f}   n = {p.n:.4f}   Rf = {p.Rf:.4f}",
+           f"  G = {p.G:.4f}   F = {p.F:.4f}   D = {p.D:.4f}   pa = {p.pa_kpa:g} kPa",
+           "",
+           f"  {'test':>10} {'sigma3 kPa':>11} {'points':>6} {'eps0':>9} {'q_rms/q_peak':>13} {'ev_rms':>10} {'nu0':>7}  caps"]
+    for t, c in zip(res.tests, caps):
+        flag = "nu_t > nu_cap" if c["nu_cap_hit"] else ""
+        out.append(f"  {t.test_id:>10} {t.sigma3_kpa:>11.4g} {t.n_used:>6d} {t.eps0:>9.2e} "
+                   f"{t.q_rms_rel:>13.4f} {t.ev_rms:>10.2e} {c['nu0']:>7.3f}  {flag}")
+    for n in res.notes:
+        out.append(f"  note: {n}")
+    return "\n".join(out)
+
+
+def run_fit(args: argparse.Namespace) -> int:
+    tests = read_triaxial_csv(args.data, strain_unit=args.strain_unit)
+    res = fit_dc(tests, refine=not args.no_refine, source=str(args.data))
+    caps = [cap_report(res.params, t.sigma3_kpa) for t in res.tests]
+    if args.output:
+        try:
+            Path(args.output).write_text(json.dumps(res.params.to_dict(), indent=2) + "\n")
+        except OSError as exc:
+            raise InputError(f"cannot write ({exc.strerror})", path=args.output) from None
+    if args.plot:
+        from dlsm.material.plotting import plot_fit
+
+        plot_fit(tests, res, args.plot)
+    if args.json:
+        d = res.to_json()
+        for t, c in zip(d["tests"], caps):
+            t.update(c)
+        print(json.dumps(d))
+    else:
+        print(_table(res, caps))
+    return 0
+
+
+def add_predict_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("params", metavar="PARAMS.json", help="parameters as written by dlsm fit -o")
+    p.add_argument("--sigma3", type=float, required=True, metavar="KPA", help="confining pressure, kPa (> 0)")
+    p.add_argument("--eps-max", type=float, default=0.15, help="largest axial strain, fraction (default 0.15)")
+    p.add_argument("--model", choices=("original", "modified"), default="modified",
+                   help="Poisson ratio: original Eq. 4 or modified Eq. 10 (default modified)")
+    p.add_argument("--steps", type=int, default=300, help="output points (default 300)")
+    p.add_argument("-o", "--output", metavar="curves.csv", help="write here instead of standard output")
+
+
+def load_params(path: str) -> DCParams:
+    """Read a parameters JSON file; every problem is an InputError naming the file."""
+    try:
+        d = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"cannot read file ({exc.strerror})", path=path) from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        line = getattr(exc, "lineno", None)
+        raise InputError(f"not valid JSON ({exc.__class__.__name__})", path=path, line=line) from None
+    if not isinstance(d, dict):
+        raise InputError("expected a JSON object with c_kpa, phi_deg, K, n, Rf, G, F, D", path=path)
+    try:
+        return DCParams.from_dict(d)
+    except (KeyError, ValueError, TypeError) as exc:
+        raise InputError(str(exc).strip("'\""), path=path) from None
+
+
+def run_predict(args: argparse.Namespace) -> int:
+    params = load_params(args.params)
+    if not (math.isfinite(args.sigma3) and args.sigma3 > 0):
+        raise InputError(f"--sigma3 must be a positive pressure in kPa, not {args.sigma3:g}")
+    if not (math.isfinite(args.eps_max) and 0 < args.eps_max <= 1):
+        raise InputError(f"--eps-max must lie in (0, 1] (a fraction), not {args.eps_max:g}")
+    if args.steps < 1:
+        raise InputError("--steps must be >= 1")
+    settings = DCSettings(modified=args.model == "modified")
+    c = predict_curves(params, args.sigma3, eps_max=args.eps_max, n_steps=args.steps, settings=settings)
+    lines = ["eps_axial,q_kpa,eps_vol"] + [f"{e:.8e},{q:.8e},{v:.8e}" for e, q, v in zip(c.eps_axial, c.q_kpa, c.eps_vol)]
+    text = "\n".join(lines) + "\n"
+    if np.bitwise_or.reduce(c.flags) & 4:
+        print(f"dlsm predict: note: nu capped at {settings.nu_cap} along this path", file=sys.stderr)
+    if args.output:
+        try:
+            Path(args.output).write_text(text)
+        except OSError as exc:
+            raise InputError(f"cannot write ({exc.strerror})", path=args.output) from None
+    else:
+        sys.stdout.write(text)
+    return 0
