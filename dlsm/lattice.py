@@ -329,3 +329,122 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float) -> Lattice:
         _, p = full.query(np.asarray(xyz, dtype=np.float64))
         lat.sets[pname] = np.array([int(p)], dtype=np.int64)
     return lat
+
+
+# --- quality report ----------------------------------------------------------------------------
+
+def fabric_tensor(lat: Lattice, bond_weight: np.ndarray | None = None, weight: str = "l2") -> np.ndarray:
+    """Normalised second-order fabric sum(c w n (x) n) / sum(c w), w = l0^2 (``"l2"``) or 1
+    (``"count"``), c = ``bond_weight`` (default 1 for every bond; see :func:`interior_bond_weight`).
+
+    Isotropic when it equals I / 3.
+    """
+    c = np.ones(lat.n_bonds) if bond_weight is None else bond_weight
+    w = c * (lat.l0**2 if weight == "l2" else 1.0)
+    return np.einsum("b,bi,bj->ij", w, lat.n0, lat.n0) / w.sum()
+
+
+def fabric_tensor4(lat: Lattice, bond_weight: np.ndarray | None = None) -> np.ndarray:
+    """Normalised l0^2-weighted fourth-order fabric sum(l^2 n n n n) / sum(l^2), (3,3,3,3).
+
+    Isotropic when it equals (d_ij d_kl + d_ik d_jl + d_il d_jk) / 15 — the condition under
+    which Eqs. 12 and 20 (energy matching for an isotropic bond distribution) hold.
+    """
+    c = np.ones(lat.n_bonds) if bond_weight is None else bond_weight
+    w = c * lat.l0**2
+    n = lat.n0
+    return np.einsum("b,bi,bj,bk,bl->ijkl", w, n, n, n, n) / w.sum()
+
+
+def isotropic4() -> np.ndarray:
+    """(d_ij d_kl + d_ik d_jl + d_il d_jk) / 15, the fourth-order fabric of an isotropic set."""
+    d = np.eye(3)
+    return (np.einsum("ij,kl->ijkl", d, d) + np.einsum("ik,jl->ijkl", d, d) + np.einsum("il,jk->ijkl", d, d)) / 15.0
+
+
+def interior_bond_weight(lat: Lattice) -> np.ndarray:
+    """Per-bond weight of the interior particles' fabric: each particle with the full 18
+    neighbours owns half of each of its bonds, so a bond counts 0, 1/2 or 1. This is the fabric
+    "away from boundaries": the sum over interior particles of their own bond stars."""
+    full = (np.diff(lat.nbr_ptr) == 2 * HALF_OFFSETS_18.shape[0]).astype(np.float64)
+    return 0.5 * (full[lat.bond_i] + full[lat.bond_j])
+
+
+@dataclass
+class LatticeQuality:
+    """Figures of merit of a lattice (SI units; fabric anisotropies are dimensionless)."""
+
+    n_particles: int
+    n_bonds: int
+    spacing_m: float
+    coordination_mean: float
+    coordination_min: int
+    coordination_max: int
+    bond_length_min_m: float
+    bond_length_max_m: float
+    bond_length_cv: float  # std / mean of l0
+    alpha3d_per_m: float
+    alpha3d_times_h: float
+    fabric2: list  # normalised sum(l^2 n n) / sum(l^2), all bonds
+    fabric2_anisotropy: float  # max |F - I/3| / (1/3), all bonds
+    fabric2_interior_anisotropy: float
+    fabric4_interior_anisotropy: float  # max |F4 - iso4| / max(iso4), interior particles' bonds
+    particle_volume_m3: float
+    solid_volume_m3: float | None
+    volume_ratio: float | None
+    n_sets: dict
+
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+    def lines(self) -> list[str]:
+        out = [
+            f"particles {self.n_particles}, bonds {self.n_bonds}, spacing h = {self.spacing_m:g} m",
+            f"coordination mean {self.coordination_mean:.3f}, min {self.coordination_min}, max {self.coordination_max}",
+            f"bond length [{self.bond_length_min_m:g}, {self.bond_length_max_m:g}] m, cv {self.bond_length_cv:.4f}",
+            f"alpha3d {self.alpha3d_per_m:.6g} 1/m (alpha3d*h = {self.alpha3d_times_h:.4f}, unbounded lattice 15)",
+            "fabric sum(l^2 n n)/sum(l^2): " + " ".join(f"{v:.4f}" for v in np.diag(np.array(self.fabric2))),
+            f"fabric anisotropy: 2nd order all {self.fabric2_anisotropy:.2e}, interior {self.fabric2_interior_anisotropy:.2e}; "
+            f"4th order interior {self.fabric4_interior_anisotropy:.2e}",
+        ]
+        v = f"particle volume {self.particle_volume_m3:.6g} m^3"
+        if self.solid_volume_m3:
+            v += f", solid {self.solid_volume_m3:.6g} m^3, ratio {self.volume_ratio:.5f}"
+        out.append(v)
+        out.append("sets: " + ", ".join(f"{k} {n}" for k, n in self.n_sets.items()))
+        return out
+
+
+def lattice_quality(lat: Lattice, solid_volume_m3: float | None = None) -> LatticeQuality:
+    """Coordination, bond-length spread, fabric isotropy and volume balance of ``lat``."""
+    coord = np.diff(lat.nbr_ptr)
+    f2 = fabric_tensor(lat)
+    ib = interior_bond_weight(lat)
+    iso2 = np.eye(3) / 3
+    f2i = fabric_tensor(lat, ib) if ib.sum() > 0 else np.full((3, 3), np.nan)
+    f4i = fabric_tensor4(lat, ib) if ib.sum() > 0 else np.full((3, 3, 3, 3), np.nan)
+    iso4 = isotropic4()
+    vol = float(lat.volume.sum())
+    return LatticeQuality(
+        n_particles=lat.n_particles,
+        n_bonds=lat.n_bonds,
+        spacing_m=lat.spacing,
+        coordination_mean=float(coord.mean()),
+        coordination_min=int(coord.min()),
+        coordination_max=int(coord.max()),
+        bond_length_min_m=float(lat.l0.min()),
+        bond_length_max_m=float(lat.l0.max()),
+        bond_length_cv=float(lat.l0.std() / lat.l0.mean()),
+        alpha3d_per_m=lat.alpha3d,
+        alpha3d_times_h=lat.alpha3d * lat.spacing,
+        fabric2=f2.tolist(),
+        fabric2_anisotropy=float(np.abs(f2 - iso2).max() * 3),
+        fabric2_interior_anisotropy=float(np.abs(f2i - iso2).max() * 3),
+        fabric4_interior_anisotropy=float(np.abs(f4i - iso4).max() / iso4.max()),
+        particle_volume_m3=vol,
+        solid_volume_m3=solid_volume_m3,
+        volume_ratio=(vol / solid_volume_m3) if solid_volume_m3 else None,
+        n_sets={k: int(v.size) for k, v in lat.sets.items()},
+    )

@@ -166,3 +166,291 @@ def notch_plate(
                 "axes": "x along length, y across width, z through thickness",
             },
         )
+
+
+def _planar_slice(gmsh, outline: list[tuple[float, float]], thickness: float) -> int:
+    """A prism: the closed polygon ``outline`` in the xy plane extruded along z by ``thickness``."""
+    occ = gmsh.model.occ
+    pts = [occ.addPoint(x, y, 0.0) for x, y in outline]
+    lines = [occ.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+    face = occ.addPlaneSurface([occ.addCurveLoop(lines)])
+    ext = occ.extrude([(2, face)], 0.0, 0.0, thickness)
+    return [tag for dim, tag in ext if dim == 3][0]
+
+
+def _dam_profile(height: float, crest: float, up_slope: float, down_slope: float
+                 ) -> tuple[float, float, float, float]:
+    """x of upstream toe (0), upstream crest edge, downstream crest edge, downstream toe."""
+    xu = up_slope * height
+    return 0.0, xu, xu + crest, xu + crest + down_slope * height
+
+
+def _dam_faces(gmsh, xs: tuple[float, float, float, float], height: float, thickness: float,
+               tol: float) -> dict[str, list[int]]:
+    """Classify the dam slice's boundary surfaces: foundation (y = 0), crest (y = H), upstream
+    and downstream slopes, and the two out-of-plane faces back (z = 0) / front (z = t)."""
+    x0, xu, xd, x1 = xs
+    out: dict[str, list[int]] = {k: [] for k in ("foundation", "crest", "upstream", "downstream", "back", "front")}
+    boundary = gmsh.model.getBoundary(gmsh.model.getEntities(3), combined=True, oriented=False)
+    for _, s in boundary:
+        b = np.array(gmsh.model.getBoundingBox(2, abs(s)))
+        lo, hi = b[:3], b[3:]
+        if hi[2] < tol:
+            out["back"].append(abs(s))
+        elif lo[2] > thickness - tol:
+            out["front"].append(abs(s))
+        elif hi[1] < tol:
+            out["foundation"].append(abs(s))
+        elif lo[1] > height - tol:
+            out["crest"].append(abs(s))
+        elif hi[0] <= xu + tol:
+            out["upstream"].append(abs(s))
+        elif lo[0] >= xd - tol:
+            out["downstream"].append(abs(s))
+        else:
+            raise RuntimeError(f"dam geometry: unclassified boundary surface {s}")
+    return out
+
+
+def dam_settlement(
+    height_m: float = 45.0,
+    n_layers: int = 10,
+    crest_width_m: float = 10.0,
+    upstream_slope: float = 1.5,
+    downstream_slope: float = 1.5,
+    thickness_m: float = 1.5,
+    mesh_size_m: float = 3.0,
+    particle_size_m: float | None = None,
+) -> SceneMesh:
+    """Rockfill dam cross-section for the staged-construction settlement scene (plane strain).
+
+    Paper: 45 m high, built in 10 layers of 4.5 m, 0.5 m particles (Roadford Dam, UK). The paper
+    gives no profile; chosen here, as realistic for a compacted rockfill dam of this height:
+    crest 10 m wide, both slopes 1 (vertical) : 1.5 (horizontal) (rockfill stands at 1:1.3 to
+    1:1.6), so the base is 10 + 2 * 1.5 * 45 = 145 m wide. x runs from the upstream toe (x = 0)
+    downstream, y is up (foundation at y = 0), z is out of plane: a slice of ``thickness_m``
+    (default 3 particles of 0.5 m) with plane_axis = 2 (u_z = 0 on "back"/"front" and
+    everywhere: plane strain, exact for the slice). If ``particle_size_m`` is given the slice
+    thickness is rounded to a whole number (>= 3) of particles.
+
+    Groups: regions "layer_1" (bottom) .. "layer_10" (top), tags 1..10; faces "foundation"
+    (y = 0), "crest", "upstream", "downstream", "back" (z = 0), "front" (z = t). Lines (at
+    z = t/2): "vertical_1" on the centre line x_c from foundation to crest, "vertical_2" at
+    x_c + crest/2 (the downstream crest edge, still inside every layer), "horizontal_1" at
+    half height across the whole section.
+    """
+    H = _positive("height_m", height_m)
+    if not (isinstance(n_layers, int) and n_layers >= 1):
+        raise InputError(f"dam_settlement: n_layers must be a positive integer, got {n_layers!r}")
+    crest = _positive("crest_width_m", crest_width_m)
+    su, sd = _positive("upstream_slope", upstream_slope), _positive("downstream_slope", downstream_slope)
+    t = _positive("thickness_m", thickness_m)
+    if particle_size_m is not None:
+        hp = _positive("particle_size_m", particle_size_m)
+        t = max(3, int(round(t / hp))) * hp
+    hmesh = _positive("mesh_size_m", mesh_size_m)
+    xs = _dam_profile(H, crest, su, sd)
+    x0, xu, xd, x1 = xs
+    dh = H / n_layers
+    tol = 1e-6 * H
+    with gmsh_session("dam_settlement") as gmsh:
+        occ = gmsh.model.occ
+        vols = []
+        for k in range(n_layers):
+            ya, yb = k * dh, (k + 1) * dh
+            outline = [(x0 + su * ya, ya), (x1 - sd * ya, ya), (x1 - sd * yb, yb), (x0 + su * yb, yb)]
+            vols.append((3, _planar_slice(gmsh, outline, t)))
+        occ.fragment(vols[:1], vols[1:])
+        occ.synchronize()
+        layer_of: dict[int, list[int]] = {}
+        for _, v in gmsh.model.getEntities(3):
+            yc = gmsh.model.occ.getCenterOfMass(3, v)[1]
+            layer_of.setdefault(int(yc // dh), []).append(v)
+        for k in range(n_layers):
+            _add_group(gmsh, 3, layer_of.get(k, []), REGION_TAG0 + k, f"layer_{k + 1}")
+        faces = _dam_faces(gmsh, xs, H, t, tol)
+        for k, (name, ents) in enumerate(faces.items()):
+            _add_group(gmsh, 2, ents, FACE_TAG0 + k, name)
+        _mesh_3d(gmsh, min(hmesh, t * 2))
+        xc = 0.5 * (x0 + x1)
+        return extract_scene_mesh(
+            "dam_settlement",
+            lines={
+                "vertical_1": np.array([[xc, 0.0, t / 2], [xc, H, t / 2]]),
+                "vertical_2": np.array([[xc + crest / 2, 0.0, t / 2], [xc + crest / 2, H, t / 2]]),
+                "horizontal_1": np.array([[x0 + su * H / 2, H / 2, t / 2], [x1 - sd * H / 2, H / 2, t / 2]]),
+            },
+            plane_axis=2,
+            meta={
+                "height_m": H, "n_layers": n_layers, "layer_height_m": dh, "crest_width_m": crest,
+                "upstream_slope_h_per_v": su, "downstream_slope_h_per_v": sd,
+                "base_width_m": x1 - x0, "centre_line_x_m": xc, "thickness_m": t, "mesh_size_m": hmesh,
+                "solid_volume_m3": 0.5 * (crest + (x1 - x0)) * H * t,
+                "axes": "x from upstream toe downstream, y up, z out of plane (plane strain)",
+                "profile_source": "chosen (paper gives none): crest 10 m, slopes 1V:1.5H both sides",
+            },
+        )
+
+
+def dam_seismic(
+    height_m: float = 45.0,
+    crest_width_m: float = 10.0,
+    upstream_slope: float = 1.5,
+    downstream_slope: float = 1.5,
+    thickness_m: float = 1.5,
+    heel_size_m: float = 3.0,
+    mesh_size_m: float = 3.0,
+    particle_size_m: float | None = None,
+) -> SceneMesh:
+    """Bonded granular dam for the pseudo-static seismic scene (plane strain slice, plane_axis 2).
+
+    Same profile and axes as :func:`dam_settlement` (the paper's dam; profile chosen, see there),
+    one material. The heel is the upstream toe (x = 0, y = 0), where the paper's failure starts
+    from 0.5 g: region "heel" is the triangle of the section within ``heel_size_m`` of the toe
+    (tag 2, same material as "body", tag 1), and ``meta["points"]["heel_toe"]`` the toe point at
+    mid-thickness. Faces as in :func:`dam_settlement`; lines "vertical_1" (centre line) and
+    the point "crest_centre" (meta["points"]) for the centre-line displacement.
+    """
+    H = _positive("height_m", height_m)
+    crest = _positive("crest_width_m", crest_width_m)
+    su, sd = _positive("upstream_slope", upstream_slope), _positive("downstream_slope", downstream_slope)
+    t = _positive("thickness_m", thickness_m)
+    if particle_size_m is not None:
+        hp = _positive("particle_size_m", particle_size_m)
+        t = max(3, int(round(t / hp))) * hp
+    a = _positive("heel_size_m", heel_size_m)
+    hmesh = _positive("mesh_size_m", mesh_size_m)
+    xs = _dam_profile(H, crest, su, sd)
+    x0, xu, xd, x1 = xs
+    if a >= su * H:
+        raise InputError(f"dam_seismic: heel_size_m {a} must be smaller than the upstream slope's base {su * H}")
+    tol = 1e-6 * H
+    with gmsh_session("dam_seismic") as gmsh:
+        occ = gmsh.model.occ
+        body = _planar_slice(gmsh, [(x0, 0.0), (x1, 0.0), (xd, H), (xu, H)], t)
+        cutter = occ.addBox(x0 - 1.0, -1.0, -1.0, a + 1.0, a + 1.0, t + 2.0)  # [.., a] x [.., a]
+        occ.fragment([(3, body)], [(3, cutter)])
+        occ.synchronize()
+        outside = [(3, v) for _, v in gmsh.model.getEntities(3)
+                   if min(gmsh.model.getBoundingBox(3, v)[:3]) < -0.5]  # cutter parts outside the dam
+        occ.remove(outside, True)
+        occ.synchronize()
+        heel, rest = [], []
+        for _, v in gmsh.model.getEntities(3):
+            b = gmsh.model.getBoundingBox(3, v)
+            (heel if b[3] <= x0 + a + tol and b[4] <= a + tol else rest).append(v)
+        _add_group(gmsh, 3, rest, REGION_TAG0, "body")
+        _add_group(gmsh, 3, heel, REGION_TAG0 + 1, "heel")
+        faces = _dam_faces(gmsh, xs, H, t, tol)
+        for k, (name, ents) in enumerate(faces.items()):
+            _add_group(gmsh, 2, ents, FACE_TAG0 + k, name)
+        _mesh_3d(gmsh, min(hmesh, t * 2))
+        xc = 0.5 * (x0 + x1)
+        return extract_scene_mesh(
+            "dam_seismic",
+            lines={"vertical_1": np.array([[xc, 0.0, t / 2], [xc, H, t / 2]])},
+            plane_axis=2,
+            meta={
+                "height_m": H, "crest_width_m": crest, "upstream_slope_h_per_v": su,
+                "downstream_slope_h_per_v": sd, "base_width_m": x1 - x0, "centre_line_x_m": xc,
+                "thickness_m": t, "heel_size_m": a, "mesh_size_m": hmesh,
+                "solid_volume_m3": 0.5 * (crest + (x1 - x0)) * H * t,
+                "points": {"heel_toe": [x0, 0.0, t / 2], "crest_centre": [xc, H, t / 2]},
+                "axes": "x from upstream toe downstream, y up, z out of plane (plane strain)",
+                "profile_source": "chosen (paper gives none): crest 10 m, slopes 1V:1.5H both sides",
+            },
+        )
+
+
+def notched_tension(
+    length_m: float = 0.1,
+    width_m: float = 0.05,
+    thickness_m: float = 0.01,
+    notch_depth_m: float = 0.01,
+    notch_width_m: float = 0.002,
+    mesh_size_m: float = 0.004,
+) -> SceneMesh:
+    """Single-edge-notched tension specimen (the paper gives no dimensions; chosen here as a
+    common bonded-granular test piece): a bar 100 mm (x, the loading direction) x 50 mm (y) x
+    10 mm (z) with a rectangular notch 2 mm wide and 10 mm deep (notch / width = 0.2) cut
+    through the thickness into the edge y = 0 at mid-length x = 50 mm.
+
+    Displacement control through the end faces: "left" (x = 0, held), "right" (x = length,
+    pulled in +x). Other faces: "bottom" (y = 0, both sides of the notch), "top" (y = width),
+    "back" (z = 0), "front" (z = t), "notch" (the notch's three faces). Region "solid". Line
+    "ligament" from the notch tip (L/2, d, t/2) to (L/2, W, t/2): where the crack should run.
+    3-D (plane_axis None).
+    """
+    L = _positive("length_m", length_m)
+    W = _positive("width_m", width_m)
+    t = _positive("thickness_m", thickness_m)
+    d = _positive("notch_depth_m", notch_depth_m)
+    b = _positive("notch_width_m", notch_width_m)
+    hmesh = _positive("mesh_size_m", mesh_size_m)
+    if not (d < W and b < L):
+        raise InputError(f"notched_tension: notch {b} x {d} m does not fit a {L} x {W} m specimen")
+    tol = 1e-4 * min(t, b)
+    with gmsh_session("notched_tension") as gmsh:
+        occ = gmsh.model.occ
+        box = occ.addBox(0.0, 0.0, 0.0, L, W, t)
+        notch = occ.addBox(L / 2 - b / 2, -t, -t, b, d + t, 3 * t)
+        out, _ = occ.cut([(3, box)], [(3, notch)])
+        occ.synchronize()
+        _add_group(gmsh, 3, [tag for _, tag in out], REGION_TAG0, "solid")
+        surfaces = [s for _, s in gmsh.model.getEntities(2)]
+        lo, hi = np.zeros(3), np.array([L, W, t])
+        planes = {"left": (0, 0), "right": (0, 1), "bottom": (1, 0), "top": (1, 1), "back": (2, 0), "front": (2, 1)}
+        used: set[int] = set()
+        for k, (gname, (axis, side)) in enumerate(planes.items()):
+            flo, fhi = lo.copy(), hi.copy()
+            if side == 0:
+                fhi[axis] = lo[axis]
+            else:
+                flo[axis] = hi[axis]
+            found = surfaces_by_box(surfaces, flo, fhi, tol)
+            used.update(found)
+            _add_group(gmsh, 2, found, FACE_TAG0 + k, gname)
+        _add_group(gmsh, 2, [s for s in surfaces if s not in used], FACE_TAG0 + len(planes), "notch")
+        _mesh_3d(gmsh, hmesh)
+        return extract_scene_mesh(
+            "notched_tension",
+            lines={"ligament": np.array([[L / 2, d, t / 2], [L / 2, W, t / 2]])},
+            meta={
+                "length_m": L, "width_m": W, "thickness_m": t, "notch_depth_m": d,
+                "notch_width_m": b, "notch_x_m": L / 2, "mesh_size_m": hmesh,
+                "solid_volume_m3": (L * W - b * d) * t,
+                "grips": {"held": "left", "pulled": "right", "direction": [1.0, 0.0, 0.0]},
+                "dimensions_source": "chosen (paper gives none): 100 x 50 x 10 mm, notch 2 x 10 mm",
+            },
+        )
+
+
+#: scene name -> builder (keyword arguments: dimensions in metres, mesh_size_m)
+SCENES: dict[str, Callable[..., SceneMesh]] = {
+    "triaxial_cube": triaxial_cube,
+    "notch_plate": notch_plate,
+    "notched_tension": notched_tension,
+    "dam_settlement": dam_settlement,
+    "dam_seismic": dam_seismic,
+}
+
+
+def build_scene(name: str, mesh_size_m: float | None = None, particle_size_m: float | None = None,
+                **dims: float) -> SceneMesh:
+    """Build scene ``name`` from :data:`SCENES`; ``particle_size_m`` goes to builders that adapt
+    to it (the dam slices' thickness), ``mesh_size_m`` overrides the default tet size."""
+    import inspect
+
+    if name not in SCENES:
+        raise InputError(f"unknown scene {name!r} (known: {', '.join(SCENES)})")
+    builder = SCENES[name]
+    params = inspect.signature(builder).parameters
+    kw = dict(dims)
+    if mesh_size_m is not None:
+        kw["mesh_size_m"] = mesh_size_m
+    if particle_size_m is not None and "particle_size_m" in params:
+        kw["particle_size_m"] = particle_size_m
+    bad = [k for k in kw if k not in params]
+    if bad:
+        raise InputError(f"scene {name}: unknown option(s) {', '.join(bad)}")
+    return builder(**kw)

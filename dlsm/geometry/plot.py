@@ -1,0 +1,76 @@
+"""Off-screen pictures of a lattice: particles coloured by group (pyvista, no display needed).
+
+Headless rendering: VTK >= 9.4 falls back to EGL with Mesa's software driver when there is no X
+server (Debian packages libegl1, libegl-mesa0, libgl1-mesa-dri).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dlsm.geometry.mesh import SceneMesh
+from dlsm.lattice import Lattice
+
+
+def particle_groups(lat: Lattice, mesh: SceneMesh | None = None) -> tuple[np.ndarray, list[str]]:
+    """One label per particle for colouring: the last face group it belongs to (faces drawn over
+    regions), else its region's name. Returns (label index (N,), names)."""
+    names: list[str] = []
+    label = np.full(lat.n_particles, -1, dtype=np.int64)
+    regions = {tag: name for name, (dim, tag) in (mesh.groups.items() if mesh else []) if dim == 3}
+    for tag in np.unique(lat.region):
+        names.append(regions.get(int(tag), f"region {int(tag)}"))
+        label[lat.region == tag] = len(names) - 1
+    for key in lat.set_area:  # the face groups
+        names.append(key)
+        label[lat.sets[key]] = len(names) - 1
+    return label, names
+
+
+def plot_lattice(lat: Lattice, mesh: SceneMesh | None, path: str, bonds: bool = False,
+                 window_size: tuple[int, int] = (1200, 900)) -> None:
+    """Render the particles (spheres of the lattice's radius, coloured by group) to ``path``."""
+    import pyvista as pv
+
+    try:  # silence VTK's "bad X server connection" warning before it falls back to EGL
+        from vtkmodules.vtkCommonCore import vtkLogger
+
+        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
+    except Exception:
+        pass
+    pv.OFF_SCREEN = True
+    label, names = particle_groups(lat, mesh)
+    cloud = pv.PolyData(lat.x0)
+    cloud["group"] = label
+    p = pv.Plotter(off_screen=True, window_size=list(window_size))
+    p.set_background("white")
+    n_shown = lat.n_particles
+    if n_shown <= 200_000:
+        glyphs = cloud.glyph(geom=pv.Sphere(radius=0.5 * lat.spacing, theta_resolution=8, phi_resolution=6),
+                             scale=False, orient=False)
+        mesh_obj = glyphs
+    else:  # too many spheres: points
+        mesh_obj = cloud
+    import matplotlib
+    from matplotlib.colors import ListedColormap
+
+    base = matplotlib.colormaps["tab20" if len(names) > 10 else "tab10"]
+    colours = [base(i % base.N)[:3] for i in range(len(names))]
+    p.add_mesh(mesh_obj, scalars="group", cmap=ListedColormap(colours), n_colors=len(names),
+               clim=[-0.5, len(names) - 0.5], show_scalar_bar=False, point_size=3)
+    if bonds and lat.n_bonds <= 200_000:
+        cells = np.column_stack([np.full(lat.n_bonds, 2), lat.bond_i, lat.bond_j]).ravel()
+        p.add_mesh(pv.PolyData(lat.x0, lines=cells), color="gray", line_width=1, opacity=0.4)
+    try:
+        p.add_legend([[nm, c] for nm, c in zip(names, colours)], bcolor="white",
+                     size=(0.2, min(0.9, 0.04 * len(names))))
+    except Exception:  # legends differ slightly between pyvista versions; the picture stays
+        pass
+    p.add_text(f"{mesh.name if mesh else 'lattice'}: {lat.n_particles} particles, h = {lat.spacing:g} m",
+               font_size=10, color="black")
+    p.view_isometric()
+    if lat.plane_axis is not None:
+        p.view_vector([0, 0, 1] if lat.plane_axis == 2 else ([1, 0, 0] if lat.plane_axis == 0 else [0, 1, 0]),
+                      viewup=[0, 1, 0] if lat.plane_axis == 2 else [0, 0, 1])
+    p.screenshot(path)
+    p.close()
