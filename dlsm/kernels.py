@@ -1,0 +1,445 @@
+"""Every numba kernel of the DLSM engine (Eqs. 11-25 of the paper), over flat arrays.
+
+Conventions (mechanics, SI): tension positive, Pa, m, kg, s. Bonds are ``b = (i, j)`` with
+``i < j`` and unit vector ``n`` from i to j (initial geometry: the model is geometrically linear,
+small strain, like the FEM reference). ``u_n > 0`` is elongation, ``F_n > 0`` is tension; the
+force a bond puts on its particle i is ``+(F_n n + F_s)`` and on j ``-(F_n n + F_s)``.
+
+Symmetric tensors are stored as 6 components in the order ``xx, yy, zz, xy, yz, xz``.
+
+Bond states: ``BOND_INACTIVE`` (a particle not placed yet, staged construction), ``BOND_ACTIVE``,
+``BOND_BROKEN`` (never heals).
+
+Determinism: every parallel loop writes only its own particle's or bond's entries; particle
+force sums are gathered over the CSR neighbour list (no scatter, no atomics), and every reduction
+over particles runs serially. Results are therefore bit-identical for any number of threads.
+``fastmath`` stays off.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba import prange
+
+from dlsm.material.duncan_chang import dc_tangent, principal_material_kpa_sym, spring_constants
+
+BOND_INACTIVE = 0
+BOND_ACTIVE = 1
+BOND_BROKEN = 2
+
+_OPTS = dict(cache=True, fastmath=False)
+
+
+# --------------------------------------------------------------------------------------------
+# geometry: inverse of each particle's least-squares matrix (Eq. 19's local strain)
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **_OPTS)
+def ls_inverse(nbr_ptr, nbr_idx, nbr_bond, l0, n0, bond_state, ainv):
+    """ainv[i] (6 comps) = inverse of A_i = sum_j d_ij d_ij^T over particle i's ACTIVE bonds,
+    d_ij = x0_j - x0_i (m). A rank-deficient A (fewer than three independent bonds, e.g. after
+    fracture) gets ainv = 0: that particle contributes no local strain (documented choice)."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        a00 = 0.0
+        a11 = 0.0
+        a22 = 0.0
+        a01 = 0.0
+        a12 = 0.0
+        a02 = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            if bond_state[b] != BOND_ACTIVE:
+                continue
+            L = l0[b]
+            d0 = L * n0[b, 0]
+            d1 = L * n0[b, 1]
+            d2 = L * n0[b, 2]
+            a00 += d0 * d0
+            a11 += d1 * d1
+            a22 += d2 * d2
+            a01 += d0 * d1
+            a12 += d1 * d2
+            a02 += d0 * d2
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        tr = (a00 + a11 + a22) / 3.0
+        if tr <= 0.0 or det <= 1e-9 * tr * tr * tr:
+            for c in range(6):
+                ainv[i, c] = 0.0
+            continue
+        inv = 1.0 / det
+        ainv[i, 0] = c00 * inv
+        ainv[i, 1] = (a00 * a22 - a02 * a02) * inv
+        ainv[i, 2] = (a00 * a11 - a01 * a01) * inv
+        ainv[i, 3] = c01 * inv
+        ainv[i, 4] = (a02 * a01 - a00 * a12) * inv
+        ainv[i, 5] = c02 * inv
+
+
+# --------------------------------------------------------------------------------------------
+# local strain (rate) by least squares, symmetric part (Eqs. 18-19)
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **_OPTS)
+def local_strain(nbr_ptr, nbr_idx, nbr_bond, l0, n0, bond_state, field, ainv, out):
+    """out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
+
+    ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
+    (m -> strain; total form). Tension positive."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        s00 = 0.0
+        s01 = 0.0
+        s02 = 0.0
+        s10 = 0.0
+        s11 = 0.0
+        s12 = 0.0
+        s20 = 0.0
+        s21 = 0.0
+        s22 = 0.0
+        f0 = field[i, 0]
+        f1 = field[i, 1]
+        f2 = field[i, 2]
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            if bond_state[b] != BOND_ACTIVE:
+                continue
+            j = nbr_idx[k]
+            L = l0[b] if j > i else -l0[b]
+            d0 = L * n0[b, 0]
+            d1 = L * n0[b, 1]
+            d2 = L * n0[b, 2]
+            g0 = field[j, 0] - f0
+            g1 = field[j, 1] - f1
+            g2 = field[j, 2] - f2
+            s00 += g0 * d0
+            s01 += g0 * d1
+            s02 += g0 * d2
+            s10 += g1 * d0
+            s11 += g1 * d1
+            s12 += g1 * d2
+            s20 += g2 * d0
+            s21 += g2 * d1
+            s22 += g2 * d2
+        b00 = ainv[i, 0]
+        b11 = ainv[i, 1]
+        b22 = ainv[i, 2]
+        b01 = ainv[i, 3]
+        b12 = ainv[i, 4]
+        b02 = ainv[i, 5]
+        # G = S A^-1 (A^-1 symmetric)
+        g00 = s00 * b00 + s01 * b01 + s02 * b02
+        g11 = s10 * b01 + s11 * b11 + s12 * b12
+        g22 = s20 * b02 + s21 * b12 + s22 * b22
+        g01 = s00 * b01 + s01 * b11 + s02 * b12
+        g10 = s10 * b00 + s11 * b01 + s12 * b02
+        g12 = s10 * b02 + s11 * b12 + s12 * b22
+        g21 = s20 * b01 + s21 * b11 + s22 * b12
+        g02 = s00 * b02 + s01 * b12 + s02 * b22
+        g20 = s20 * b00 + s21 * b01 + s22 * b02
+        out[i, 0] = g00
+        out[i, 1] = g11
+        out[i, 2] = g22
+        out[i, 3] = 0.5 * (g01 + g10)
+        out[i, 4] = 0.5 * (g12 + g21)
+        out[i, 5] = 0.5 * (g02 + g20)
+
+
+# --------------------------------------------------------------------------------------------
+# bond forces (Eqs. 11, 14-20) and breakage
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **_OPTS)
+def bond_forces(bond_i, bond_j, l0, n0, bond_state, field, strain, kn_p, ks_p, fn, fs,
+                scale, incremental, fracture, u, un_ref, un_star, just_broken):
+    """Update the normal force fn (N, tension positive) and shear force vector fs (N) of every
+    active bond. Returns the number of bonds that broke in this call.
+
+    incremental (Eqs. 11, 17): fn += k_n (n . (v_j - v_i)) dt, fs += k_s l (P_n eps_dot_b n) dt
+        with field = velocities, strain = local strain rates, scale = dt.
+    total: fn = k_n n . (u_j - u_i), fs = k_s l P_n eps_b n with field = displacements,
+        strain = local strains, scale = 1 (the linear-elastic check of the incremental form).
+    k_n, k_s of the bond: mean of its two particles' values (Eqs. 12, 20); eps_b = mean of the two
+    particles' local strains (Eq. 19); P_n = I - n n^T removes the normal part (Eq. 18).
+    fracture: before the update, a bond whose normal deformation u_n = n . (u_j - u_i) - un_ref
+    (Eq. 14, small-strain form, counted from the bond's placement) reaches un_star (m) breaks:
+    normal and shear spring together, forces set to zero, state BOND_BROKEN for good."""
+    nb = bond_i.shape[0]
+    nbroken = 0
+    for b in prange(nb):
+        if bond_state[b] != BOND_ACTIVE:
+            continue
+        i = bond_i[b]
+        j = bond_j[b]
+        nx = n0[b, 0]
+        ny = n0[b, 1]
+        nz = n0[b, 2]
+        if fracture:
+            un = (nx * (u[j, 0] - u[i, 0]) + ny * (u[j, 1] - u[i, 1])
+                  + nz * (u[j, 2] - u[i, 2]) - un_ref[b])
+            if un >= un_star[b]:  # Eq. 11: the spring holds only while u_n < u_n*
+                bond_state[b] = BOND_BROKEN
+                just_broken[b] = 1
+                fn[b] = 0.0
+                fs[b, 0] = 0.0
+                fs[b, 1] = 0.0
+                fs[b, 2] = 0.0
+                nbroken += 1
+                continue
+        # Eq. 15-16: normal relative velocity (or displacement)
+        dn = (nx * (field[j, 0] - field[i, 0]) + ny * (field[j, 1] - field[i, 1])
+              + nz * (field[j, 2] - field[i, 2]))
+        # Eq. 19: bond strain = mean of the particles' local strains
+        e00 = 0.5 * (strain[i, 0] + strain[j, 0])
+        e11 = 0.5 * (strain[i, 1] + strain[j, 1])
+        e22 = 0.5 * (strain[i, 2] + strain[j, 2])
+        e01 = 0.5 * (strain[i, 3] + strain[j, 3])
+        e12 = 0.5 * (strain[i, 4] + strain[j, 4])
+        e02 = 0.5 * (strain[i, 5] + strain[j, 5])
+        # Eq. 18: w = eps_b . n l, shear part w - (w . n) n
+        L = l0[b]
+        w0 = (e00 * nx + e01 * ny + e02 * nz) * L
+        w1 = (e01 * nx + e11 * ny + e12 * nz) * L
+        w2 = (e02 * nx + e12 * ny + e22 * nz) * L
+        wn = w0 * nx + w1 * ny + w2 * nz
+        us0 = w0 - wn * nx
+        us1 = w1 - wn * ny
+        us2 = w2 - wn * nz
+        # Eqs. 12, 20: bond stiffness = mean of the two particles' values
+        kn = 0.5 * (kn_p[i] + kn_p[j]) * scale
+        ks = 0.5 * (ks_p[i] + ks_p[j]) * scale
+        if incremental:  # Eqs. 11, 17
+            fn[b] += kn * dn
+            fs[b, 0] += ks * us0
+            fs[b, 1] += ks * us1
+            fs[b, 2] += ks * us2
+        else:
+            fn[b] = kn * dn
+            fs[b, 0] = ks * us0
+            fs[b, 1] = ks * us1
+            fs[b, 2] = ks * us2
+    return nbroken
+
+
+# --------------------------------------------------------------------------------------------
+# per particle: force sum, fabric stress, DC update, integration (Eqs. 2-10 via dc_tangent,
+# 12, 20, 21-25)
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **_OPTS)
+def particle_update(nbr_ptr, nbr_idx, nbr_bond, l0, n0, fn, fs, fext, volume, active,
+                    dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
+                    do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
+                    dc_flags):
+    """For each particle i (independent of the others, so race-free):
+
+    force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
+    do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
+    do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
+        (dlsm.material.duncan_chang.principal_material_kpa_sym), (E_t, nu_t) = dc_tangent
+        (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
+        dc_flags[i] = that call's cap flags.
+    do_integrate: v += (F - chi |F| sgn(v)) dt / m (Eqs. 21, 23, per component; chi = 0 gives
+        Eq. 21), or v = v_presc on restrained components; u += v dt (Eq. 22). Inactive
+        particles (not placed yet) stay at rest."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        f0 = fext[i, 0]
+        f1 = fext[i, 1]
+        f2 = fext[i, 2]
+        s00 = 0.0
+        s11 = 0.0
+        s22 = 0.0
+        s01 = 0.0
+        s12 = 0.0
+        s02 = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            j = nbr_idx[k]
+            nx = n0[b, 0]
+            ny = n0[b, 1]
+            nz = n0[b, 2]
+            F = fn[b]
+            g0 = F * nx + fs[b, 0]
+            g1 = F * ny + fs[b, 1]
+            g2 = F * nz + fs[b, 2]
+            if j > i:  # particle i is the bond's i end
+                f0 += g0
+                f1 += g1
+                f2 += g2
+            else:
+                f0 -= g0
+                f1 -= g1
+                f2 -= g2
+            if do_stress:  # (-g) (x) (-l n) = g (x) l n for the j end: same contribution
+                L = l0[b]
+                s00 += L * g0 * nx
+                s11 += L * g1 * ny
+                s22 += L * g2 * nz
+                s01 += 0.5 * L * (g0 * ny + g1 * nx)
+                s12 += 0.5 * L * (g1 * nz + g2 * ny)
+                s02 += 0.5 * L * (g0 * nz + g2 * nx)
+        force[i, 0] = f0
+        force[i, 1] = f1
+        force[i, 2] = f2
+        if do_stress:  # Eq. 24
+            c = 0.5 / volume[i]
+            stress[i, 0] = c * s00
+            stress[i, 1] = c * s11
+            stress[i, 2] = c * s22
+            stress[i, 3] = c * s01
+            stress[i, 4] = c * s12
+            stress[i, 5] = c * s02
+            if do_dc and active[i]:
+                sig1, sig3 = principal_material_kpa_sym(
+                    stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
+                    stress[i, 5])
+                e_kpa, nu, fl = dc_tangent(sig1, sig3, packed)
+                e_pa = e_kpa * 1000.0
+                kn, ks = spring_constants(e_pa, nu, alpha3d)
+                E_t[i] = e_pa
+                nu_t[i] = nu
+                kn_p[i] = kn
+                ks_p[i] = ks
+                dc_flags[i] = fl
+        if do_integrate:
+            if not active[i]:
+                continue
+            fc = (f0, f1, f2)
+            minv = dt / m_inert[i]
+            for c in range(3):
+                if dof_fixed[i, c]:
+                    vc = v_presc[i, c]
+                else:
+                    vc = v[i, c]
+                    a = fc[c]
+                    if chi > 0.0 and vc != 0.0:  # Eq. 23, local non-viscous damping
+                        a -= chi * abs(a) * (1.0 if vc > 0.0 else -1.0)
+                    vc += a * minv  # Eq. 21
+                v[i, c] = vc
+                u[i, c] += vc * dt  # Eq. 22
+
+
+# --------------------------------------------------------------------------------------------
+# a plain central-spring step (benchmark baseline; same lattice and data layout)
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **_OPTS)
+def spring_bond_forces(bond_i, bond_j, n0, k, u, fn):
+    """fn = k n . (u_j - u_i): linear central springs, total form."""
+    for b in prange(bond_i.shape[0]):
+        i = bond_i[b]
+        j = bond_j[b]
+        fn[b] = k[b] * (n0[b, 0] * (u[j, 0] - u[i, 0]) + n0[b, 1] * (u[j, 1] - u[i, 1])
+                        + n0[b, 2] * (u[j, 2] - u[i, 2]))
+
+
+@numba.njit(parallel=True, **_OPTS)
+def spring_particle_update(nbr_ptr, nbr_idx, nbr_bond, n0, fn, m, dt, v, u):
+    """Gather central-spring forces and integrate (Eqs. 21-22, undamped)."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            F = fn[b] if nbr_idx[k] > i else -fn[b]
+            f0 += F * n0[b, 0]
+            f1 += F * n0[b, 1]
+            f2 += F * n0[b, 2]
+        s = dt / m[i]
+        v[i, 0] += f0 * s
+        v[i, 1] += f1 * s
+        v[i, 2] += f2 * s
+        u[i, 0] += v[i, 0] * dt
+        u[i, 1] += v[i, 1] * dt
+        u[i, 2] += v[i, 2] * dt
+
+
+# --------------------------------------------------------------------------------------------
+# diagnostics (serial reductions: deterministic)
+# --------------------------------------------------------------------------------------------
+@numba.njit(**_OPTS)
+def particle_stiffness(nbr_ptr, nbr_bond, bond_state, bond_i, bond_j, kn_p, ks_p, out):
+    """out[i] = sum over i's active bonds of (k_n + |k_s|) (N/m): the stiffness bound that sets the
+    critical time step sqrt(m_i / out[i])."""
+    n = nbr_ptr.shape[0] - 1
+    for i in range(n):
+        s = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            if bond_state[b] != BOND_ACTIVE:
+                continue
+            p = bond_i[b]
+            q = bond_j[b]
+            s += 0.5 * (kn_p[p] + kn_p[q]) + abs(0.5 * (ks_p[p] + ks_p[q]))
+        out[i] = s
+
+
+@numba.njit(**_OPTS)
+def unbalanced_ratio(nbr_ptr, nbr_bond, fn, fs, fext, force, dof_fixed, active):
+    """sum over free DOFs of |net force| / sum over active particles of (sum_bonds |f_b|_1 +
+    |fext|_1): 0 at static equilibrium, O(1) far from it. Serial, deterministic."""
+    num = 0.0
+    den = 0.0
+    n = nbr_ptr.shape[0] - 1
+    for i in range(n):
+        if not active[i]:
+            continue
+        for c in range(3):
+            if not dof_fixed[i, c]:
+                num += abs(force[i, c])
+            den += abs(fext[i, c])
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            den += abs(fn[b]) + abs(fs[b, 0]) + abs(fs[b, 1]) + abs(fs[b, 2])
+    if den == 0.0:
+        return 0.0 if num == 0.0 else np.inf
+    return num / den
+
+
+@numba.njit(**_OPTS)
+def kinetic_energy(m, v):
+    """sum 1/2 m |v|^2 (J), serial."""
+    e = 0.0
+    for i in range(m.shape[0]):
+        e += 0.5 * m[i] * (v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
+    return e
+
+
+@numba.njit(**_OPTS)
+def bond_energy(bond_i, bond_j, bond_state, kn_p, ks_p, fn, fs):
+    """sum over active bonds of F_n^2 / (2 k_n) + |F_s|^2 / (2 k_s) (J): the stored energy of
+    Eq. 26 for constant stiffnesses (k_s = 0 bonds contribute their normal part only)."""
+    e = 0.0
+    for b in range(bond_i.shape[0]):
+        if bond_state[b] != BOND_ACTIVE:
+            continue
+        i = bond_i[b]
+        j = bond_j[b]
+        kn = 0.5 * (kn_p[i] + kn_p[j])
+        ks = 0.5 * (ks_p[i] + ks_p[j])
+        e += 0.5 * fn[b] * fn[b] / kn
+        if ks != 0.0:
+            e += 0.5 * (fs[b, 0] * fs[b, 0] + fs[b, 1] * fs[b, 1] + fs[b, 2] * fs[b, 2]) / ks
+    return e
+
+
+@numba.njit(**_OPTS)
+def momentum(m, v):
+    """sum m v (kg m/s), serial."""
+    p = np.zeros(3)
+    for i in range(m.shape[0]):
+        for c in range(3):
+            p[c] += m[i] * v[i, c]
+    return p
+
+
+@numba.njit(parallel=True, **_OPTS)
+def principal_stresses_kpa(stress, s1_out, s3_out):
+    """Compression-positive principal stresses (kPa) of each particle's stress (Pa, tension +)."""
+    for i in prange(stress.shape[0]):
+        a, b = principal_material_kpa_sym(stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3],
+                                          stress[i, 4], stress[i, 5])
+        s1_out[i] = a
+        s3_out[i] = b

@@ -1,0 +1,1 @@
+"""DLSM solvers: explicit (dynamic and damped quasi-static)."""

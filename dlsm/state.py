@@ -1,0 +1,275 @@
+"""Engine state (struct of arrays) and the settings that drive it.
+
+SI units, mechanics convention (tension positive) throughout; the Duncan-Chang material works in
+compression-positive kPa and the switch happens in one place
+(:func:`dlsm.material.duncan_chang.principal_material_kpa_sym`, called by
+:func:`dlsm.kernels.particle_update`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dlsm import kernels
+from dlsm.errors import InputError
+from dlsm.lattice import Lattice
+from dlsm.material.duncan_chang import DCParams, DCSettings, N_PACKED, pack
+
+
+@dataclass(frozen=True)
+class ElasticMaterial:
+    """Linear elastic: constant Young's modulus E_pa (Pa) and Poisson ratio nu.
+
+    The lattice (simple cubic, 18 neighbours) is stable only for nu below its measured limit
+    (:data:`dlsm.state.NU_STABLE_MAX`); 0.5 > nu makes k_n finite, and k_s < 0 for nu > 0.25
+    is intended (SPEC.md)."""
+
+    E_pa: float
+    nu: float
+
+    def __post_init__(self) -> None:
+        if not (self.E_pa > 0 and np.isfinite(self.E_pa)):
+            raise InputError(f"elastic material: E_pa must be > 0, got {self.E_pa}")
+        if not (-1.0 < self.nu < 0.5):
+            raise InputError(
+                f"elastic material: nu must lie in (-1, 0.5) (k_n = 3E/(alpha(1-2nu)) diverges at "
+                f"0.5), got {self.nu}")
+
+
+@dataclass(frozen=True)
+class DCMaterial:
+    """Duncan-Chang non-linear elastic material (Eqs. 2-10): tangent E_t, nu_t per particle from
+    its fabric stress, updated every ``EngineSettings.dc_interval`` steps."""
+
+    params: DCParams
+    settings: DCSettings = DCSettings()
+
+
+Material = ElasticMaterial | DCMaterial
+
+
+@dataclass(frozen=True)
+class EngineSettings:
+    """How the explicit engine steps.
+
+    form: "incremental" (Eqs. 11, 17: forces from velocities x dt, the DC-DLSM form) or "total"
+        (forces from displacements; linear elastic only, the cross-check of the incremental form).
+    chi: local non-viscous damping constant (Eq. 23); 0 for undamped dynamics.
+    dt_safety: time step = dt_safety * min_i sqrt(m_i / K_i), K_i = sum over i's bonds of
+        (k_n + |k_s|) (N/m).
+    dc_interval: run the DC update (stress -> E_t, nu_t -> k_n, k_s) every this many steps.
+    fracture: check bond breakage (u_n >= un_star_m, Eq. 11); off unless the scene asks.
+    un_star_m: ultimate normal deformation u_n* (m) when fracture is on.
+    check_interval: steps between unbalanced-force checks and time-step re-evaluation.
+    alpha_mode: the lattice coefficient alpha_3D of Eqs. 12, 20. "bulk" (default): Eq. 13 for a
+        fully coordinated particle, sum over its bonds of l0^2 / (2 V'), i.e. sum(l0^2)/V of the
+        infinite lattice (15/h for simple cubic with 18 neighbours); the fabric stress of interior
+        particles then equals the continuum stress exactly (patch test). "global": Eq. 13 as
+        printed, sum(l0^2)/V over the finite model (Lattice.alpha3d); the missing surface bonds
+        make it smaller, so the interior is too stiff by alpha_bulk/alpha_global (1.21 for 10^3
+        particles, 1.10 for 20^3).
+    """
+
+    form: str = "incremental"
+    chi: float = 0.6
+    dt_safety: float = 0.5
+    dc_interval: int = 1
+    fracture: bool = False
+    un_star_m: float | None = None
+    check_interval: int = 50
+    alpha_mode: str = "bulk"
+
+    def __post_init__(self) -> None:
+        if self.form not in ("incremental", "total"):
+            raise InputError(f"engine settings: form must be 'incremental' or 'total', got {self.form!r}")
+        if not (0.0 <= self.chi < 1.0):
+            raise InputError(f"engine settings: chi must lie in [0, 1), got {self.chi}")
+        if not (0.0 < self.dt_safety <= 1.0):
+            raise InputError(f"engine settings: dt_safety must lie in (0, 1], got {self.dt_safety}")
+        if self.dc_interval < 1 or self.check_interval < 1:
+            raise InputError("engine settings: dc_interval and check_interval must be >= 1")
+        if self.alpha_mode not in ("bulk", "global"):
+            raise InputError(f"engine settings: alpha_mode must be 'bulk' or 'global', got {self.alpha_mode!r}")
+        if self.fracture and not (self.un_star_m is not None and self.un_star_m > 0):
+            raise InputError(f"engine settings: fracture needs un_star_m > 0, got {self.un_star_m}")
+
+
+# The largest Poisson ratio for which the default lattice (simple cubic, 18 neighbours) is stable;
+# measured by tests/test_engine_stability.py (eigenvalues of the linearised stiffness).
+NU_STABLE_MAX = 0.42
+
+
+@dataclass
+class State:
+    """All arrays the explicit engine reads and writes (struct of arrays, SI).
+
+    Particles (N): u (N,3) displacement since placement, m; v (N,3) velocity, m/s (at the half
+    step: the velocity that moved u to its current value); force (N,3) net force of the last step
+    (bonds + external), N; fext (N,3) external force, N; mass (N,) physical mass, kg;
+    m_inert (N,) inertial mass (mass-scaled in quasi-static runs), kg; volume (N,) V', m^3;
+    strain (N,6) local strain rate (1/s, incremental) or strain (total), tension +;
+    stress (N,6) fabric stress (Eq. 24), Pa, tension +; E_t (N,) Pa, nu_t (N,); kn_p, ks_p (N,)
+    particle spring constants (Eqs. 12, 20; a bond takes the mean of its two particles'), N/m;
+    dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
+    ainv (N,6) inverse least-squares matrix; dof_fixed (N,3) bool, v_presc (N,3) m/s.
+    Bonds (B): fn (B,) normal force, N, tension +; fs (B,3) shear force vector, N; bond_state (B,)
+    int8 (kernels.BOND_*); un_ref (B,) normal deformation at placement, m; un_star (B,) m.
+    alpha3d: the alpha_3D the springs use (1/m, see EngineSettings.alpha_mode);
+    time (s), steps (int), dt (s); mass_scaling: largest m_inert / m of the last scaling.
+    """
+
+    lattice: Lattice
+    material: Material
+    settings: EngineSettings
+    packed: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    force: np.ndarray
+    fext: np.ndarray
+    mass: np.ndarray
+    m_inert: np.ndarray
+    volume: np.ndarray
+    strain: np.ndarray
+    stress: np.ndarray
+    E_t: np.ndarray
+    nu_t: np.ndarray
+    kn_p: np.ndarray
+    ks_p: np.ndarray
+    dc_flags: np.ndarray
+    active: np.ndarray
+    ainv: np.ndarray
+    dof_fixed: np.ndarray
+    v_presc: np.ndarray
+    fn: np.ndarray
+    fs: np.ndarray
+    bond_state: np.ndarray
+    un_ref: np.ndarray
+    un_star: np.ndarray
+    just_broken: np.ndarray
+    nbr_ptr: np.ndarray
+    nbr_idx: np.ndarray
+    nbr_bond: np.ndarray
+    bond_i: np.ndarray
+    bond_j: np.ndarray
+    alpha3d: float = 0.0
+    time: float = 0.0
+    steps: int = 0
+    dt: float = 0.0
+    mass_scaling: float = 1.0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def is_dc(self) -> bool:
+        return isinstance(self.material, DCMaterial)
+
+    @property
+    def n_particles(self) -> int:
+        return int(self.u.shape[0])
+
+    @property
+    def n_bonds(self) -> int:
+        return int(self.fn.shape[0])
+
+    def bond_stiffness(self) -> tuple[np.ndarray, np.ndarray]:
+        """(k_n, k_s) per bond, N/m: the mean of its two particles' values (Eqs. 12, 20)."""
+        return (0.5 * (self.kn_p[self.bond_i] + self.kn_p[self.bond_j]),
+                0.5 * (self.ks_p[self.bond_i] + self.ks_p[self.bond_j]))
+
+    def stress_tensor(self) -> np.ndarray:
+        """(N, 3, 3) fabric stress, Pa, tension positive."""
+        s = self.stress
+        return np.stack([np.stack([s[:, 0], s[:, 3], s[:, 5]], -1),
+                         np.stack([s[:, 3], s[:, 1], s[:, 4]], -1),
+                         np.stack([s[:, 5], s[:, 4], s[:, 2]], -1)], -2)
+
+    def n_broken(self) -> int:
+        return int(np.count_nonzero(self.bond_state == kernels.BOND_BROKEN))
+
+    def refresh_geometry(self) -> None:
+        """Recompute every particle's inverse least-squares matrix (after breakage/activation)."""
+        kernels.ls_inverse(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.lattice.l0,
+                           self.lattice.n0, self.bond_state, self.ainv)
+
+
+def bulk_alpha3d(lattice: Lattice) -> float:
+    """Eq. 13 for a fully coordinated particle: mean over the particles with the lattice's
+    largest bond count of sum over their bonds of l0^2 / (2 V'), 1/m."""
+    s = np.zeros(lattice.n_particles)
+    np.add.at(s, lattice.bond_i, lattice.l0 ** 2)
+    np.add.at(s, lattice.bond_j, lattice.l0 ** 2)
+    deg = np.diff(lattice.nbr_ptr)
+    full = deg == deg.max()
+    return float(np.mean(s[full] / (2.0 * lattice.volume[full])))
+
+
+def _elastic_constants(E: float, nu: float, alpha: float) -> tuple[float, float]:
+    kn = 3.0 * E / (alpha * (1.0 - 2.0 * nu))  # Eq. 12
+    ks = 3.0 * (1.0 - 4.0 * nu) * E / (alpha * (1.0 + nu) * (1.0 - 2.0 * nu))  # Eq. 20
+    return kn, ks
+
+
+def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
+              settings: EngineSettings = EngineSettings(), active: np.ndarray | None = None) -> State:
+    """A state at rest (u = v = 0, no forces) on ``lattice``.
+
+    density_kg_m3: mass of particle i = density * V'_i. active: (N,) bool, particles placed at the
+    start (default all); bonds to unplaced particles wait (staged construction)."""
+    if not (density_kg_m3 > 0 and np.isfinite(density_kg_m3)):
+        raise InputError(f"state: density_kg_m3 must be > 0, got {density_kg_m3}")
+    if settings.form == "total" and isinstance(material, DCMaterial):
+        raise InputError("engine settings: form='total' is for linear elastic materials only "
+                         "(Duncan-Chang needs the incremental form)")
+    N = lattice.n_particles
+    B = lattice.n_bonds
+    bi = np.ascontiguousarray(lattice.bond_i, dtype=np.int64)
+    bj = np.ascontiguousarray(lattice.bond_j, dtype=np.int64)
+    act = np.ones(N, dtype=np.bool_) if active is None else np.asarray(active, dtype=np.bool_).copy()
+    bstate = np.where(act[bi] & act[bj], kernels.BOND_ACTIVE, kernels.BOND_INACTIVE).astype(np.int8)
+    alpha = bulk_alpha3d(lattice) if settings.alpha_mode == "bulk" else float(lattice.alpha3d)
+    mass = density_kg_m3 * np.asarray(lattice.volume, dtype=float)
+    E = np.zeros(N)
+    nu = np.zeros(N)
+    if isinstance(material, ElasticMaterial):
+        E[:] = material.E_pa
+        nu[:] = material.nu
+        kn, ks = _elastic_constants(material.E_pa, material.nu, alpha)
+        kn_p = np.full(N, kn)
+        ks_p = np.full(N, ks)
+        packed = np.zeros(N_PACKED)
+    elif isinstance(material, DCMaterial):
+        packed = pack(material.params, material.settings)
+        kn_p = np.zeros(N)
+        ks_p = np.zeros(N)
+    else:
+        raise InputError(f"state: unknown material {material!r}")
+    un_star = np.full(B, np.inf if settings.un_star_m is None else float(settings.un_star_m))
+    st = State(
+        lattice=lattice, material=material, settings=settings, packed=packed,
+        u=np.zeros((N, 3)), v=np.zeros((N, 3)), force=np.zeros((N, 3)), fext=np.zeros((N, 3)),
+        mass=mass, m_inert=mass.copy(), volume=np.ascontiguousarray(lattice.volume, dtype=float),
+        strain=np.zeros((N, 6)), stress=np.zeros((N, 6)), E_t=E, nu_t=nu, kn_p=kn_p, ks_p=ks_p,
+        dc_flags=np.zeros(N, dtype=np.int32), active=act, ainv=np.zeros((N, 6)),
+        dof_fixed=np.zeros((N, 3), dtype=np.bool_), v_presc=np.zeros((N, 3)),
+        fn=np.zeros(B), fs=np.zeros((B, 3)), bond_state=bstate, un_ref=np.zeros(B),
+        un_star=un_star, just_broken=np.zeros(B, dtype=np.uint8),
+        nbr_ptr=np.ascontiguousarray(lattice.nbr_ptr, dtype=np.int64),
+        nbr_idx=np.ascontiguousarray(lattice.nbr_idx, dtype=np.int64),
+        nbr_bond=np.ascontiguousarray(lattice.nbr_bond, dtype=np.int64),
+        bond_i=bi, bond_j=bj, alpha3d=alpha,
+    )
+    st.refresh_geometry()
+    if isinstance(material, DCMaterial):
+        update_dc(st)
+    return st
+
+
+def update_dc(st: State) -> None:
+    """Stress (Eq. 24) from the current bond forces, then E_t, nu_t, k_n, k_s per particle."""
+    lat = st.lattice
+    kernels.particle_update(
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, lat.l0, lat.n0, st.fn, st.fs, st.fext, st.volume,
+        st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
+        st.stress, True, st.is_dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t,
+        st.kn_p, st.ks_p, st.dc_flags)
