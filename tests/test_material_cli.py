@@ -1,0 +1,76 @@
+"""``dlsm fit`` / ``dlsm predict`` end to end on the bundled example and on files written here."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dlsm.material.driver import predict_curves
+from dlsm.material.duncan_chang import TABLE1, DCParams, DCSettings
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "triaxial_rockfill_synthetic.csv"
+
+
+def run_dlsm(argv, monkeypatch) -> int:
+    from dlsm import cli
+
+    monkeypatch.setattr(cli, "COMMANDS", {k: v for k, v in cli.COMMANDS.items() if k in ("fit", "predict")})
+    return cli.main(argv)
+
+
+def test_fit_json_on_example_returns_table1(monkeypatch, capsys, tmp_path):
+    assert run_dlsm(["fit", str(EXAMPLE), "--json", "-o", str(tmp_path / "p.json")], monkeypatch) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert {"c_kpa", "phi_deg", "K", "n", "Rf", "G", "F", "D", "pa_kpa", "tests"} <= set(d)
+    ref = TABLE1["I"].to_dict()  # the example is rockfill I with 0.5 % noise and softening
+    for k in ("c_kpa", "phi_deg", "K", "Rf", "G", "F"):
+        assert d[k] == pytest.approx(ref[k], rel=0.05), k
+    assert len(d["tests"]) == 4
+    for t in d["tests"]:
+        assert {"sigma3_kpa", "q_rms_rel", "ev_rms"} <= set(t)
+        assert t["q_rms_rel"] < 0.01  # 0.5 % noise per reading
+    # SPEC.md: rockfill I at 300 kPa has nu_t > 0.5; the cap must be reported
+    assert [t["nu_cap_hit"] for t in d["tests"]] == [True, False, False, False]
+    assert DCParams.from_dict(json.loads((tmp_path / "p.json").read_text())).K == pytest.approx(d["K"])
+
+
+def test_fit_table_and_plot(monkeypatch, capsys, tmp_path):
+    png = tmp_path / "fit.png"
+    assert run_dlsm(["fit", str(EXAMPLE), "--plot", str(png)], monkeypatch) == 0
+    out = capsys.readouterr().out
+    assert "q_rms/q_peak" in out and "nu_t > nu_cap" in out
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(png)
+    assert img.shape[0] > 300 and img.shape[1] > 600
+    assert np.unique(img.reshape(-1, img.shape[-1]), axis=0).shape[0] > 20  # curves in several colours
+
+
+@pytest.mark.parametrize("model", ["original", "modified"])
+def test_predict_writes_driver_curves(model, monkeypatch, tmp_path):
+    pj = tmp_path / "p.json"
+    pj.write_text(json.dumps(TABLE1["III"].to_dict()))
+    out = tmp_path / "c.csv"
+    rc = run_dlsm(["predict", str(pj), "--sigma3", "900", "--eps-max", "0.1", "--model", model, "-o", str(out)], monkeypatch)
+    assert rc == 0
+    assert out.read_text().splitlines()[0] == "eps_axial,q_kpa,eps_vol"
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    ref = predict_curves(TABLE1["III"], 900.0, eps_max=0.1, n_steps=300, settings=DCSettings(modified=model == "modified"))
+    assert np.allclose(data[:, 1], ref.q_kpa, rtol=1e-7) and np.allclose(data[:, 2], ref.eps_vol, rtol=1e-7, atol=1e-12)
+
+
+@pytest.mark.parametrize("content,args,msg", [
+    ("{not json", ["--sigma3", "300"], "not valid JSON"),
+    ('{"c_kpa": 1}', ["--sigma3", "300"], "missing parameter(s)"),
+    (None, ["--sigma3", "-5"], "--sigma3 must be a positive pressure"),
+    (None, ["--sigma3", "300", "--eps-max", "5"], "--eps-max must lie in (0, 1]"),
+])
+def test_predict_bad_input(content, args, msg, monkeypatch, capsys, tmp_path):
+    pj = tmp_path / "p.json"
+    pj.write_text(content if content is not None else json.dumps(TABLE1["I"].to_dict()))
+    assert run_dlsm(["predict", str(pj)] + args, monkeypatch) == 2
+    err = capsys.readouterr().err
+    assert msg in err and "Traceback" not in err and err.count("\n") == 1
