@@ -14,7 +14,7 @@ from dlsm.lattice import Lattice
 
 def particle_groups(lat: Lattice, mesh: SceneMesh | None = None) -> tuple[np.ndarray, list[str]]:
     """One label per particle for colouring: the last face group it belongs to (faces drawn over
-    regions), else its region's name. Returns (label index (N,), names)."""
+    regions; a plane slice's out-of-plane faces left out), else its region's name. Returns (label index (N,), names)."""
     names: list[str] = []
     label = np.full(lat.n_particles, -1, dtype=np.int64)
     regions = {tag: name for name, (dim, tag) in (mesh.groups.items() if mesh else []) if dim == 3}
@@ -22,6 +22,8 @@ def particle_groups(lat: Lattice, mesh: SceneMesh | None = None) -> tuple[np.nda
         names.append(regions.get(int(tag), f"region {int(tag)}"))
         label[lat.region == tag] = len(names) - 1
     for key in lat.set_area:  # the face groups
+        if lat.plane_axis is not None and abs(lat.set_normal[key][:, lat.plane_axis].mean()) > 0.9:
+            continue  # the out-of-plane faces of a plane slice would hide everything
         names.append(key)
         label[lat.sets[key]] = len(names) - 1
     return label, names
@@ -62,8 +64,8 @@ def plot_lattice(lat: Lattice, mesh: SceneMesh | None, path: str, bonds: bool = 
         cells = np.column_stack([np.full(lat.n_bonds, 2), lat.bond_i, lat.bond_j]).ravel()
         p.add_mesh(pv.PolyData(lat.x0, lines=cells), color="gray", line_width=1, opacity=0.4)
     try:
-        p.add_legend([[nm, c] for nm, c in zip(names, colours)], bcolor="white",
-                     size=(0.2, min(0.9, 0.04 * len(names))))
+        p.add_legend([[nm, c] for nm, c in zip(names, colours)], bcolor="white", loc="upper right",
+                     size=(0.14, min(0.9, 0.035 * len(names))))
     except Exception:  # legends differ slightly between pyvista versions; the picture stays
         pass
     p.add_text(f"{mesh.name if mesh else 'lattice'}: {lat.n_particles} particles, h = {lat.spacing:g} m",
@@ -72,5 +74,6 @@ def plot_lattice(lat: Lattice, mesh: SceneMesh | None, path: str, bonds: bool = 
     if lat.plane_axis is not None:
         p.view_vector([0, 0, 1] if lat.plane_axis == 2 else ([1, 0, 0] if lat.plane_axis == 0 else [0, 1, 0]),
                       viewup=[0, 1, 0] if lat.plane_axis == 2 else [0, 0, 1])
+    p.reset_camera()
     p.screenshot(path)
     p.close()
