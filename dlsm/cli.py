@@ -25,23 +25,25 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="dlsm", description=__doc__.splitlines()[0])
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser; only ``command``'s module is imported (start-up stays quick)."""
+    parser = _Parser(prog="dlsm", description="DC-DLSM: Duncan-Chang fitted from triaxial curves, run in the distinct lattice spring model")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, (module_name, help_text) in COMMANDS.items():
-        module = importlib.import_module(module_name)
-        if not hasattr(module, f"run_{name}"):
-            raise RuntimeError(f"{module_name} must define add_{name}_arguments and run_{name}")
         p = sub.add_parser(name, help=help_text, description=help_text)
-        getattr(module, f"add_{name}_arguments")(p)
-        p.set_defaults(_run=getattr(module, f"run_{name}"))
+        if name == command:
+            module = importlib.import_module(module_name)
+            getattr(module, f"add_{name}_arguments")(p)
+            p.set_defaults(_run=getattr(module, f"run_{name}"))
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     from dlsm.errors import InputError
 
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
     try:
         return int(args._run(args) or 0)
     except InputError as exc:
