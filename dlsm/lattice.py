@@ -80,19 +80,19 @@ ALPHA3D_SC18_TIMES_H = 15.0
 def csr_neighbours(n: int, bond_i: np.ndarray, bond_j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """CSR neighbour lists of ``n`` particles from bonds (i < j).
 
-    Returns (nbr_ptr (n+1,), nbr_idx (2B,), nbr_bond (2B,)), int64; within a particle the entries
-    are ordered by bond index (deterministic: a stable sort).
+    Returns (nbr_ptr (n+1,), nbr_idx (2B,), nbr_bond (2B,)), int64; within a particle the bonds
+    where it is i come first, then those where it is j, each in bond order (a stable sort, so
+    deterministic).
     """
     b = bond_i.shape[0]
     owner = np.concatenate([bond_i, bond_j])
     other = np.concatenate([bond_j, bond_i])
     bond = np.concatenate([np.arange(b, dtype=np.int64), np.arange(b, dtype=np.int64)])
-    # sort by (owner, bond): lexsort's last key is the primary one
-    order = np.lexsort((bond, owner))
+    order = np.argsort(owner, kind="stable")
     counts = np.bincount(owner, minlength=n).astype(np.int64)
     ptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(counts, out=ptr[1:])
-    return ptr, other[order].astype(np.int64), bond[order].astype(np.int64)
+    return ptr, other[order], bond[order]
 
 
 def regular_bonds(ijk: np.ndarray, dims: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,159 @@
+"""Scenes from gmsh and their lattices: same model, groups on the right surfaces, volumes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dlsm.geometry.scenes import SCENES, build_scene, dam_settlement, notch_plate, triaxial_cube
+from dlsm.lattice import (build_lattice, cubic_box_lattice, fabric_tensor, fabric_tensor4,
+                          interior_bond_weight, isotropic4, lattice_quality)
+
+
+def _tet_volume(mesh) -> float:
+    a, b, c, d = (mesh.points[mesh.tetra[:, k]] for k in range(4))
+    return float(np.abs(np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a)).sum() / 6)
+
+
+def _dist_to_triangles(x: np.ndarray, tri_pts: np.ndarray) -> np.ndarray:
+    """Distance of points x (P,3) to the nearest of the triangles' vertices/centroids, an upper
+    bound of the true point-triangle distance good enough for 'lies on this surface' checks
+    when triangles are small (edge <= tet size)."""
+    from scipy.spatial import cKDTree
+
+    cloud = np.concatenate([tri_pts.reshape(-1, 3), tri_pts.mean(axis=1)])
+    return cKDTree(cloud).query(x)[0]
+
+
+@pytest.fixture(scope="module")
+def notch():
+    return notch_plate(mesh_size_m=0.006, notch_mesh_size_m=0.002)
+
+
+@pytest.fixture(scope="module")
+def notch_lat(notch):
+    return build_lattice(notch, 0.002)
+
+
+def test_cube_scene_lattice_equals_box_lattice():
+    # the clipped lattice of the gmsh cube is the box lattice itself, bit for bit
+    mesh = triaxial_cube(side_m=0.02)
+    lat = build_lattice(mesh, 0.002)
+    box = cubic_box_lattice((10, 10, 10), 0.002)
+    for f in ("x0", "bond_i", "bond_j", "l0", "n0", "nbr_ptr", "nbr_idx", "volume"):
+        assert np.array_equal(getattr(lat, f), getattr(box, f)), f
+    for key in ("x0", "x1", "y0", "y1", "z0", "z1"):
+        assert np.array_equal(lat.sets[key], box.sets[key])
+        # sampled tributary areas sum to the face exactly (round-off only) ...
+        assert lat.set_area[key].sum() == pytest.approx(0.02**2, rel=1e-12)
+        # ... and the sampled normals are the face's
+        np.testing.assert_allclose(lat.set_normal[key], box.set_normal[key], atol=1e-12)
+
+
+def test_mesh_volume_and_groups(notch):
+    # a tet mesh of a curved notch: chord error ~ s^2/(8R) per unit arc, s = 2 mm, R = 20 mm
+    # -> relative volume deficit of the notch area < 1e-3 of the plate
+    assert _tet_volume(notch) == pytest.approx(notch.meta["solid_volume_m3"], rel=1e-3)
+    assert set(notch.groups) >= {"left", "right", "notch", "top", "bottom", "front", "back", "solid"}
+    lo, hi = notch.points.min(0), notch.points.max(0)
+    np.testing.assert_allclose(lo, 0.0, atol=1e-12)
+    np.testing.assert_allclose(hi, [0.2, 0.1, 0.01], atol=1e-12)
+
+
+def test_lattice_volume_matches_solid(notch, notch_lat):
+    # voxel volume vs solid: the error is a boundary layer, |dV| <= (h/2) * curved area (only the
+    # notch cuts cells; the plane faces lie on cell faces)
+    h = notch_lat.spacing
+    curved = np.pi * 0.02 * 0.01
+    assert abs(notch_lat.volume.sum() - _tet_volume(notch)) <= 0.5 * h * curved
+
+
+def test_every_group_on_its_surface(notch, notch_lat):
+    h = notch_lat.spacing
+    for name, (dim, tag) in notch.groups.items():
+        ids = notch_lat.sets[name]
+        assert ids.size > 0, name
+        if dim == 2:
+            tris = notch.points[notch.triangles[notch.facet_tags == tag]]
+            # a boundary particle centre lies within half a cell diagonal of its surface (plus
+            # the triangle size, as the distance bound uses vertices and centroids)
+            d = _dist_to_triangles(notch_lat.x0[ids], tris)
+            assert d.max() <= 0.5 * np.sqrt(3) * h + 0.006, name
+            # tributary areas sum to the group's area (exact: the samples partition triangles)
+            a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]
+            area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum()
+            assert notch_lat.set_area[name].sum() == pytest.approx(area, rel=1e-10)
+    # plane faces: outermost layer, outward normal
+    assert np.allclose(notch_lat.x0[notch_lat.sets["left"], 0], h / 2)
+    assert np.allclose(notch_lat.x0[notch_lat.sets["right"], 0], 0.2 - h / 2)
+    assert np.allclose(notch_lat.set_normal["right"], [1, 0, 0])
+    # the notch face: particles about R from the notch axis, normals pointing to the axis
+    x = notch_lat.x0[notch_lat.sets["notch"]]
+    r = np.hypot(x[:, 0] - 0.1, x[:, 1] - 0.1)
+    assert np.all(np.abs(r - 0.02) <= np.sqrt(2) * h)
+    nrm = notch_lat.set_normal["notch"]
+    radial = np.column_stack([x[:, 0] - 0.1, x[:, 1] - 0.1]) / r[:, None]
+    assert np.all(np.einsum("ij,ij->i", nrm[:, :2], radial) < -0.5)
+    # the monitoring line: x = 0.1, z = 0.005, y in [0, 0.08]
+    m = notch_lat.x0[notch_lat.sets["monitor"]]
+    assert np.all(np.abs(m[:, 0] - 0.1) <= h / 2 + 1e-12) and m[:, 1].max() < 0.08
+    assert notch_lat.x0[notch_lat.sets["pin_origin"][0]] == pytest.approx([h / 2] * 3)
+
+
+def test_fabric_isotropic_away_from_boundaries(notch_lat):
+    w = interior_bond_weight(notch_lat)
+    assert w.sum() > 0
+    # an interior particle's 18-bond star is exactly isotropic (2nd order and l^2-weighted 4th
+    # order, SPEC.md), so only round-off remains: 1e-10 relative
+    np.testing.assert_allclose(fabric_tensor(notch_lat, w), np.eye(3) / 3, atol=1e-10)
+    np.testing.assert_allclose(fabric_tensor4(notch_lat, w), isotropic4(), atol=1e-10)
+    q = lattice_quality(notch_lat)
+    assert q.coordination_max == 18 and q.coordination_min >= 4
+
+
+def test_same_input_same_lattice(notch, notch_lat):
+    again = build_lattice(notch_plate(mesh_size_m=0.006, notch_mesh_size_m=0.002), 0.002)
+    assert np.array_equal(again.x0, notch_lat.x0) and np.array_equal(again.bond_j, notch_lat.bond_j)
+    for k in notch_lat.sets:
+        assert np.array_equal(again.sets[k], notch_lat.sets[k])
+    for k in notch_lat.set_area:
+        assert np.array_equal(again.set_area[k], notch_lat.set_area[k])
+
+
+def test_dam_layers_and_lines():
+    mesh = dam_settlement(particle_size_m=1.5, mesh_size_m=6.0)
+    lat = build_lattice(mesh, 1.5)
+    assert mesh.plane_axis == 2 and lat.plane_axis == 2
+    y = lat.x0[:, 1]
+    for k in range(1, 11):
+        ids = lat.sets[f"layer_{k}"]
+        assert ids.size > 0
+        # a layer's particles lie in its 4.5 m band (cell centres, so strictly inside)
+        assert y[ids].min() >= 4.5 * (k - 1) and y[ids].max() <= 4.5 * k
+    assert np.allclose(lat.x0[lat.sets["foundation"], 1], 0.75)
+    for name in ("vertical_1", "vertical_2", "horizontal_1"):
+        assert lat.sets[name].size > 0
+    # slice volume: slopes 1:1.5 on a 1.5 m grid cut cells; the voxel error is bounded by
+    # (h/2) * the sloping faces' area
+    slope_area = 2 * 45 * np.hypot(1, 1.5) * mesh.meta["thickness_m"]
+    assert abs(lat.volume.sum() - mesh.meta["solid_volume_m3"]) <= 0.75 * slope_area
+
+
+@pytest.mark.parametrize("name", sorted(SCENES))
+def test_every_scene_builds_with_named_groups(name):
+    size = {"dam_settlement": 3.0, "dam_seismic": 3.0}.get(name)
+    mesh = build_scene(name, mesh_size_m=size or None, particle_size_m=size)
+    assert mesh.tetra.shape[0] > 0 and mesh.triangles.shape[0] > 0
+    for gname, (dim, tag) in mesh.groups.items():
+        tags = mesh.cell_tags if dim == 3 else mesh.facet_tags
+        assert np.any(tags == tag), gname
+    # the FEM mesh (tets + facet tags) and the lattice share the gmsh model: same bounding box
+    h = size or (0.002 if name != "triaxial_cube" else 0.002)
+    lat = build_lattice(mesh, h)
+    lo, hi = mesh.points.min(0), mesh.points.max(0)
+    assert np.all(lat.x0.min(0) >= lo) and np.all(lat.x0.max(0) <= hi)
+    # the first cell centre inside lies within one cell of the bounding box, except at the dam's
+    # acute toes (slope 1:1.5): a centre at height h/2 needs x >= 1.5 h/2 from the toe, so 2 h
+    gap = 2 * h if name.startswith("dam") else h
+    assert np.all(lat.x0.min(0) - lo <= gap) and np.all(hi - lat.x0.max(0) <= gap)
+    assert set(mesh.groups) <= set(lat.sets)
