@@ -81,3 +81,27 @@ def test_box_bad_input():
         cubic_box_lattice((0, 2, 2), 0.1)
     with pytest.raises(InputError):
         cubic_box_lattice((2, 2, 2), -1.0)
+
+
+def test_lattice_command_json_and_errors(capsys, tmp_path):
+    import argparse
+    import json
+
+    import meshio
+
+    from dlsm.lattice_commands import add_lattice_arguments, run_lattice
+
+    p = argparse.ArgumentParser()
+    add_lattice_arguments(p)
+    out = tmp_path / "cube.vtu"
+    assert run_lattice(p.parse_args(["triaxial_cube", "--size", "0.004", "--json", "--export", str(out)])) == 0
+    d = json.loads(capsys.readouterr().out)
+    # 5^3 box: corner particles have 6 neighbours, interior ones 18; volumes are exact
+    assert d["n_particles"] == 125 and d["coordination_min"] == 6 and d["coordination_max"] == 18
+    assert d["volume_ratio"] == pytest.approx(1.0, rel=1e-12)
+    back = meshio.read(out)
+    assert sum(len(c.data) for c in back.cells if c.type == "tetra") == d["n_tetra"]
+    with pytest.raises(InputError):
+        run_lattice(p.parse_args(["no_such_scene", "--size", "0.01"]))
+    with pytest.raises(InputError):
+        run_lattice(p.parse_args(["triaxial_cube", "--size", "-1"]))
