@@ -1,0 +1,194 @@
+"""Staged construction: regions activated one stage at a time under self-weight.
+
+Choices (written down as the issue asks):
+- Inactive cells stay in the mesh with ``inactive_factor`` (1e-9) times the stiffness and no
+  weight, and every node that touches no active cell has its displacement increment held at zero.
+  So the matrix stays well conditioned and a node's displacement is zero until it is placed:
+  the accumulated displacement *is* the displacement since placement (how dam settlement is
+  measured in the field: a gauge installed when the fill reaches it).
+- A new layer is placed stress-free on the undeformed geometry (small strain).
+- Linear elastic: each stage solves K du = (weight of the new cells) (superposition, exact;
+  P1 or P2). Duncan-Chang: P1, per-cell stress state, the new layer's weight ramped in
+  ``n_sub`` mid-increment steps with equilibrium correction (reference_fem.duncan_chang); the
+  tangent is evaluated at the stress plus ``initial_pressure_kpa`` of isotropic compression
+  (the paper's 100 kPa "initial pressure" for stability), the equilibrium uses the stress itself.
+- Gravity along -z, rho in kg/m^3, g = 9.81 m/s^2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from petsc4py import PETSc
+
+import dolfinx.fem
+
+from dlsm.geometry.mesh import SceneMesh
+from reference_fem import compat
+from reference_fem.elastic import ElasticModel, Fixed, SolverSettings
+from reference_fem.mesh import FEMMesh, to_fem_mesh
+from reference_fem.sampling import eval_function, line_points
+
+G_M_S2 = 9.81
+
+
+@dataclass(frozen=True)
+class LinearMaterial:
+    E_pa: float
+    nu: float
+
+
+@dataclass(frozen=True)
+class DCMaterial:
+    params: object  # dlsm.material.duncan_chang.DCParams
+    settings: object = None  # DCSettings (default DCSettings())
+
+
+@dataclass
+class StagedResult:
+    """lines: name -> {"points" (n,3), "s_m" (n,), "u_m" (n_stages, n, 3) displacement since
+    placement after each stage (NaN where not yet placed)}; cell_stress_pa: final, owned cells."""
+
+    stages: list[list[str]]
+    lines: dict[str, dict[str, np.ndarray]]
+    cell_stress_pa: np.ndarray
+    cell_midpoints_m: np.ndarray
+    dofs: int
+    flags: int = 0
+    fm: FEMMesh | None = None
+    u: object = None
+    extra: dict = field(default_factory=dict)
+
+
+def _cell_region(fm: FEMMesh) -> np.ndarray:
+    n = fm.num_owned_cells
+    return np.asarray(fm.scene.cell_tags)[fm.scene_cell[:n]]
+
+
+def _placed_blocks(model: ElasticModel, active: np.ndarray):
+    """Indicator Function in V: 1 at dofs of nodes touching an active cell (any rank), else 0."""
+    ind = dolfinx.fem.Function(model.V)
+    dm = compat.dofmap_list(model.V)[: model.n_owned]
+    blocks = np.unique(dm[active].ravel())
+    ind.x.array[:] = 0.0
+    for c in range(3):
+        ind.x.array[blocks * 3 + c] = 1.0
+    vec = compat.petsc_vec(ind)
+    vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    vec.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    arr = ind.x.array
+    arr[:] = np.minimum(arr, 1.0)
+    return ind, np.nonzero(arr[0::3] == 0.0)[0]
+
+
+def solve_staged(
+    scene: SceneMesh,
+    stages: list[list[str]],
+    material,
+    rho_kg_m3: float,
+    fixed: list,
+    degree: int = 1,
+    n_sub: int = 4,
+    initial_pressure_kpa: float = 0.0,
+    inactive_factor: float = 1e-9,
+    comm=None,
+    n_line: int = 51,
+    solver: SolverSettings = SolverSettings(),
+    line_names: list[str] | None = None,
+) -> StagedResult:
+    """Build ``scene`` stage by stage (``stages[k]`` = region names placed at stage k) under
+    self-weight; ``fixed`` = Dirichlet conditions (foundation, side rollers). Returns the
+    displacement since placement along the scene's lines after each stage."""
+    from mpi4py import MPI
+
+    from dlsm.errors import InputError
+
+    comm = MPI.COMM_WORLD if comm is None else comm
+    fm = to_fem_mesh(scene, comm)
+    region = _cell_region(fm)
+    stage_tags = [[fm.tag(r, 3) for r in st] for st in stages]
+    is_dc = isinstance(material, DCMaterial)
+    if is_dc:
+        from dlsm.material.duncan_chang import DCSettings
+
+        from reference_fem.duncan_chang import DCIncrementalModel, hooke
+
+        if degree != 1:
+            raise InputError("staged Duncan-Chang runs on P1 (degree 1): one stress state per cell")
+        dc = DCIncrementalModel(fm, material.params, material.settings or DCSettings(), solver, inactive_factor)
+        model = dc.model
+        dc.tangent_shift_kpa[:] = initial_pressure_kpa
+    else:
+        model = ElasticModel(fm, degree, solver)
+    model.set_body_force((0.0, 0.0, -rho_kg_m3 * G_M_S2))
+    base_bcs = model.dirichlet(list(fixed))
+    u_total = dolfinx.fem.Function(model.V)
+    sigma = np.zeros((model.n_owned, 3, 3))
+    active = np.zeros(model.n_owned, bool)
+    lines = {}
+    for name, ends in scene.lines.items():
+        if line_names is None or name in line_names:
+            pts = line_points(ends[0], ends[1], n_line)
+            lines[name] = {"points": pts, "s_m": np.linalg.norm(pts - pts[0], axis=1), "u_m": []}
+    for tags in stage_tags:
+        new = np.isin(region, tags) & ~active
+        active = active | new
+        ind, free_blocks = _placed_blocks(model, active)
+        bcs = base_bcs + model.blocks_bc(free_blocks)
+        if is_dc:
+            dc.active = active
+            dc.u_total = u_total
+            for k in range(1, n_sub + 1):
+                w = np.where(new, k / n_sub, active.astype(float))
+                model.set_body_weight(w)
+                dc.increment(bcs)
+            sigma = dc.sigma
+        else:
+            E = np.where(active, material.E_pa, inactive_factor * material.E_pa)
+            model.set_material(E, material.nu)
+            model.set_body_weight(new.astype(float))  # superposition: only the new weight
+            model.set_sigma0(np.zeros((model.n_owned, 3, 3)))
+            du = model.solve(bcs)
+            u_total.x.array[:] += du.x.array
+            u_total.x.scatter_forward()
+            dsig = model.cell_stress(du)
+            sigma = sigma + dsig * active[:, None, None]
+        for rec in lines.values():
+            u = eval_function(fm, u_total, rec["points"])
+            placed = eval_function(fm, ind, rec["points"])[:, 0] > 1.0 - 1e-9
+            u[~placed] = np.nan
+            rec["u_m"].append(u)
+    for rec in lines.values():
+        rec["u_m"] = np.array(rec["u_m"])
+    return StagedResult(stages, lines, sigma, model.cell_midpoints(), model.num_dofs(),
+                        int(comm.allreduce(dc.flags, op=MPI.BOR)) if is_dc else 0, fm, u_total)
+
+
+def oedometer_settlement_m(z_m: np.ndarray, height_m: float, n_layers: int, unit_weight_n_m3: float,
+                           constrained_modulus_pa: float) -> np.ndarray:
+    """Closed-form settlement since placement (downward positive, m) of a laterally confined
+    linear-elastic column of height H built in n equal layers (h = H/n) on a rigid base.
+
+    Stage k adds layer k, z in [(k-1)h, kh]; its weight raises the vertical stress by gamma h
+    below (k-1)h and by gamma (kh - s) at s inside the layer. The 1-D strain increment is that
+    divided by M = E (1-nu) / ((1+nu)(1-2nu)). A point at height z is placed at stage
+    k(z) = ceil(z/h) (a point on the top of layer j is placed with layer j), so
+
+        w(z) = (gamma/M) sum_{k=k(z)}^{n} [ h min(z, (k-1)h) + int_{(k-1)h}^{min(z, kh)} (kh - s) ds ]
+
+    n = 1: w = gamma (H z - z^2/2) / M; n -> infinity: w = gamma z (H - z) / M (largest at
+    mid-height, the classic fill-settlement profile).
+    """
+    z = np.asarray(z_m, float)
+    H, n = float(height_m), int(n_layers)
+    h = H / n
+    kz = np.maximum(1, np.ceil(z / h - 1e-9)).astype(int)
+    w = np.zeros_like(z)
+    for k in range(1, n + 1):
+        lo, hi = (k - 1) * h, k * h
+        top = np.minimum(z, hi)
+        inside = np.where(z > lo, (k * h) * (top - lo) - 0.5 * (top**2 - lo**2), 0.0)
+        dw = h * np.minimum(z, lo) + inside
+        w += np.where(k >= kz, dw, 0.0)
+    return unit_weight_n_m3 / constrained_modulus_pa * w
