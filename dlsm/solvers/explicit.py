@@ -142,6 +142,15 @@ def kinetic_energy(st: State) -> float:
     return float(kernels.kinetic_energy(st.m_inert, st.v))
 
 
+def total_energy(st: State) -> float:
+    """Kinetic + stored energy (J) at the time of the last force evaluation: the kinetic part
+    uses the mean of the half-step velocities around it (leapfrog), which :func:`dynamic`
+    keeps in st.extra["v_prev"]."""
+    v_prev = st.extra.get("v_prev", st.v)
+    vm = 0.5 * (v_prev + st.v)
+    return float(kernels.kinetic_energy(st.m_inert, vm)) + stored_energy(st)
+
+
 def stored_energy(st: State) -> float:
     """Bond energy sum F_n^2/(2k_n) + |F_s|^2/(2k_s) (J), for constant stiffnesses."""
     return float(kernels.bond_energy(st.bond_i, st.bond_j, st.bond_state, st.kn_p, st.ks_p,
@@ -340,7 +349,9 @@ def dynamic(st: State, cond: Conditions, n_steps: int, every: int = 0,
     chunk = min(ci, every) if every else ci
     while done < n_steps:
         n = min(chunk, n_steps - done)
-        broken = advance(st, n)
+        broken = advance(st, n - 1, want_stress=False) if n > 1 else 0
+        st.extra["v_prev"] = st.v.copy()  # v at t - dt/2, for the energy at t (leapfrog)
+        broken += advance(st, 1)
         done += n
         if st.is_dc or broken:
             set_time_step(st)
@@ -348,3 +359,40 @@ def dynamic(st: State, cond: Conditions, n_steps: int, every: int = 0,
             callback(st)
         bar.update(done)
     bar.close()
+
+
+def internal_force(st: State, u: np.ndarray) -> np.ndarray:
+    """(N,3) bond force sum (N) for a displacement field u (m) in the total form with the
+    state's current stiffnesses: the linear operator F_int(u) = -K u of the elastic lattice.
+    Leaves the state untouched (works on copies)."""
+    lat = st.lattice
+    strain = np.zeros_like(st.strain)
+    fn = np.zeros_like(st.fn)
+    fs = np.zeros_like(st.fs)
+    force = np.zeros_like(st.force)
+    stress = np.zeros_like(st.stress)
+    u = np.ascontiguousarray(u, dtype=float)
+    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, lat.l0, lat.n0, st.bond_state, u,
+                         st.ainv, strain)
+    kernels.bond_forces(st.bond_i, st.bond_j, lat.l0, lat.n0, st.bond_state, u, strain, st.kn_p,
+                        st.ks_p, fn, fs, 1.0, False, False, u, st.un_ref, st.un_star,
+                        np.zeros_like(st.just_broken))
+    kernels.particle_update(
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, lat.l0, lat.n0, fn, fs, np.zeros_like(st.fext),
+        st.volume, st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, force,
+        stress, False, False, False, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
+        st.ks_p, st.dc_flags)
+    return force
+
+
+def stiffness_matrix(st: State) -> np.ndarray:
+    """Dense (3N, 3N) linearised stiffness K = -dF_int/du (N/m) by probing unit displacements:
+    small lattices only (stability analysis). Not symmetric (the shear term, SPEC.md)."""
+    N = st.n_particles
+    K = np.zeros((3 * N, 3 * N))
+    e = np.zeros((N, 3))
+    for k in range(3 * N):
+        e.flat[k] = 1.0
+        K[:, k] = -internal_force(st, e).ravel()
+        e.flat[k] = 0.0
+    return K

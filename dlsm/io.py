@@ -1,0 +1,110 @@
+"""Results on disk: VTU snapshots (meshio, for ParaView) and a JSON run summary.
+
+Every file is written atomically (temporary file in the same folder, then rename), so a reader
+never sees half a file. Fields written to a snapshot (SI, tension positive):
+points: current positions x0 + u (m); point data: displacement (m), velocity (m/s),
+stress (Pa, 6 comps xx yy zz xy yz xz), sigma1_kpa / sigma3_kpa (compression positive),
+E_t (Pa), nu_t, dc_flags, active; cells: one vertex per particle, plus the broken bonds as lines.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from dlsm import kernels
+
+
+def _atomic(path: Path, write) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_snapshot(path: str | Path, state) -> Path:
+    """One VTU file of the state (see the module docstring for the fields)."""
+    import meshio
+
+    lat = state.lattice
+    N = state.n_particles
+    s1 = np.zeros(N)
+    s3 = np.zeros(N)
+    kernels.principal_stresses_kpa(state.stress, s1, s3)
+    cells = [("vertex", np.arange(N, dtype=np.int64).reshape(-1, 1))]
+    broken = np.nonzero(state.bond_state == kernels.BOND_BROKEN)[0]
+    n_vertex = N
+    if broken.size:
+        cells.append(("line", np.stack([state.bond_i[broken], state.bond_j[broken]], 1)))
+    point_data = {
+        "displacement": state.u, "velocity": state.v, "stress": state.stress,
+        "sigma1_kpa": s1, "sigma3_kpa": s3, "E_t": state.E_t, "nu_t": state.nu_t,
+        "dc_flags": state.dc_flags.astype(np.int32), "active": state.active.astype(np.int8),
+    }
+    cell_data = {"broken_bond": [np.zeros(n_vertex, dtype=np.int8)]
+                 + ([np.ones(broken.size, dtype=np.int8)] if broken.size else [])}
+    mesh = meshio.Mesh(lat.x0 + state.u, cells, point_data=point_data, cell_data=cell_data)
+    return _atomic(Path(path), lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        f = float(obj)
+        return f if np.isfinite(f) else str(f)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def run_summary(state, history=None, extra: dict | None = None) -> dict:
+    """The facts of a run: sizes, alpha_3D, time step, mass scaling, caps hit, breakage, and
+    the quasi-static history (if given)."""
+    flags = state.dc_flags
+    out = {
+        "particles": state.n_particles, "bonds": state.n_bonds,
+        "active_particles": int(np.count_nonzero(state.active)),
+        "material": type(state.material).__name__,
+        "form": state.settings.form, "chi": state.settings.chi,
+        "alpha3d_m_inv": state.alpha3d, "alpha_mode": state.settings.alpha_mode,
+        "lattice_alpha3d_m_inv": float(state.lattice.alpha3d),
+        "dt_s": state.dt, "steps": state.steps, "time_s": state.time,
+        "mass_scaling_max": state.mass_scaling,
+        "broken_bonds": state.n_broken(), "fracture": state.settings.fracture,
+        "dc_flag_counts": {str(b): int(np.count_nonzero(flags & b)) for b in (1, 2, 4, 8)},
+    }
+    if history is not None:
+        out["history"] = history.to_dict()
+    if extra:
+        out.update(extra)
+    return _jsonable(out)
+
+
+def write_summary(path: str | Path, summary: dict) -> Path:
+    """The summary as indented JSON, atomically."""
+    text = json.dumps(_jsonable(summary), indent=2, sort_keys=True)
+
+    def w(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text + "\n")
+
+    return _atomic(Path(path), w)

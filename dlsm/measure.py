@@ -1,0 +1,83 @@
+"""Boundary measurements (Eqs. 28-31) and line samples of particle fields (SI, tension +).
+
+The triaxial cube: strain along an axis = (mean displacement of the far face set - mean of the
+near face set) / L*, L* the effective length = distance between the two faces' particle layers
+(Eqs. 28-30); stress = reaction on a face / face area L^2 (Eq. 31).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dlsm.errors import InputError
+from dlsm.lattice import Lattice
+
+
+def face_pair(axis: int) -> tuple[str, str]:
+    """Names of the near and far face sets along an axis ("x0", "x1") ..."""
+    c = "xyz"[axis]
+    return f"{c}0", f"{c}1"
+
+
+def effective_length(lattice: Lattice, axis: int) -> float:
+    """L* (m): distance between the mean positions of the two faces' particles along axis."""
+    a, b = face_pair(axis)
+    return float(lattice.x0[lattice.sets[b], axis].mean() - lattice.x0[lattice.sets[a], axis].mean())
+
+
+def face_strains(lattice: Lattice, u: np.ndarray) -> np.ndarray:
+    """(3,) boundary strains eps_x, eps_y, eps_z (Eqs. 28-30), tension positive."""
+    eps = np.zeros(3)
+    for axis in range(3):
+        a, b = face_pair(axis)
+        if a not in lattice.sets or b not in lattice.sets:
+            raise InputError(f"measure: lattice has no face sets {a!r}/{b!r}")
+        du = u[lattice.sets[b], axis].mean() - u[lattice.sets[a], axis].mean()
+        eps[axis] = du / effective_length(lattice, axis)
+    return eps
+
+
+def face_area(lattice: Lattice, face: str) -> float:
+    """Area of a face set (m^2): the sum of its particles' tributary areas (L^2 for a cube)."""
+    if face not in lattice.set_area:
+        raise InputError(f"measure: set {face!r} has no tributary areas")
+    return float(np.sum(lattice.set_area[face]))
+
+
+def face_stress(lattice: Lattice, face: str, reaction_n: np.ndarray) -> np.ndarray:
+    """(3,) traction (Pa) the support exerts on a face, reaction / area (Eq. 31)."""
+    return np.asarray(reaction_n, dtype=float) / face_area(lattice, face)
+
+
+def reaction(force: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(3,) support reaction on a set: -(sum of net forces) (N); zero on free particles at
+    equilibrium, the restraint force on restrained ones."""
+    return -np.asarray(force)[idx].sum(axis=0)
+
+
+@dataclass
+class LineSample:
+    """Particle values near a straight line: s (m) arclength of each particle's projection,
+    idx the particles, values (len(idx), ...)."""
+
+    s: np.ndarray
+    idx: np.ndarray
+    values: np.ndarray
+
+
+def sample_line(x0: np.ndarray, values: np.ndarray, start, end, radius_m: float) -> LineSample:
+    """Particles within radius_m (m) of the segment start-end, ordered along it."""
+    a = np.asarray(start, dtype=float)
+    b = np.asarray(end, dtype=float)
+    d = b - a
+    L = float(np.linalg.norm(d))
+    if L == 0 or radius_m <= 0:
+        raise InputError("measure: a line sample needs two distinct end points and radius > 0")
+    t = (x0 - a) @ d / L
+    dist = np.linalg.norm((x0 - a) - np.outer(t, d / L), axis=1)
+    sel = np.nonzero((dist <= radius_m) & (t >= -radius_m) & (t <= L + radius_m))[0]
+    order = np.argsort(t[sel], kind="stable")
+    sel = sel[order]
+    return LineSample(t[sel], sel, np.asarray(values)[sel])

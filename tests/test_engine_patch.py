@@ -1,0 +1,63 @@
+"""Uniform strain (patch) test of the DLSM springs and the fabric stress (Eqs. 12-20, 24)."""
+
+import numpy as np
+import pytest
+
+from dlsm.lattice import cubic_box_lattice
+from dlsm.solvers import explicit as ex
+from dlsm.state import ElasticMaterial, EngineSettings, bulk_alpha3d, new_state
+
+E = 2.0e9
+EPS = np.array([[1.0e-4, 2.0e-5, -3.0e-5], [2.0e-5, -5.0e-5, 1.0e-5], [-3.0e-5, 1.0e-5, 7.0e-5]])
+
+
+def continuum_stress(nu):
+    lam = E * nu / ((1 + nu) * (1 - 2 * nu))
+    mu = E / (2 * (1 + nu))
+    return lam * np.trace(EPS) * np.eye(3) + 2 * mu * EPS
+
+
+def interior(lat, layers=2):
+    n = np.round(lat.x0.max(axis=0) / lat.spacing + 0.5)
+    x = lat.x0 / lat.spacing
+    return np.all((x > layers) & (x < n - layers), axis=1)
+
+
+@pytest.mark.parametrize("form", ["total", "incremental"])
+@pytest.mark.parametrize("nu", [0.0, 0.2, 0.3, 0.4, 0.45])
+def test_fabric_stress_equals_continuum_stress_in_the_interior(nu, form):
+    lat = cubic_box_lattice((7, 7, 7), 0.05)
+    st = new_state(lat, ElasticMaterial(E, nu), 2500.0, EngineSettings(form=form, chi=0.0))
+    st.dt = 1.0e-6
+    u = lat.x0 @ EPS.T
+    if form == "total":
+        st.u[:] = u
+    else:  # one incremental step with the velocity that produces u in one dt (Eqs. 11, 17)
+        st.v[:] = u / st.dt
+    ex.advance(st, 1)
+    sig = continuum_stress(nu)
+    S = st.stress_tensor()[interior(lat)]
+    # The simple-cubic 18-neighbour fabric is exactly isotropic (SPEC.md) and the least-squares
+    # strain of a linear field is exact, so only round-off separates the two (1e-12 relative).
+    # (sums of ~20 terms of mixed sign: 1e-10 relative is far above round-off, far below a bug)
+    assert np.max(np.abs(S - sig)) <= 1e-10 * np.max(np.abs(sig))
+
+
+def test_global_alpha_stiffens_the_interior_by_the_alpha_ratio():
+    # Eq. 13 as printed (sum over the finite model) is smaller than the bulk value, so the
+    # interior stress is exactly alpha_bulk / alpha_global times the continuum stress.
+    lat = cubic_box_lattice((7, 7, 7), 0.05)
+    st = new_state(lat, ElasticMaterial(E, 0.3), 2500.0, EngineSettings(form="total", alpha_mode="global"))
+    st.u[:] = lat.x0 @ EPS.T
+    ex.advance(st, 1)
+    ratio = bulk_alpha3d(lat) / lat.alpha3d
+    assert ratio > 1.2  # 7^3: missing surface bonds make Eq. 13's global sum 1/3 smaller
+    S = st.stress_tensor()[interior(lat)]
+    sig = continuum_stress(0.3)
+    assert np.max(np.abs(S - ratio * sig)) <= 1e-10 * np.max(np.abs(sig))
+
+
+def test_bulk_alpha_of_simple_cubic_is_15_over_h():
+    h = 0.02
+    # 6 face bonds of length h and 12 edge diagonals of sqrt(2) h, each shared by two particles
+    assert bulk_alpha3d(cubic_box_lattice((5, 5, 5), h)) == pytest.approx(15.0 / h, rel=1e-12)
