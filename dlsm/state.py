@@ -97,8 +97,12 @@ class EngineSettings:
 
 
 # The largest Poisson ratio for which the default lattice (simple cubic, 18 neighbours) is stable;
-# measured by tests/test_engine_stability.py (eigenvalues of the linearised stiffness).
-NU_STABLE_MAX = 0.42
+# measured (eigenvalues of the linearised, non-symmetric stiffness of free 6^3 and 8^3 lattices:
+# smallest non-rigid real part > 0 up to nu = 0.445, < 0 from 0.45) and guarded by
+# tests/test_engine_stability.py. Undamped dynamics is stricter: complex eigenvalue pairs
+# (slow flutter growth) appear from nu ~ 0.355, see NU_DYNAMIC_MAX.
+NU_STABLE_MAX = 0.44
+NU_DYNAMIC_MAX = 0.35
 
 
 @dataclass

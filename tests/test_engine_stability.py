@@ -1,0 +1,62 @@
+"""Stability limit of the default lattice (simple cubic, 18 neighbours) in nu.
+
+The linearised stiffness K = -dF/du is not symmetric (the shear spring acts on the bond share
+of the least-squares strain), so stability is read from its eigenvalues: a damped (quasi-static)
+run converges while every non-rigid eigenvalue has a positive real part; an undamped run stays
+bounded only while they are also real. Measured on free 6^3 and 8^3 lattices (step 0.01):
+real parts positive up to nu = 0.44 (0.445 on 6^3), negative from 0.45; complex pairs from
+nu ~ 0.355. dlsm.state.NU_STABLE_MAX / NU_DYNAMIC_MAX record the two limits.
+"""
+
+import numpy as np
+import pytest
+
+from dlsm.lattice import cubic_box_lattice
+from dlsm.material.duncan_chang import DCSettings
+from dlsm.solvers import explicit as ex
+from dlsm.state import NU_DYNAMIC_MAX, NU_STABLE_MAX, ElasticMaterial, EngineSettings, new_state
+
+
+def spectrum(nu: float, n: int = 6):
+    lat = cubic_box_lattice((n, n, n), 1.0)
+    st = new_state(lat, ElasticMaterial(1.0, nu), 1.0, EngineSettings(form="total"))
+    lam = np.linalg.eigvals(ex.stiffness_matrix(st)) / st.kn_p[0]
+    rigid = np.argsort(np.abs(lam))[:6]  # 3 translations + 3 rotations give zero force
+    assert np.max(np.abs(lam[rigid])) < 1e-8
+    return np.delete(lam, rigid)
+
+
+def test_stiffness_is_not_symmetric_but_force_is_rotation_free():
+    lat = cubic_box_lattice((4, 4, 4), 1.0)
+    st = new_state(lat, ElasticMaterial(1.0, 0.3), 1.0, EngineSettings(form="total"))
+    K = ex.stiffness_matrix(st)
+    asym = np.max(np.abs(K - K.T)) / np.max(np.abs(K))
+    assert 1e-3 < asym < 0.05  # SPEC.md: ~2 % at nu = 0.3 (we see 0.9 % on the largest entry)
+    w = np.cross(np.array([0.3, -0.2, 0.5]), lat.x0)  # infinitesimal rotation: no bond strain
+    assert np.max(np.abs(ex.internal_force(st, w))) < 1e-12 * st.kn_p[0]
+
+
+@pytest.mark.parametrize("nu", [0.0, 0.3, NU_STABLE_MAX - 0.01, NU_STABLE_MAX])
+def test_statically_stable_up_to_the_limit(nu):
+    lam = spectrum(nu)
+    assert lam.real.min() > 1e-3  # measured >= 0.033 (in units of k_n) up to 0.44
+
+
+def test_unstable_beyond_the_limit():
+    lam = spectrum(NU_STABLE_MAX + 0.02)
+    assert lam.real.min() < 0
+
+
+def test_real_spectrum_for_dynamics_below_dynamic_limit():
+    lam = spectrum(NU_DYNAMIC_MAX)
+    assert np.max(np.abs(lam.imag)) < 1e-6  # only round-off: undamped motion stays bounded
+    lam = spectrum(0.40)
+    assert np.max(np.abs(lam.imag)) > 1e-3  # flutter pairs: an undamped run grows slowly
+
+
+def test_duncan_chang_nu_cap_is_below_the_stability_limit():
+    # The DC material caps nu_t (and Eq. 10 tends to nu* = 0.42); both must keep k_n, k_s in the
+    # range where the lattice is stable.
+    s = DCSettings()
+    assert s.nu_cap <= NU_STABLE_MAX
+    assert s.nu_star <= NU_STABLE_MAX
