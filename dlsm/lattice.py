@@ -250,6 +250,67 @@ def _triangle_samples(points: np.ndarray, tri: np.ndarray, spacing: float) -> tu
     return np.concatenate(xs), np.concatenate(ws), np.concatenate(ts)
 
 
+def _face_samples(points: np.ndarray, tri: np.ndarray, unit: np.ndarray, lo: np.ndarray,
+                  h: float, sub: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Area samples of a face group's triangles (samples (S,3), area weight (S,), triangle (S,)).
+
+    Triangles whose normal is along a grid axis are sampled on a sub-grid of spacing h/sub
+    aligned with the particle cells, so a flat face that covers a particle's cell face gets
+    exactly h^2 for that particle (a sample on an edge shared by two triangles counts once).
+    Other triangles (curved or sloping faces) use :func:`_triangle_samples` at h/sub. The weights
+    are scaled so that they sum to the triangles' area exactly.
+    """
+    a, b, c = (points[tri[:, k]] for k in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    axis = np.argmax(np.abs(unit), axis=1)
+    aligned = np.abs(unit[np.arange(len(unit)), axis]) > 1.0 - 1e-9
+    s = h / sub
+    keys, xs_al, ts_al = [], [], []
+    for t in np.nonzero(aligned)[0]:
+        k = axis[t]
+        ia, ib = [d for d in range(3) if d != k]
+        P = np.stack([a[t], b[t], c[t]])
+        g0 = np.floor((P[:, [ia, ib]].min(axis=0) - lo[[ia, ib]]) / s).astype(np.int64)
+        g1 = np.ceil((P[:, [ia, ib]].max(axis=0) - lo[[ia, ib]]) / s).astype(np.int64)
+        gi, gj = np.meshgrid(np.arange(g0[0], g1[0]), np.arange(g0[1], g1[1]), indexing="ij")
+        gi, gj = gi.ravel(), gj.ravel()
+        pa = lo[ia] + (gi + 0.5) * s
+        pb = lo[ib] + (gj + 0.5) * s
+        # barycentric inside test in the (ia, ib) plane, closed (ties removed below)
+        x1, y1 = P[0, ia], P[0, ib]
+        d = (P[1, ia] - x1) * (P[2, ib] - y1) - (P[2, ia] - x1) * (P[1, ib] - y1)
+        l1 = ((pa - x1) * (P[2, ib] - y1) - (P[2, ia] - x1) * (pb - y1)) / d
+        l2 = ((P[1, ia] - x1) * (pb - y1) - (pa - x1) * (P[1, ib] - y1)) / d
+        eps = 1e-9
+        ok = (l1 >= -eps) & (l2 >= -eps) & (l1 + l2 <= 1 + eps)
+        plane = np.round((P[0, k] - lo[k]) / s).astype(np.int64)
+        x = np.empty((int(ok.sum()), 3))
+        x[:, k] = P[0, k]
+        x[:, ia], x[:, ib] = pa[ok], pb[ok]
+        keys.append(np.stack([np.full(ok.sum(), k), np.full(ok.sum(), plane), gi[ok], gj[ok]], axis=1))
+        xs_al.append(x)
+        ts_al.append(np.full(ok.sum(), t))
+    xs_list, ws_list, ts_list = [], [], []
+    if keys:
+        K = np.concatenate(keys)
+        _, first = np.unique(K, axis=0, return_index=True)
+        first = np.sort(first)
+        x_al = np.concatenate(xs_al)[first]
+        t_al = np.concatenate(ts_al)[first]
+        w_al = np.full(first.size, s * s)
+        a_al = area[aligned].sum()
+        if w_al.sum() > 0:
+            w_al *= a_al / w_al.sum()
+        xs_list.append(x_al), ws_list.append(w_al), ts_list.append(t_al)
+    other = np.nonzero(~aligned)[0]
+    if other.size:
+        x_o, w_o, t_o = _triangle_samples(points, tri[other], s)
+        xs_list.append(x_o), ws_list.append(w_o), ts_list.append(other[t_o])
+    if not xs_list:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64)
+    return np.concatenate(xs_list), np.concatenate(ws_list), np.concatenate(ts_list)
+
+
 def _line_set(x0: np.ndarray, ends: np.ndarray, h: float) -> np.ndarray:
     """Particles whose cell the segment ``ends`` passes through (perpendicular offset <= h/2 in
     each axis the line does not run along), sorted by index."""
@@ -313,7 +374,7 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float) -> Lattice:
         if dim != 2:
             continue
         tri_ids = np.nonzero(mesh.facet_tags == tag)[0]
-        xs, w, t = _triangle_samples(mesh.points, mesh.triangles[tri_ids], 0.25 * h)
+        xs, w, t = _face_samples(mesh.points, mesh.triangles[tri_ids], unit[tri_ids], lo, h)
         _, nearest = tree.query(xs)
         pid = boundary[nearest]
         ids, inv = np.unique(pid, return_inverse=True)
