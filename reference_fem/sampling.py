@@ -50,12 +50,18 @@ def _choose(fm: FEMMesh, key: np.ndarray, values: np.ndarray) -> np.ndarray:
     comm = fm.comm
     if comm.size == 1:
         return values
-    best = comm.allreduce(key, op=MPI.MIN)
+    key = np.ascontiguousarray(key, dtype=np.int64)
+    best = np.empty_like(key)
+    comm.Allreduce(key, best, op=MPI.MIN)
     mine = (key == best) & (key != np.iinfo(np.int64).max)
     # ties (same scene cell on two ranks) cannot happen for owned cells: each cell has one owner
-    contrib = np.where(mine.reshape((-1,) + (1,) * (values.ndim - 1)), values, 0.0)
-    total = comm.allreduce(contrib, op=MPI.SUM)
-    found = comm.allreduce(mine.astype(np.int64), op=MPI.SUM) > 0
+    contrib = np.ascontiguousarray(np.where(mine.reshape((-1,) + (1,) * (values.ndim - 1)), values, 0.0))
+    total = np.empty_like(contrib)
+    comm.Allreduce(contrib, total, op=MPI.SUM)
+    cnt = np.ascontiguousarray(mine.astype(np.int64))
+    found_n = np.empty_like(cnt)
+    comm.Allreduce(cnt, found_n, op=MPI.SUM)
+    found = found_n > 0
     total[~found] = np.nan
     return total
 
