@@ -152,3 +152,27 @@ def petsc_options_kwargs(prefix: str) -> dict:
 
 def version_string() -> str:
     return dolfinx.__version__
+
+
+class _JitNoise:
+    """logging filter: drop the INFO lines that 0.5.2's ffcx/cffi JIT compile writes to the root
+    logger (``running build_ext``, the gcc command lines); everything else passes."""
+
+    def filter(self, record) -> bool:
+        if record.levelno > 20:
+            return True
+        msg = record.getMessage()
+        return not (msg.startswith("running build_ext") or msg.startswith("building '") or "libffcx_" in msg
+                    or "x86_64-linux-gnu-gcc" in msg or msg.startswith("compiling"))
+
+
+def silence_jit_info() -> None:
+    """Install the filter once on the root logger (only records logged to the root logger)."""
+    import logging
+
+    root = logging.getLogger()
+    if not any(isinstance(f, _JitNoise) for f in root.filters):
+        root.addFilter(_JitNoise())
+
+
+silence_jit_info()
