@@ -12,7 +12,7 @@ Choices (written down as the issue asks):
   ``n_sub`` mid-increment steps with equilibrium correction (reference_fem.duncan_chang); the
   tangent is evaluated at the stress plus ``initial_pressure_kpa`` of isotropic compression
   (the paper's 100 kPa "initial pressure" for stability), the equilibrium uses the stress itself.
-- Gravity along -z, rho in kg/m^3, g = 9.81 m/s^2.
+- Gravity along -up_axis (z; y for a plane slice with plane_axis 2), rho in kg/m^3, g = 9.81.
 """
 
 from __future__ import annotations
@@ -96,10 +96,12 @@ def solve_staged(
     n_line: int = 51,
     solver: SolverSettings = SolverSettings(),
     line_names: list[str] | None = None,
+    up_axis: int | None = None,
 ) -> StagedResult:
     """Build ``scene`` stage by stage (``stages[k]`` = region names placed at stage k) under
     self-weight; ``fixed`` = Dirichlet conditions (foundation, side rollers). Returns the
-    displacement since placement along the scene's lines after each stage."""
+    displacement since placement along the scene's lines after each stage. Gravity acts along
+    -``up_axis``: default 1 (y) for a plane slice whose plane_axis is 2 (the dam), else 2 (z)."""
     from mpi4py import MPI
 
     from dlsm.errors import InputError
@@ -121,7 +123,11 @@ def solve_staged(
         dc.tangent_shift_kpa[:] = initial_pressure_kpa
     else:
         model = ElasticModel(fm, degree, solver)
-    model.set_body_force((0.0, 0.0, -rho_kg_m3 * G_M_S2))
+    if up_axis is None:
+        up_axis = 1 if scene.plane_axis == 2 else 2
+    b = np.zeros(3)
+    b[up_axis] = -rho_kg_m3 * G_M_S2
+    model.set_body_force(b)
     base_bcs = model.dirichlet(list(fixed))
     u_total = dolfinx.fem.Function(model.V)
     sigma = np.zeros((model.n_owned, 3, 3))
