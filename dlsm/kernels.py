@@ -31,11 +31,15 @@ BOND_BROKEN = 2
 _OPTS = dict(cache=True, fastmath=False)
 
 
+# Per-bond arrays are packed four to a row so that one bond is one 32-byte line in memory:
+# bgeo (B, 4) = (n_x, n_y, n_z, l0) (initial unit vector i -> j, initial length, m) and
+# bforce (B, 4) = (F_n, F_s,x, F_s,y, F_s,z) (N; F_n tension positive).
+
 # --------------------------------------------------------------------------------------------
 # geometry: inverse of each particle's least-squares matrix (Eq. 19's local strain)
 # --------------------------------------------------------------------------------------------
 @numba.njit(parallel=True, **_OPTS)
-def ls_inverse(nbr_ptr, nbr_idx, nbr_bond, l0, n0, bond_state, ainv):
+def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, ainv):
     """ainv[i] (6 comps) = inverse of A_i = sum_j d_ij d_ij^T over particle i's ACTIVE bonds,
     d_ij = x0_j - x0_i (m). A rank-deficient A (fewer than three independent bonds, e.g. after
     fracture) gets ainv = 0: that particle contributes no local strain (documented choice)."""
@@ -51,10 +55,10 @@ def ls_inverse(nbr_ptr, nbr_idx, nbr_bond, l0, n0, bond_state, ainv):
             b = nbr_bond[k]
             if bond_state[b] != BOND_ACTIVE:
                 continue
-            L = l0[b]
-            d0 = L * n0[b, 0]
-            d1 = L * n0[b, 1]
-            d2 = L * n0[b, 2]
+            L = bgeo[b, 3]
+            d0 = L * bgeo[b, 0]
+            d1 = L * bgeo[b, 1]
+            d2 = L * bgeo[b, 2]
             a00 += d0 * d0
             a11 += d1 * d1
             a22 += d2 * d2
@@ -83,7 +87,7 @@ def ls_inverse(nbr_ptr, nbr_idx, nbr_bond, l0, n0, bond_state, ainv):
 # local strain (rate) by least squares, symmetric part (Eqs. 18-19)
 # --------------------------------------------------------------------------------------------
 @numba.njit(parallel=True, **_OPTS)
-def local_strain(nbr_ptr, nbr_idx, nbr_bond, l0, n0, bond_state, field, ainv, out):
+def local_strain(nbr_ptr, nbr_idx, nbr_bond, bgeo, bond_state, field, ainv, out):
     """out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
 
     ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
@@ -107,10 +111,10 @@ def local_strain(nbr_ptr, nbr_idx, nbr_bond, l0, n0, bond_state, field, ainv, ou
             if bond_state[b] != BOND_ACTIVE:
                 continue
             j = nbr_idx[k]
-            L = l0[b] if j > i else -l0[b]
-            d0 = L * n0[b, 0]
-            d1 = L * n0[b, 1]
-            d2 = L * n0[b, 2]
+            L = bgeo[b, 3] if j > i else -bgeo[b, 3]
+            d0 = L * bgeo[b, 0]
+            d1 = L * bgeo[b, 1]
+            d2 = L * bgeo[b, 2]
             g0 = field[j, 0] - f0
             g1 = field[j, 1] - f1
             g2 = field[j, 2] - f2
@@ -150,15 +154,51 @@ def local_strain(nbr_ptr, nbr_idx, nbr_bond, l0, n0, bond_state, field, ainv, ou
 # --------------------------------------------------------------------------------------------
 # bond forces (Eqs. 11, 14-20) and breakage
 # --------------------------------------------------------------------------------------------
-@numba.njit(parallel=True, **_OPTS)
-def bond_forces(bond_i, bond_j, l0, n0, bond_state, field, strain, kn_p, ks_p, fn, fs,
-                scale, incremental, fracture, u, un_ref, un_star, just_broken):
-    """Update the normal force fn (N, tension positive) and shear force vector fs (N) of every
-    active bond. Returns the number of bonds that broke in this call.
+@numba.njit(inline="always", **_OPTS)
+def _bond_update(b, i, j, bgeo, field, strain, kn_p, ks_p, bforce, scale, incremental):
+    nx = bgeo[b, 0]
+    ny = bgeo[b, 1]
+    nz = bgeo[b, 2]
+    L = bgeo[b, 3]
+    # Eqs. 15-16: normal relative velocity (or displacement)
+    dn = (nx * (field[j, 0] - field[i, 0]) + ny * (field[j, 1] - field[i, 1])
+          + nz * (field[j, 2] - field[i, 2]))
+    # Eq. 19: bond strain = mean of the particles' local strains
+    e00 = 0.5 * (strain[i, 0] + strain[j, 0])
+    e11 = 0.5 * (strain[i, 1] + strain[j, 1])
+    e22 = 0.5 * (strain[i, 2] + strain[j, 2])
+    e01 = 0.5 * (strain[i, 3] + strain[j, 3])
+    e12 = 0.5 * (strain[i, 4] + strain[j, 4])
+    e02 = 0.5 * (strain[i, 5] + strain[j, 5])
+    # Eq. 18: w = eps_b . n l, shear part w - (w . n) n
+    w0 = (e00 * nx + e01 * ny + e02 * nz) * L
+    w1 = (e01 * nx + e11 * ny + e12 * nz) * L
+    w2 = (e02 * nx + e12 * ny + e22 * nz) * L
+    wn = w0 * nx + w1 * ny + w2 * nz
+    # Eqs. 12, 20: bond stiffness = mean of the two particles' values
+    kn = 0.5 * (kn_p[i] + kn_p[j]) * scale
+    ks = 0.5 * (ks_p[i] + ks_p[j]) * scale
+    if incremental:  # Eqs. 11, 17
+        bforce[b, 0] += kn * dn
+        bforce[b, 1] += ks * (w0 - wn * nx)
+        bforce[b, 2] += ks * (w1 - wn * ny)
+        bforce[b, 3] += ks * (w2 - wn * nz)
+    else:
+        bforce[b, 0] = kn * dn
+        bforce[b, 1] = ks * (w0 - wn * nx)
+        bforce[b, 2] = ks * (w1 - wn * ny)
+        bforce[b, 3] = ks * (w2 - wn * nz)
 
-    incremental (Eqs. 11, 17): fn += k_n (n . (v_j - v_i)) dt, fs += k_s l (P_n eps_dot_b n) dt
+
+@numba.njit(parallel=True, **_OPTS)
+def bond_forces(bond_i, bond_j, bgeo, bond_state, field, strain, kn_p, ks_p, bforce,
+                scale, incremental, fracture, u, un_ref, un_star, just_broken):
+    """Update the normal force F_n (N, tension positive) and shear force vector F_s (N) of every
+    active bond (bforce rows). Returns the number of bonds that broke in this call.
+
+    incremental (Eqs. 11, 17): F_n += k_n (n . (v_j - v_i)) dt, F_s += k_s l (P_n eps_dot_b n) dt
         with field = velocities, strain = local strain rates, scale = dt.
-    total: fn = k_n n . (u_j - u_i), fs = k_s l P_n eps_b n with field = displacements,
+    total: F_n = k_n n . (u_j - u_i), F_s = k_s l P_n eps_b n with field = displacements,
         strain = local strains, scale = 1 (the linear-elastic check of the incremental form).
     k_n, k_s of the bond: mean of its two particles' values (Eqs. 12, 20); eps_b = mean of the two
     particles' local strains (Eq. 19); P_n = I - n n^T removes the normal part (Eq. 18).
@@ -167,58 +207,28 @@ def bond_forces(bond_i, bond_j, l0, n0, bond_state, field, strain, kn_p, ks_p, f
     normal and shear spring together, forces set to zero, state BOND_BROKEN for good."""
     nb = bond_i.shape[0]
     nbroken = 0
-    for b in prange(nb):
-        if bond_state[b] != BOND_ACTIVE:
-            continue
-        i = bond_i[b]
-        j = bond_j[b]
-        nx = n0[b, 0]
-        ny = n0[b, 1]
-        nz = n0[b, 2]
-        if fracture:
-            un = (nx * (u[j, 0] - u[i, 0]) + ny * (u[j, 1] - u[i, 1])
-                  + nz * (u[j, 2] - u[i, 2]) - un_ref[b])
+    if fracture:
+        for b in prange(nb):
+            if bond_state[b] != BOND_ACTIVE:
+                continue
+            i = bond_i[b]
+            j = bond_j[b]
+            un = (bgeo[b, 0] * (u[j, 0] - u[i, 0]) + bgeo[b, 1] * (u[j, 1] - u[i, 1])
+                  + bgeo[b, 2] * (u[j, 2] - u[i, 2]) - un_ref[b])
             if un >= un_star[b]:  # Eq. 11: the spring holds only while u_n < u_n*
                 bond_state[b] = BOND_BROKEN
                 just_broken[b] = 1
-                fn[b] = 0.0
-                fs[b, 0] = 0.0
-                fs[b, 1] = 0.0
-                fs[b, 2] = 0.0
+                for c in range(4):
+                    bforce[b, c] = 0.0
                 nbroken += 1
                 continue
-        # Eq. 15-16: normal relative velocity (or displacement)
-        dn = (nx * (field[j, 0] - field[i, 0]) + ny * (field[j, 1] - field[i, 1])
-              + nz * (field[j, 2] - field[i, 2]))
-        # Eq. 19: bond strain = mean of the particles' local strains
-        e00 = 0.5 * (strain[i, 0] + strain[j, 0])
-        e11 = 0.5 * (strain[i, 1] + strain[j, 1])
-        e22 = 0.5 * (strain[i, 2] + strain[j, 2])
-        e01 = 0.5 * (strain[i, 3] + strain[j, 3])
-        e12 = 0.5 * (strain[i, 4] + strain[j, 4])
-        e02 = 0.5 * (strain[i, 5] + strain[j, 5])
-        # Eq. 18: w = eps_b . n l, shear part w - (w . n) n
-        L = l0[b]
-        w0 = (e00 * nx + e01 * ny + e02 * nz) * L
-        w1 = (e01 * nx + e11 * ny + e12 * nz) * L
-        w2 = (e02 * nx + e12 * ny + e22 * nz) * L
-        wn = w0 * nx + w1 * ny + w2 * nz
-        us0 = w0 - wn * nx
-        us1 = w1 - wn * ny
-        us2 = w2 - wn * nz
-        # Eqs. 12, 20: bond stiffness = mean of the two particles' values
-        kn = 0.5 * (kn_p[i] + kn_p[j]) * scale
-        ks = 0.5 * (ks_p[i] + ks_p[j]) * scale
-        if incremental:  # Eqs. 11, 17
-            fn[b] += kn * dn
-            fs[b, 0] += ks * us0
-            fs[b, 1] += ks * us1
-            fs[b, 2] += ks * us2
-        else:
-            fn[b] = kn * dn
-            fs[b, 0] = ks * us0
-            fs[b, 1] = ks * us1
-            fs[b, 2] = ks * us2
+            _bond_update(b, i, j, bgeo, field, strain, kn_p, ks_p, bforce, scale, incremental)
+    else:
+        for b in prange(nb):
+            if bond_state[b] != BOND_ACTIVE:
+                continue
+            _bond_update(b, bond_i[b], bond_j[b], bgeo, field, strain, kn_p, ks_p, bforce,
+                         scale, incremental)
     return nbroken
 
 
@@ -226,8 +236,24 @@ def bond_forces(bond_i, bond_j, l0, n0, bond_state, field, strain, kn_p, ks_p, f
 # per particle: force sum, fabric stress, DC update, integration (Eqs. 2-10 via dc_tangent,
 # 12, 20, 21-25)
 # --------------------------------------------------------------------------------------------
+@numba.njit(inline="always", **_OPTS)
+def _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u):
+    minv = dt / m_inert[i]
+    for c in range(3):
+        a = f0 if c == 0 else (f1 if c == 1 else f2)
+        if dof_fixed[i, c]:
+            vc = v_presc[i, c]
+        else:
+            vc = v[i, c]
+            if chi > 0.0 and vc != 0.0:  # Eq. 23, local non-viscous damping
+                a -= chi * abs(a) * (1.0 if vc > 0.0 else -1.0)
+            vc += a * minv  # Eq. 21
+        v[i, c] = vc
+        u[i, c] += vc * dt  # Eq. 22
+
+
 @numba.njit(parallel=True, **_OPTS)
-def particle_update(nbr_ptr, nbr_idx, nbr_bond, l0, n0, fn, fs, fext, volume, active,
+def particle_update(nbr_ptr, nbr_idx, nbr_bond, bgeo, bforce, fext, volume, active,
                     dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
                     do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
                     dc_flags):
@@ -243,54 +269,58 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, l0, n0, fn, fs, fext, volume, ac
         Eq. 21), or v = v_presc on restrained components; u += v dt (Eq. 22). Inactive
         particles (not placed yet) stay at rest."""
     n = nbr_ptr.shape[0] - 1
-    for i in prange(n):
-        f0 = fext[i, 0]
-        f1 = fext[i, 1]
-        f2 = fext[i, 2]
-        s00 = 0.0
-        s11 = 0.0
-        s22 = 0.0
-        s01 = 0.0
-        s12 = 0.0
-        s02 = 0.0
-        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            b = nbr_bond[k]
-            j = nbr_idx[k]
-            nx = n0[b, 0]
-            ny = n0[b, 1]
-            nz = n0[b, 2]
-            F = fn[b]
-            g0 = F * nx + fs[b, 0]
-            g1 = F * ny + fs[b, 1]
-            g2 = F * nz + fs[b, 2]
-            if j > i:  # particle i is the bond's i end
-                f0 += g0
-                f1 += g1
-                f2 += g2
-            else:
-                f0 -= g0
-                f1 -= g1
-                f2 -= g2
-            if do_stress:  # (-g) (x) (-l n) = g (x) l n for the j end: same contribution
-                L = l0[b]
-                s00 += L * g0 * nx
-                s11 += L * g1 * ny
-                s22 += L * g2 * nz
-                s01 += 0.5 * L * (g0 * ny + g1 * nx)
-                s12 += 0.5 * L * (g1 * nz + g2 * ny)
-                s02 += 0.5 * L * (g0 * nz + g2 * nx)
-        force[i, 0] = f0
-        force[i, 1] = f1
-        force[i, 2] = f2
-        if do_stress:  # Eq. 24
+    if do_stress:
+        for i in prange(n):
+            f0 = fext[i, 0]
+            f1 = fext[i, 1]
+            f2 = fext[i, 2]
+            s00 = 0.0
+            s11 = 0.0
+            s22 = 0.0
+            s01 = 0.0
+            s12 = 0.0
+            s02 = 0.0
+            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+                b = nbr_bond[k]
+                nx = bgeo[b, 0]
+                ny = bgeo[b, 1]
+                nz = bgeo[b, 2]
+                L = bgeo[b, 3]
+                F = bforce[b, 0]
+                g0 = F * nx + bforce[b, 1]
+                g1 = F * ny + bforce[b, 2]
+                g2 = F * nz + bforce[b, 3]
+                if nbr_idx[k] > i:  # particle i is the bond's i end
+                    f0 += g0
+                    f1 += g1
+                    f2 += g2
+                else:
+                    f0 -= g0
+                    f1 -= g1
+                    f2 -= g2
+                # Eq. 24; for the j end (-g) (x) (-l n) = g (x) l n: the same contribution
+                g0 *= L
+                g1 *= L
+                g2 *= L
+                s00 += g0 * nx
+                s11 += g1 * ny
+                s22 += g2 * nz
+                s01 += g0 * ny + g1 * nx
+                s12 += g1 * nz + g2 * ny
+                s02 += g0 * nz + g2 * nx
+            force[i, 0] = f0
+            force[i, 1] = f1
+            force[i, 2] = f2
             c = 0.5 / volume[i]
             stress[i, 0] = c * s00
             stress[i, 1] = c * s11
             stress[i, 2] = c * s22
-            stress[i, 3] = c * s01
-            stress[i, 4] = c * s12
-            stress[i, 5] = c * s02
-            if do_dc and active[i]:
+            stress[i, 3] = 0.5 * c * s01
+            stress[i, 4] = 0.5 * c * s12
+            stress[i, 5] = 0.5 * c * s02
+            if not active[i]:
+                continue
+            if do_dc:
                 sig1, sig3 = principal_material_kpa_sym(
                     stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
                     stress[i, 5])
@@ -302,22 +332,32 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, l0, n0, fn, fs, fext, volume, ac
                 kn_p[i] = kn
                 ks_p[i] = ks
                 dc_flags[i] = fl
-        if do_integrate:
-            if not active[i]:
-                continue
-            fc = (f0, f1, f2)
-            minv = dt / m_inert[i]
-            for c in range(3):
-                if dof_fixed[i, c]:
-                    vc = v_presc[i, c]
+            if do_integrate:
+                _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
+    else:
+        for i in prange(n):
+            f0 = fext[i, 0]
+            f1 = fext[i, 1]
+            f2 = fext[i, 2]
+            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+                b = nbr_bond[k]
+                F = bforce[b, 0]
+                g0 = F * bgeo[b, 0] + bforce[b, 1]
+                g1 = F * bgeo[b, 1] + bforce[b, 2]
+                g2 = F * bgeo[b, 2] + bforce[b, 3]
+                if nbr_idx[k] > i:
+                    f0 += g0
+                    f1 += g1
+                    f2 += g2
                 else:
-                    vc = v[i, c]
-                    a = fc[c]
-                    if chi > 0.0 and vc != 0.0:  # Eq. 23, local non-viscous damping
-                        a -= chi * abs(a) * (1.0 if vc > 0.0 else -1.0)
-                    vc += a * minv  # Eq. 21
-                v[i, c] = vc
-                u[i, c] += vc * dt  # Eq. 22
+                    f0 -= g0
+                    f1 -= g1
+                    f2 -= g2
+            force[i, 0] = f0
+            force[i, 1] = f1
+            force[i, 2] = f2
+            if do_integrate and active[i]:
+                _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
 
 
 # --------------------------------------------------------------------------------------------
@@ -377,7 +417,7 @@ def particle_stiffness(nbr_ptr, nbr_bond, bond_state, bond_i, bond_j, kn_p, ks_p
 
 
 @numba.njit(**_OPTS)
-def unbalanced_ratio(nbr_ptr, nbr_bond, fn, fs, fext, force, dof_fixed, active):
+def unbalanced_ratio(nbr_ptr, nbr_bond, bforce, fext, force, dof_fixed, active):
     """sum over free DOFs of |net force| / sum over active particles of (sum_bonds |f_b|_1 +
     |fext|_1): 0 at static equilibrium, O(1) far from it. Serial, deterministic."""
     num = 0.0
@@ -392,7 +432,7 @@ def unbalanced_ratio(nbr_ptr, nbr_bond, fn, fs, fext, force, dof_fixed, active):
             den += abs(fext[i, c])
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
             b = nbr_bond[k]
-            den += abs(fn[b]) + abs(fs[b, 0]) + abs(fs[b, 1]) + abs(fs[b, 2])
+            den += abs(bforce[b, 0]) + abs(bforce[b, 1]) + abs(bforce[b, 2]) + abs(bforce[b, 3])
     if den == 0.0:
         return 0.0 if num == 0.0 else np.inf
     return num / den
@@ -408,7 +448,7 @@ def kinetic_energy(m, v):
 
 
 @numba.njit(**_OPTS)
-def bond_energy(bond_i, bond_j, bond_state, kn_p, ks_p, fn, fs):
+def bond_energy(bond_i, bond_j, bond_state, kn_p, ks_p, bforce):
     """sum over active bonds of F_n^2 / (2 k_n) + |F_s|^2 / (2 k_s) (J): the stored energy of
     Eq. 26 for constant stiffnesses (k_s = 0 bonds contribute their normal part only)."""
     e = 0.0
@@ -419,9 +459,9 @@ def bond_energy(bond_i, bond_j, bond_state, kn_p, ks_p, fn, fs):
         j = bond_j[b]
         kn = 0.5 * (kn_p[i] + kn_p[j])
         ks = 0.5 * (ks_p[i] + ks_p[j])
-        e += 0.5 * fn[b] * fn[b] / kn
+        e += 0.5 * bforce[b, 0] * bforce[b, 0] / kn
         if ks != 0.0:
-            e += 0.5 * (fs[b, 0] * fs[b, 0] + fs[b, 1] * fs[b, 1] + fs[b, 2] * fs[b, 2]) / ks
+            e += 0.5 * (bforce[b, 1] ** 2 + bforce[b, 2] ** 2 + bforce[b, 3] ** 2) / ks
     return e
 
 

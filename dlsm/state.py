@@ -118,7 +118,9 @@ class State:
     particle spring constants (Eqs. 12, 20; a bond takes the mean of its two particles'), N/m;
     dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
     ainv (N,6) inverse least-squares matrix; dof_fixed (N,3) bool, v_presc (N,3) m/s.
-    Bonds (B): fn (B,) normal force, N, tension +; fs (B,3) shear force vector, N; bond_state (B,)
+    Bonds (B): bgeo (B,4) = (n_x, n_y, n_z, l0) initial unit vector and length (m);
+    bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
+    the views fn (B,) and fs (B,3); bond_state (B,)
     int8 (kernels.BOND_*); un_ref (B,) normal deformation at placement, m; un_star (B,) m.
     alpha3d: the alpha_3D the springs use (1/m, see EngineSettings.alpha_mode);
     time (s), steps (int), dt (s); mass_scaling: largest m_inert / m of the last scaling.
@@ -146,8 +148,8 @@ class State:
     ainv: np.ndarray
     dof_fixed: np.ndarray
     v_presc: np.ndarray
-    fn: np.ndarray
-    fs: np.ndarray
+    bgeo: np.ndarray
+    bforce: np.ndarray
     bond_state: np.ndarray
     un_ref: np.ndarray
     un_star: np.ndarray
@@ -165,6 +167,16 @@ class State:
     extra: dict = field(default_factory=dict)
 
     @property
+    def fn(self) -> np.ndarray:
+        """(B,) normal bond force, N, tension positive (a view of bforce)."""
+        return self.bforce[:, 0]
+
+    @property
+    def fs(self) -> np.ndarray:
+        """(B,3) shear bond force vector, N (a view of bforce)."""
+        return self.bforce[:, 1:4]
+
+    @property
     def is_dc(self) -> bool:
         return isinstance(self.material, DCMaterial)
 
@@ -174,7 +186,7 @@ class State:
 
     @property
     def n_bonds(self) -> int:
-        return int(self.fn.shape[0])
+        return int(self.bforce.shape[0])
 
     def bond_stiffness(self) -> tuple[np.ndarray, np.ndarray]:
         """(k_n, k_s) per bond, N/m: the mean of its two particles' values (Eqs. 12, 20)."""
@@ -193,8 +205,7 @@ class State:
 
     def refresh_geometry(self) -> None:
         """Recompute every particle's inverse least-squares matrix (after breakage/activation)."""
-        kernels.ls_inverse(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.lattice.l0,
-                           self.lattice.n0, self.bond_state, self.ainv)
+        kernels.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
 
 
 def bulk_alpha3d(lattice: Lattice) -> float:
@@ -227,8 +238,10 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
                          "(Duncan-Chang needs the incremental form)")
     N = lattice.n_particles
     B = lattice.n_bonds
-    bi = np.ascontiguousarray(lattice.bond_i, dtype=np.int64)
-    bj = np.ascontiguousarray(lattice.bond_j, dtype=np.int64)
+    # 32-bit indices halve the index traffic of the gathers (the hot loops are memory bound)
+    idx_t = np.int32 if max(N, 2 * B) < 2**31 - 1 else np.int64
+    bi = np.ascontiguousarray(lattice.bond_i, dtype=idx_t)
+    bj = np.ascontiguousarray(lattice.bond_j, dtype=idx_t)
     act = np.ones(N, dtype=np.bool_) if active is None else np.asarray(active, dtype=np.bool_).copy()
     bstate = np.where(act[bi] & act[bj], kernels.BOND_ACTIVE, kernels.BOND_INACTIVE).astype(np.int8)
     alpha = bulk_alpha3d(lattice) if settings.alpha_mode == "bulk" else float(lattice.alpha3d)
@@ -256,11 +269,12 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         strain=np.zeros((N, 6)), stress=np.zeros((N, 6)), E_t=E, nu_t=nu, kn_p=kn_p, ks_p=ks_p,
         dc_flags=np.zeros(N, dtype=np.int32), active=act, ainv=np.zeros((N, 6)),
         dof_fixed=np.zeros((N, 3), dtype=np.bool_), v_presc=np.zeros((N, 3)),
-        fn=np.zeros(B), fs=np.zeros((B, 3)), bond_state=bstate, un_ref=np.zeros(B),
+        bgeo=np.ascontiguousarray(np.column_stack([lattice.n0, lattice.l0]), dtype=float),
+        bforce=np.zeros((B, 4)), bond_state=bstate, un_ref=np.zeros(B),
         un_star=un_star, just_broken=np.zeros(B, dtype=np.uint8),
         nbr_ptr=np.ascontiguousarray(lattice.nbr_ptr, dtype=np.int64),
-        nbr_idx=np.ascontiguousarray(lattice.nbr_idx, dtype=np.int64),
-        nbr_bond=np.ascontiguousarray(lattice.nbr_bond, dtype=np.int64),
+        nbr_idx=np.ascontiguousarray(lattice.nbr_idx, dtype=idx_t),
+        nbr_bond=np.ascontiguousarray(lattice.nbr_bond, dtype=idx_t),
         bond_i=bi, bond_j=bj, alpha3d=alpha,
     )
     st.refresh_geometry()
@@ -271,9 +285,8 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
 
 def update_dc(st: State) -> None:
     """Stress (Eq. 24) from the current bond forces, then E_t, nu_t, k_n, k_s per particle."""
-    lat = st.lattice
     kernels.particle_update(
-        st.nbr_ptr, st.nbr_idx, st.nbr_bond, lat.l0, lat.n0, st.fn, st.fs, st.fext, st.volume,
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, st.bforce, st.fext, st.volume,
         st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
         st.stress, True, st.is_dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t,
         st.kn_p, st.ks_p, st.dc_flags)

@@ -109,13 +109,13 @@ def advance(st: State, n_steps: int, want_stress: bool = True) -> int:
     field_ = st.v if inc else st.u
     scale = st.dt if inc else 1.0
     alpha = float(st.alpha3d)
-    l0, n0 = lat.l0, lat.n0
+    bgeo = st.bgeo
     broken_total = 0
     for k in range(n_steps):
-        kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, l0, n0, st.bond_state, field_,
+        kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, bgeo, st.bond_state, field_,
                              st.ainv, st.strain)
-        nb = kernels.bond_forces(st.bond_i, st.bond_j, l0, n0, st.bond_state, field_, st.strain,
-                                 st.kn_p, st.ks_p, st.fn, st.fs, scale, inc, s.fracture, st.u,
+        nb = kernels.bond_forces(st.bond_i, st.bond_j, bgeo, st.bond_state, field_, st.strain,
+                                 st.kn_p, st.ks_p, st.bforce, scale, inc, s.fracture, st.u,
                                  st.un_ref, st.un_star, st.just_broken)
         if nb:
             broken_total += nb
@@ -123,7 +123,7 @@ def advance(st: State, n_steps: int, want_stress: bool = True) -> int:
         do_dc = st.is_dc and (st.steps % s.dc_interval == 0)
         do_stress = do_dc or (want_stress and k == n_steps - 1)
         kernels.particle_update(
-            st.nbr_ptr, st.nbr_idx, st.nbr_bond, l0, n0, st.fn, st.fs, st.fext, st.volume,
+            st.nbr_ptr, st.nbr_idx, st.nbr_bond, bgeo, st.bforce, st.fext, st.volume,
             st.active, st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v, st.u, st.force,
             st.stress, do_stress, do_dc, True, st.packed, alpha, st.E_t, st.nu_t, st.kn_p,
             st.ks_p, st.dc_flags)
@@ -134,7 +134,7 @@ def advance(st: State, n_steps: int, want_stress: bool = True) -> int:
 
 def unbalanced_ratio(st: State) -> float:
     """See :func:`dlsm.kernels.unbalanced_ratio` (0 at static equilibrium)."""
-    return float(kernels.unbalanced_ratio(st.nbr_ptr, st.nbr_bond, st.fn, st.fs, st.fext,
+    return float(kernels.unbalanced_ratio(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext,
                                           st.force, st.dof_fixed, st.active))
 
 
@@ -154,7 +154,7 @@ def total_energy(st: State) -> float:
 def stored_energy(st: State) -> float:
     """Bond energy sum F_n^2/(2k_n) + |F_s|^2/(2k_s) (J), for constant stiffnesses."""
     return float(kernels.bond_energy(st.bond_i, st.bond_j, st.bond_state, st.kn_p, st.ks_p,
-                                     st.fn, st.fs))
+                                     st.bforce))
 
 
 # --------------------------------------------------------------------------------------------
@@ -367,18 +367,17 @@ def internal_force(st: State, u: np.ndarray) -> np.ndarray:
     Leaves the state untouched (works on copies)."""
     lat = st.lattice
     strain = np.zeros_like(st.strain)
-    fn = np.zeros_like(st.fn)
-    fs = np.zeros_like(st.fs)
+    bforce = np.zeros_like(st.bforce)
     force = np.zeros_like(st.force)
     stress = np.zeros_like(st.stress)
     u = np.ascontiguousarray(u, dtype=float)
-    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, lat.l0, lat.n0, st.bond_state, u,
+    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, st.bond_state, u,
                          st.ainv, strain)
-    kernels.bond_forces(st.bond_i, st.bond_j, lat.l0, lat.n0, st.bond_state, u, strain, st.kn_p,
-                        st.ks_p, fn, fs, 1.0, False, False, u, st.un_ref, st.un_star,
+    kernels.bond_forces(st.bond_i, st.bond_j, st.bgeo, st.bond_state, u, strain, st.kn_p,
+                        st.ks_p, bforce, 1.0, False, False, u, st.un_ref, st.un_star,
                         np.zeros_like(st.just_broken))
     kernels.particle_update(
-        st.nbr_ptr, st.nbr_idx, st.nbr_bond, lat.l0, lat.n0, fn, fs, np.zeros_like(st.fext),
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, bforce, np.zeros_like(st.fext),
         st.volume, st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, force,
         stress, False, False, False, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
         st.ks_p, st.dc_flags)
