@@ -61,3 +61,17 @@ def test_bulk_alpha_of_simple_cubic_is_15_over_h():
     h = 0.02
     # 6 face bonds of length h and 12 edge diagonals of sqrt(2) h, each shared by two particles
     assert bulk_alpha3d(cubic_box_lattice((5, 5, 5), h)) == pytest.approx(15.0 / h, rel=1e-12)
+
+
+def test_fabric_stress_sums_to_the_virial_of_the_bond_forces():
+    # Eq. 24 summed over particles: sum_i V_i sigma_i = sum_b sym(f_b (x) l_b) = -sum_i
+    # sym(x_i (x) F_int,i) for ANY bond forces (each bond counted from both ends with 1/2).
+    lat = cubic_box_lattice((5, 4, 3), 0.02)
+    st = new_state(lat, ElasticMaterial(E, 0.3), 2500.0, EngineSettings(form="total", chi=0.0))
+    st.u[:] = np.random.default_rng(1).normal(scale=1e-5, size=st.u.shape)
+    st.dt = 1e-9
+    ex.advance(st, 1)
+    lhs = np.einsum("i,ijk->jk", st.volume, st.stress_tensor())
+    rhs = -np.einsum("ij,ik->jk", lat.x0, st.force - st.fext)
+    rhs = 0.5 * (rhs + rhs.T)
+    assert np.max(np.abs(lhs - rhs)) <= 1e-10 * np.max(np.abs(lhs))

@@ -1,0 +1,71 @@
+"""Duncan-Chang DLSM: the per-particle tangent update and a drained triaxial test on a small
+cube against the material-point integration (dlsm.material.driver)."""
+
+import numpy as np
+import pytest
+
+from dlsm import measure
+from dlsm.conditions import Conditions
+from dlsm.lattice import cubic_box_lattice
+from dlsm.material.driver import predict_curves
+from dlsm.material.duncan_chang import TABLE1, DCSettings, principal_material_kpa, tangent_moduli
+from dlsm.solvers import explicit as ex
+from dlsm.state import DCMaterial, EngineSettings, new_state
+
+# The lattice with neighbour-to-neighbour stiffness contrast is stable only below the uniform
+# limit (0.44): see test_engine_stability. These tests keep nu below 0.35, where small cubes with
+# their boundary-layer contrast run cleanly.
+SETTINGS = DCSettings(nu_cap=0.35, nu_star=0.35)
+
+
+def cube(n, material):
+    lat = cubic_box_lattice((n, n, n), 1.0e-3)
+    st = new_state(lat, DCMaterial(TABLE1[material], SETTINGS), 2000.0, EngineSettings())
+    c = Conditions(lat)
+    for a in range(3):
+        c.roller(measure.face_pair(a)[0], a)
+    for axis, name in enumerate("xyz"):
+        c.pressure(f"{name}1", 1.0, name=name)  # 1 Pa, scaled by the increments' factors
+    return lat, st, c
+
+
+def test_particle_tangent_matches_the_material_model():
+    lat, st, c = cube(6, "I")
+    incs = [ex.Increment(factors=dict(x=p, y=p, z=p)) for p in (50e3, 100e3, 200e3)]
+    incs += [ex.Increment(factors=dict(z=p)) for p in (300e3, 400e3, 500e3)]
+    hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-4, max_steps=5000),
+                           progress=False)
+    assert all(hist.converged)
+    s1, s3 = principal_material_kpa(st.stress_tensor())
+    ref = tangent_moduli(s1, s3, TABLE1["I"], SETTINGS)
+    # the kernel's update ran on the last step with these very stresses: the same numbers, up
+    # to the closed-form vs LAPACK eigenvalues (1e-9 relative)
+    assert np.allclose(st.E_t, ref.E_t_kpa * 1e3, rtol=1e-9, atol=0)
+    assert np.allclose(st.nu_t, ref.nu_t, rtol=1e-9, atol=1e-12)
+    assert np.ptp(st.E_t) > 0.1 * np.max(st.E_t)  # the stiffness did vary over the cube
+
+
+def test_drained_triaxial_follows_the_material_point_curve():
+    n = 8
+    sigma3 = 300.0
+    lat, st, c = cube(n, "II")
+    incs = [ex.Increment(factors=dict(x=p, y=p, z=p)) for p in (100e3, 200e3, 300e3)]
+    qs = ex.QuasiStaticSettings(tol=1e-5, max_steps=8000)
+    ex.quasi_static(st, c, incs, qs, progress=False)
+    # shear: axial face z1 under displacement control, lateral pressure kept
+    c.displacement_control("axial", "z1", 2)
+    Lz = measure.effective_length(lat, 2)
+    z0 = st.u[lat.sets["z1"], 2].mean() - st.u[lat.sets["z0"], 2].mean()
+    eps = np.array([0.001, 0.002, 0.004])
+    incs = [ex.Increment(factors=dict(z=0.0), displacements_m={"axial": z0 - e * Lz}) for e in eps]
+    hist = ex.quasi_static(st, c, incs, qs, measure_sets=["z1"], progress=False)
+    assert all(hist.converged)
+    sigma_a = -np.array(hist.reaction["z1"])[:, 2] / measure.face_area(lat, "z1") / 1e3  # kPa
+    q = sigma_a - sigma3
+    ref = predict_curves(TABLE1["II"], sigma3, settings=SETTINGS, eps_axial=np.r_[0.0, eps])
+    # At n = 8 the lattice's boundary layer makes the elastic cube 0.45/n = 5.6 % too soft
+    # (test_engine_uniaxial); the DC response inherits at most that (q ~ E_t eps): 6 %.
+    # Measured: 3.1, 3.8, 3.1 % softer.
+    q_ref = ref.q_kpa[1:]
+    assert np.allclose(q, q_ref, rtol=0.06)
+    assert np.all(q < q_ref)  # softer, never stiffer than the material point
