@@ -68,13 +68,15 @@ def solve_notch_plate(
     settings: SolverSettings = SolverSettings(method="cg"),
     n_line: int = 81,
     scene: SceneMesh | None = None,
+    sample_points_m: np.ndarray | None = None,
 ) -> SceneSolution:
     """Linear-elastic notch plate (E = 30 GPa, nu = 0.3) on dlsm.geometry's notch_plate mesh.
 
     ``extra``: "root_sxx_pa" sigma_xx at the notch root (0.1, 0.08, t/2), "root_sxx_mean_pa" its
     mean over 9 points of the root generator (z = 0.1t..0.9t), "line_sxx_pa" sigma_xx along
     "monitor" (both from the stress of the P``degree`` field interpolated into DG ``degree-1``,
-    i.e. pointwise, not smoothed), timings of meshing, assembly and solve.
+    i.e. pointwise, not smoothed), timings of meshing, assembly and solve; with
+    ``sample_points_m`` (n, 3), "points_sxx_pa" sigma_xx at those points.
     """
     from dlsm.geometry.scenes import notch_plate
 
@@ -106,6 +108,8 @@ def solve_notch_plate(
     }
     if mon is not None:
         extra["line_sxx_pa"] = eval_function(fm, sxx, mon["points"])[:, 0]
+    if sample_points_m is not None:
+        extra["points_sxx_pa"] = eval_function(fm, sxx, np.asarray(sample_points_m, float))[:, 0]
     return SceneSolution(
         scene.name, sol.dofs, degree, lines, sol.cell_stress_pa, m.cell_midpoints(),
         {"mesh_s": t_mesh, "assembly_s": sol.assembly_s, "solve_s": sol.solve_s}, extra, fm, sol.u,

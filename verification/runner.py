@@ -18,7 +18,8 @@ from pathlib import Path
 
 from dlsm.errors import InputError
 from verification.registry import SCENES, available
-from verification.scene import LEVELS, RunContext, SceneResult, write_json_atomic
+from dlsm.io import write_summary
+from verification.scene import LEVELS, RunContext, SceneResult
 
 RESULTS = Path("results")
 
@@ -62,7 +63,7 @@ def run_scene(name: str, level: str, *, data: Path | None, options: dict, solver
     t0 = time.perf_counter()
     result: SceneResult = scenes[name].run(ctx)
     result.notes.append(f"scene wall time {time.perf_counter() - t0:.1f} s")
-    write_json_atomic(out_dir / "summary.json", result.to_dict())
+    write_summary(out_dir / "summary.json", result.to_dict())
     return result
 
 

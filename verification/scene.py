@@ -11,10 +11,11 @@ solves it with DLSM and with the FEM reference and compares the two. Each module
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+from dlsm.io import _jsonable
 
 LEVELS = ("test", "quick", "full")
 
@@ -71,7 +72,7 @@ class SceneResult:
         out = {}
         for name, tol in self.tolerances.items():
             value = self.metrics.get(name)
-            out[name] = isinstance(value, (int, float)) and abs(value) <= tol.limit
+            out[name] = bool(isinstance(value, (int, float)) and abs(value) <= tol.limit)
         return out
 
     @property
@@ -79,7 +80,8 @@ class SceneResult:
         return all(self.checks.values())
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        """Plain JSON types only (numpy scalars and arrays converted)."""
+        return _jsonable({
             "scene": self.scene,
             "level": self.level,
             "passed": self.passed,
@@ -90,12 +92,4 @@ class SceneResult:
             "files": self.files,
             "notes": self.notes,
             "convergence": self.convergence,
-        }
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to ``path`` via a temporary file and a rename: never half written."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    tmp.replace(path)
+        })

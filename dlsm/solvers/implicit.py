@@ -120,60 +120,188 @@ def _block_diag(blocks: np.ndarray) -> sp.csr_matrix:
     return sp.csr_matrix((blocks.reshape(-1), indices.reshape(-1), indptr), shape=(3 * B, 3 * B))
 
 
-@dataclass
-class StaticSolution:
-    """Displacements (N, 3) in m, reactions (N, 3) in N (on constrained dofs), solver figures."""
+def krylov_solve(A: sp.csr_matrix, b: np.ndarray, rtol: float = 1e-10,
+                 direct_below: int = 6000) -> tuple[np.ndarray, int]:
+    """Solve A x = b; returns (x, iterations).
 
-    u: np.ndarray
-    reaction: np.ndarray
-    iterations: int
-    residual: float
-    dofs: int
-
-
-def solve_static(K: sp.csr_matrix, f_ext: np.ndarray, fixed: np.ndarray,
-                 u_fixed: np.ndarray | None = None, *, rtol: float = 1e-10,
-                 direct_below: int = 60_000) -> StaticSolution:
-    """Solve K u = f_ext with u[fixed] = u_fixed.
-
-    ``f_ext`` (N, 3) external forces, N; ``fixed`` (N, 3) bool mask of prescribed dofs;
-    ``u_fixed`` (N, 3) their values (default 0). Direct sparse LU below ``direct_below`` free
-    dofs, else GMRES (K is not symmetric) with an incomplete-LU preconditioner.
+    Sparse LU below ``direct_below`` unknowns (3-D lattices fill in badly beyond that); above it
+    PETSc's GMRES (A is not symmetric) preconditioned by smoothed-aggregation AMG (GAMG), through
+    petsc4py, which Debian installs with dolfinx. Raises RuntimeError if GMRES does not converge.
     """
-    n = K.shape[0]
-    fixed_flat = np.asarray(fixed, dtype=bool).reshape(-1)
-    ub = np.zeros(n) if u_fixed is None else np.asarray(u_fixed, float).reshape(-1)
-    ub = np.where(fixed_flat, ub, 0.0)
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros(0), 0
+    if n <= direct_below:
+        return spla.spsolve(A.tocsc(), b), 1
+    from petsc4py import PETSc
+
+    A = A.tocsr()
+    A.sort_indices()
+    M = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType),
+                                                 A.indices.astype(PETSc.IntType), A.data),
+                              comm=PETSc.COMM_SELF)
+    rhs = M.createVecLeft()
+    rhs.array[:] = b
+    x = M.createVecRight()
+    ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
+    ksp.setOperators(M)
+    ksp.setType("gmres")
+    ksp.setGMRESRestart(200)
+    ksp.getPC().setType("gamg")
+    ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
+    ksp.solve(rhs, x)
+    reason = ksp.getConvergedReason()
+    its = ksp.getIterationNumber()
+    out = x.array.copy()
+    for obj in (ksp, M, rhs, x):
+        obj.destroy()
+    if reason <= 0:
+        raise RuntimeError(f"GMRES+GAMG did not converge on {n} unknowns (reason {reason}, {its} iterations)")
+    return out, its
+
+
+@dataclass
+class ImplicitStep:
+    """One equilibrium solve: unknowns, Krylov iterations, unbalanced-force ratio after it."""
+
+    dofs: int
+    iterations: int
+    ratio: float
+
+
+def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 1e-10) -> ImplicitStep:
+    """Bring a state to equilibrium with one tangent solve, the implicit twin of relaxing it.
+
+    Solves K du = r, r the unbalanced force (external plus bond forces, N) on the free dofs of the
+    placed particles, with du = ``du_prescribed`` (N, 3) on restrained dofs (zero if None).
+    Then updates exactly as the explicit engine does, with the field du in place of v dt:
+    bond forces F += k du (Eqs. 11, 17, current tangent stiffnesses), fabric stress (Eq. 24),
+    and, for Duncan-Chang, E_t, nu_t, k_n, k_s per particle. For a linear-elastic state starting
+    from rest one step is the exact static answer; for Duncan-Chang, repeating it is an
+    equilibrium iteration with the tangent stiffness.
+    """
+    from dlsm import kernels
+
+    lat = st.lattice
+    intact = st.bond_state == kernels.BOND_ACTIVE
+    kn_b = 0.5 * (st.kn_p[st.bond_i] + st.kn_p[st.bond_j])
+    ks_b = 0.5 * (st.ks_p[st.bond_i] + st.ks_p[st.bond_j])
+    K = stiffness_matrix(lat, kn_b, ks_b, intact)
+    fixed = st.dof_fixed | ~st.active[:, None]
+    fixed_flat = fixed.reshape(-1)
+    du = np.zeros(3 * lat.n_particles)
+    if du_prescribed is not None:
+        du[fixed_flat] = np.asarray(du_prescribed, float).reshape(-1)[fixed_flat]
+    du[~st.active.repeat(3)] = 0.0
+    _update_forces(st)
+    r = st.force.reshape(-1) - K @ du
     free = np.flatnonzero(~fixed_flat)
-    rhs = f_ext.reshape(-1)[free] - (K @ ub)[free]
-    Kff = K[free][:, free].tocsc()
-    iters = 1
-    if free.size <= direct_below:
-        uf = spla.spsolve(Kff, rhs)
-    else:
-        ilu = spla.spilu(Kff, drop_tol=1e-5, fill_factor=20)
-        M = spla.LinearOperator(Kff.shape, ilu.solve)
-        count = [0]
-
-        def cb(_):
-            count[0] += 1
-
-        uf, info = spla.gmres(Kff, rhs, M=M, rtol=rtol, restart=200, maxiter=2000, callback=cb,
-                              callback_type="pr_norm") if _has_rtol() else spla.gmres(
-            Kff, rhs, M=M, tol=rtol, restart=200, maxiter=2000, callback=cb, callback_type="pr_norm")
-        iters = count[0]
-        if info != 0:
-            raise RuntimeError(f"GMRES did not converge (info={info}) on {free.size} dofs")
-    u = ub.copy()
-    u[free] = uf
-    r = K @ u - f_ext.reshape(-1)
-    res = float(np.linalg.norm(r[free]) / max(np.linalg.norm(f_ext.reshape(-1)[free]) + np.linalg.norm((K @ ub)[free]), 1e-300))
-    reaction = np.where(fixed_flat, r, 0.0).reshape(-1, 3)
-    return StaticSolution(u=u.reshape(-1, 3), reaction=reaction, iterations=iters, residual=res,
-                          dofs=int(free.size))
+    x, its = krylov_solve(K[free][:, free], r[free], rtol=rtol)
+    du[free] = x
+    du = du.reshape(-1, 3)
+    st.u += du
+    strain = np.zeros_like(st.strain)
+    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, st.bond_state, du,
+                         st.ainv, strain)
+    kernels.bond_forces(st.bond_i, st.bond_j, st.bgeo, st.bond_state, du, strain, st.kn_p,
+                        st.ks_p, st.bforce, 1.0, True, False, st.u, st.un_ref, st.un_star,
+                        st.just_broken)
+    _update_forces(st, dc=st.is_dc)
+    ratio = unbalanced(st)
+    return ImplicitStep(dofs=int(free.size), iterations=its, ratio=ratio)
 
 
-def _has_rtol() -> bool:
-    import inspect
+def _update_forces(st, dc: bool = False) -> None:
+    """force = f_ext + bond forces, fabric stress and (``dc``) the DC update; no motion."""
+    from dlsm import kernels
 
-    return "rtol" in inspect.signature(spla.gmres).parameters
+    st.v[:] = 0.0
+    kernels.particle_update(
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, st.bforce, st.fext, st.volume,
+        st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
+        st.stress, True, dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t, st.kn_p,
+        st.ks_p, st.dc_flags)
+
+
+def unbalanced(st) -> float:
+    """The explicit engine's unbalanced-force ratio of the current state."""
+    from dlsm.solvers.explicit import unbalanced_ratio
+
+    return float(unbalanced_ratio(st))
+
+
+@dataclass(frozen=True)
+class ImplicitSettings:
+    """tol: unbalanced-force ratio that ends an increment's equilibrium iterations (the explicit
+    driver's criterion); max_iterations: tangent solves per increment (hitting it is recorded
+    and warned about, never silent); rtol: Krylov tolerance of each solve."""
+
+    tol: float = 1e-5
+    max_iterations: int = 30
+    rtol: float = 1e-10
+
+
+def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSettings(),
+                 measure_sets: list[str] | None = None, progress: bool = True):
+    """The implicit twin of :func:`dlsm.solvers.explicit.quasi_static`: same increments, same
+    placement rules (staged construction), same :class:`History` (``steps`` counts solves).
+
+    Per increment: place the named sets, apply the load factors, move displacement controls to
+    their targets, then tangent solves (:func:`equilibrium_step`) until the unbalanced-force
+    ratio is below ``settings.tol``.
+    """
+    import sys
+
+    from dlsm.conditions import activate
+    from dlsm.errors import InputError
+    from dlsm.solvers.explicit import History, Progress, record
+    from dlsm.state import update_dc
+
+    sets = list(measure_sets or [])
+    for name in sets:
+        if name not in st.lattice.sets:
+            raise InputError(f"quasi-static: no particle set {name!r} to measure")
+    hist = History()
+    bar = Progress(len(increments), "dlsm implicit", enabled=progress)
+    for k, incr in enumerate(increments):
+        for s_name in incr.activate:
+            activate(st, cond.set(s_name))
+        if incr.activate and st.is_dc:
+            update_dc(st)
+        for name in incr.factors:
+            if name not in cond.loads:
+                raise InputError(f"increment {k}: no load named {name!r} (have {sorted(cond.loads)})")
+        cond.factors.update({n: float(f) for n, f in incr.factors.items()})
+        cond.apply(st)
+        du0 = np.zeros_like(st.u)
+        for name, target in incr.displacements_m.items():
+            if name not in cond.controls:
+                raise InputError(f"increment {k}: no displacement control {name!r}")
+            idx, c = cond.controls[name]
+            du0[idx, c] = float(target) - st.u[idx, c]
+        solves, ratio = 0, np.inf
+        while solves < settings.max_iterations:
+            res = equilibrium_step(st, du0 if solves == 0 else None, settings.rtol)
+            solves += 1
+            ratio = res.ratio
+            if not np.isfinite(ratio):
+                raise FloatingPointError(f"implicit solver: non-finite state in increment {k + 1}")
+            if ratio < settings.tol:
+                break
+        converged = ratio < settings.tol
+        hist.label.append(incr.label or f"increment {k + 1}")
+        hist.steps.append(solves)
+        hist.ratio.append(ratio)
+        hist.converged.append(converged)
+        hist.factors.append(dict(cond.factors))
+        hist.broken.append(0)
+        hist.mass_scaling.append((1.0, 1.0))
+        hist.dt.append(0.0)
+        record(st, hist, sets)
+        bar.update(k + 1)
+        if not converged:
+            bar.close()
+            sys.stderr.write(f"dlsm: warning: {hist.label[-1]}: {solves} implicit solves left the "
+                             f"unbalanced-force ratio at {ratio:.2e} > tol {settings.tol:.1e}\n")
+    bar.close()
+    return hist

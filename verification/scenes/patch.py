@@ -1,0 +1,89 @@
+"""patch: uniaxial stress on a linear-elastic cube; apparent E and nu against the input.
+
+Rollers on the faces x0, y0, z0 (each face held along its normal), a pressure on x1; strains
+from mean face displacements over the distance between the outer particle layers (Eqs. 28-30)
+and stress from the support reaction on x0 (Eq. 31). No FEM: the exact answer is the input.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from dlsm import measure
+from dlsm.conditions import Conditions
+from dlsm.errors import InputError
+from dlsm.lattice import cubic_box_lattice
+from dlsm.state import NU_STABLE_MAX, ElasticMaterial, EngineSettings, new_state
+from verification.plots import line_plot, speed_accuracy
+from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+from verification.statics import solve_linear
+
+NAME = "patch"
+DESCRIPTION = "uniaxial cube, linear elastic: apparent E and nu against the input"
+E_PA = 30.0e9
+PRESSURE_PA = 1.0e6
+SIDE_M = 0.02
+# particles across the cube, coarse to fine; the last one gives the metrics
+SIZES = {"test": (10, 20), "quick": (8, 12, 16, 20), "full": (10, 14, 20, 28)}
+
+TOLERANCES = {
+    "E_rel_error": Tolerance(0.03, "the lattice's boundary layer softens the cube by about "
+                             "0.45/n (n particles across; measured 2.2 % at n = 20), the issue's 3 %"),
+    "nu_abs_error": Tolerance(0.01, "same boundary layer: nu_app = nu - O(1/n), measured "
+                              "0.004 below the input at n = 20"),
+}
+
+
+def apparent(n: int, nu: float, solver: str) -> dict:
+    """Apparent E (Pa) and nu of an n^3 cube; also particles, bonds, steps, wall time."""
+    h = SIDE_M / n
+    lat = cubic_box_lattice((n, n, n), h)
+    t0 = time.perf_counter()
+    st = new_state(lat, ElasticMaterial(E_PA, nu), 2450.0, EngineSettings())
+    cond = Conditions(lat)
+    for a in range(3):
+        cond.roller(measure.face_pair(a)[0], a)
+    cond.pressure("x1", PRESSURE_PA)
+    res = solve_linear(st, cond, solver, measure_sets=["x0"])
+    eps = measure.face_strains(lat, st.u)  # Eqs. 28-30
+    sigma = measure.face_stress(lat, "x0", res.reaction["x0"])[0]  # Eq. 31
+    wall = time.perf_counter() - t0
+    return {"n": n, "size_m": h, "E_app": -sigma / eps[0], "nu_app": -eps[1] / eps[0],
+            "particles": lat.n_particles, "bonds": lat.n_bonds, "steps": res.steps, "wall_s": wall}
+
+
+def run(ctx: RunContext) -> SceneResult:
+    nu = float(ctx.options.get("nu", 0.3))
+    if not (-0.5 < nu < NU_STABLE_MAX):
+        raise InputError(f"--nu {nu}: the default lattice is stable for nu < {NU_STABLE_MAX} "
+                         "(measured; SPEC.md), give a value below it")
+    rows = [apparent(n, nu, ctx.solver) for n in SIZES[ctx.level]]
+    last = rows[-1]
+    metrics = {
+        "E_rel_error": abs(last["E_app"] - E_PA) / E_PA,
+        "nu_abs_error": abs(last["nu_app"] - nu),
+        "E_app_pa": last["E_app"], "nu_app": last["nu_app"], "nu_input": nu,
+        "particles_across": last["n"],
+    }
+    conv = [{"method": f"dlsm-{ctx.solver}", "size_m": r["size_m"], "particles": r["particles"],
+             "bonds": r["bonds"], "steps": r["steps"], "wall_s": r["wall_s"],
+             "error": abs(r["E_app"] - E_PA) / E_PA, "nu_app": r["nu_app"]} for r in rows]
+    files = []
+    h = np.array([r["size_m"] for r in rows])
+    line_plot(ctx.out_dir / "patch_E.png",
+              [{"x": SIDE_M / h, "y": [r["E_app"] / E_PA for r in rows], "fmt": "o-", "label": "E_app / E"},
+               {"x": SIDE_M / h, "y": [r["nu_app"] / nu if nu else r["nu_app"] for r in rows], "fmt": "s-",
+                "label": "nu_app / nu"}],
+              "particles across the cube", "apparent / input", "patch: uniaxial cube")
+    files.append("patch_E.png")
+    speed_accuracy(ctx.out_dir / "patch_speed_accuracy.png", conv, "patch: E error")
+    files.append("patch_speed_accuracy.png")
+    return SceneResult(
+        scene=NAME, level=ctx.level, metrics=metrics,
+        methods={"dlsm": MethodStats(wall_s=last["wall_s"], particles=last["particles"],
+                                     bonds=last["bonds"], steps=last["steps"])},
+        tolerances=TOLERANCES, files=files, convergence=conv,
+        notes=[f"solver {ctx.solver}; E = {E_PA:.3g} Pa, nu = {nu}, p = {PRESSURE_PA:.3g} Pa on x1"],
+    )

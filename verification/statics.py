@@ -1,0 +1,36 @@
+"""One static solve of a DLSM state by the chosen solver (``--solver explicit|implicit``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dlsm.conditions import Conditions
+from dlsm.errors import InputError
+from dlsm.solvers import explicit, implicit
+from dlsm.state import State
+
+
+@dataclass
+class StaticResult:
+    steps: int  # explicit time steps, or implicit solves
+    converged: bool
+    reaction: dict[str, np.ndarray]  # measured set -> support reaction (N, 3)
+
+
+def solve_linear(st: State, cond: Conditions, solver: str, measure_sets: list[str] = (),
+                 tol: float = 1e-5) -> StaticResult:
+    """Apply every load at full factor and solve for static equilibrium (linear elastic)."""
+    sets = list(measure_sets)
+    if solver == "explicit":
+        hist = explicit.quasi_static(st, cond, [explicit.Increment(label="load")],
+                                     explicit.QuasiStaticSettings(tol=tol, max_steps=200_000),
+                                     measure_sets=sets)
+    elif solver == "implicit":
+        hist = implicit.quasi_static(st, cond, [explicit.Increment(label="load")],
+                                     implicit.ImplicitSettings(tol=tol), measure_sets=sets)
+    else:
+        raise InputError(f"unknown solver {solver!r} (explicit or implicit)")
+    return StaticResult(steps=int(sum(hist.steps)), converged=all(hist.converged),
+                        reaction={k: np.asarray(v[-1]) for k, v in hist.reaction.items()})
