@@ -361,6 +361,203 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, bgeo, bforce, fext, volume, acti
 
 
 # --------------------------------------------------------------------------------------------
+# the same gathers over per-CSR-entry geometry (what the explicit solver runs: ~1.5x faster,
+# as the entries are read in order instead of bond rows at random)
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **_OPTS)
+def csr_geometry(nbr_ptr, nbr_idx, nbr_bond, bgeo, bond_state, cgeo):
+    """cgeo[k] = (s n, s l0) for CSR entry k of particle i (s = +1 where i is the bond's i end,
+    -1 where it is the j end), or zeros for a bond that is not active (unplaced or broken): the
+    gathers then stream through cgeo in CSR order instead of reading bond rows at random, and
+    skip dead bonds without reading their state. d_ij = x0_j - x0_i = |s l0| (s n)."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            if bond_state[b] != BOND_ACTIVE:
+                for c in range(4):
+                    cgeo[k, c] = 0.0
+                continue
+            sg = 1.0 if nbr_idx[k] > i else -1.0
+            for c in range(4):
+                cgeo[k, c] = sg * bgeo[b, c]
+
+
+@numba.njit(parallel=True, **_OPTS)
+def local_strain_csr(nbr_ptr, nbr_idx, cgeo, field, ainv, out):
+    """As :func:`local_strain`, streaming the per-CSR-entry geometry cgeo (csr_geometry);
+    bit-identical results. out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
+
+    ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
+    (m -> strain; total form). Tension positive."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        s00 = 0.0
+        s01 = 0.0
+        s02 = 0.0
+        s10 = 0.0
+        s11 = 0.0
+        s12 = 0.0
+        s20 = 0.0
+        s21 = 0.0
+        s22 = 0.0
+        f0 = field[i, 0]
+        f1 = field[i, 1]
+        f2 = field[i, 2]
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            L = abs(cgeo[k, 3])
+            if L == 0.0:  # bond not active
+                continue
+            j = nbr_idx[k]
+            d0 = L * cgeo[k, 0]
+            d1 = L * cgeo[k, 1]
+            d2 = L * cgeo[k, 2]
+            g0 = field[j, 0] - f0
+            g1 = field[j, 1] - f1
+            g2 = field[j, 2] - f2
+            s00 += g0 * d0
+            s01 += g0 * d1
+            s02 += g0 * d2
+            s10 += g1 * d0
+            s11 += g1 * d1
+            s12 += g1 * d2
+            s20 += g2 * d0
+            s21 += g2 * d1
+            s22 += g2 * d2
+        b00 = ainv[i, 0]
+        b11 = ainv[i, 1]
+        b22 = ainv[i, 2]
+        b01 = ainv[i, 3]
+        b12 = ainv[i, 4]
+        b02 = ainv[i, 5]
+        # G = S A^-1 (A^-1 symmetric)
+        g00 = s00 * b00 + s01 * b01 + s02 * b02
+        g11 = s10 * b01 + s11 * b11 + s12 * b12
+        g22 = s20 * b02 + s21 * b12 + s22 * b22
+        g01 = s00 * b01 + s01 * b11 + s02 * b12
+        g10 = s10 * b00 + s11 * b01 + s12 * b02
+        g12 = s10 * b02 + s11 * b12 + s12 * b22
+        g21 = s20 * b01 + s21 * b11 + s22 * b12
+        g02 = s00 * b02 + s01 * b12 + s02 * b22
+        g20 = s20 * b00 + s21 * b01 + s22 * b02
+        out[i, 0] = g00
+        out[i, 1] = g11
+        out[i, 2] = g22
+        out[i, 3] = 0.5 * (g01 + g10)
+        out[i, 4] = 0.5 * (g12 + g21)
+        out[i, 5] = 0.5 * (g02 + g20)
+
+
+@numba.njit(parallel=True, **_OPTS)
+def particle_update_csr(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
+                    dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
+                    do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
+                    dc_flags):
+    """As :func:`particle_update`, streaming the per-CSR-entry geometry cgeo (csr_geometry);
+    bit-identical results. For each particle i (independent of the others, so race-free):
+
+    force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
+    do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
+    do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
+        (dlsm.material.duncan_chang.principal_material_kpa_sym), (E_t, nu_t) = dc_tangent
+        (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
+        dc_flags[i] = that call's cap flags.
+    do_integrate: v += (F - chi |F| sgn(v)) dt / m (Eqs. 21, 23, per component; chi = 0 gives
+        Eq. 21), or v = v_presc on restrained components; u += v dt (Eq. 22). Inactive
+        particles (not placed yet) stay at rest."""
+    n = nbr_ptr.shape[0] - 1
+    if do_stress:
+        for i in prange(n):
+            f0 = fext[i, 0]
+            f1 = fext[i, 1]
+            f2 = fext[i, 2]
+            s00 = 0.0
+            s11 = 0.0
+            s22 = 0.0
+            s01 = 0.0
+            s12 = 0.0
+            s02 = 0.0
+            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+                b = nbr_bond[k]
+                # m = s n, lam = s l0 (s = -1 at the bond's j end): the force on i is
+                # s (F_n n + F_s) = F_n m + s F_s
+                nx = cgeo[k, 0]
+                ny = cgeo[k, 1]
+                nz = cgeo[k, 2]
+                lam = cgeo[k, 3]
+                F = bforce[b, 0]
+                if lam >= 0.0:
+                    g0 = F * nx + bforce[b, 1]
+                    g1 = F * ny + bforce[b, 2]
+                    g2 = F * nz + bforce[b, 3]
+                else:
+                    g0 = F * nx - bforce[b, 1]
+                    g1 = F * ny - bforce[b, 2]
+                    g2 = F * nz - bforce[b, 3]
+                f0 += g0
+                f1 += g1
+                f2 += g2
+                # Eq. 24: l0 (F_n n + F_s) (x) n = |lam| (force on i) (x) m at either end
+                L = abs(lam)
+                g0 *= L
+                g1 *= L
+                g2 *= L
+                s00 += g0 * nx
+                s11 += g1 * ny
+                s22 += g2 * nz
+                s01 += g0 * ny + g1 * nx
+                s12 += g1 * nz + g2 * ny
+                s02 += g0 * nz + g2 * nx
+            force[i, 0] = f0
+            force[i, 1] = f1
+            force[i, 2] = f2
+            c = 0.5 / volume[i]
+            stress[i, 0] = c * s00
+            stress[i, 1] = c * s11
+            stress[i, 2] = c * s22
+            stress[i, 3] = 0.5 * c * s01
+            stress[i, 4] = 0.5 * c * s12
+            stress[i, 5] = 0.5 * c * s02
+            if not active[i]:
+                continue
+            if do_dc:
+                sig1, sig3 = principal_material_kpa_sym(
+                    stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
+                    stress[i, 5])
+                e_kpa, nu, fl = dc_tangent(sig1, sig3, packed)
+                e_pa = e_kpa * 1000.0
+                kn, ks = spring_constants(e_pa, nu, alpha3d)
+                E_t[i] = e_pa
+                nu_t[i] = nu
+                kn_p[i] = kn
+                ks_p[i] = ks
+                dc_flags[i] = fl
+            if do_integrate:
+                _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
+    else:
+        for i in prange(n):
+            f0 = fext[i, 0]
+            f1 = fext[i, 1]
+            f2 = fext[i, 2]
+            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+                b = nbr_bond[k]
+                F = bforce[b, 0]
+                if cgeo[k, 3] >= 0.0:
+                    f0 += F * cgeo[k, 0] + bforce[b, 1]
+                    f1 += F * cgeo[k, 1] + bforce[b, 2]
+                    f2 += F * cgeo[k, 2] + bforce[b, 3]
+                else:
+                    f0 += F * cgeo[k, 0] - bforce[b, 1]
+                    f1 += F * cgeo[k, 1] - bforce[b, 2]
+                    f2 += F * cgeo[k, 2] - bforce[b, 3]
+            force[i, 0] = f0
+            force[i, 1] = f1
+            force[i, 2] = f2
+            if do_integrate and active[i]:
+                _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
+
+
+# --------------------------------------------------------------------------------------------
 # a plain central-spring step (benchmark baseline; same lattice and data layout)
 # --------------------------------------------------------------------------------------------
 @numba.njit(parallel=True, **_OPTS)

@@ -101,6 +101,10 @@ class EngineSettings:
 # smallest non-rigid real part > 0 up to nu = 0.445, < 0 from 0.45) and guarded by
 # tests/test_engine_stability.py. Undamped dynamics is stricter: complex eigenvalue pairs
 # (slow flutter growth) appear from nu ~ 0.355, see NU_DYNAMIC_MAX.
+# Both limits are for uniform stiffness. Neighbour-to-neighbour stiffness contrast (the DC model's
+# E_t varies from particle to particle) lowers them: random contrast 4 keeps 0.42 stable, contrast
+# 10 only up to 0.40, contrast 100 only up to 0.30 (5^3 lattice, eigenvalues). Small DC cubes with
+# nu capped at 0.42 were seen to go unstable; with 0.35 they run cleanly (tests/test_engine_dc.py).
 NU_STABLE_MAX = 0.44
 NU_DYNAMIC_MAX = 0.35
 
@@ -118,6 +122,7 @@ class State:
     particle spring constants (Eqs. 12, 20; a bond takes the mean of its two particles'), N/m;
     dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
     ainv (N,6) inverse least-squares matrix; dof_fixed (N,3) bool, v_presc (N,3) m/s.
+    cgeo (2B,4): per CSR entry (s n, s l0), zero for dead bonds (kernels.csr_geometry).
     Bonds (B): bgeo (B,4) = (n_x, n_y, n_z, l0) initial unit vector and length (m);
     bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
     the views fn (B,) and fs (B,3); bond_state (B,)
@@ -150,6 +155,7 @@ class State:
     v_presc: np.ndarray
     bgeo: np.ndarray
     bforce: np.ndarray
+    cgeo: np.ndarray
     bond_state: np.ndarray
     un_ref: np.ndarray
     un_star: np.ndarray
@@ -205,6 +211,8 @@ class State:
 
     def refresh_geometry(self) -> None:
         """Recompute every particle's inverse least-squares matrix (after breakage/activation)."""
+        kernels.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
+                             self.bond_state, self.cgeo)
         kernels.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
 
 
@@ -270,7 +278,7 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         dc_flags=np.zeros(N, dtype=np.int32), active=act, ainv=np.zeros((N, 6)),
         dof_fixed=np.zeros((N, 3), dtype=np.bool_), v_presc=np.zeros((N, 3)),
         bgeo=np.ascontiguousarray(np.column_stack([lattice.n0, lattice.l0]), dtype=float),
-        bforce=np.zeros((B, 4)), bond_state=bstate, un_ref=np.zeros(B),
+        bforce=np.zeros((B, 4)), cgeo=np.zeros((2 * B, 4)), bond_state=bstate, un_ref=np.zeros(B),
         un_star=un_star, just_broken=np.zeros(B, dtype=np.uint8),
         nbr_ptr=np.ascontiguousarray(lattice.nbr_ptr, dtype=np.int64),
         nbr_idx=np.ascontiguousarray(lattice.nbr_idx, dtype=idx_t),
@@ -285,8 +293,8 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
 
 def update_dc(st: State) -> None:
     """Stress (Eq. 24) from the current bond forces, then E_t, nu_t, k_n, k_s per particle."""
-    kernels.particle_update(
-        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, st.bforce, st.fext, st.volume,
+    kernels.particle_update_csr(
+        st.nbr_ptr, st.nbr_bond, st.cgeo, st.bforce, st.fext, st.volume,
         st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
         st.stress, True, st.is_dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t,
         st.kn_p, st.ks_p, st.dc_flags)
