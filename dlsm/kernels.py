@@ -18,17 +18,52 @@ over particles runs serially. Results are therefore bit-identical for any number
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 from numba import prange
 
-from dlsm.material.duncan_chang import dc_tangent, principal_material_kpa_sym, spring_constants
+from dlsm.material.duncan_chang import dc_tangent, spring_constants
 
 BOND_INACTIVE = 0
 BOND_ACTIVE = 1
 BOND_BROKEN = 2
 
 _OPTS = dict(cache=True, fastmath=False)
+SQRT3 = math.sqrt(3.0)
+
+
+@numba.njit(inline="always", **_OPTS)
+def principal_kpa(sxx, syy, szz, sxy, syz, sxz):
+    """(sigma1_kpa, sigma3_kpa), compression positive, of a symmetric stress in Pa (tension
+    positive) given by its six components: the contract's conversion (as
+    dlsm.material.duncan_chang.principal_material_kpa: sigma1 = -(smallest eigenvalue)/1000,
+    sigma3 = -(largest)/1000). Closed form (trigonometric); the smallest root comes from the
+    largest through cos(phi + 2 pi/3) = -(cos(phi) + sqrt(3) sin(phi))/2, one cosine fewer."""
+    p1 = sxy * sxy + syz * syz + sxz * sxz
+    tr = (sxx + syy + szz) / 3.0
+    if p1 == 0.0:
+        lo = min(sxx, min(syy, szz))
+        hi = max(sxx, max(syy, szz))
+        return -lo / 1000.0, -hi / 1000.0
+    a = sxx - tr
+    b = syy - tr
+    c = szz - tr
+    p = math.sqrt((a * a + b * b + c * c + 2.0 * p1) / 6.0)
+    det = a * (b * c - syz * syz) - sxy * (sxy * c - syz * sxz) + sxz * (sxy * syz - b * sxz)
+    r = det / (2.0 * p * p * p)
+    if r <= -1.0:
+        phi = math.pi / 3.0
+    elif r >= 1.0:
+        phi = 0.0
+    else:
+        phi = math.acos(r) / 3.0
+    cp = math.cos(phi)
+    sp = math.sqrt(max(0.0, 1.0 - cp * cp))  # phi in [0, pi/3]: sin >= 0
+    hi = tr + 2.0 * p * cp
+    lo = tr - p * (cp + SQRT3 * sp)
+    return -lo / 1000.0, -hi / 1000.0
 
 
 # Per-bond arrays are packed four to a row so that one bond is one 32-byte line in memory:
@@ -262,7 +297,7 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, bgeo, bforce, fext, volume, acti
     force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
     do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
     do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
-        (dlsm.material.duncan_chang.principal_material_kpa_sym), (E_t, nu_t) = dc_tangent
+        (:func:`principal_kpa`), (E_t, nu_t) = dc_tangent
         (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
         dc_flags[i] = that call's cap flags.
     do_integrate: v += (F - chi |F| sgn(v)) dt / m (Eqs. 21, 23, per component; chi = 0 gives
@@ -321,7 +356,7 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, bgeo, bforce, fext, volume, acti
             if not active[i]:
                 continue
             if do_dc:
-                sig1, sig3 = principal_material_kpa_sym(
+                sig1, sig3 = principal_kpa(
                     stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
                     stress[i, 5])
                 e_kpa, nu, fl = dc_tangent(sig1, sig3, packed)
@@ -459,7 +494,7 @@ def particle_update_csr(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
     force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
     do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
     do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
-        (dlsm.material.duncan_chang.principal_material_kpa_sym), (E_t, nu_t) = dc_tangent
+        (:func:`principal_kpa`), (E_t, nu_t) = dc_tangent
         (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
         dc_flags[i] = that call's cap flags.
     do_integrate: v += (F - chi |F| sgn(v)) dt / m (Eqs. 21, 23, per component; chi = 0 gives
@@ -521,7 +556,7 @@ def particle_update_csr(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
             if not active[i]:
                 continue
             if do_dc:
-                sig1, sig3 = principal_material_kpa_sym(
+                sig1, sig3 = principal_kpa(
                     stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
                     stress[i, 5])
                 e_kpa, nu, fl = dc_tangent(sig1, sig3, packed)
@@ -676,7 +711,7 @@ def momentum(m, v):
 def principal_stresses_kpa(stress, s1_out, s3_out):
     """Compression-positive principal stresses (kPa) of each particle's stress (Pa, tension +)."""
     for i in prange(stress.shape[0]):
-        a, b = principal_material_kpa_sym(stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3],
+        a, b = principal_kpa(stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3],
                                           stress[i, 4], stress[i, 5])
         s1_out[i] = a
         s3_out[i] = b

@@ -2,7 +2,7 @@
 
 SI units, mechanics convention (tension positive) throughout; the Duncan-Chang material works in
 compression-positive kPa and the switch happens in one place
-(:func:`dlsm.material.duncan_chang.principal_material_kpa_sym`, called by
+(:func:`dlsm.kernels.principal_kpa`, the contract's conversion, called by
 :func:`dlsm.kernels.particle_update`).
 """
 

@@ -69,3 +69,23 @@ def test_drained_triaxial_follows_the_material_point_curve():
     q_ref = ref.q_kpa[1:]
     assert np.allclose(q, q_ref, rtol=0.06)
     assert np.all(q < q_ref)  # softer, never stiffer than the material point
+
+
+def test_closed_form_principal_stresses_match_the_contract_conversion():
+    from dlsm import kernels
+
+    rng = np.random.default_rng(3)
+    s = rng.normal(scale=3e5, size=(2000, 6))
+    s[:200, 3:] = 0.0  # diagonal tensors
+    s[200:300, :3] = -2e5  # equal diagonal, small shear: near-double roots
+    s[200:300, 3:] *= 1e-6
+    s[300:310] = np.array([-1e5, -1e5, -1e5, 0, 0, 0])  # hydrostatic
+    a, b = np.zeros(len(s)), np.zeros(len(s))
+    kernels.principal_stresses_kpa(s, a, b)
+    full = np.stack([np.stack([s[:, 0], s[:, 3], s[:, 5]], -1), np.stack([s[:, 3], s[:, 1], s[:, 4]], -1),
+                     np.stack([s[:, 5], s[:, 4], s[:, 2]], -1)], -2)
+    ra, rb = principal_material_kpa(full)
+    scale = np.abs(s).max(axis=1) / 1000.0
+    # trigonometric closed form vs LAPACK: round-off of the cubic's coefficients, ~1e-12
+    assert np.all(np.abs(a - ra) <= 1e-9 * scale) and np.all(np.abs(b - rb) <= 1e-9 * scale)
+    assert np.all(a >= b)
