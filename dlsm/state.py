@@ -70,6 +70,9 @@ class EngineSettings:
         printed, sum(l0^2)/V over the finite model (Lattice.alpha3d); the missing surface bonds
         make it smaller, so the interior is too stiff by alpha_bulk/alpha_global (1.21 for 10^3
         particles, 1.10 for 20^3).
+    parallel_min_particles: lattices smaller than this step on one numba thread (the results
+        are bit-identical for any thread count; small kernels only pay the threads' barrier,
+        which is ruinous on a busy machine).
     """
 
     form: str = "incremental"
@@ -80,6 +83,7 @@ class EngineSettings:
     un_star_m: float | None = None
     check_interval: int = 50
     alpha_mode: str = "bulk"
+    parallel_min_particles: int = 20000
 
     def __post_init__(self) -> None:
         if self.form not in ("incremental", "total"):

@@ -16,7 +16,8 @@ def run(threads: int, material):
     numba.set_num_threads(threads)
     try:
         lat = cubic_box_lattice((7, 6, 5), 1.0e-3)
-        st = new_state(lat, material, 2000.0, EngineSettings(fracture=True, un_star_m=2e-6))
+        st = new_state(lat, material, 2000.0, EngineSettings(fracture=True, un_star_m=2e-6,
+                                                     parallel_min_particles=0))
         c = Conditions(lat)
         c.fix("x0")
         c.pressure("y1", 1.0, name="p")

@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import sys
 import time as _time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from dlsm import kernels
@@ -103,13 +105,32 @@ def advance(st: State, n_steps: int, want_stress: bool = True) -> int:
     """Take n_steps explicit steps with dt = st.dt. Returns the number of bonds that broke.
 
     The stress is recomputed on every DC step and on the last step (if want_stress)."""
-    lat = st.lattice
     s = st.settings
     inc = s.form == "incremental"
     field_ = st.v if inc else st.u
     scale = st.dt if inc else 1.0
     alpha = float(st.alpha3d)
     bgeo = st.bgeo
+    with threads_for(st):
+        return _steps(st, n_steps, want_stress, inc, field_, scale, alpha, bgeo)
+
+
+@contextmanager
+def threads_for(st: State):
+    """One numba thread for lattices below EngineSettings.parallel_min_particles (results are
+    identical for any thread count), the caller's setting otherwise; restored on exit."""
+    threads = numba.get_num_threads()
+    if st.n_particles < st.settings.parallel_min_particles:
+        numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(threads)
+
+
+def _steps(st: State, n_steps: int, want_stress: bool, inc: bool, field_, scale: float,
+           alpha: float, bgeo) -> int:
+    s = st.settings
     broken_total = 0
     for k in range(n_steps):
         kernels.local_strain_csr(st.nbr_ptr, st.nbr_idx, st.cgeo, field_, st.ainv, st.strain)
@@ -388,8 +409,9 @@ def stiffness_matrix(st: State) -> np.ndarray:
     N = st.n_particles
     K = np.zeros((3 * N, 3 * N))
     e = np.zeros((N, 3))
-    for k in range(3 * N):
-        e.flat[k] = 1.0
-        K[:, k] = -internal_force(st, e).ravel()
-        e.flat[k] = 0.0
+    with threads_for(st):
+        for k in range(3 * N):
+            e.flat[k] = 1.0
+            K[:, k] = -internal_force(st, e).ravel()
+            e.flat[k] = 0.0
     return K
