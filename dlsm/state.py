@@ -111,6 +111,9 @@ class EngineSettings:
 # nu capped at 0.42 were seen to go unstable; with 0.35 they run cleanly (tests/test_engine_dc.py).
 NU_STABLE_MAX = 0.44
 NU_DYNAMIC_MAX = 0.35
+# Largest DC nu cap seen to run a load-controlled 6^3 rockfill-I cube (200 kPa confinement, axial
+# stress to 600 kPa) cleanly: 0.38 converges, 0.40 diverges (tests/test_engine_stability.py).
+NU_DC_MAX = 0.38
 
 
 @dataclass

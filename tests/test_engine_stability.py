@@ -60,3 +60,36 @@ def test_duncan_chang_nu_cap_is_below_the_stability_limit():
     s = DCSettings()
     assert s.nu_cap <= NU_STABLE_MAX
     assert s.nu_star <= NU_STABLE_MAX
+
+
+def dc_cube_runs(nu_cap: float) -> bool:
+    from dlsm import measure
+    from dlsm.conditions import Conditions
+    from dlsm.material.duncan_chang import TABLE1
+    from dlsm.state import DCMaterial
+
+    lat = cubic_box_lattice((6, 6, 6), 1.0e-3)
+    st = new_state(lat, DCMaterial(TABLE1["I"], DCSettings(nu_cap=nu_cap, nu_star=nu_cap)), 2000.0,
+                   EngineSettings())
+    c = Conditions(lat)
+    for a in range(3):
+        c.roller(measure.face_pair(a)[0], a)
+    for name in "xyz":
+        c.pressure(f"{name}1", 1.0, name=name)
+    incs = [ex.Increment(factors=dict(x=p, y=p, z=p)) for p in (50e3, 100e3, 200e3)]
+    incs += [ex.Increment(factors=dict(z=p)) for p in (300e3, 400e3, 500e3, 600e3)]
+    try:
+        hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-4, max_steps=5000),
+                               progress=False)
+    except FloatingPointError:
+        return False
+    return all(hist.converged)
+
+
+def test_duncan_chang_cube_runs_at_the_dc_nu_limit():
+    # With E_t varying from particle to particle the limit is lower than for uniform stiffness
+    # (random neighbour contrast 10 is unstable at 0.42 on 5^3; measured in the notes of
+    # dlsm.state): the small DC cube runs at NU_DC_MAX = 0.38 and diverges at 0.40.
+    from dlsm.state import NU_DC_MAX
+
+    assert dc_cube_runs(NU_DC_MAX)
