@@ -121,71 +121,6 @@ def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, ainv):
 # --------------------------------------------------------------------------------------------
 # local strain (rate) by least squares, symmetric part (Eqs. 18-19)
 # --------------------------------------------------------------------------------------------
-@numba.njit(parallel=True, **_OPTS)
-def local_strain(nbr_ptr, nbr_idx, nbr_bond, bgeo, bond_state, field, ainv, out):
-    """out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
-
-    ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
-    (m -> strain; total form). Tension positive."""
-    n = nbr_ptr.shape[0] - 1
-    for i in prange(n):
-        s00 = 0.0
-        s01 = 0.0
-        s02 = 0.0
-        s10 = 0.0
-        s11 = 0.0
-        s12 = 0.0
-        s20 = 0.0
-        s21 = 0.0
-        s22 = 0.0
-        f0 = field[i, 0]
-        f1 = field[i, 1]
-        f2 = field[i, 2]
-        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            b = nbr_bond[k]
-            if bond_state[b] != BOND_ACTIVE:
-                continue
-            j = nbr_idx[k]
-            L = bgeo[b, 3] if j > i else -bgeo[b, 3]
-            d0 = L * bgeo[b, 0]
-            d1 = L * bgeo[b, 1]
-            d2 = L * bgeo[b, 2]
-            g0 = field[j, 0] - f0
-            g1 = field[j, 1] - f1
-            g2 = field[j, 2] - f2
-            s00 += g0 * d0
-            s01 += g0 * d1
-            s02 += g0 * d2
-            s10 += g1 * d0
-            s11 += g1 * d1
-            s12 += g1 * d2
-            s20 += g2 * d0
-            s21 += g2 * d1
-            s22 += g2 * d2
-        b00 = ainv[i, 0]
-        b11 = ainv[i, 1]
-        b22 = ainv[i, 2]
-        b01 = ainv[i, 3]
-        b12 = ainv[i, 4]
-        b02 = ainv[i, 5]
-        # G = S A^-1 (A^-1 symmetric)
-        g00 = s00 * b00 + s01 * b01 + s02 * b02
-        g11 = s10 * b01 + s11 * b11 + s12 * b12
-        g22 = s20 * b02 + s21 * b12 + s22 * b22
-        g01 = s00 * b01 + s01 * b11 + s02 * b12
-        g10 = s10 * b00 + s11 * b01 + s12 * b02
-        g12 = s10 * b02 + s11 * b12 + s12 * b22
-        g21 = s20 * b01 + s21 * b11 + s22 * b12
-        g02 = s00 * b02 + s01 * b12 + s02 * b22
-        g20 = s20 * b00 + s21 * b01 + s22 * b02
-        out[i, 0] = g00
-        out[i, 1] = g11
-        out[i, 2] = g22
-        out[i, 3] = 0.5 * (g01 + g10)
-        out[i, 4] = 0.5 * (g12 + g21)
-        out[i, 5] = 0.5 * (g02 + g20)
-
-
 # --------------------------------------------------------------------------------------------
 # bond forces (Eqs. 11, 14-20) and breakage
 # --------------------------------------------------------------------------------------------
@@ -287,114 +222,6 @@ def _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u):
         u[i, c] += vc * dt  # Eq. 22
 
 
-@numba.njit(parallel=True, **_OPTS)
-def particle_update(nbr_ptr, nbr_idx, nbr_bond, bgeo, bforce, fext, volume, active,
-                    dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
-                    do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
-                    dc_flags):
-    """For each particle i (independent of the others, so race-free):
-
-    force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
-    do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
-    do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
-        (:func:`principal_kpa`), (E_t, nu_t) = dc_tangent
-        (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
-        dc_flags[i] = that call's cap flags.
-    do_integrate: v += (F - chi |F| sgn(v)) dt / m (Eqs. 21, 23, per component; chi = 0 gives
-        Eq. 21), or v = v_presc on restrained components; u += v dt (Eq. 22). Inactive
-        particles (not placed yet) stay at rest."""
-    n = nbr_ptr.shape[0] - 1
-    if do_stress:
-        for i in prange(n):
-            f0 = fext[i, 0]
-            f1 = fext[i, 1]
-            f2 = fext[i, 2]
-            s00 = 0.0
-            s11 = 0.0
-            s22 = 0.0
-            s01 = 0.0
-            s12 = 0.0
-            s02 = 0.0
-            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-                b = nbr_bond[k]
-                nx = bgeo[b, 0]
-                ny = bgeo[b, 1]
-                nz = bgeo[b, 2]
-                L = bgeo[b, 3]
-                F = bforce[b, 0]
-                g0 = F * nx + bforce[b, 1]
-                g1 = F * ny + bforce[b, 2]
-                g2 = F * nz + bforce[b, 3]
-                if nbr_idx[k] > i:  # particle i is the bond's i end
-                    f0 += g0
-                    f1 += g1
-                    f2 += g2
-                else:
-                    f0 -= g0
-                    f1 -= g1
-                    f2 -= g2
-                # Eq. 24; for the j end (-g) (x) (-l n) = g (x) l n: the same contribution
-                g0 *= L
-                g1 *= L
-                g2 *= L
-                s00 += g0 * nx
-                s11 += g1 * ny
-                s22 += g2 * nz
-                s01 += g0 * ny + g1 * nx
-                s12 += g1 * nz + g2 * ny
-                s02 += g0 * nz + g2 * nx
-            force[i, 0] = f0
-            force[i, 1] = f1
-            force[i, 2] = f2
-            c = 0.5 / volume[i]
-            stress[i, 0] = c * s00
-            stress[i, 1] = c * s11
-            stress[i, 2] = c * s22
-            stress[i, 3] = 0.5 * c * s01
-            stress[i, 4] = 0.5 * c * s12
-            stress[i, 5] = 0.5 * c * s02
-            if not active[i]:
-                continue
-            if do_dc:
-                sig1, sig3 = principal_kpa(
-                    stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
-                    stress[i, 5])
-                e_kpa, nu, fl = dc_tangent(sig1, sig3, packed)
-                e_pa = e_kpa * 1000.0
-                kn, ks = spring_constants(e_pa, nu, alpha3d)
-                E_t[i] = e_pa
-                nu_t[i] = nu
-                kn_p[i] = kn
-                ks_p[i] = ks
-                dc_flags[i] = fl
-            if do_integrate:
-                _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
-    else:
-        for i in prange(n):
-            f0 = fext[i, 0]
-            f1 = fext[i, 1]
-            f2 = fext[i, 2]
-            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-                b = nbr_bond[k]
-                F = bforce[b, 0]
-                g0 = F * bgeo[b, 0] + bforce[b, 1]
-                g1 = F * bgeo[b, 1] + bforce[b, 2]
-                g2 = F * bgeo[b, 2] + bforce[b, 3]
-                if nbr_idx[k] > i:
-                    f0 += g0
-                    f1 += g1
-                    f2 += g2
-                else:
-                    f0 -= g0
-                    f1 -= g1
-                    f2 -= g2
-            force[i, 0] = f0
-            force[i, 1] = f1
-            force[i, 2] = f2
-            if do_integrate and active[i]:
-                _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
-
-
 # --------------------------------------------------------------------------------------------
 # the same gathers over per-CSR-entry geometry (what the explicit solver runs: ~1.5x faster,
 # as the entries are read in order instead of bond rows at random)
@@ -419,9 +246,9 @@ def csr_geometry(nbr_ptr, nbr_idx, nbr_bond, bgeo, bond_state, cgeo):
 
 
 @numba.njit(parallel=True, **_OPTS)
-def local_strain_csr(nbr_ptr, nbr_idx, cgeo, field, ainv, out):
-    """As :func:`local_strain`, streaming the per-CSR-entry geometry cgeo (csr_geometry);
-    bit-identical results. out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
+def local_strain(nbr_ptr, nbr_idx, cgeo, field, ainv, out):
+    """Least-squares local strain (rate), streaming the per-CSR-entry geometry cgeo
+    (csr_geometry). out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
 
     ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
     (m -> strain; total form). Tension positive."""
@@ -484,15 +311,15 @@ def local_strain_csr(nbr_ptr, nbr_idx, cgeo, field, ainv, out):
 
 
 @numba.njit(parallel=True, **_OPTS)
-def particle_update_csr(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
-                    dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
-                    do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
-                    dc_flags):
-    """As :func:`particle_update`, streaming the per-CSR-entry geometry cgeo (csr_geometry);
-    bit-identical results. For each particle i (independent of the others, so race-free):
+def particle_update(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
+                        dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress, surface,
+                        do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
+                        dc_flags):
+    """Per particle, streaming the per-CSR-entry geometry cgeo (csr_geometry). For each particle i (independent of the others, so race-free):
 
     force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
     do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
+        + surface[i], the share of the bonds a surface particle lacks (surface_stress_update)
     do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
         (:func:`principal_kpa`), (E_t, nu_t) = dc_tangent
         (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
@@ -553,6 +380,8 @@ def particle_update_csr(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
             stress[i, 3] = 0.5 * c * s01
             stress[i, 4] = 0.5 * c * s12
             stress[i, 5] = 0.5 * c * s02
+            for c6 in range(6):  # the missing surface bonds' share (surface_stress_update)
+                stress[i, c6] += surface[i, c6]
             if not active[i]:
                 continue
             if do_dc:
@@ -590,6 +419,39 @@ def particle_update_csr(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
             force[i, 2] = f2
             if do_integrate and active[i]:
                 _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
+
+
+# --------------------------------------------------------------------------------------------
+# surface particles: the share of Eq. 24 of the bonds they lack
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **_OPTS)
+def surface_stress_update(sidx, s_normal, s_shear, active, kn_p, ks_p, strain, scale,
+                          incremental, surface):
+    """surface[i] (+)= (k_n,i A_i + k_s,i B_i) strain[i] scale for the surface particles sidx.
+
+    A particle on the solid's surface lacks some bonds of the lattice's stencil, so Eq. 24 over
+    its own bonds undercounts its stress (by ~10-25 % for in-plane components) and shows a
+    spurious normal stress. Each missing bond is given the force it would carry under the
+    particle's own least-squares strain, f = k_n l (n.eps n) n + k_s l (eps n - (n.eps n) n)
+    (Eqs. 12, 18, 20 with eps_bond = eps_i), and its Eq. 24 share l sym(f (x) n)/(2 V') is added:
+    A_i, B_i (6x6, Voigt xx yy zz xy yz xz, tensor shear components) are these shares per unit
+    k_n and k_s. Uniform strain then gives the bulk stress at every surface particle. Forces
+    are unchanged: this is the stress measurement only (and what the DC update reads).
+    incremental: strain = strain rate, scale = dt, accumulated; else strain = total strain."""
+    for a in prange(sidx.shape[0]):
+        i = sidx[a]
+        if not active[i]:
+            continue
+        kn = kn_p[i] * scale
+        ks = ks_p[i] * scale
+        for r in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += (kn * s_normal[a, r, c] + ks * s_shear[a, r, c]) * strain[i, c]
+            if incremental:
+                surface[i, r] += acc
+            else:
+                surface[i, r] = acc
 
 
 # --------------------------------------------------------------------------------------------

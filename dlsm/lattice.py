@@ -392,6 +392,52 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float) -> Lattice:
     return lat
 
 
+def missing_stencil_bonds(lat: Lattice) -> tuple[np.ndarray, np.ndarray]:
+    """(particle, offset) pairs of the stencil bonds a particle lacks because its neighbour
+    would lie outside the solid: returns (particles (M,), offsets (M, 3) in units of h)."""
+    stencil = np.concatenate([HALF_OFFSETS_18, -HALF_OFFSETS_18]).astype(np.int64)
+    code = lambda d: (d[:, 0] + 1) * 9 + (d[:, 1] + 1) * 3 + (d[:, 2] + 1)  # noqa: E731
+    N = lat.n_particles
+    owner = np.repeat(np.arange(N), np.diff(lat.nbr_ptr))
+    d = np.rint((lat.x0[lat.nbr_idx] - lat.x0[owner]) / lat.spacing).astype(np.int64)
+    present = np.zeros((N, 27), dtype=bool)
+    present[owner, code(d)] = True
+    miss = ~present[:, code(stencil)]
+    p, k = np.nonzero(miss)
+    return p.astype(np.int64), stencil[k]
+
+
+_VOIGT = ((0, 0), (1, 1), (2, 2), (0, 1), (1, 2), (0, 2))
+
+
+def surface_stress_operators(lat: Lattice) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For every particle lacking stencil bonds: (indices (S,), A (S,6,6), B (S,6,6)) with
+    sigma_missing = (k_n A + k_s B) eps (Voigt xx yy zz xy yz xz, tensor shear components),
+    the Eq. 24 share the missing bonds would give under the particle's own strain eps:
+    per missing bond (unit n, length l), l^2/(2V') [k_n (n.eps n) n n + k_s sym((eps n - (n.eps n) n) n)]."""
+    p, off = missing_stencil_bonds(lat)
+    idx, inv = np.unique(p, return_inverse=True)
+    A = np.zeros((idx.size, 6, 6))
+    Bm = np.zeros((idx.size, 6, 6))
+    if idx.size == 0:
+        return idx, A, Bm
+    l = np.linalg.norm(off, axis=1) * lat.spacing
+    n = off / np.linalg.norm(off, axis=1)[:, None]
+    w = l**2 / (2.0 * lat.volume[p])
+    for c, (a, b) in enumerate(_VOIGT):
+        eps = np.zeros((3, 3))
+        eps[a, b] = eps[b, a] = 1.0
+        en = n @ eps  # (M,3) eps n
+        nen = np.einsum("ma,ma->m", en, n)
+        shear = en - nen[:, None] * n
+        for r, (i, j) in enumerate(_VOIGT):
+            normal_part = w * nen * n[:, i] * n[:, j]
+            shear_part = w * 0.5 * (shear[:, i] * n[:, j] + shear[:, j] * n[:, i])
+            np.add.at(A[:, r, c], inv, normal_part)
+            np.add.at(Bm[:, r, c], inv, shear_part)
+    return idx, A, Bm
+
+
 # --- quality report ----------------------------------------------------------------------------
 
 def fabric_tensor(lat: Lattice, bond_weight: np.ndarray | None = None, weight: str = "l2") -> np.ndarray:

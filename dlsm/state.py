@@ -14,7 +14,7 @@ import numpy as np
 
 from dlsm import kernels
 from dlsm.errors import InputError
-from dlsm.lattice import Lattice
+from dlsm.lattice import Lattice, surface_stress_operators
 from dlsm.material.duncan_chang import DCParams, DCSettings, N_PACKED, pack
 
 
@@ -134,6 +134,10 @@ class State:
     bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
     the views fn (B,) and fs (B,3); bond_state (B,)
     int8 (kernels.BOND_*); un_ref (B,) normal deformation at placement, m; un_star (B,) m.
+    surface_idx (S,) the particles that lack stencil bonds (on the solid's surface);
+    surface_normal, surface_shear (S,6,6) their missing bonds' Eq. 24 share per unit k_n, k_s;
+    surface_stress (N,6) Pa, that share under the particle's own strain, included in stress
+    (kernels.surface_stress_update; zero inside the solid).
     alpha3d: the alpha_3D the springs use (1/m, see EngineSettings.alpha_mode);
     time (s), steps (int), dt (s); mass_scaling: largest m_inert / m of the last scaling.
     """
@@ -172,6 +176,10 @@ class State:
     nbr_bond: np.ndarray
     bond_i: np.ndarray
     bond_j: np.ndarray
+    surface_idx: np.ndarray
+    surface_normal: np.ndarray
+    surface_shear: np.ndarray
+    surface_stress: np.ndarray
     alpha3d: float = 0.0
     time: float = 0.0
     steps: int = 0
@@ -276,6 +284,7 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         ks_p = np.zeros(N)
     else:
         raise InputError(f"state: unknown material {material!r}")
+    s_idx, s_normal, s_shear = surface_stress_operators(lattice)
     un_star = np.full(B, np.inf if settings.un_star_m is None else float(settings.un_star_m))
     st = State(
         lattice=lattice, material=material, settings=settings, packed=packed,
@@ -291,6 +300,8 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         nbr_idx=np.ascontiguousarray(lattice.nbr_idx, dtype=idx_t),
         nbr_bond=np.ascontiguousarray(lattice.nbr_bond, dtype=idx_t),
         bond_i=bi, bond_j=bj, alpha3d=alpha,
+        surface_idx=s_idx, surface_normal=s_normal, surface_shear=s_shear,
+        surface_stress=np.zeros((N, 6)),
     )
     st.refresh_geometry()
     if isinstance(material, DCMaterial):
@@ -300,8 +311,8 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
 
 def update_dc(st: State) -> None:
     """Stress (Eq. 24) from the current bond forces, then E_t, nu_t, k_n, k_s per particle."""
-    kernels.particle_update_csr(
+    kernels.particle_update(
         st.nbr_ptr, st.nbr_bond, st.cgeo, st.bforce, st.fext, st.volume,
         st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
-        st.stress, True, st.is_dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t,
+        st.stress, st.surface_stress, True, st.is_dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t,
         st.kn_p, st.ks_p, st.dc_flags)

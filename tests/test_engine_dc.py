@@ -56,7 +56,7 @@ def test_drained_triaxial_follows_the_material_point_curve():
     c.displacement_control("axial", "z1", 2)
     Lz = measure.effective_length(lat, 2)
     z0 = st.u[lat.sets["z1"], 2].mean() - st.u[lat.sets["z0"], 2].mean()
-    eps = np.array([0.001, 0.002, 0.004])
+    eps = np.linspace(0.0004, 0.004, 10)
     incs = [ex.Increment(factors=dict(z=0.0), displacements_m={"axial": z0 - e * Lz}) for e in eps]
     hist = ex.quasi_static(st, c, incs, qs, measure_sets=["z1"], progress=False)
     assert all(hist.converged)
@@ -64,11 +64,12 @@ def test_drained_triaxial_follows_the_material_point_curve():
     q = sigma_a - sigma3
     ref = predict_curves(TABLE1["II"], sigma3, settings=SETTINGS, eps_axial=np.r_[0.0, eps])
     # At n = 8 the lattice's boundary layer makes the elastic cube 0.45/n = 5.6 % too soft
-    # (test_engine_uniaxial); the DC response inherits at most that (q ~ E_t eps): 6 %.
-    # Measured: 3.1, 3.8, 3.1 % softer.
+    # (test_engine_uniaxial), and each increment uses the tangent at its start (first order in
+    # the increment, stiff-biased); the two errors have opposite signs and each is below 6 %.
+    # Measured with 10 increments: within 0.6 % (the increments' error grows with their size:
+    # 3 increments to the same strain were 7 % stiff).
     q_ref = ref.q_kpa[1:]
     assert np.allclose(q, q_ref, rtol=0.06)
-    assert np.all(q < q_ref)  # softer, never stiffer than the material point
 
 
 def test_closed_form_principal_stresses_match_the_contract_conversion():

@@ -42,24 +42,3 @@ def test_bitwise_identical_with_one_and_two_threads(material):
     assert a.n_broken() == b.n_broken() > 0  # fracture took part
     for name in ("u", "v", "force", "stress", "strain", "E_t", "nu_t", "kn_p", "bforce", "bond_state"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
-
-
-def test_csr_gathers_equal_the_bond_row_gathers_bit_for_bit():
-    # The explicit solver runs the *_csr kernels (geometry streamed per CSR entry); the
-    # bond-row kernels (used by the implicit solver) must give the very same numbers.
-    from dlsm import kernels
-
-    a = run(2, ElasticMaterial(1e8, 0.3))
-    s1, s2 = np.zeros_like(a.strain), np.zeros_like(a.strain)
-    kernels.local_strain(a.nbr_ptr, a.nbr_idx, a.nbr_bond, a.bgeo, a.bond_state, a.u, a.ainv, s1)
-    kernels.local_strain_csr(a.nbr_ptr, a.nbr_idx, a.cgeo, a.u, a.ainv, s2)
-    assert np.array_equal(s1, s2) and np.abs(s1).max() > 0
-    out = []
-    for fn, geo in ((kernels.particle_update, (a.nbr_idx, a.nbr_bond, a.bgeo)),
-                    (kernels.particle_update_csr, (a.nbr_bond, a.cgeo))):
-        f, s = np.zeros_like(a.force), np.zeros_like(a.stress)
-        fn(a.nbr_ptr, *geo, a.bforce, a.fext, a.volume, a.active, a.dof_fixed, a.v_presc,
-           a.m_inert, 0.0, 0.0, a.v, a.u, f, s, True, False, False, a.packed, a.alpha3d,
-           a.E_t, a.nu_t, a.kn_p, a.ks_p, a.dc_flags)
-        out.append((f, s))
-    assert np.array_equal(out[0][0], out[1][0]) and np.array_equal(out[0][1], out[1][1])

@@ -71,7 +71,12 @@ def test_fabric_stress_sums_to_the_virial_of_the_bond_forces():
     st.u[:] = np.random.default_rng(1).normal(scale=1e-5, size=st.u.shape)
     st.dt = 1e-9
     ex.advance(st, 1)
-    lhs = np.einsum("i,ijk->jk", st.volume, st.stress_tensor())
+    # the bonds' part of the stress: without the surface particles' missing-bond share
+    bond_part = st.stress - st.surface_stress
+    full = np.zeros((lat.n_particles, 3, 3))
+    for c, (a, b) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (1, 2), (0, 2))):
+        full[:, a, b] = full[:, b, a] = bond_part[:, c]
+    lhs = np.einsum("i,ijk->jk", st.volume, full)
     rhs = -np.einsum("ij,ik->jk", lat.x0, st.force - st.fext)
     rhs = 0.5 * (rhs + rhs.T)
     assert np.max(np.abs(lhs - rhs)) <= 1e-10 * np.max(np.abs(lhs))

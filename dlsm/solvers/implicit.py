@@ -120,7 +120,7 @@ def _block_diag(blocks: np.ndarray) -> sp.csr_matrix:
     return sp.csr_matrix((blocks.reshape(-1), indices.reshape(-1), indptr), shape=(3 * B, 3 * B))
 
 
-def krylov_solve(A: sp.csr_matrix, b: np.ndarray, rtol: float = 1e-10,
+def krylov_solve(A: sp.csr_matrix, b: np.ndarray, rtol: float = 1e-9,
                  direct_below: int = 6000) -> tuple[np.ndarray, int]:
     """Solve A x = b; returns (x, iterations).
 
@@ -145,9 +145,18 @@ def krylov_solve(A: sp.csr_matrix, b: np.ndarray, rtol: float = 1e-10,
     x = M.createVecRight()
     ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
     ksp.setOperators(M)
-    ksp.setType("gmres")
-    ksp.setGMRESRestart(200)
-    ksp.getPC().setType("gamg")
+    # Measured on the notch lattice (37,000 unknowns): GAMG with its default Chebyshev smoother
+    # (which assumes a symmetric positive definite operator) stalls on this non-symmetric K;
+    # a few GMRES iterations as smoother converge in ~65 outer iterations. The smoother is not
+    # a fixed linear operator, hence flexible GMRES outside.
+    prefix = f"dlsm_{id(ksp)}_"
+    opts = PETSc.Options()
+    for key, val in {"ksp_type": "fgmres", "ksp_gmres_restart": 100, "pc_type": "gamg",
+                     "mg_levels_ksp_type": "gmres", "mg_levels_ksp_max_it": 3,
+                     "mg_levels_pc_type": "bjacobi"}.items():
+        opts[prefix + key] = val
+    ksp.setOptionsPrefix(prefix)
+    ksp.setFromOptions()
     ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
     ksp.solve(rhs, x)
     reason = ksp.getConvergedReason()
@@ -155,6 +164,9 @@ def krylov_solve(A: sp.csr_matrix, b: np.ndarray, rtol: float = 1e-10,
     out = x.array.copy()
     for obj in (ksp, M, rhs, x):
         obj.destroy()
+    for key in list(opts.getAll()):
+        if key.startswith(prefix):
+            opts.delValue(key)
     if reason <= 0:
         raise RuntimeError(f"GMRES+GAMG did not converge on {n} unknowns (reason {reason}, {its} iterations)")
     return out, its
@@ -169,7 +181,7 @@ class ImplicitStep:
     ratio: float
 
 
-def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 1e-10) -> ImplicitStep:
+def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 1e-9) -> ImplicitStep:
     """Bring a state to equilibrium with one tangent solve, the implicit twin of relaxing it.
 
     Solves K du = r, r the unbalanced force (external plus bond forces, N) on the free dofs of the
@@ -201,8 +213,9 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
     du = du.reshape(-1, 3)
     st.u += du
     strain = np.zeros_like(st.strain)
-    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, st.bond_state, du,
-                         st.ainv, strain)
+    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.cgeo, du, st.ainv, strain)
+    kernels.surface_stress_update(st.surface_idx, st.surface_normal, st.surface_shear, st.active,
+                                  st.kn_p, st.ks_p, strain, 1.0, True, st.surface_stress)
     kernels.bond_forces(st.bond_i, st.bond_j, st.bgeo, st.bond_state, du, strain, st.kn_p,
                         st.ks_p, st.bforce, 1.0, True, False, st.u, st.un_ref, st.un_star,
                         st.just_broken)
@@ -217,9 +230,9 @@ def _update_forces(st, dc: bool = False) -> None:
 
     st.v[:] = 0.0
     kernels.particle_update(
-        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, st.bforce, st.fext, st.volume,
+        st.nbr_ptr, st.nbr_bond, st.cgeo, st.bforce, st.fext, st.volume,
         st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
-        st.stress, True, dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t, st.kn_p,
+        st.stress, st.surface_stress, True, dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t, st.kn_p,
         st.ks_p, st.dc_flags)
 
 
@@ -238,7 +251,7 @@ class ImplicitSettings:
 
     tol: float = 1e-5
     max_iterations: int = 30
-    rtol: float = 1e-10
+    rtol: float = 1e-9
 
 
 def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSettings(),
