@@ -40,11 +40,12 @@ def test_tangent_matches_equations(name):
             et, nu, fl = dc_tangent(s1, s3, pk)
             et0, nu0, _ = _by_hand(p, s1, s3)
             assert et == pytest.approx(et0, rel=1e-12)  # same formula, rounding only
-            if nu0 <= 0.42:
+            cap = ORIGINAL.nu_cap
+            if nu0 <= cap:
                 assert nu == pytest.approx(nu0, rel=1e-12)
                 assert fl == 0
             else:
-                assert nu == 0.42 and fl & FLAG_NU_CAP
+                assert nu == cap and fl & FLAG_NU_CAP
 
 
 def test_nu_cap_engages_for_rockfill_I_and_II_at_300kpa():
@@ -55,12 +56,12 @@ def test_nu_cap_engages_for_rockfill_I_and_II_at_300kpa():
         et, nu, fl = dc_tangent(300.0, 300.0, pack(p, DCSettings()))
         assert nu == DCSettings().nu_cap and fl & FLAG_NU_CAP
     _, nu, fl = dc_tangent(300.0, 300.0, pack(TABLE1["III"]))
-    assert fl == 0 and 0 < nu < 0.42
+    assert fl == 0 and 0 < nu < DCSettings().nu_cap
 
 
 def test_modified_poisson_eq10():
     p = TABLE1["III"]
-    s = DCSettings(modified=True)
+    s = DCSettings(modified=True, nu_cap=0.45)  # a cap above nu* so that Eq. 10 shows whole
     pk = pack(p, s)
     s3 = 900.0
     qf = failure_q_kpa(s3, pk)

@@ -5,7 +5,7 @@ of the least-squares strain), so stability is read from its eigenvalues: a dampe
 run converges while every non-rigid eigenvalue has a positive real part; an undamped run stays
 bounded only while they are also real. Measured on free 6^3 and 8^3 lattices (step 0.01):
 real parts positive up to nu = 0.44 (0.445 on 6^3), negative from 0.45; complex pairs from
-nu ~ 0.355. dlsm.state.NU_STABLE_MAX / NU_DYNAMIC_MAX record the two limits.
+nu ~ 0.355. dlsm.state.NU_DC_MAX, NU_STABLE_MAX / NU_DYNAMIC_MAX record the two limits.
 """
 
 import numpy as np
@@ -14,7 +14,7 @@ import pytest
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import DCSettings
 from dlsm.solvers import explicit as ex
-from dlsm.state import NU_DYNAMIC_MAX, NU_STABLE_MAX, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import NU_DC_MAX, NU_DYNAMIC_MAX, NU_STABLE_MAX, ElasticMaterial, EngineSettings, new_state
 
 
 def spectrum(nu: float, n: int = 6):
@@ -57,8 +57,10 @@ def test_real_spectrum_for_dynamics_below_dynamic_limit():
 def test_duncan_chang_nu_cap_is_below_the_stability_limit():
     # The DC material caps nu_t (and Eq. 10 tends to nu* = 0.42); both must keep k_n, k_s in the
     # range where the lattice is stable.
+    # The DC run's particle-to-particle stiffness contrast lowers the limit to NU_DC_MAX
+    # (measured below), so the default cap sits at or under it.
     s = DCSettings()
-    assert s.nu_cap <= NU_STABLE_MAX
+    assert s.nu_cap <= NU_DC_MAX <= NU_STABLE_MAX
     assert s.nu_star <= NU_STABLE_MAX
 
 

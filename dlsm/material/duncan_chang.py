@@ -99,7 +99,9 @@ class DCSettings:
         sensible fraction of its value at p_a (0.1**n, about 0.66 for n = 0.18) for particles
         that unload to zero or tension. (The paper's dam uses a 100 kPa *initial pressure*,
         which is a load, not this floor.)
-    nu_cap: largest nu returned (the lattice is stable up to about 0.42, SPEC.md).
+    nu_cap: largest nu returned. 0.38: the DLSM lattice with the stiffness contrast of a DC run
+        is stable up to it (measured, dlsm.state.NU_DC_MAX; uniform stiffness allows 0.44), and
+        the FEM reference uses the same cap so that both solve the same material.
     nu_min: smallest nu returned (0: negative values from extrapolated G - F lg(sigma3/p_a)
         at high confinement are not physical for these soils).
     stress_level_max: cap on S = R_f q / q_f; 0.99 lies above R_f of all Table 1 materials, so
@@ -111,7 +113,7 @@ class DCSettings:
     gamma: float = 18.0
     nu_star: float = 0.42
     sigma3_floor_kpa: float = 0.1 * PA_KPA
-    nu_cap: float = 0.42
+    nu_cap: float = 0.38
     nu_min: float = 0.0
     stress_level_max: float = 0.99
 
