@@ -1,0 +1,244 @@
+"""dam-seismic: bonded granular dam under gravity and pseudo-static lambda g (paper Sec. 5.2,
+Figs. 16-18), DC rockfill I, u_n* = 0.02 m.
+
+Set-up (dlsm.geometry.scenes.dam_seismic): the 45 m dam slice (crest 10 m, slopes 1V:1.5H, x from
+the upstream toe = the heel, y up, z out of plane), one material. Plane strain: u_z = 0 on every
+particle (the slice). Foundation (y = 0) fixed. Stages (explicit quasi-static, fracture on):
+gravity (g = 9.81 m/s2 along -y), then the horizontal pseudo-static acceleration lambda g in +x
+(downstream: the inertial load rocks the dam downstream and puts the upstream heel in tension)
+raised to lambda = 0.2, 0.5, 0.8 in turn on top of gravity. One loading path, lambda increasing
+(a bonded material with breakage is path dependent; the paper's separate runs for each lambda and
+this monotonic path agree as long as nothing breaks before the last lambda).
+
+Material (choice): Duncan-Chang rockfill I (Table 1) as in the paper, with the sigma3 floor
+(0.1 p_a) that makes E_i finite where gravity leaves sigma3 near zero (crest, slopes) and in
+tension zones, where DC is soft (E_t falls as q approaches q_f at the floored sigma3). Poisson cap
+0.25 (k_s >= 0): the engine diverges on bond breakage with k_s < 0 (see notched_tension.py).
+Density 2000 kg/m3 (chosen; the paper gives none).
+
+Strength implied by u_n*: a bond breaks at the strain eps* = u_n*/h (0.04 at h = 0.5 m); DC in
+uniaxial tension at the floor gives q(eps*) = 0.75 MPa at h = 0.5 m (paper: ~0.67 MPa), 0.54 MPa
+at 3 m: a fixed u_n* makes coarse lattices weaker.
+
+Equilibrium: each stage is relaxed in chunks until the unbalanced-force ratio is below tol or the
+crest has moved more than COLLAPSE_FRACTION of the height (a mechanism: no pseudo-static
+equilibrium exists) or the step budget is spent; non-convergence is reported, never hidden.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from dlsm import kernels
+from dlsm.conditions import Conditions
+from dlsm.geometry.scenes import dam_seismic
+from dlsm.lattice import build_lattice
+from dlsm.material.duncan_chang import TABLE1, DCSettings
+from dlsm.solvers import explicit as ex
+from dlsm.state import DCMaterial, EngineSettings, new_state
+from verification.plots import line_plot
+from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+
+NAME = "dam-seismic"
+DESCRIPTION = "bonded dam, gravity + pseudo-static 0.2/0.5/0.8 g, DC rockfill I: broken bonds, centre-line displacement"
+UN_STAR_M = 0.02
+RHO = 2000.0
+LAMBDAS = (0.2, 0.5, 0.8)
+DC_SETTINGS = DCSettings(nu_cap=0.25)  # k_s >= 0, see the module docstring
+PARTICLE = {"test": 3.0, "quick": 1.5, "full": 0.5}
+# step budget per stage (a collapsing stage stops earlier, at COLLAPSE_FRACTION)
+STAGE_STEPS = {"test": 6000, "quick": 8000, "full": 60000}
+CHUNK = 1000
+TOL = 1e-4
+COLLAPSE_FRACTION = 0.02  # crest displacement > 2 % of H (0.9 m): a mechanism, not a static state
+HEEL_PARTICLES = 4  # "near the heel": within 4 particle sizes of the toe (region "heel")
+
+TOLERANCES = {
+    "gravity_broken_fraction": Tolerance(0.0, "a bonded dam stands under its own weight on a fixed "
+                                         "foundation: gravity compresses it, nothing may break"),
+    "broken_fraction_0.2": Tolerance(0.0, "at 0.2 g the pseudo-static safety factor of the "
+                                     "cohesive (c = 175 kPa) rockfill slopes is well above 1: no "
+                                     "bond may break (the paper shows none)"),
+    "unconverged_stages_below_0.8": Tolerance(0.0, "gravity, 0.2 g and 0.5 g must reach static "
+                                              "equilibrium (unbalanced-force ratio < 1e-4)"),
+    "displacement_decrease": Tolerance(0.0, "crest displacement grows with lambda (a stiffer "
+                                       "response to a larger load is impossible): the largest "
+                                       "decrease between successive lambdas must be 0"),
+    "breakage_decrease": Tolerance(0.0, "broken bonds never heal: their count cannot fall as "
+                                   "lambda grows"),
+}
+
+
+def _broken(st) -> np.ndarray:
+    return st.bond_state == kernels.BOND_BROKEN
+
+
+def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, label: str) -> dict:
+    """Apply the load factors and relax in chunks; returns steps, converged, collapsed, ratio."""
+    steps, conv, collapsed, ratio = 0, False, False, float("nan")
+    u_start = st.u[crest].copy()
+    first = True
+    while steps < budget:
+        inc = ex.Increment(factors=factors if first else {}, label=label)
+        first = False
+        n = min(CHUNK, budget - steps)
+        hist = ex.quasi_static(st, cond, [inc], ex.QuasiStaticSettings(tol=TOL, max_steps=n),
+                               progress=False) if n > 0 else None
+        steps += hist.steps[0]
+        ratio = float(hist.ratio[0])
+        conv = bool(hist.converged[0])
+        moved = float(np.linalg.norm(st.u[crest] - u_start))
+        print(f"dam-seismic: {label}: {steps} steps, ratio {ratio:.2e}, broken {st.n_broken()}, "
+              f"crest moved {moved:.3g} m", file=sys.stderr)
+        if conv:
+            break
+        if moved > COLLAPSE_FRACTION * H:
+            collapsed = True
+            break
+    return {"steps": steps, "converged": conv, "collapsed": collapsed, "ratio": ratio}
+
+
+def run(ctx: RunContext) -> SceneResult:
+    import warnings
+
+    h = PARTICLE[ctx.level]
+    t0 = time.perf_counter()
+    scene = dam_seismic(particle_size_m=h, heel_size_m=max(3.0, HEEL_PARTICLES * h))
+    meta = scene.meta
+    H = meta["height_m"]
+    lat = build_lattice(scene, h)
+    st = new_state(lat, DCMaterial(TABLE1["I"], DC_SETTINGS), RHO,
+                   EngineSettings(fracture=True, un_star_m=UN_STAR_M))
+    cond = Conditions(lat)
+    cond.fix("foundation")
+    cond.fix_particles(np.arange(lat.n_particles), (2,))  # plane strain: the slice
+    cond.gravity(axis=1)
+    cond.pseudo_static(1.0, axis=0)
+    cond.factors["gravity"] = 0.0
+    cond.factors["seismic"] = 0.0
+    crest = int(lat.sets["crest_centre"][0])
+    line = lat.sets["vertical_1"]
+    heel = lat.sets["heel"]
+    in_heel = np.zeros(lat.n_particles, dtype=bool)
+    in_heel[heel] = True
+    heel_bonds = in_heel[st.bond_i] | in_heel[st.bond_j]
+    budget = STAGE_STEPS[ctx.level]
+    stages = [("gravity", {"gravity": 1.0, "seismic": 0.0}, None)] + \
+             [(f"lambda={lam:g}", {"seismic": lam}, lam) for lam in LAMBDAS]
+    rows, profiles = [], []
+    total_steps = 0
+    ok_before_collapse = True
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for label, factors, lam in stages:
+            if not ok_before_collapse:
+                rows.append({"label": label, "lambda": lam, "skipped": True})
+                continue
+            r = _relax_stage(st, cond, factors, budget, crest, H, label)
+            total_steps += r["steps"]
+            b = _broken(st)
+            mid = 0.5 * (lat.x0[st.bond_i[b]] + lat.x0[st.bond_j[b]])
+            r.update({
+                "label": label, "lambda": 0.0 if lam is None else lam, "skipped": False,
+                "broken": int(b.sum()), "broken_fraction": float(b.mean()),
+                "heel_broken": int(np.count_nonzero(b & heel_bonds)),
+                "heel_broken_fraction": float(np.count_nonzero(b & heel_bonds) / max(1, heel_bonds.sum())),
+                "broken_centroid_m": mid.mean(axis=0).tolist() if mid.size else None,
+                "crest_u_m": st.u[crest].tolist(),
+                "crest_disp_m": float(np.linalg.norm(st.u[crest])),
+                "centre_line_mean_disp_m": float(np.mean(np.linalg.norm(st.u[line], axis=1))),
+            })
+            rows.append(r)
+            order = np.argsort(lat.x0[line, 1])
+            profiles.append((label, lat.x0[line[order], 1], st.u[line[order]].copy()))
+            if r["collapsed"]:
+                ok_before_collapse = False  # no equilibrium: later stages cannot be defined
+            if label == "lambda=0.5":
+                from dlsm.io import write_snapshot
+
+                write_snapshot(ctx.out_dir / "dam_seismic_0.5g.vtu", st)
+    wall = time.perf_counter() - t0
+    from dlsm.io import write_snapshot
+
+    write_snapshot(ctx.out_dir / "dam_seismic_final.vtu", st)
+    done = [r for r in rows if not r["skipped"]]
+    seis = [r for r in done if r["label"] != "gravity"]
+    disp = [r["crest_disp_m"] for r in seis]
+    brk = [r["broken"] for r in seis]
+    metrics = {
+        "gravity_broken_fraction": done[0]["broken_fraction"],
+        "gravity_crest_settlement_m": -done[0]["crest_u_m"][1],
+        "unconverged_stages_below_0.8": sum(1 for r in done if r["lambda"] < 0.8 and not r["converged"]),
+        "displacement_decrease": float(max([0.0] + [a - b for a, b in zip(disp[:-1], disp[1:])])),
+        "breakage_decrease": float(max([0] + [a - b for a, b in zip(brk[:-1], brk[1:])])),
+    }
+    for r in seis:
+        k = f"{r['lambda']:g}"
+        metrics[f"broken_fraction_{k}"] = r["broken_fraction"]
+        metrics[f"broken_bonds_{k}"] = r["broken"]
+        metrics[f"heel_broken_{k}"] = r["heel_broken"]
+        metrics[f"heel_broken_fraction_{k}"] = r["heel_broken_fraction"]
+        metrics[f"crest_displacement_m_{k}"] = r["crest_disp_m"]
+        metrics[f"centre_line_mean_displacement_m_{k}"] = r["centre_line_mean_disp_m"]
+        metrics[f"converged_{k}"] = r["converged"]
+        metrics[f"collapsed_{k}"] = r["collapsed"]
+    notes = [f"DC rockfill I, nu cap 0.25, h = {h:g} m, heel = within {max(3.0, HEEL_PARTICLES * h):g} m "
+             f"of the toe; loading path gravity -> 0.2 -> 0.5 -> 0.8 g"]
+    for r in rows:
+        if r["skipped"]:
+            notes.append(f"{r['label']}: not run (the previous stage had no equilibrium)")
+            continue
+        state = "equilibrium" if r["converged"] else ("COLLAPSE (no pseudo-static equilibrium)"
+                                                      if r["collapsed"] else
+                                                      f"not converged (ratio {r['ratio']:.1e})")
+        notes.append(f"{r['label']}: {state}; broken {r['broken']} ({100 * r['broken_fraction']:.2f} %), "
+                     f"{r['heel_broken']} near the heel; crest |u| {r['crest_disp_m']:.3g} m")
+    first_break = next((r for r in seis if r["broken"] > 0), None)
+    r05 = next((r for r in seis if r["lambda"] == 0.5), None)
+    if r05 is not None and r05["heel_broken"] == 0:
+        notes.append("the model does NOT fail from the heel at 0.5 g: with u_n* = 0.02 m a bond breaks "
+                     f"only at the strain u_n*/h = {UN_STAR_M / h:.3g}, far beyond what 0.5 g gives at "
+                     "the heel (the heel is confined by the foundation and the weight above it); "
+                     "failure, when it comes, is a global sliding mechanism of the slopes"
+                     if first_break is None or first_break["lambda"] > 0.5 else
+                     "the model breaks bonds at 0.5 g, but not at the heel")
+    # files
+    files = []
+    with open(ctx.out_dir / "stages.csv", "w") as fh:
+        fh.write("stage,lambda,converged,collapsed,steps,broken,broken_fraction,heel_broken,"
+                 "crest_ux_m,crest_uy_m,crest_disp_m,centre_line_mean_disp_m\n")
+        for r in done:
+            fh.write(f"{r['label']},{r['lambda']:g},{int(r['converged'])},{int(r['collapsed'])},{r['steps']},"
+                     f"{r['broken']},{r['broken_fraction']:.6g},{r['heel_broken']},{r['crest_u_m'][0]:.6g},"
+                     f"{r['crest_u_m'][1]:.6g},{r['crest_disp_m']:.6g},{r['centre_line_mean_disp_m']:.6g}\n")
+    files.append("stages.csv")
+    with open(ctx.out_dir / "centre_line.csv", "w") as fh:
+        fh.write("stage,y_m,ux_m,uy_m,disp_m\n")
+        for label, y, u in profiles:
+            for yy, uu in zip(y, u):
+                fh.write(f"{label},{yy:.6g},{uu[0]:.6g},{uu[1]:.6g},{np.linalg.norm(uu):.6g}\n")
+    files.append("centre_line.csv")
+    series = [{"x": np.linalg.norm(u, axis=1), "y": y, "fmt": ".-", "label": label}
+              for label, y, u in profiles if np.all(np.abs(u) < COLLAPSE_FRACTION * H * 10)]
+    line_plot(ctx.out_dir / "centre_line.png", series, "total displacement (m)", "height y (m)",
+              "dam-seismic: centre-line displacement per stage (paper Fig. 18)")
+    files.append("centre_line.png")
+    line_plot(ctx.out_dir / "crest_vs_lambda.png",
+              [{"x": [r["lambda"] for r in done], "y": [r["crest_disp_m"] for r in done], "fmt": "o-",
+                "label": "crest centre |u|"}],
+              "lambda (horizontal acceleration / g)", "displacement (m)",
+              "dam-seismic: crest displacement against lambda", logy=True)
+    files.append("crest_vs_lambda.png")
+    files += ["dam_seismic_final.vtu"] + (["dam_seismic_0.5g.vtu"] if r05 is not None else [])
+    return SceneResult(
+        scene=NAME, level=ctx.level, metrics=metrics,
+        methods={"dlsm": MethodStats(wall_s=wall, particles=lat.n_particles, bonds=lat.n_bonds,
+                                     steps=total_steps)},
+        tolerances=TOLERANCES, files=files, notes=notes,
+        convergence=[{"method": "dlsm-explicit", "size_m": h, "particles": lat.n_particles,
+                      "bonds": lat.n_bonds, "steps": total_steps, "wall_s": wall,
+                      "error": float("nan")}],
+    )

@@ -1,0 +1,242 @@
+"""notched-tension: fracture from a notch (paper Sec. 4.1, Figs. 9-10), rockfill I, u_n* = 0.009 mm.
+
+Set-up (dlsm.geometry.scenes.notched_tension; the paper gives no dimensions): a bar 100 (x) x 50
+(y) x 10 (z) mm with an edge notch 10 mm deep at mid-length cut into y = 0. The notch is made
+2 h wide (h the particle size; 2 mm at full, the builder's default): a rasterised notch must
+remove at least one whole column of cells, and with L / h even two columns centred on x = L/2
+are removed exactly. Grips: "left" (x = 0) clamped (u = 0), "right" (x = L) a rigid grip pulled
+in +x by explicit quasi-static displacement increments (u_y = u_z = 0 there). Fracture (Eq. 11)
+exists only in the explicit solver, so this scene is explicit whatever ``--solver`` says.
+
+Material (choice): Duncan-Chang rockfill I (Table 1), as in the paper, with the default sigma3
+floor (0.1 p_a): in tension sigma3 < 0 is floored for E_i and q_f, and q = sigma1 - sigma3 is the
+tensile stress, so under uniaxial tension DC follows the hyperbola q = eps / (1/E_i + R_f eps /
+q_f) at sigma3 = floor. The Poisson cap is lowered to 0.25 (k_s >= 0): with k_s < 0 (nu > 0.25)
+the engine diverges as soon as bonds break (measured here: nu = 0.30 and 0.38 blow up at the
+first broken bond, elastic and DC alike; 0.20 and 0.25 run) -- reported to the engine's owner.
+Density 2000 kg/m3 (not given; irrelevant for statics).
+
+Tensile strength implied by u_n* (written down): in uniaxial tension sigma_x the most stretched
+bond is the face bond along x, u_n = eps_x h (diagonal bonds: (1 - nu) eps_x h / sqrt 2), and the
+lattice reproduces uniform strain exactly, so a bond breaks at eps* = u_n* / h and
+sigma_t = q_DC(eps*) = eps* / (1/E_i + R_f eps* / q_f) (linear elastic: E u_n* / h; the bond
+force / cell area k_n u_n* / h^2 = E u_n* / (5 (1 - 2 nu) h) ignores the shear springs and
+diagonals and is not used). With E_i = 236.6 MPa, q_f = 748 kPa at the floor: h = 2 mm gives
+0.46 MPa, matching the paper's "about 0.48 MPa"; the strength is mesh dependent (~1/h at small
+eps*), as any fixed u_n* makes it. Estimate of the peak: F_net = sigma_t (W - d) t.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from dlsm import kernels
+from dlsm.conditions import Conditions
+from dlsm.geometry.scenes import notched_tension
+from dlsm.lattice import build_lattice
+from dlsm.material.duncan_chang import PA_KPA, TABLE1, DCSettings
+from dlsm.solvers import explicit as ex
+from dlsm.state import DCMaterial, EngineSettings, new_state
+from verification.plots import line_plot
+from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+
+NAME = "notched-tension"
+DESCRIPTION = "notched specimen in tension, DC rockfill I, u_n* = 0.009 mm: force-displacement, peak, crack path"
+UN_STAR_M = 9.0e-6
+RHO = 2000.0
+NU_CAP_FRACTURE = 0.25  # k_s >= 0: the engine diverges on breakage with k_s < 0 (see docstring)
+DC_SETTINGS = DCSettings(nu_cap=NU_CAP_FRACTURE)
+PARTICLE = {"test": 0.005, "quick": 0.0025, "full": 0.001}
+# increments up to U_MAX_FACTOR * eps* * L (the peak comes at about a third of it); the run stops
+# once the specimen has parted
+N_INC = {"test": 24, "quick": 30, "full": 60}
+U_MAX_FACTOR = 0.8
+QS = ex.QuasiStaticSettings(tol=1e-4, max_steps=8000, ramp_steps=50)
+PARTED = 0.02  # force below 2 % of the peak after the peak: the specimen has parted
+
+
+def kt_notch(depth_m: float, h: float) -> float:
+    """Inglis-type concentration 1 + 2 sqrt(d / rho) of the rasterised notch, tip radius rho = h
+    (half the 2h notch width): the most the notch can lower the peak below the net section."""
+    return 1.0 + 2.0 * np.sqrt(depth_m / h)
+
+
+def _tolerances(level: str) -> dict[str, Tolerance]:
+    h = PARTICLE[level]
+    kt = kt_notch(0.01, h)
+    return {
+        "crack_rms_offset_h": Tolerance(2.0, "a straight crack from the notch: bond midpoints of a "
+                                        "crack in the 2h notch band lie within 1.5 h of the notch "
+                                        "plane; 2 h allows a one-cell step"),
+        "ligament_uncrossed_fraction": Tolerance(0.1, "the crack must cross the whole ligament (a "
+                                                 "parted specimen); 10 % = the last cell rows "
+                                                 "at the free edge, which may part by shear/diagonals"),
+        "residual_force_fraction": Tolerance(PARTED, "a through crack leaves the halves unconnected: "
+                                             "the force falls to the relaxation noise"),
+        "first_break_distance_h": Tolerance(1.5, "the first bond to break is at the notch tip (the "
+                                            "stress concentration): within a cell diagonal of it"),
+        "peak_over_net_excess": Tolerance(0.07, "the net section at sigma_t bounds the peak; lateral "
+                                          "constraint can raise it by at most 1/(1-nu^2) - 1 = 6.7 % "
+                                          "at nu = 0.25"),
+        "peak_below_net_shortfall": Tolerance(round(1.0 - 1.0 / kt, 3),
+                                              f"the notch concentration (Kt = 1 + 2 sqrt(d/rho) = "
+                                              f"{kt:.2f} for rho = h) lowers the peak below the net "
+                                              "section by at most 1 - 1/Kt"),
+    }
+
+
+TOLERANCES = _tolerances("quick")
+
+
+def dc_tensile_strength_pa(h: float, un_star_m: float = UN_STAR_M,
+                           settings: DCSettings = DC_SETTINGS) -> tuple[float, float]:
+    """(sigma_t (Pa), eps*): the DC hyperbola at the sigma3 floor at the bond strain u_n*/h."""
+    p = TABLE1["I"]
+    s3 = settings.sigma3_floor_kpa
+    ei = p.K * PA_KPA * (s3 / PA_KPA) ** p.n  # Eq. 3, kPa
+    sphi, cphi = np.sin(np.radians(p.phi_deg)), np.cos(np.radians(p.phi_deg))
+    qf = (2 * p.c_kpa * cphi + 2 * s3 * sphi) / (1 - sphi)
+    eps = un_star_m / h
+    return float(eps / (1.0 / ei + p.Rf * eps / qf) * 1e3), float(eps)
+
+
+def _broken_midpoints(st) -> np.ndarray:
+    b = np.nonzero(st.bond_state == kernels.BOND_BROKEN)[0]
+    x0 = st.lattice.x0
+    return 0.5 * (x0[st.bond_i[b]] + x0[st.bond_j[b]])
+
+
+def _crack_png(path, mid, meta, h, first) -> None:
+    import matplotlib.pyplot as plt
+
+    L, W, d, b = (meta[k] for k in ("length_m", "width_m", "notch_depth_m", "notch_width_m"))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(np.array([0, L / 2 - b / 2, L / 2 - b / 2, L / 2 + b / 2, L / 2 + b / 2, L, L, 0, 0]) * 1e3,
+            np.array([0, 0, d, d, 0, 0, W, W, 0]) * 1e3, "k-", lw=1)
+    if mid.size:
+        ax.plot(mid[:, 0] * 1e3, mid[:, 1] * 1e3, "r.", ms=3, label="broken bonds (midpoints)")
+    if first.size:
+        ax.plot(first[:, 0] * 1e3, first[:, 1] * 1e3, "bx", ms=6, label="first to break")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_title(f"notched tension: crack (all z projected), h = {h * 1e3:g} mm")
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def run(ctx: RunContext) -> SceneResult:
+    h = PARTICLE[ctx.level]
+    t0 = time.perf_counter()
+    scene = notched_tension(notch_width_m=2 * h, mesh_size_m=max(h, 0.002))
+    meta = scene.meta
+    L, W, T, d = meta["length_m"], meta["width_m"], meta["thickness_m"], meta["notch_depth_m"]
+    lat = build_lattice(scene, h)
+    st = new_state(lat, DCMaterial(TABLE1["I"], DC_SETTINGS), RHO,
+                   EngineSettings(fracture=True, un_star_m=UN_STAR_M))
+    cond = Conditions(lat)
+    cond.fix("left")
+    cond.fix("right", (1, 2))
+    cond.displacement_control("pull", "right", 0)
+    sigma_t, eps_star = dc_tensile_strength_pa(h)
+    f_net = sigma_t * (W - d) * T
+    n_inc = N_INC[ctx.level]
+    du = U_MAX_FACTOR * eps_star * L / n_inc
+    u_hist, f_hist, nb_hist, steps, conv = [0.0], [0.0], [0], 0, []
+    first = np.zeros((0, 3))
+    for k in range(1, n_inc + 1):
+        u = k * du
+        hist = ex.quasi_static(st, cond, [ex.Increment(displacements_m={"pull": u}, label=f"u={u:.3e}")],
+                               QS, measure_sets=["right"], progress=False)
+        steps += hist.steps[0]
+        conv.append(bool(hist.converged[0]))
+        u_hist.append(u)
+        f_hist.append(float(hist.reaction["right"][0][0]))
+        nb_hist.append(st.n_broken())
+        if nb_hist[-1] > 0 and first.size == 0:
+            first = _broken_midpoints(st)
+        print(f"notched-tension: u = {u * 1e3:.4f} mm, F = {f_hist[-1]:.2f} N, broken {nb_hist[-1]}",
+              file=sys.stderr)
+        fpk = max(f_hist)
+        if fpk > 0 and f_hist[-1] < PARTED * fpk and nb_hist[-1] > 0:
+            break
+    wall = time.perf_counter() - t0
+    u_arr, f_arr = np.array(u_hist), np.array(f_hist)
+    ipk = int(np.argmax(f_arr))
+    f_peak = float(f_arr[ipk])
+    mid = _broken_midpoints(st)
+    xn = meta["notch_x_m"]
+    if mid.size:
+        rms = float(np.sqrt(np.mean((mid[:, 0] - xn) ** 2)))
+        # ligament rows (cells of height h from the notch tip to y = W) crossed by a broken bond
+        # within 2 h of the notch plane
+        near = mid[np.abs(mid[:, 0] - xn) <= 2 * h]
+        rows = np.arange(int(round(d / h)), int(round(W / h)))
+        crossed = np.array([np.any(np.abs(near[:, 1] - (r + 0.5) * h) <= 0.5 * h + 1e-12) for r in rows])
+        crossed_frac = float(np.mean(crossed))
+        tip = np.array([xn, d])
+        # distance of the first broken bonds from the notch tip edge (the line x = xn, y = d)
+        dist_tip = float(np.min(np.maximum(np.abs(first[:, 0] - xn) - meta["notch_width_m"] / 2, 0.0)
+                                + np.abs(first[:, 1] - tip[1]))) / h
+    else:
+        rms, crossed_frac, dist_tip = float("nan"), 0.0, float("nan")
+    ratio = f_peak / f_net
+    metrics = {
+        "peak_force_n": f_peak, "peak_displacement_m": float(u_arr[ipk]),
+        "net_section_force_n": f_net, "tensile_strength_pa": sigma_t, "bond_strain_at_break": eps_star,
+        "peak_over_net": ratio,
+        "peak_over_net_excess": max(0.0, ratio - 1.0), "peak_below_net_shortfall": max(0.0, 1.0 - ratio),
+        "broken_bonds": int(nb_hist[-1]), "broken_fraction": nb_hist[-1] / lat.n_bonds,
+        "crack_rms_offset_m": rms, "crack_rms_offset_h": rms / h, "crack_rms_offset_over_width": rms / W,
+        "ligament_crossed_fraction": crossed_frac, "ligament_uncrossed_fraction": 1.0 - crossed_frac,
+        "residual_force_fraction": float(abs(f_arr[-1]) / f_peak) if f_peak > 0 else float("nan"),
+        "first_break_distance_h": dist_tip,
+        "increments_converged": int(sum(conv)), "increments": len(conv),
+        "notch_kt": kt_notch(d, h),
+    }
+    files = []
+    with open(ctx.out_dir / "force_displacement.csv", "w") as fh:
+        fh.write("u_m,force_n,broken_bonds\n")
+        for a, b, c in zip(u_arr, f_arr, nb_hist):
+            fh.write(f"{a:.6g},{b:.6g},{c:d}\n")
+    files.append("force_displacement.csv")
+    line_plot(ctx.out_dir / "force_displacement.png",
+              [{"x": u_arr * 1e3, "y": f_arr, "fmt": "o-", "label": f"DC-DLSM h = {h * 1e3:g} mm"},
+               {"x": [0, u_arr[-1] * 1e3], "y": [f_net, f_net], "fmt": "k--",
+                "label": f"net section x sigma_t = {sigma_t / 1e6:.2f} MPa"}],
+              "displacement of the right grip (mm)", "force (N)",
+              "notched tension: force-displacement (paper Fig. 10)")
+    files.append("force_displacement.png")
+    _crack_png(ctx.out_dir / "crack.png", mid, meta, h, first)
+    files.append("crack.png")
+    with open(ctx.out_dir / "broken_bonds.csv", "w") as fh:
+        fh.write("x_m,y_m,z_m\n")
+        for p in mid:
+            fh.write(f"{p[0]:.6g},{p[1]:.6g},{p[2]:.6g}\n")
+    files.append("broken_bonds.csv")
+    from dlsm.io import write_snapshot
+
+    write_snapshot(ctx.out_dir / "notched_tension_dlsm.vtu", st)
+    files.append("notched_tension_dlsm.vtu")
+    notes = [
+        "explicit quasi-static displacement control (fracture exists only in the explicit solver)"
+        + ("" if ctx.solver == "explicit" else f"; --solver {ctx.solver} ignored"),
+        f"DC rockfill I, nu cap {NU_CAP_FRACTURE} (k_s >= 0: the engine diverges on breakage with k_s < 0)",
+        f"sigma_t = q_DC(u_n*/h) = {sigma_t / 1e6:.3f} MPa at h = {h * 1e3:g} mm (paper: ~0.48 MPa)",
+        f"peak {f_peak:.1f} N = {ratio:.2f} x net-section estimate {f_net:.1f} N",
+    ]
+    if not all(conv):
+        notes.append(f"{len(conv) - sum(conv)} increment(s) hit the step cap (see stderr)")
+    return SceneResult(
+        scene=NAME, level=ctx.level, metrics=metrics,
+        methods={"dlsm": MethodStats(wall_s=wall, particles=lat.n_particles, bonds=lat.n_bonds, steps=steps)},
+        tolerances=_tolerances(ctx.level), files=files, notes=notes,
+        convergence=[{"method": "dlsm-explicit", "size_m": h, "particles": lat.n_particles,
+                      "bonds": lat.n_bonds, "steps": steps, "wall_s": wall,
+                      "error": rms / W if np.isfinite(rms) else float("nan")}],
+    )
