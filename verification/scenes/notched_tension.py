@@ -207,7 +207,7 @@ def run(ctx: RunContext) -> SceneResult:
     files.append("force_displacement.csv")
     line_plot(ctx.out_dir / "force_displacement.png",
               [{"x": u_arr * 1e3, "y": f_arr, "fmt": "o-", "label": f"DC-DLSM h = {h * 1e3:g} mm"},
-               {"x": [0, u_arr[-1] * 1e3], "y": [f_net, f_net], "fmt": "k--",
+               {"x": [0, u_arr[-1] * 1e3], "y": [f_net, f_net], "fmt": "--", "color": "k",
                 "label": f"net section x sigma_t = {sigma_t / 1e6:.2f} MPa"}],
               "displacement of the right grip (mm)", "force (N)",
               "notched tension: force-displacement (paper Fig. 10)")

@@ -1,0 +1,83 @@
+"""The fracture scenes (notched-tension, dam-seismic) at level "test", through the runner.
+
+No FEM exists for fracture: the checks are the physics of the scenes (see each TOLERANCES), plus
+where the broken bonds are: the notch's first broken bond at its tip, the crack in the notch plane.
+"""
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+
+from verification.runner import run_scene
+
+
+@pytest.fixture(scope="module")
+def notched(tmp_path_factory):
+    out = tmp_path_factory.mktemp("results")
+    return run_scene("notched-tension", "test", data=None, options={}, solver="explicit",
+                     results=out), out / "notched-tension" / "test"
+
+
+@pytest.fixture(scope="module")
+def dam(tmp_path_factory):
+    out = tmp_path_factory.mktemp("results")
+    return run_scene("dam-seismic", "test", data=None, options={}, solver="explicit",
+                     results=out), out / "dam-seismic" / "test"
+
+
+def test_notched_tension_passes_its_physics_checks(notched):
+    res, out = notched
+    assert res.passed, {k: (res.metrics.get(k), ok) for k, ok in res.checks.items()}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["passed"] is True
+    m = res.metrics
+    # the peak lies below the net-section strength (the notch concentrates stress) but above
+    # the net section divided by the notch's concentration factor
+    assert m["net_section_force_n"] / m["notch_kt"] <= m["peak_force_n"] <= 1.07 * m["net_section_force_n"]
+
+
+def test_notched_tension_crack_runs_from_the_notch_tip(notched):
+    res, out = notched
+    m = res.metrics
+    h = 0.005  # the test level's particle size
+    assert m["broken_bonds"] > 0
+    assert m["first_break_distance_h"] <= 1.5  # the first bond breaks at the notch tip
+    with open(out / "broken_bonds.csv") as fh:
+        pts = np.array([[float(r["x_m"]), float(r["y_m"])] for r in csv.DictReader(fh)])
+    assert pts.shape[0] == m["broken_bonds"]
+    # every broken bond lies in the notch band (notch 2h wide at x = 50 mm, +-1 cell) and in the
+    # ligament (y above the notch tip at 10 mm, less half a cell)
+    assert np.all(np.abs(pts[:, 0] - 0.05) <= 2 * h + 1e-9)
+    assert np.all(pts[:, 1] >= 0.01 - 0.5 * h - 1e-9)
+    # the force-displacement curve: rises, peaks, and falls to ~0 once the specimen has parted
+    with open(out / "force_displacement.csv") as fh:
+        f = np.array([float(r["force_n"]) for r in csv.DictReader(fh)])
+    assert np.all(np.isfinite(f))
+    k = int(np.argmax(f))
+    assert 0 < k < f.size - 1
+    assert np.all(np.diff(f[:k + 1]) > 0)
+    assert abs(f[-1]) < 0.02 * f[k]
+
+
+def test_dam_seismic_passes_its_physics_checks(dam):
+    res, out = dam
+    assert res.passed, {k: (res.metrics.get(k), ok) for k, ok in res.checks.items()}
+    m = res.metrics
+    assert m["gravity_broken_fraction"] == 0.0 and m["broken_bonds_0.2"] == 0
+    # gravity settles the crest (downwards, by a finite, small amount against the 45 m height)
+    assert 0.0 < m["gravity_crest_settlement_m"] < 0.01 * 45.0
+    # the response grows with lambda: crest displacement strictly increases 0.2 -> 0.5
+    assert m["crest_displacement_m_0.5"] > m["crest_displacement_m_0.2"]
+    # breakage, where it happens, does not decrease; the summary's numbers are finite
+    assert m["broken_bonds_0.8"] >= m["broken_bonds_0.5"] >= m["broken_bonds_0.2"]
+    summary = json.loads((out / "summary.json").read_text())
+    for k, v in summary["metrics"].items():
+        if isinstance(v, float):
+            assert math.isfinite(v), k
+    with open(out / "stages.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["stage"] for r in rows][:3] == ["gravity", "lambda=0.2", "lambda=0.5"]
+    assert all(r["converged"] == "1" for r in rows[:3])
