@@ -1,0 +1,357 @@
+"""triaxial: drained triaxial tests on the DC-DLSM cube, from triaxial data to curves.
+
+The non-parameterised promise: the data file goes in (``--data FILE``, default the bundled
+rockfill I synthetic set), the Duncan-Chang parameters come out of
+:func:`dlsm.material.calibration.fit_dc`, and for each confining pressure of the data the cube
+(the paper's 20 mm with 1 mm particles at ``full``) is tested:
+
+* rollers on x0, y0, z0; isotropic consolidation by pressure on x1, y1, z1 from a seating
+  pressure (above the model's sigma3 floor, so no particle starts on it) to sigma3, in
+  geometric steps;
+* shear: z1 under axial displacement control (smooth platen), the lateral pressures held,
+  strains counted from the end of consolidation, to the data's largest axial strain (capped at
+  15 %); the steps grow with the strain (small where the curve bends most);
+* measured as in the laboratory (Eqs. 28-31): strains from mean face displacements over the
+  distance between the outer particle layers, sigma_1 from the z1 reaction over the face area.
+
+References, same parameters and :class:`DCSettings`: the material-point driver
+(:func:`dlsm.material.driver.predict_curves`, the exact integration of the model along the
+drained path) on the DLSM's own strain grid, and the incremental DC FEM cube
+(:func:`reference_fem.duncan_chang.triaxial_cube`). The data points are shown and their misfit
+reported (it measures the model and the fit, not the solver).
+
+Metrics, per sigma3 in ``per_sigma3`` and as the max over pressures:
+``q_rms_rel`` = RMS over the curve of (q_DLSM - q_MP) / q_f, q_f the Mohr-Coulomb deviator at
+failure; ``ev_rms`` = RMS of eps_vol(DLSM) - eps_vol(MP) (fraction); ``fem_q_rms_rel`` the same
+for FEM vs MP; ``data_q_rms_rel`` DLSM vs the data points (interpolated, up to the data's peak).
+"""
+
+from __future__ import annotations
+
+import csv
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dlsm import measure
+from dlsm.conditions import Conditions
+from dlsm.errors import InputError
+from dlsm.io import write_snapshot
+from dlsm.lattice import cubic_box_lattice
+from dlsm.material.calibration import fit_dc
+from dlsm.material.driver import predict_curves
+from dlsm.material.duncan_chang import DCParams, DCSettings, failure_q_kpa, pack
+from dlsm.material.triaxial_data import TriaxialTest, read_triaxial_csv
+from dlsm.solvers import explicit, implicit
+from dlsm.state import DCMaterial, EngineSettings, new_state
+from verification.plots import speed_accuracy
+from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+
+NAME = "triaxial"
+DESCRIPTION = "drained triaxial cube from triaxial data (fit_dc): DLSM vs material point, DC FEM, data"
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "examples" / "triaxial_rockfill_synthetic.csv"
+SIDE_M = 0.02  # the paper's cube
+DENSITY = 2000.0  # kg/m3; quasi-static (mass-scaled), the answer does not depend on it
+EPS_CAP = 0.15  # largest axial strain sheared to (the paper's curves end at 15 %)
+SEAT_FRACTION = 0.1  # seating pressure = this x sigma3 (above the 10 kPa floor for sigma3 >= 102 kPa)
+
+
+@dataclass(frozen=True)
+class Level:
+    """Resolution of one level: particles across, shear increments, consolidation increments,
+    FEM increments, how many of the data's pressures (None = all)."""
+
+    n: int
+    n_shear: int
+    n_consol: int
+    n_fem: int
+    pressures: int | None
+    tol: float = 1e-4
+
+
+LEVELS = {
+    "test": Level(n=6, n_shear=24, n_consol=4, n_fem=40, pressures=2),
+    "quick": Level(n=10, n_shear=40, n_consol=5, n_fem=60, pressures=None),
+    "full": Level(n=20, n_shear=100, n_consol=8, n_fem=150, pressures=None),
+}
+
+TOLERANCES = {
+    "q_rms_rel": Tolerance(0.05, "the issue's 5 % at every pressure: the lattice's boundary layer "
+                           "makes the cube softer by about 0.45/n (4.5 % at n = 10 on the elastic "
+                           "part, less towards failure, where q is set by strength), and the "
+                           "explicit DC update is first order in the increment (tangent at the "
+                           "increment's start, stiff-biased)"),
+    "ev_rms": Tolerance(0.005, "eps_vol = eps_a (1 - 2 nu_t) along the path: the lattice's "
+                        "apparent nu lies O(1/n) below the input (0.004 at n = 20, patch), i.e. "
+                        "about 2 x 0.01 x eps_a ~ 0.003 at eps_a = 15 % for n = 6-10"),
+    "fem_q_rms_rel": Tolerance(0.03, "the FEM cube is homogeneous (smooth platens), so it only "
+                               "differs from the material point by its increments (mid-increment "
+                               "tangent, second order): a cross-check of the reference itself"),
+}
+
+
+# --------------------------------------------------------------------------------------------
+def shear_targets(eps_max: float, n: int, grading: float = 1.5) -> np.ndarray:
+    """(n,) axial strain targets eps_max (k/n)^grading: small steps where the curve bends most."""
+    return eps_max * (np.arange(1, n + 1) / n) ** grading
+
+
+def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str]):
+    if solver == "explicit":
+        return explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=tol, max_steps=20000),
+                                     measure_sets=sets, progress=False)
+    if solver == "implicit":
+        return implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=tol, max_iterations=40),
+                                     measure_sets=sets, progress=False)
+    raise InputError(f"--solver {solver!r}: explicit or implicit")
+
+
+def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: int, side_m: float,
+                  eps_targets: np.ndarray, solver: str = "explicit", n_consol: int = 5,
+                  tol: float = 1e-4) -> dict:
+    """Drained triaxial test of an n^3 DLSM cube of side ``side_m`` (m) at ``sigma3_kpa`` (kPa).
+
+    Returns eps_axial, q_kpa, eps_vol (compression positive, from the end of consolidation, the
+    first entry 0 at the end of consolidation), the final state, steps, wall time, convergence."""
+    t0 = time.perf_counter()
+    lat = cubic_box_lattice((n, n, n), side_m / n)
+    st = new_state(lat, DCMaterial(params, settings), DENSITY, EngineSettings())
+    cond = Conditions(lat)
+    for a in range(3):
+        cond.roller(measure.face_pair(a)[0], a)
+    for name in "xyz":
+        cond.pressure(f"{name}1", 1.0, name=name)  # 1 Pa, scaled by the increments' factors
+    faces = [f"{c}{s}" for c in "xyz" for s in "01"]
+    p3 = sigma3_kpa * 1e3
+    seat = SEAT_FRACTION * p3
+    ps = seat * (p3 / seat) ** (np.arange(0, n_consol + 1) / n_consol)
+    incs = [explicit.Increment(factors=dict(x=p, y=p, z=p), label=f"consolidation {p / 1e3:.0f} kPa")
+            for p in ps]
+    h1 = _qs(solver, cond, st, incs, tol, faces)
+    u0 = {f: np.array(h1.mean_u[f][-1]) for f in faces}
+    L = [measure.effective_length(lat, a) for a in range(3)]
+    cond.displacement_control("axial", "z1", 2)
+    uz0 = u0["z1"][2]
+    incs = [explicit.Increment(factors=dict(z=0.0), displacements_m={"axial": uz0 - e * L[2]},
+                               label=f"shear {100 * e:.2f} %") for e in eps_targets]
+    h2 = _qs(solver, cond, st, incs, tol, faces)
+    area = measure.face_area(lat, "z1")
+    ea, q, ev = [0.0], [0.0], [0.0]
+    for k in range(len(eps_targets)):
+        eps = np.array([(h2.mean_u[f"{c}1"][k][a] - u0[f"{c}1"][a]) - (h2.mean_u[f"{c}0"][k][a] - u0[f"{c}0"][a])
+                        for a, c in enumerate("xyz")]) / np.array(L)  # Eqs. 28-30, tension +
+        s1 = -h2.reaction["z1"][k][2] / area / 1e3  # Eq. 31, kPa, compression +
+        ea.append(-eps[2])
+        q.append(s1 - sigma3_kpa)
+        ev.append(-eps.sum())
+    conv = all(h1.converged) and all(h2.converged)
+    return {"eps_axial": np.array(ea), "q_kpa": np.array(q), "eps_vol": np.array(ev), "state": st,
+            "steps": int(sum(h1.steps) + sum(h2.steps)), "wall_s": time.perf_counter() - t0,
+            "converged": conv, "particles": lat.n_particles, "bonds": lat.n_bonds}
+
+
+def fem_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, eps_max: float,
+                 n_increments: int, side_m: float = SIDE_M) -> dict:
+    """The incremental DC FEM cube (homogeneous: smooth platens, so a coarse mesh is exact)."""
+    from dlsm.geometry.scenes import triaxial_cube as cube_scene
+    from reference_fem.duncan_chang import triaxial_cube
+
+    t0 = time.perf_counter()
+    scene = cube_scene(side_m, mesh_size_m=side_m / 2)
+    r = triaxial_cube(params, sigma3_kpa, eps_max, n_increments, settings, scene=scene, n_consolidation=3)
+    return {"eps_axial": r.eps_axial, "q_kpa": r.q_kpa, "eps_vol": r.eps_vol, "dofs": r.dofs,
+            "wall_s": time.perf_counter() - t0, "flags": r.flags}
+
+
+def compare(params: DCParams, settings: DCSettings, sigma3_kpa: float, curve: dict) -> tuple[float, float]:
+    """(RMS (q - q_MP) / q_f, RMS (eps_vol - eps_vol_MP)) of a curve on its own strain grid."""
+    mp = predict_curves(params, sigma3_kpa, settings=settings, eps_axial=curve["eps_axial"])
+    qf = failure_q_kpa(sigma3_kpa, pack(params, settings))
+    return (float(np.sqrt(np.mean(((curve["q_kpa"] - mp.q_kpa) / qf) ** 2))),
+            float(np.sqrt(np.mean((curve["eps_vol"] - mp.eps_vol) ** 2))))
+
+
+def data_misfit(params: DCParams, settings: DCSettings, test: TriaxialTest, curve: dict) -> float:
+    """RMS (q_curve - q_data) / q_f over the data points up to the data's peak q that lie inside
+    the curve's strain range (curve interpolated linearly)."""
+    ip = int(np.argmax(test.q_kpa))
+    e, q = test.eps_axial[: ip + 1], test.q_kpa[: ip + 1]
+    m = e <= curve["eps_axial"][-1]
+    qf = failure_q_kpa(test.sigma3_kpa, pack(params, settings))
+    qc = np.interp(e[m], curve["eps_axial"], curve["q_kpa"])
+    return float(np.sqrt(np.mean(((qc - q[m]) / qf) ** 2)))
+
+
+# --------------------------------------------------------------------------------------------
+# The DC Poisson ratio cap of this scene (see SCENE_SETTINGS' note). 0.25 is where the shear
+# spring k_s of Eq. 12 changes sign: at or below it every bond is positive (semi-)definite and
+# the damped relaxation is stable for any neighbour-to-neighbour stiffness contrast.
+NU_CAP_SCENE = 0.25
+SCENE_SETTINGS = DCSettings(nu_cap=NU_CAP_SCENE)
+NU_CAP_NOTE = (
+    f"DCSettings nu_cap = {NU_CAP_SCENE} for all three methods (the default 0.38 is not usable "
+    "in sheared cubes): with 0.38 the 6^3 and 10^3 cubes diverged at ~0.7 % axial strain; the "
+    "x1/y1 edge particles lose their lateral stress, reach failure first and make an E_t contrast "
+    "> 100 with their neighbours (the lattice's stability limit at contrast 100 is nu ~ 0.30); "
+    "0.35 and 0.30 diverged on 6^3 too (0.30 ran on 10^3). At nu <= 0.25, k_s >= 0 on every bond: "
+    "stable for any contrast. The fitted rockfill has nu_i = G - F lg(s3/pa) > 0.38 at every "
+    "pressure, so nu_t sits on the cap throughout and eps_vol is the cap's (compression only; "
+    "the data's dilation cannot be reproduced by a capped model)")
+
+
+def _write_curves(path: Path, rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]) -> None:
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["sigma3_kpa", "eps_axial", "q_kpa", "eps_vol"])
+        for s3, e, q, v in rows:
+            for a, b, c in zip(e, q, v):
+                w.writerow([f"{s3:g}", f"{a:.8e}", f"{b:.8e}", f"{c:.8e}"])
+
+
+def _plot(path: Path, tests: list[TriaxialTest], curves: dict, title: str) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for k, t in enumerate(tests):
+        col = colours[k % len(colours)]
+        c = curves[t.sigma3_kpa]
+        a1.plot(100 * t.eps_axial, t.q_kpa, "o", ms=3, color=col, mfc="none",
+                label=f"data {t.sigma3_kpa:g} kPa")
+        a2.plot(100 * t.eps_axial, 100 * t.eps_vol, "o", ms=3, color=col, mfc="none")
+        for key, fmt, lab in (("mp", "-", "material point"), ("fem", "--", "FEM"), ("dlsm", "s:", "DLSM")):
+            cc = c[key]
+            a1.plot(100 * cc["eps_axial"], cc["q_kpa"], fmt, ms=3, color=col, label=lab if k == 0 else None)
+            a2.plot(100 * cc["eps_axial"], 100 * cc["eps_vol"], fmt, ms=3, color=col)
+    a1.set_xlabel("axial strain (%)")
+    a1.set_ylabel("q = sigma1 - sigma3 (kPa)")
+    a2.set_xlabel("axial strain (%)")
+    a2.set_ylabel("volumetric strain (%, contraction +)")
+    for a in (a1, a2):
+        a.grid(True, alpha=0.3)
+    a1.legend(fontsize=7)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _row(method: str, size_m: float, particles, dofs, steps, increments: int, wall_s: float,
+         error: float, sigma3_kpa: float) -> dict:
+    """One convergence row (the same keys for every method, as the report's table wants)."""
+    return {"method": method, "size_m": size_m, "particles": particles, "dofs": dofs, "steps": steps,
+            "increments": increments, "wall_s": wall_s, "error": error, "sigma3_kpa": sigma3_kpa}
+
+
+def _log(msg: str) -> None:
+    print(f"triaxial: {msg}", file=sys.stderr, flush=True)
+
+
+def run(ctx: RunContext) -> SceneResult:
+    lv = LEVELS[ctx.level]
+    data = Path(ctx.data_path) if ctx.data_path is not None else DEFAULT_DATA
+    tests_all = read_triaxial_csv(data)
+    fit = fit_dc(tests_all, source=str(data))
+    params, settings = fit.params, SCENE_SETTINGS
+    # one test per pressure (the first), in increasing sigma3; at `test` the lowest and highest
+    by_s3: dict[float, TriaxialTest] = {}
+    for t in tests_all:
+        by_s3.setdefault(t.sigma3_kpa, t)
+    tests = [by_s3[s] for s in sorted(by_s3)]
+    if lv.pressures is not None and len(tests) > lv.pressures:
+        tests = [tests[0], tests[-1]] if lv.pressures == 2 else tests[: lv.pressures]
+    out = Path(ctx.out_dir)
+    per, curves, rows, conv = {}, {}, [], []
+    dl_wall = fem_wall = 0.0
+    steps = 0
+    fem_dofs = 0
+    st_last = None
+    all_conv = True
+    for t in tests:
+        s3 = float(t.sigma3_kpa)
+        eps_max = float(min(EPS_CAP, np.max(t.eps_axial)))
+        d = dlsm_triaxial(params, settings, s3, lv.n, SIDE_M, shear_targets(eps_max, lv.n_shear),
+                          ctx.solver, lv.n_consol, lv.tol)
+        f = fem_triaxial(params, settings, s3, eps_max, lv.n_fem)
+        mp = predict_curves(params, s3, eps_max, 300, settings=settings)
+        q_rel, ev = compare(params, settings, s3, d)
+        fq_rel, fev = compare(params, settings, s3, f)
+        per[s3] = {"q_rms_rel": q_rel, "ev_rms": ev, "fem_q_rms_rel": fq_rel, "fem_ev_rms": fev,
+                   "data_q_rms_rel": data_misfit(params, settings, t, d),
+                   "mp_data_q_rms_rel": data_misfit(params, settings, t, mp._asdict()),
+                   "q_end_dlsm_kpa": float(d["q_kpa"][-1]), "q_end_mp_kpa": float(mp.q_kpa[-1]),
+                   "eps_max": eps_max, "converged": d["converged"]}
+        curves[s3] = {"dlsm": d, "fem": f, "mp": mp._asdict()}
+        rows.append((s3, d["eps_axial"], d["q_kpa"], d["eps_vol"]))
+        dl_wall += d["wall_s"]
+        fem_wall += f["wall_s"]
+        steps += d["steps"]
+        fem_dofs = f["dofs"]
+        all_conv &= d["converged"]
+        st_last = d["state"]
+        conv.append(_row(f"dlsm-{ctx.solver}", SIDE_M / lv.n, d["particles"], None, d["steps"], lv.n_shear,
+                         d["wall_s"], q_rel, s3))
+        conv.append(_row("fem-dc", SIDE_M / 2, None, f["dofs"], None, lv.n_fem, f["wall_s"], fq_rel, s3))
+        _log(f"sigma3 {s3:g} kPa: DLSM q_rms_rel {q_rel:.4f} ev_rms {ev:.2e} ({d['wall_s']:.1f} s, "
+             f"{d['steps']} steps); FEM {fq_rel:.4f} ({f['wall_s']:.1f} s)")
+    notes = [f"data {data.name}: {len(tests_all)} tests; fitted {params.to_dict()}",
+             f"solver {ctx.solver}; cube {SIDE_M * 1e3:g} mm, {lv.n}^3 particles (h = {SIDE_M / lv.n * 1e3:g} mm); "
+             f"{lv.n_consol} consolidation + {lv.n_shear} shear increments (targets eps_max (k/n)^1.5), "
+             f"relaxation tol {lv.tol:g}; FEM {lv.n_fem} increments",
+             NU_CAP_NOTE]
+    if not all_conv:
+        notes.append("WARNING: some DLSM increments stopped at the step cap")
+    # increment study (quick, full): the explicit DC update is path dependent and first order in
+    # the increment; measure how the error moves with the increment count at the lowest pressure
+    metrics_extra = {}
+    if ctx.level != "test":
+        t = tests[0]
+        s3 = float(t.sigma3_kpa)
+        eps_max = float(min(EPS_CAP, np.max(t.eps_axial)))
+        study = {}
+        for m in (lv.n_shear // 2, lv.n_shear * 2):
+            d = dlsm_triaxial(params, settings, s3, lv.n, SIDE_M, shear_targets(eps_max, m), ctx.solver,
+                              lv.n_consol, lv.tol)
+            qr, evr = compare(params, settings, s3, d)
+            study[m] = {"q_rms_rel": qr, "ev_rms": evr, "wall_s": d["wall_s"]}
+            conv.append(_row(f"dlsm-{ctx.solver} increments", SIDE_M / lv.n, d["particles"], None, d["steps"],
+                             m, d["wall_s"], qr, s3))
+            _log(f"increment study sigma3 {s3:g}: {m} increments q_rms_rel {qr:.4f} ev_rms {evr:.2e}")
+        study[lv.n_shear] = {"q_rms_rel": per[s3]["q_rms_rel"], "ev_rms": per[s3]["ev_rms"],
+                             "wall_s": conv[0]["wall_s"]}
+        metrics_extra["increment_study"] = {"sigma3_kpa": s3, "by_increments": dict(sorted(study.items()))}
+    metrics = {
+        "q_rms_rel": max(p["q_rms_rel"] for p in per.values()),
+        "ev_rms": max(p["ev_rms"] for p in per.values()),
+        "fem_q_rms_rel": max(p["fem_q_rms_rel"] for p in per.values()),
+        "data_q_rms_rel": max(p["data_q_rms_rel"] for p in per.values()),
+        "per_sigma3": per, "particles_across": lv.n, "shear_increments": lv.n_shear,
+        "fit_params": params.to_dict(), "nu_cap": NU_CAP_SCENE, **metrics_extra,
+    }
+    files = []
+    _write_curves(out / "curves_dlsm.csv", rows)
+    _write_curves(out / "curves_fem.csv", [(s, c["fem"]["eps_axial"], c["fem"]["q_kpa"], c["fem"]["eps_vol"])
+                                           for s, c in curves.items()])
+    _write_curves(out / "curves_material_point.csv",
+                  [(s, c["mp"]["eps_axial"], c["mp"]["q_kpa"], c["mp"]["eps_vol"]) for s, c in curves.items()])
+    files += ["curves_dlsm.csv", "curves_fem.csv", "curves_material_point.csv"]
+    _plot(out / "triaxial_curves.png", tests, curves,
+          f"triaxial ({data.name}): data, material point, FEM, DLSM {lv.n}^3 [{ctx.level}]")
+    files.append("triaxial_curves.png")
+    with warnings.catch_warnings():  # one particle size per method: no order to fit
+        warnings.simplefilter("ignore")
+        speed_accuracy(out / "triaxial_speed_accuracy.png", conv, "triaxial: q_rms_rel vs material point")
+    files.append("triaxial_speed_accuracy.png")
+    if st_last is not None:
+        write_snapshot(out / "triaxial_last.vtu", st_last)
+        files.append("triaxial_last.vtu")
+    return SceneResult(
+        scene=NAME, level=ctx.level, metrics=metrics,
+        methods={"dlsm": MethodStats(wall_s=dl_wall, particles=st_last.n_particles, bonds=st_last.n_bonds,
+                                     steps=steps),
+                 "fem": MethodStats(wall_s=fem_wall, dofs=fem_dofs)},
+        tolerances=TOLERANCES, files=files, notes=notes, convergence=conv)
