@@ -183,6 +183,9 @@ def run(ctx: RunContext) -> SceneResult:
         metrics[f"heel_broken_fraction_{k}"] = r["heel_broken_fraction"]
         metrics[f"crest_displacement_m_{k}"] = r["crest_disp_m"]
         metrics[f"centre_line_mean_displacement_m_{k}"] = r["centre_line_mean_disp_m"]
+        if r["broken_centroid_m"] is not None:
+            metrics[f"broken_centroid_x_m_{k}"] = r["broken_centroid_m"][0]
+            metrics[f"broken_centroid_y_m_{k}"] = r["broken_centroid_m"][1]
         metrics[f"converged_{k}"] = r["converged"]
         metrics[f"collapsed_{k}"] = r["collapsed"]
     notes = [f"DC rockfill I, nu cap 0.25, h = {h:g} m, heel = within {max(3.0, HEEL_PARTICLES * h):g} m "
@@ -201,8 +204,9 @@ def run(ctx: RunContext) -> SceneResult:
     if r05 is not None and r05["heel_broken"] == 0:
         notes.append("the model does NOT fail from the heel at 0.5 g: with u_n* = 0.02 m a bond breaks "
                      f"only at the strain u_n*/h = {UN_STAR_M / h:.3g}, far beyond what 0.5 g gives at "
-                     "the heel (the heel is confined by the foundation and the weight above it); "
-                     "failure, when it comes, is a global sliding mechanism of the slopes"
+                     "the heel (it is held by the fixed foundation and compressed by the weight above "
+                     "it); breakage starts only when the whole section has no pseudo-static "
+                     "equilibrium (see the broken-bond centroid), not as heel cracking"
                      if first_break is None or first_break["lambda"] > 0.5 else
                      "the model breaks bonds at 0.5 g, but not at the heel")
     # files
