@@ -36,10 +36,12 @@ def test_curves_file_has_the_contract_header_and_finite_loading_curves(scene_run
     header, rows = _read_curves(out / "curves_dlsm.csv")
     assert header == HEADER  # the contract
     assert len(rows) >= 10 and all(math.isfinite(v) for r in rows for v in r)
-    by_s3 = {}
+    curves = []  # one block per sigma3 (triaxial) or per cube size (large-triaxial)
     for s3, e, q, _ in rows:
-        by_s3.setdefault(s3, []).append((e, q))
-    for pts in by_s3.values():
+        if e == 0.0 or not curves or curves[-1][0] != s3:
+            curves.append((s3, []))
+        curves[-1][1].append((e, q))
+    for _, pts in curves:
         # each curve starts at the end of consolidation (q = 0) and shears: strain grows and q
         # ends near its maximum (a drained DC hardening curve has no peak before failure)
         assert pts[0] == (0.0, 0.0)

@@ -82,7 +82,8 @@ LEVELS = {
 TOLERANCES = {
     "q_rms_rel": Tolerance(0.05, "the issue's 5 % at every pressure: the lattice's boundary layer "
                            "makes the cube softer by about 0.45/n (4.5 % at n = 10 on the elastic "
-                           "part, less towards failure, where q is set by strength), and the "
+                           "part) and its x1/y1 edge particles, with less lateral stress, fail "
+                           "first (q at 15 % measured 4 % of q_f low at n = 10); and the "
                            "explicit DC update is first order in the increment (tangent at the "
                            "increment's start, stiff-biased)"),
     "ev_rms": Tolerance(0.005, "eps_vol = eps_a (1 - 2 nu_t) along the path: the lattice's "
