@@ -1,0 +1,291 @@
+"""dam-settlement: staged 10-layer construction of the rockfill dam slice, Duncan-Chang rockfill III.
+
+Set-up (paper Section 5.2 / Fig. 15; the profile is the geometry module's choice, the paper gives
+none): dlsm.geometry.scenes.dam_settlement, 45 m high, 10 layers of 4.5 m (regions layer_1 ..
+layer_10), crest 10 m, slopes 1V:1.5H; plane strain slice (plane_axis 2): u_z = 0 on every
+particle (DLSM) / on the back and front faces of a one-element-thick slice (FEM, P1: every node
+lies on one of them, so plane strain is exact there too); foundation fixed (all components).
+
+Material: rockfill III of Table 1 (the paper fits it to Fu et al.'s triaxial data, which we do
+not have: the parameters are taken as printed). Self-weight with rho = 2150 kg/m^3 (compacted
+rockfill, 2100-2200). The paper's "initial pressure of 100 kPa for DC stability": both methods
+use a sigma3 floor of 100 kPa in DCSettings (E_i, q_f and nu_t never see less confinement than
+100 kPa). reference_fem.staged's own ``initial_pressure_kpa`` *shifts* the stress by 100 kPa
+where the tangent is evaluated; the DLSM engine has no such shift, so the FEM runs with
+initial_pressure_kpa = 0 and the same floor: both solve the same problem.
+
+Stages: layer k is placed (Increment(activate=["layer_k"])) stress-free and at rest, and its own
+weight is applied (one load per layer, ramped in N_SUB increments); displacements count from
+placement, as a settlement gauge installed when the fill reaches it does. DLSM: ctx.solver
+(explicit damped relaxation, or the implicit tangent driver). FEM: reference_fem.staged
+(incremental DC, mid-increment steps with equilibrium correction).
+
+Outputs (Fig. 15): settlement (-u_y) along vertical_1, vertical_2 and horizontal displacement u_x
+along horizontal_1 after the last stage. DLSM values are per particle row of each line's set
+(the mean of the particles of the row); the FEM is sampled at the same points (x, y of the rows,
+z = mid-slice). A linear-elastic twin of the run (same lattice, same FEM mesh) separates the
+lattice's error from the DC model's; the closed form of a laterally confined column
+(reference_fem.staged.oedometer_settlement_m) is drawn on the LE plot for orientation only (the
+dam is not a confined column).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from dlsm.conditions import Conditions
+from dlsm.geometry.scenes import dam_settlement
+from dlsm.lattice import build_lattice
+from dlsm.material.duncan_chang import TABLE1, DCSettings
+from dlsm.solvers import explicit, implicit
+from dlsm.state import DCMaterial, ElasticMaterial, EngineSettings, new_state
+from verification.plots import line_plot, speed_accuracy
+from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+
+NAME = "dam-settlement"
+DESCRIPTION = ("staged 10-layer rockfill dam (DC rockfill III, self-weight): settlement and "
+               "horizontal displacement on the monitoring lines, DLSM against the staged DC FEM")
+RHO = 2150.0  # kg/m^3, compacted rockfill
+G = 9.81  # m/s^2
+N_LAYERS = 10
+SIGMA3_FLOOR_KPA = 100.0  # the paper's 100 kPa initial pressure (see the module docstring)
+DC_SETTINGS = DCSettings(sigma3_floor_kpa=SIGMA3_FLOOR_KPA)
+MATERIAL = TABLE1["III"]
+# LE twin: E_i of rockfill III at sigma3 = 200 kPa (K p_a (2 p_a/p_a)^n ~ 110 MPa), nu = 0.3
+E_LE_PA, NU_LE = 110.0e6, 0.3
+# particle sizes (m), coarse to fine (the last gives the metrics); FEM mesh sizes (m)
+PARTICLES = {"test": (2.25,), "quick": (2.25, 1.5), "full": (1.0, 0.5)}
+FEM_MESH = {"test": (3.0,), "quick": (3.0, 2.0), "full": (3.0, 1.5)}
+# particles across the DLSM slice (z). The slice's z faces are a lattice boundary layer (their
+# particles lack the out-of-plane stencil bonds, so the faces are softer and load shifts to the
+# middle layers, whose higher stress the DC tangent amplifies). Measured at h = 2.25 m, peak
+# settlement against the FEM: 3 across +15 %, 4 across +8 %, 6 across +1 %.
+SLICE_PARTICLES = {"test": 4, "quick": 4, "full": 6}
+# increments per layer: explicit relaxation re-evaluates the tangent every step (4 sub-steps
+# instead of 1 moved the peak settlement by 2 % at h = 2.25 m); the implicit driver is forward
+# Euler per increment (first order), the FEM mid-increment (second order)
+N_SUB = {"explicit": 1, "implicit": 8}
+FEM_N_SUB = 4
+
+TOLERANCES = {
+    "settlement_max_rel_error": Tolerance(
+        0.15, "the issue's 15 % at quick: 3 particles per 4.5 m layer (the foundation row sits "
+        "h/2 above the base, a boundary layer of h), staircase slopes, and the DC tangent's "
+        "sensitivity near failure (E_t ~ (1 - R_f q/q_f)^2 with S near 0.9 at mid-height) "
+        "amplify the lattice's stress error, and the slice's z faces (4 particles across: +8 % "
+        "measured at h = 2.25 m, +1 % with 6)"),
+    "settlement_profile_rms_rel": Tolerance(
+        0.15, "the same sources along the whole profile; the base boundary layer (foundation "
+        "particles at y = h/2) shifts the near-base profile by about h/2 times its gradient"),
+    "horizontal_profile_rms_rel": Tolerance(
+        0.50, "u_x is the small, antisymmetric part of the field (a tenth of the settlement), "
+        "set by the near-failure slopes, where E_t ~ (1 - S)^2 turns a stress error d into an "
+        "E_t error of about 2 d S/(1 - S) (x18 at S = 0.9): the LE twin's 8 % lattice error "
+        "(measured, h = 2.25 m) becomes tens of per cent; the staircase slopes (h = 2.25-1.5 m "
+        "steps against 4.5 m layers) are where the surface particles sit. Measured 0.44 at test: "
+        "a loose bar, see the report"),
+}
+
+
+def _log(msg: str) -> None:
+    sys.stderr.write(f"[dam-settlement] {msg}\n")
+    sys.stderr.flush()
+
+
+def _rows(lat, name: str, along: int) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Rows of a line's particle set: coordinate along the line (m) and the particles per row."""
+    idx = lat.sets[name]
+    h = lat.spacing
+    key = np.round(lat.x0[idx, along] / h - 0.5).astype(np.int64)
+    groups = [idx[key == k] for k in np.unique(key)]
+    return np.array([lat.x0[g, along].mean() for g in groups]), groups
+
+
+LINES = {"vertical_1": (1, 1), "vertical_2": (1, 1), "horizontal_1": (0, 0)}  # name: (along, component)
+
+
+def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int) -> dict:
+    """Stage the dam on the lattice of size h (m), n_slice particles across the slice;
+    per-row profiles of the lines (m)."""
+    t0 = time.perf_counter()
+    scene = dam_settlement(particle_size_m=h, mesh_size_m=max(h, 3.0), thickness_m=n_slice * h)
+    lat = build_lattice(scene, h)
+    mat = ElasticMaterial(E_LE_PA, NU_LE) if elastic else DCMaterial(MATERIAL, DC_SETTINGS)
+    st = new_state(lat, mat, RHO, EngineSettings(), active=np.zeros(lat.n_particles, bool))
+    cond = Conditions(lat)
+    cond.fix("foundation")
+    cond.fix_particles(np.arange(lat.n_particles), (2,))  # plane strain: u_z = 0 everywhere
+    for k in range(1, N_LAYERS + 1):
+        cond.body_acceleration((0.0, -G, 0.0), f"weight_{k}", f"layer_{k}")
+        cond.factors[f"weight_{k}"] = 0.0
+    n_sub = N_SUB[solver]
+    incs = [explicit.Increment(factors={f"weight_{k}": j / n_sub},
+                               activate=[f"layer_{k}"] if j == 1 else [], label=f"layer {k} ({j}/{n_sub})")
+            for k in range(1, N_LAYERS + 1) for j in range(1, n_sub + 1)]
+    if solver == "explicit":
+        hist = explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000))
+    elif solver == "implicit":
+        hist = implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=1e-5))
+    else:
+        from dlsm.errors import InputError
+
+        raise InputError(f"unknown solver {solver!r} (explicit or implicit)")
+    prof = {}
+    for name, (along, comp) in LINES.items():
+        s, groups = _rows(lat, name, along)
+        prof[name] = {"s": s, "xy": np.array([lat.x0[g, :2].mean(axis=0) for g in groups]),
+                      "u": np.array([st.u[g, comp].mean() for g in groups])}
+    return {"size_m": h, "profiles": prof, "particles": lat.n_particles, "bonds": lat.n_bonds,
+            "steps": int(sum(hist.steps)), "converged": all(hist.converged),
+            "wall_s": time.perf_counter() - t0, "state": st, "scene": scene}
+
+
+def fem_run(mesh_m: float, elastic: bool) -> dict:
+    """The staged FEM on a one-element-thick slice (P1)."""
+    from reference_fem.elastic import Fixed
+    from reference_fem.staged import DCMaterial as FemDC
+    from reference_fem.staged import LinearMaterial, solve_staged
+
+    t0 = time.perf_counter()
+    scene = dam_settlement(mesh_size_m=mesh_m, thickness_m=mesh_m)
+    mat = LinearMaterial(E_LE_PA, NU_LE) if elastic else FemDC(MATERIAL, DC_SETTINGS)
+    fixed = [Fixed("foundation"), Fixed("back", (2,)), Fixed("front", (2,))]
+    res = solve_staged(scene, [[f"layer_{k}"] for k in range(1, N_LAYERS + 1)], mat, RHO, fixed,
+                       degree=1, n_sub=1 if elastic else FEM_N_SUB, initial_pressure_kpa=0.0,
+                       n_line=4 * N_LAYERS + 1)
+    return {"size_m": mesh_m, "res": res, "z_mid": 0.5 * scene.meta["thickness_m"],
+            "wall_s": time.perf_counter() - t0, "dofs": res.dofs}
+
+
+def fem_at(fem: dict, xy: np.ndarray, comp: int) -> np.ndarray:
+    """FEM displacement component (m) at the points (x, y, mid-slice)."""
+    from reference_fem.sampling import eval_function
+
+    pts = np.column_stack([xy, np.full(xy.shape[0], fem["z_mid"])])
+    return eval_function(fem["res"].fm, fem["res"].u, pts)[:, comp]
+
+
+def compare(dl: dict, fem: dict) -> dict:
+    """The contract's metrics of one DLSM run against one FEM run, sampled at the DLSM rows."""
+    f = {n: fem_at(fem, dl["profiles"][n]["xy"], c) for n, (_, c) in LINES.items()}
+    vert = ("vertical_1", "vertical_2")
+    w_dl = np.concatenate([-dl["profiles"][n]["u"] for n in vert])
+    w_fe = np.concatenate([-f[n] for n in vert])
+    wmax = np.max(w_fe)
+    ux_dl, ux_fe = dl["profiles"]["horizontal_1"]["u"], f["horizontal_1"]
+    return {
+        "fem_profiles": f,
+        "settlement_max_rel_error": float(abs(np.max(w_dl) - wmax) / wmax),
+        "settlement_profile_rms_rel": float(np.sqrt(np.mean((w_dl - w_fe) ** 2)) / wmax),
+        "horizontal_profile_rms_rel": float(np.sqrt(np.mean((ux_dl - ux_fe) ** 2)) / np.max(np.abs(ux_fe))),
+        "dlsm_settlement_max_m": float(np.max(w_dl)), "fem_settlement_max_m": float(wmax),
+        "dlsm_ux_max_abs_m": float(np.max(np.abs(ux_dl))), "fem_ux_max_abs_m": float(np.max(np.abs(ux_fe))),
+    }
+
+
+def _plots(ctx: RunContext, tag: str, dls: list[dict], fem: dict, cmp_last: dict, elastic: bool) -> list[str]:
+    files = []
+    kind = "linear elastic" if elastic else "DC rockfill III"
+    for name in ("vertical_1", "vertical_2"):
+        series = [{"x": -d["profiles"][name]["u"] * 1e3, "y": d["profiles"][name]["s"], "fmt": "o-",
+                   "label": f"DLSM h = {d['size_m']:g} m"} for d in dls]
+        rec = fem["res"].lines[name]
+        series.append({"x": -rec["u_m"][-1][:, 1] * 1e3, "y": rec["points"][:, 1], "fmt": "k-",
+                       "label": f"FEM P1, mesh {fem['size_m']:g} m"})
+        if elastic:
+            from reference_fem.staged import oedometer_settlement_m
+
+            H = dls[-1]["scene"].meta["height_m"]
+            z = np.linspace(0.0, H, 181)
+            M = E_LE_PA * (1 - NU_LE) / ((1 + NU_LE) * (1 - 2 * NU_LE))
+            series.append({"x": oedometer_settlement_m(z, H, N_LAYERS, RHO * G, M) * 1e3, "y": z,
+                           "fmt": "g:", "label": "confined column (closed form, orientation)"})
+        fn = f"dam_{tag}_settlement_{name}.png"
+        line_plot(ctx.out_dir / fn, series, "settlement since placement (mm)", "y (m)",
+                  f"dam, {kind}: settlement along {name} after stage 10 (paper Fig. 15)")
+        files.append(fn)
+    series = [{"x": d["profiles"]["horizontal_1"]["s"], "y": d["profiles"]["horizontal_1"]["u"] * 1e3,
+               "fmt": "o-", "label": f"DLSM h = {d['size_m']:g} m"} for d in dls]
+    rec = fem["res"].lines["horizontal_1"]
+    series.append({"x": rec["points"][:, 0], "y": rec["u_m"][-1][:, 0] * 1e3, "fmt": "k-",
+                   "label": f"FEM P1, mesh {fem['size_m']:g} m"})
+    fn = f"dam_{tag}_horizontal_1.png"
+    line_plot(ctx.out_dir / fn, series, "x (m), y = 22.5 m", "u_x since placement (mm)",
+              f"dam, {kind}: horizontal displacement along horizontal_1 after stage 10")
+    files.append(fn)
+    fn = f"dam_{tag}_profiles.csv"
+    with open(ctx.out_dir / fn, "w") as fh:
+        fh.write("line,size_m,x_m,y_m,dlsm_u_m,fem_u_m,component\n")
+        for name, (_, comp) in LINES.items():
+            p = dls[-1]["profiles"][name]
+            for (x, y), a, b in zip(p["xy"], p["u"], cmp_last["fem_profiles"][name]):
+                fh.write(f"{name},{dls[-1]['size_m']:.6g},{x:.6g},{y:.6g},{a:.8g},{b:.8g},{'xyz'[comp]}\n")
+    files.append(fn)
+    return files
+
+
+def run(ctx: RunContext) -> SceneResult:
+    solver = ctx.solver
+    conv: list[dict] = []
+    metrics: dict = {}
+    files: list[str] = []
+    # --- linear-elastic twin: isolates the lattice's error from the DC model's
+    _log("linear elastic: DLSM and FEM")
+    le_dl = dlsm_run(PARTICLES[ctx.level][-1], True, solver, SLICE_PARTICLES[ctx.level])
+    le_fem = fem_run(FEM_MESH[ctx.level][-1], True)
+    le_cmp = compare(le_dl, le_fem)
+    metrics.update({f"le_{k}": v for k, v in le_cmp.items() if k != "fem_profiles"})
+    files += _plots(ctx, "le", [le_dl], le_fem, le_cmp, True)
+    # --- Duncan-Chang, the scene proper
+    fems = []
+    for hm in FEM_MESH[ctx.level]:
+        _log(f"DC FEM, mesh {hm:g} m")
+        fems.append(fem_run(hm, False))
+    ref = fems[-1]
+    dls = []
+    for h in PARTICLES[ctx.level]:
+        _log(f"DC DLSM ({solver}), h = {h:g} m")
+        d = dlsm_run(h, False, solver, SLICE_PARTICLES[ctx.level])
+        d["cmp"] = compare(d, ref)
+        dls.append(d)
+        conv.append({"method": f"dlsm-{solver}", "size_m": h, "particles": d["particles"],
+                     "bonds": d["bonds"], "steps": d["steps"], "wall_s": d["wall_s"],
+                     "error": d["cmp"]["settlement_max_rel_error"]})
+        _log(f"  settlement_max_rel_error {d['cmp']['settlement_max_rel_error']:.3f}, "
+             f"{d['steps']} steps, {d['wall_s']:.1f} s")
+    w_ref = ref["res"].lines["vertical_1"]["u_m"][-1][:, 1]
+    for f in fems:
+        w = f["res"].lines["vertical_1"]["u_m"][-1][:, 1]
+        conv.append({"method": "fem-P1-DC", "size_m": f["size_m"], "dofs": f["dofs"], "wall_s": f["wall_s"],
+                     "steps": N_LAYERS * FEM_N_SUB,
+                     "error": float(abs(np.nanmin(w) - np.nanmin(w_ref)) / abs(np.nanmin(w_ref)))})
+    last = dls[-1]
+    metrics.update({k: v for k, v in last["cmp"].items() if k != "fem_profiles"})
+    metrics["settlement_max_rel_error_by_size"] = {f"{d['size_m']:g}": d["cmp"]["settlement_max_rel_error"]
+                                                   for d in dls}
+    metrics["dlsm_converged"] = bool(all(d["converged"] for d in dls))
+    files += _plots(ctx, "dc", dls, ref, last["cmp"], False)
+    rows = [c for c in conv if c["error"] > 0]
+    if rows:
+        speed_accuracy(ctx.out_dir / "dam_speed_accuracy.png", rows,
+                       "dam settlement: peak settlement error (DLSM vs finest FEM; FEM vs finest FEM)")
+        files.append("dam_speed_accuracy.png")
+    from dlsm.io import write_snapshot
+
+    write_snapshot(ctx.out_dir / "dam_dlsm.vtu", last["state"])
+    files.append("dam_dlsm.vtu")
+    return SceneResult(
+        scene=NAME, level=ctx.level, metrics=metrics,
+        methods={"dlsm": MethodStats(wall_s=last["wall_s"], particles=last["particles"],
+                                     bonds=last["bonds"], steps=last["steps"]),
+                 "fem": MethodStats(wall_s=ref["wall_s"], dofs=ref["dofs"])},
+        tolerances=TOLERANCES, files=files, convergence=conv,
+        notes=[f"solver {solver}, {N_SUB[solver]} increment(s) per layer; FEM P1 DC, mesh "
+               f"{ref['size_m']:g} m, {FEM_N_SUB} mid-increment steps per layer",
+               "rockfill III parameters as printed in Table 1 (fitted by the paper to Fu et al.'s "
+               "data, which we do not have)",
+               f"initial pressure: sigma3 floor {SIGMA3_FLOOR_KPA:g} kPa in both methods; rho {RHO:g} kg/m3"],
+    )
