@@ -111,9 +111,15 @@ class EngineSettings:
 # nu capped at 0.42 were seen to go unstable; with 0.35 they run cleanly (tests/test_engine_dc.py).
 NU_STABLE_MAX = 0.44
 NU_DYNAMIC_MAX = 0.35
-# Largest DC nu cap seen to run a load-controlled 6^3 rockfill-I cube (200 kPa confinement, axial
-# stress to 600 kPa) cleanly: 0.38 converges, 0.40 diverges (tests/test_engine_stability.py).
-NU_DC_MAX = 0.38
+# The nu cap for Duncan-Chang runs. A load-controlled 6^3 rockfill-I cube below failure runs with
+# caps up to 0.38 (0.40 diverges), but displacement-controlled cubes taken to failure diverge for
+# caps 0.30-0.38 (6^3 and 10^3): particles on the loaded edges lose their lateral stress, fail
+# first and leave a stiffness contrast above 100 to their neighbours, and with k_s < 0 (nu > 0.25,
+# Eq. 20) the lattice is then unstable; so does fracture, where a particle that loses bonds keeps
+# negative shear springs. At nu <= 0.25 no spring is negative and the lattice is stable for any
+# contrast. So DC and fracture runs cap nu at 0.25 (verification scenes triaxial, notched-tension,
+# dam-seismic measured this).
+NU_DC_MAX = 0.25
 
 
 @dataclass
@@ -279,6 +285,12 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         ks_p = np.full(N, ks)
         packed = np.zeros(N_PACKED)
     elif isinstance(material, DCMaterial):
+        if material.settings.nu_cap > NU_DC_MAX:
+            import sys
+
+            sys.stderr.write(f"dlsm: warning: DC nu_cap {material.settings.nu_cap} > {NU_DC_MAX}: "
+                             "runs taken to failure or with fracture can diverge (negative shear "
+                             "springs with stiffness contrast); DCSettings(nu_cap=0.25) is safe\n")
         packed = pack(material.params, material.settings)
         kn_p = np.zeros(N)
         ks_p = np.zeros(N)

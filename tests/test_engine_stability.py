@@ -57,11 +57,14 @@ def test_real_spectrum_for_dynamics_below_dynamic_limit():
 def test_duncan_chang_nu_cap_is_below_the_stability_limit():
     # The DC material caps nu_t (and Eq. 10 tends to nu* = 0.42); both must keep k_n, k_s in the
     # range where the lattice is stable.
-    # The DC run's particle-to-particle stiffness contrast lowers the limit to NU_DC_MAX
-    # (measured below), so the default cap sits at or under it.
+    # The default cap stays below the uniform-stiffness limit; the cap for runs to failure and
+    # fracture, NU_DC_MAX, keeps every shear spring non-negative (Eq. 20: 1 - 4 nu >= 0).
+    from dlsm.material.duncan_chang import spring_constants
+
     s = DCSettings()
-    assert s.nu_cap <= NU_DC_MAX <= NU_STABLE_MAX
+    assert s.nu_cap <= NU_STABLE_MAX
     assert s.nu_star <= NU_STABLE_MAX
+    assert spring_constants(1.0e8, NU_DC_MAX, 1.0)[1] >= 0.0
 
 
 def dc_cube_runs(nu_cap: float) -> bool:
@@ -91,7 +94,9 @@ def dc_cube_runs(nu_cap: float) -> bool:
 def test_duncan_chang_cube_runs_at_the_dc_nu_limit():
     # With E_t varying from particle to particle the limit is lower than for uniform stiffness
     # (random neighbour contrast 10 is unstable at 0.42 on 5^3; measured in the notes of
-    # dlsm.state): the small DC cube runs at NU_DC_MAX = 0.38 and diverges at 0.40.
+    # dlsm.state): the small load-controlled DC cube (below failure) runs at 0.38; runs to
+    # failure need NU_DC_MAX = 0.25 (k_s >= 0), which must run too.
     from dlsm.state import NU_DC_MAX
 
     assert dc_cube_runs(NU_DC_MAX)
+    assert dc_cube_runs(0.38)

@@ -16,8 +16,9 @@ def line_plot(path: Path, series: list[dict], xlabel: str, ylabel: str, title: s
     """One axes; each series is a dict with x, y, label and optional style keys (fmt, color)."""
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for s in series:
-        ax.plot(s["x"], s["y"], s.get("fmt", "-"), label=s.get("label"), color=s.get("color"),
-                markersize=s.get("ms", 4))
+        style = {"color": s["color"]} if s.get("color") else {}
+        ax.plot(s["x"], s["y"], s.get("fmt", "-"), label=s.get("label"), markersize=s.get("ms", 4),
+                **style)
     if logx:
         ax.set_xscale("log")
     if logy:

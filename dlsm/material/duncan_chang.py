@@ -99,9 +99,11 @@ class DCSettings:
         sensible fraction of its value at p_a (0.1**n, about 0.66 for n = 0.18) for particles
         that unload to zero or tension. (The paper's dam uses a 100 kPa *initial pressure*,
         which is a load, not this floor.)
-    nu_cap: largest nu returned. 0.38: the DLSM lattice with the stiffness contrast of a DC run
-        is stable up to it (measured, dlsm.state.NU_DC_MAX; uniform stiffness allows 0.44), and
-        the FEM reference uses the same cap so that both solve the same material.
+    nu_cap: largest nu returned (0.38 by default, below the lattice's uniform-stiffness limit
+        0.44). DLSM runs taken to failure, or with fracture, need 0.25 (k_s >= 0, Eq. 20;
+        dlsm.state.NU_DC_MAX, measured): dlsm.state.new_state warns above it, and the
+        verification scenes pass DCSettings(nu_cap=0.25) to the DLSM, the FEM and the material
+        point alike, so that all solve one material.
     nu_min: smallest nu returned (0: negative values from extrapolated G - F lg(sigma3/p_a)
         at high confinement are not physical for these soils).
     stress_level_max: cap on S = R_f q / q_f; 0.99 lies above R_f of all Table 1 materials, so
