@@ -95,12 +95,16 @@ def csr_neighbours(n: int, bond_i: np.ndarray, bond_j: np.ndarray) -> tuple[np.n
     return ptr, other[order], bond[order]
 
 
-def regular_bonds(ijk: np.ndarray, dims: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def regular_bonds(ijk: np.ndarray, dims: tuple[int, int, int],
+                  periodic_axis: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Bonds of the 18-neighbour simple-cubic lattice among the occupied cells ``ijk``.
 
     ``ijk`` (N, 3) int64 cell indices, sorted in C order of ``dims`` (particle p is the p-th
-    occupied cell). Returns (bond_i, bond_j, offset_id) int64, bond_i < bond_j, ordered by
-    (bond_i, offset) — deterministic, no sorting needed.
+    occupied cell). Returns (p, q, offset_id) int64: the bond from p along offset
+    HALF_OFFSETS_18[offset_id] to q, ordered by (p, offset) — deterministic, no sorting needed.
+    Without ``periodic_axis`` q > p always. With it, offsets wrap around that axis (a plane slice
+    of a body that does not vary along the axis: its out-of-plane faces are not free surfaces),
+    and q < p where a bond wraps.
     """
     nx, ny, nz = (int(d) for d in dims)
     n = ijk.shape[0]
@@ -110,6 +114,8 @@ def regular_bonds(ijk: np.ndarray, dims: tuple[int, int, int]) -> tuple[np.ndarr
     nbr = np.full((n, HALF_OFFSETS_18.shape[0]), -1, dtype=np.int64)
     for k, d in enumerate(HALF_OFFSETS_18):
         q = ijk + d
+        if periodic_axis is not None:
+            q[:, periodic_axis] %= dims[periodic_axis]
         ok = np.all((q >= 0) & (q < np.array([nx, ny, nz])), axis=1)
         qi = np.nonzero(ok)[0]
         lq = (q[qi, 0] * ny + q[qi, 1]) * nz + q[qi, 2]
@@ -130,12 +136,22 @@ def regular_lattice(
 
     Particle p sits at the centre ``origin + (ijk[p] + 0.5) h`` of its cell and represents the
     cell's volume h^3 (m^3); radius h/2. Sets are left empty (the caller adds them).
+    With ``plane_axis`` (a slice that is plane in nature, at least 3 cells thick, every column
+    full along that axis) the bonds wrap around it: the slice is one period of the infinite
+    body, so its out-of-plane faces carry no surface error (plane strain, with u = 0 along the
+    axis imposed by the conditions).
     """
     ijk = np.ascontiguousarray(ijk, dtype=np.int64)
     n = ijk.shape[0]
     x0 = np.asarray(origin, dtype=np.float64)[None, :] + (ijk.astype(np.float64) + 0.5) * h
-    bi, bj, off = regular_bonds(ijk, dims)
+    if plane_axis is not None and dims[plane_axis] < 3:
+        raise InputError(f"a plane slice needs at least 3 particles through its thickness, got "
+                         f"{dims[plane_axis]} (particle size {h} m)")
+    bi, bj, off = regular_bonds(ijk, dims, plane_axis)
     d = HALF_OFFSETS_18[off].astype(np.float64) * h  # exact bond vectors of the regular lattice
+    swap = bi > bj  # wrapped bonds: keep bond_i < bond_j, the vector still from i to j
+    bi, bj = np.where(swap, bj, bi), np.where(swap, bi, bj)
+    d[swap] *= -1.0
     l0 = np.sqrt(np.einsum("ij,ij->i", d, d))
     n0 = d / l0[:, None]
     volume = np.full(n, h**3, dtype=np.float64)
@@ -399,7 +415,10 @@ def missing_stencil_bonds(lat: Lattice) -> tuple[np.ndarray, np.ndarray]:
     code = lambda d: (d[:, 0] + 1) * 9 + (d[:, 1] + 1) * 3 + (d[:, 2] + 1)  # noqa: E731
     N = lat.n_particles
     owner = np.repeat(np.arange(N), np.diff(lat.nbr_ptr))
-    d = np.rint((lat.x0[lat.nbr_idx] - lat.x0[owner]) / lat.spacing).astype(np.int64)
+    # bond vectors seen from each end (not x0 differences: wrapped bonds of a plane slice)
+    sign = np.where(lat.bond_i[lat.nbr_bond] == owner, 1.0, -1.0)
+    vec = sign[:, None] * lat.n0[lat.nbr_bond] * lat.l0[lat.nbr_bond][:, None]
+    d = np.rint(vec / lat.spacing).astype(np.int64)
     present = np.zeros((N, 27), dtype=bool)
     present[owner, code(d)] = True
     miss = ~present[:, code(stencil)]

@@ -41,7 +41,7 @@ from dlsm.geometry.scenes import dam_settlement
 from dlsm.lattice import build_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit, implicit
-from dlsm.state import DCMaterial, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import NU_DC_MAX, DCMaterial, ElasticMaterial, EngineSettings, new_state
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
 
@@ -52,18 +52,17 @@ RHO = 2150.0  # kg/m^3, compacted rockfill
 G = 9.81  # m/s^2
 N_LAYERS = 10
 SIGMA3_FLOOR_KPA = 100.0  # the paper's 100 kPa initial pressure (see the module docstring)
-DC_SETTINGS = DCSettings(sigma3_floor_kpa=SIGMA3_FLOOR_KPA)
+DC_SETTINGS = DCSettings(sigma3_floor_kpa=SIGMA3_FLOOR_KPA, nu_cap=NU_DC_MAX)  # DLSM, FEM alike
 MATERIAL = TABLE1["III"]
 # LE twin: E_i of rockfill III at sigma3 = 200 kPa (K p_a (2 p_a/p_a)^n ~ 110 MPa), nu = 0.3
 E_LE_PA, NU_LE = 110.0e6, 0.3
 # particle sizes (m), coarse to fine (the last gives the metrics); FEM mesh sizes (m)
 PARTICLES = {"test": (2.25,), "quick": (2.25, 1.5), "full": (1.0, 0.5)}
 FEM_MESH = {"test": (3.0,), "quick": (3.0, 2.0), "full": (3.0, 1.5)}
-# particles across the DLSM slice (z). The slice's z faces are a lattice boundary layer (their
-# particles lack the out-of-plane stencil bonds, so the faces are softer and load shifts to the
-# middle layers, whose higher stress the DC tangent amplifies). Measured at h = 2.25 m, peak
-# settlement against the FEM: 3 across +15 %, 4 across +8 %, 6 across +1 %.
-SLICE_PARTICLES = {"test": 4, "quick": 4, "full": 6}
+# particles across the DLSM slice (z): the lattice wraps its bonds around the slice (periodic,
+# dlsm.lattice.regular_lattice), so 3 — the fewest that wrap without doubling bonds — is exact.
+# (With free z faces the faces were a boundary layer: +15 % peak settlement with 3 across.)
+SLICE_PARTICLES = {"test": 3, "quick": 3, "full": 3}
 # increments per layer: explicit relaxation re-evaluates the tangent every step (4 sub-steps
 # instead of 1 moved the peak settlement by 2 % at h = 2.25 m); the implicit driver is forward
 # Euler per increment (first order), the FEM mid-increment (second order)
@@ -75,18 +74,14 @@ TOLERANCES = {
         0.15, "the issue's 15 % at quick: 3 particles per 4.5 m layer (the foundation row sits "
         "h/2 above the base, a boundary layer of h), staircase slopes, and the DC tangent's "
         "sensitivity near failure (E_t ~ (1 - R_f q/q_f)^2 with S near 0.9 at mid-height) "
-        "amplify the lattice's stress error, and the slice's z faces (4 particles across: +8 % "
-        "measured at h = 2.25 m, +1 % with 6)"),
+        "amplify the lattice's stress error (the slice itself is periodic: no z-face error)"),
     "settlement_profile_rms_rel": Tolerance(
         0.15, "the same sources along the whole profile; the base boundary layer (foundation "
         "particles at y = h/2) shifts the near-base profile by about h/2 times its gradient"),
     "horizontal_profile_rms_rel": Tolerance(
-        0.50, "u_x is the small, antisymmetric part of the field (a tenth of the settlement), "
-        "set by the near-failure slopes, where E_t ~ (1 - S)^2 turns a stress error d into an "
-        "E_t error of about 2 d S/(1 - S) (x18 at S = 0.9): the LE twin's 8 % lattice error "
-        "(measured, h = 2.25 m) becomes tens of per cent; the staircase slopes (h = 2.25-1.5 m "
-        "steps against 4.5 m layers) are where the surface particles sit. Measured 0.44 at test: "
-        "a loose bar, see the report"),
+        0.15, "the same sources; u_x is the small antisymmetric part of the field, set by the "
+        "near-failure slopes where E_t ~ (1 - S)^2 amplifies a stress error d to about "
+        "2 d S/(1 - S) in E_t, so it gets the settlement profile's bar, not a tighter one"),
 }
 
 

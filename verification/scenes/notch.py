@@ -30,7 +30,7 @@ NAME = "notch"
 DESCRIPTION = "notch plate, linear elastic: sigma_xx on the monitoring line, DLSM against FEM"
 E_PA, NU, RHO, TRACTION_PA = 30.0e9, 0.3, 2450.0, 1.0e6
 # particle sizes (m), coarse to fine (the last gives the metrics); FEM notch mesh sizes (m)
-PARTICLES = {"test": (0.005,), "quick": (0.005, 0.0025), "full": (0.001, 0.0005)}
+PARTICLES = {"test": (0.005,), "quick": (0.005, 0.0025, 0.00125), "full": (0.001, 0.0005)}
 FEM_NOTCH = {"test": (0.002,), "quick": (0.002, 0.001, 0.0005), "full": (0.002, 0.001, 0.0005)}
 
 TOLERANCES = {
