@@ -1,0 +1,43 @@
+"""The patch and notch scenes end to end, and the implicit solver against the explicit one."""
+
+import json
+
+import numpy as np
+import pytest
+
+from verification.runner import run_scene
+
+
+def test_patch_scene_passes_and_both_solvers_agree(tmp_path):
+    ex = run_scene("patch", "test", data=None, options={}, solver="explicit", results=tmp_path)
+    im = run_scene("patch", "test", data=None, options={}, solver="implicit", results=tmp_path / "im")
+    assert ex.passed and im.passed
+    # The implicit solve is exact; the explicit relaxation stops at an unbalanced-force ratio of
+    # 1e-5, so the two apparent moduli differ by about that much (1e-3 leaves room for the
+    # ratio-to-displacement error of a soft mode).
+    assert im.metrics["E_app_pa"] == pytest.approx(ex.metrics["E_app_pa"], rel=1e-3)
+    assert im.metrics["nu_app"] == pytest.approx(ex.metrics["nu_app"], rel=1e-3)
+    # E converges to the input as the cube is refined (boundary layer ~0.45/n)
+    errs = [r["error"] for r in ex.convergence]
+    assert errs[-1] < errs[0]
+    summary = json.loads((tmp_path / "patch" / "test" / "summary.json").read_text())
+    assert summary["passed"] and set(summary["methods"]["dlsm"]) >= {"wall_s", "particles", "bonds", "steps"}
+
+
+def test_patch_rejects_an_unstable_poisson_ratio(tmp_path):
+    from dlsm.errors import InputError
+
+    with pytest.raises(InputError, match="stable for nu <"):
+        run_scene("patch", "test", data=None, options={"nu": 0.47}, solver="explicit", results=tmp_path)
+
+
+def test_notch_dlsm_follows_fem_along_the_line(tmp_path):
+    res = run_scene("notch", "test", data=None, options={}, solver="implicit", results=tmp_path)
+    assert res.passed, res.metrics
+    m = res.metrics
+    # the stress concentration is there: the root row carries > 3x the remote 1 MPa in both
+    assert m["fem_sxx_root_pa"] > 3.0e6 and m["dlsm_sxx_root_pa"] > 2.7e6
+    rows = np.loadtxt(tmp_path / "notch" / "test" / "notch_line.csv", delimiter=",", skiprows=1)
+    assert np.all(np.isfinite(rows)) and rows.shape[0] >= 20
+    # sigma_xx rises monotonically towards the notch in the FEM reference
+    assert np.all(np.diff(rows[:, 3]) > 0)
