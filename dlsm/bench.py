@@ -45,13 +45,13 @@ def bench(particles: int, steps: int = 10) -> dict:
     from dlsm.lattice import cubic_box_lattice
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.solvers import explicit as ex
-    from dlsm.state import DCMaterial, EngineSettings, new_state
+    from dlsm.state import NU_DC_MAX, DCMaterial, EngineSettings, new_state
 
     if particles < 8 or steps < 1:
         raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
     n = max(2, int(round(particles ** (1.0 / 3.0))))
     lat = cubic_box_lattice((n, n, n), 1.0e-3)
-    st = new_state(lat, DCMaterial(TABLE1["II"], DCSettings()), 2000.0, EngineSettings())
+    st = new_state(lat, DCMaterial(TABLE1["II"], DCSettings(nu_cap=NU_DC_MAX)), 2000.0, EngineSettings())
     c = Conditions(lat)
     for a, face in enumerate(("x0", "y0", "z0")):
         c.roller(face, a)

@@ -116,10 +116,32 @@ def write_report(results: Path, level: str, out: Path) -> Path:
                 shutil.copyfile(src, dst)
                 figs.append(str(dst.relative_to(out)))
         md += _scene_markdown(path, s, figs)
+    md += _cost_markdown(results, level, fig_dir, out)
     (out / "REPORT.md").write_text("\n".join(md) + "\n")
     html_path = out / "index.html"
     html_path.write_text(_markdown_to_html("\n".join(md)))
     return html_path
+
+
+def _cost_markdown(results: Path, level: str, fig_dir: Path, out: Path) -> list[str]:
+    """The cost-growth section (verification.cost), if it was measured."""
+    path = results / "cost" / level / "cost.json"
+    if not path.is_file():
+        return ["## cost growth", "", "Not measured at this level (python -m verification run all).", ""]
+    c = json.loads(path.read_text())
+    lines = ["## cost growth", "", f"Source: `{path}` ({c.get('threads')} numba threads)", "",
+             "| particles | bonds | DC-DLSM step (s) | bond updates / s |", "|---|---|---|---|"]
+    for r in c["step"]:
+        lines.append(f"| {r['particles']} | {r['bonds']} | {r['step_s']:.4g} | {r['bond_updates_per_s']:.3g} |")
+    lines += ["", f"Time per step grows as N^{c['step_exponent']:.2f}."]
+    for m, s in c.get("solve", {}).items():
+        lines.append(f"Patch time to solution ({m}) grows as N^{s['exponent']:.2f}.")
+    src = path.parent / "cost.png"
+    if src.is_file():
+        dst = fig_dir / "cost.png"
+        shutil.copyfile(src, dst)
+        lines += ["", f"![cost]({dst.relative_to(out)})"]
+    return lines + [""]
 
 
 def _markdown_to_html(md: str) -> str:

@@ -72,7 +72,9 @@ def _print_human(result: SceneResult) -> None:
     print(f"== {result.scene} [{result.level}]: {verdict}")
     for name, ok in result.checks.items():
         tol = result.tolerances[name]
-        print(f"   {'ok ' if ok else 'BAD'} {name} = {result.metrics.get(name)!r:.12} (limit {tol.limit:g}: {tol.reason})")
+        value = result.metrics.get(name)
+        shown = f"{value:.4g}" if isinstance(value, (int, float)) else repr(value)
+        print(f"   {'ok ' if ok else 'BAD'} {name} = {shown} (limit {tol.limit:g}: {tol.reason})")
     for m, s in result.methods.items():
         print(f"   {m}: " + ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                       for k, v in s.to_dict().items()))
@@ -105,7 +107,10 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 _print_human(res)
         if args.scene == "all":
+            from verification.cost import run_cost
             from verification.report import write_report
+
+            run_cost(args.level, args.results)
 
             print(f"report written: {write_report(args.results, args.level, Path('reports'))}")
         return 1 if failed else 0

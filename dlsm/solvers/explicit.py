@@ -37,7 +37,8 @@ class Progress:
         self.shown = False
         self._last = 0.0
 
-    def update(self, done: int, note: str = "") -> None:
+    def update(self, done: float, note: str = "") -> None:
+        """``done`` out of ``total`` units (may be fractional)."""
         if not self.enabled:
             return
         now = _time.perf_counter()
@@ -47,7 +48,8 @@ class Progress:
         self.shown = True
         frac = min(1.0, done / self.total)
         bar = "#" * int(30 * frac)
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% {note}   ")
+        elapsed = now - self.t0
+        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% {elapsed:6.0f} s {note}   ")
         sys.stderr.flush()
 
     def close(self) -> None:
@@ -192,7 +194,8 @@ class RelaxResult:
 def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
           progress: Progress | None = None, done_before: int = 0) -> RelaxResult:
     """Step until the unbalanced-force ratio < tol (checked every check_interval steps) or
-    max_steps; non-convergence is returned, the caller reports it."""
+    max_steps; non-convergence is returned, the caller reports it. ``done_before``: increments
+    finished before this one (for the progress bar)."""
     ci = st.settings.check_interval
     steps = 0
     broken = 0
@@ -212,8 +215,9 @@ def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
                 scale_masses(st)
             else:
                 set_time_step(st)
-        if progress is not None:
-            progress.update(done_before + steps, f"ratio {ratio:.2e}")
+        if progress is not None:  # this increment's share: log of the ratio on its way to tol
+            share = min(1.0, max(0.0, np.log(ratio) / np.log(tol))) if 0 < ratio < 1 else 0.0
+            progress.update(done_before + share, f"step {st.steps}, ratio {ratio:.1e} (tol {tol:.0e})")
     return RelaxResult(steps, ratio, False, broken)
 
 
@@ -301,8 +305,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
         if name not in st.lattice.sets:
             raise InputError(f"quasi-static: no particle set {name!r} to measure")
     hist = History()
-    total = len(increments) * settings.max_steps
-    bar = Progress(total, "dlsm quasi-static", enabled=progress)
+    bar = Progress(len(increments), "dlsm quasi-static", enabled=progress)
     for k, incr in enumerate(increments):
         for s in incr.activate:
             activate(st, cond.set(s))
@@ -335,8 +338,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                 idx, c = cond.controls[name]
                 st.v_presc[idx, c] = 0.0
                 st.u[idx, c] = float(target)  # remove the round-off of the ramp
-        res = relax(st, settings.tol, settings.max_steps - steps, settings.mass_scaling,
-                    bar, k * settings.max_steps)
+        res = relax(st, settings.tol, settings.max_steps - steps, settings.mass_scaling, bar, k)
         steps += res.steps
         broken += res.broken
         hist.label.append(incr.label or f"increment {k + 1}")
