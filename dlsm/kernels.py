@@ -18,61 +18,21 @@ over particles runs serially. Results are therefore bit-identical for any number
 
 from __future__ import annotations
 
-import math
 
 import numba
 import numpy as np
 from numba import prange
 
 from dlsm.material.duncan_chang import dc_tangent, spring_constants
+from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_kpa
 
 BOND_INACTIVE = 0
 BOND_ACTIVE = 1
 BOND_BROKEN = 2
 
 _OPTS = dict(cache=True, fastmath=False)
-SQRT3 = math.sqrt(3.0)
 
 
-@numba.njit(inline="always", **_OPTS)
-def principal_kpa(sxx, syy, szz, sxy, syz, sxz):
-    """(sigma1_kpa, sigma3_kpa), compression positive, of a symmetric stress in Pa (tension
-    positive) given by its six components: the contract's conversion (as
-    dlsm.material.duncan_chang.principal_material_kpa: sigma1 = -(smallest eigenvalue)/1000,
-    sigma3 = -(largest)/1000). Closed form (trigonometric); the smallest root comes from the
-    largest through cos(phi + 2 pi/3) = -(cos(phi) + sqrt(3) sin(phi))/2, one cosine fewer."""
-    p1 = sxy * sxy + syz * syz + sxz * sxz
-    tr = (sxx + syy + szz) / 3.0
-    if p1 == 0.0:
-        lo = min(sxx, min(syy, szz))
-        hi = max(sxx, max(syy, szz))
-        return -lo / 1000.0, -hi / 1000.0
-    a = sxx - tr
-    b = syy - tr
-    c = szz - tr
-    p = math.sqrt((a * a + b * b + c * c + 2.0 * p1) / 6.0)
-    det = a * (b * c - syz * syz) - sxy * (sxy * c - syz * sxz) + sxz * (sxy * syz - b * sxz)
-    r = det / (2.0 * p * p * p)
-    if r <= -1.0:
-        phi = math.pi / 3.0
-    elif r >= 1.0:
-        phi = 0.0
-    else:
-        phi = math.acos(r) / 3.0
-    cp = math.cos(phi)
-    sp = math.sqrt(max(0.0, 1.0 - cp * cp))  # phi in [0, pi/3]: sin >= 0
-    hi = tr + 2.0 * p * cp
-    lo = tr - p * (cp + SQRT3 * sp)
-    return -lo / 1000.0, -hi / 1000.0
-
-
-# Per-bond arrays are packed four to a row so that one bond is one 32-byte line in memory:
-# bgeo (B, 4) = (n_x, n_y, n_z, l0) (initial unit vector i -> j, initial length, m) and
-# bforce (B, 4) = (F_n, F_s,x, F_s,y, F_s,z) (N; F_n tension positive).
-
-# --------------------------------------------------------------------------------------------
-# geometry: inverse of each particle's least-squares matrix (Eq. 19's local strain)
-# --------------------------------------------------------------------------------------------
 @numba.njit(parallel=True, **_OPTS)
 def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, ainv):
     """ainv[i] (6 comps) = inverse of A_i = sum_j d_ij d_ij^T over particle i's ACTIVE bonds,

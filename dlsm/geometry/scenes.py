@@ -96,6 +96,28 @@ def _add_group(gmsh, dim: int, entities: list[int], tag: int, name: str) -> None
     gmsh.model.setPhysicalName(dim, tag, name)
 
 
+PLATE_FACES = {"left": (0, 0), "right": (0, 1), "bottom": (1, 0), "top": (1, 1), "back": (2, 0),
+               "front": (2, 1)}
+
+
+def _plate_face_groups(gmsh, L: float, W: float, t: float, tol: float) -> None:
+    """2-D groups of a notched L x W x t plate: its six planar sides (PLATE_FACES), and every
+    other surface as "notch"."""
+    surfaces = [s for _, s in gmsh.model.getEntities(2)]
+    lo, hi = np.zeros(3), np.array([L, W, t])
+    used: set[int] = set()
+    for k, (gname, (axis, side)) in enumerate(PLATE_FACES.items()):
+        flo, fhi = lo.copy(), hi.copy()
+        if side == 0:
+            fhi[axis] = lo[axis]
+        else:
+            flo[axis] = hi[axis]
+        found = surfaces_by_box(surfaces, flo, fhi, tol)
+        used.update(found)
+        _add_group(gmsh, 2, found, FACE_TAG0 + k, gname)
+    _add_group(gmsh, 2, [s for s in surfaces if s not in used], FACE_TAG0 + len(PLATE_FACES), "notch")
+
+
 def notch_plate(
     length_m: float = 0.2,
     width_m: float = 0.1,
@@ -133,20 +155,7 @@ def notch_plate(
         out, _ = occ.cut([(3, box)], [(3, cyl)])
         occ.synchronize()
         _add_group(gmsh, 3, [tag for _, tag in out], REGION_TAG0, "solid")
-        surfaces = [s for _, s in gmsh.model.getEntities(2)]
-        lo, hi = np.zeros(3), np.array([L, W, t])
-        planes = {"left": (0, 0), "right": (0, 1), "bottom": (1, 0), "top": (1, 1), "back": (2, 0), "front": (2, 1)}
-        used: set[int] = set()
-        for k, (gname, (axis, side)) in enumerate(planes.items()):
-            flo, fhi = lo.copy(), hi.copy()
-            if side == 0:
-                fhi[axis] = lo[axis]
-            else:
-                flo[axis] = hi[axis]
-            found = surfaces_by_box(surfaces, flo, fhi, tol)
-            used.update(found)
-            _add_group(gmsh, 2, found, FACE_TAG0 + k, gname)
-        _add_group(gmsh, 2, [s for s in surfaces if s not in used], FACE_TAG0 + len(planes), "notch")
+        _plate_face_groups(gmsh, L, W, t, tol)
         grade = 0.5  # size grows by 0.5 m per m away from the notch surface
         _set_size_field(
             gmsh,
@@ -397,20 +406,7 @@ def notched_tension(
         out, _ = occ.cut([(3, box)], [(3, notch)])
         occ.synchronize()
         _add_group(gmsh, 3, [tag for _, tag in out], REGION_TAG0, "solid")
-        surfaces = [s for _, s in gmsh.model.getEntities(2)]
-        lo, hi = np.zeros(3), np.array([L, W, t])
-        planes = {"left": (0, 0), "right": (0, 1), "bottom": (1, 0), "top": (1, 1), "back": (2, 0), "front": (2, 1)}
-        used: set[int] = set()
-        for k, (gname, (axis, side)) in enumerate(planes.items()):
-            flo, fhi = lo.copy(), hi.copy()
-            if side == 0:
-                fhi[axis] = lo[axis]
-            else:
-                flo[axis] = hi[axis]
-            found = surfaces_by_box(surfaces, flo, fhi, tol)
-            used.update(found)
-            _add_group(gmsh, 2, found, FACE_TAG0 + k, gname)
-        _add_group(gmsh, 2, [s for s in surfaces if s not in used], FACE_TAG0 + len(planes), "notch")
+        _plate_face_groups(gmsh, L, W, t, tol)
         _mesh_3d(gmsh, hmesh)
         return extract_scene_mesh(
             "notched_tension",

@@ -290,33 +290,43 @@ def principal_material_kpa(stress_pa: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 @numba.njit(cache=True)
 def principal_material_kpa_sym(sxx: float, syy: float, szz: float, sxy: float, syz: float, sxz: float):
-    """Scalar njit form of :func:`principal_material_kpa` for a symmetric tensor in Pa, tension
-    positive, given by its six components. Returns (sigma1_kpa, sigma3_kpa), compression positive.
-    Closed-form (trigonometric) eigenvalues of a symmetric 3x3 matrix."""
+    """(sigma1_kpa, sigma3_kpa), compression positive, of a symmetric stress in Pa (tension
+    positive) given by its six components: the contract's conversion (as
+    dlsm.material.duncan_chang.principal_material_kpa: sigma1 = -(smallest eigenvalue)/1000,
+    sigma3 = -(largest)/1000). Closed form (trigonometric); the smallest root comes from the
+    largest through cos(phi + 2 pi/3) = -(cos(phi) + sqrt(3) sin(phi))/2, one cosine fewer."""
     p1 = sxy * sxy + syz * syz + sxz * sxz
     tr = (sxx + syy + szz) / 3.0
     if p1 == 0.0:
         lo = min(sxx, min(syy, szz))
         hi = max(sxx, max(syy, szz))
+        return -lo / 1000.0, -hi / 1000.0
+    a = sxx - tr
+    b = syy - tr
+    c = szz - tr
+    p = math.sqrt((a * a + b * b + c * c + 2.0 * p1) / 6.0)
+    det = a * (b * c - syz * syz) - sxy * (sxy * c - syz * sxz) + sxz * (sxy * syz - b * sxz)
+    r = det / (2.0 * p * p * p)
+    if r <= -1.0:
+        phi = math.pi / 3.0
+    elif r >= 1.0:
+        phi = 0.0
     else:
-        a = sxx - tr
-        b = syy - tr
-        c = szz - tr
-        p2 = a * a + b * b + c * c + 2.0 * p1
-        p = math.sqrt(p2 / 6.0)
-        if p == 0.0:
-            return -tr / 1000.0, -tr / 1000.0
-        det = a * (b * c - syz * syz) - sxy * (sxy * c - syz * sxz) + sxz * (sxy * syz - b * sxz)
-        r = det / (2.0 * p * p * p)
-        if r <= -1.0:
-            ang = math.pi / 3.0
-        elif r >= 1.0:
-            ang = 0.0
-        else:
-            ang = math.acos(r) / 3.0
-        hi = tr + 2.0 * p * math.cos(ang)
-        lo = tr + 2.0 * p * math.cos(ang + 2.0 * math.pi / 3.0)
+        phi = math.acos(r) / 3.0
+    cp = math.cos(phi)
+    sp = math.sqrt(max(0.0, 1.0 - cp * cp))  # phi in [0, pi/3]: sin >= 0
+    hi = tr + 2.0 * p * cp
+    lo = tr - p * (cp + math.sqrt(3.0) * sp)
     return -lo / 1000.0, -hi / 1000.0
+
+
+# Per-bond arrays are packed four to a row so that one bond is one 32-byte line in memory:
+# bgeo (B, 4) = (n_x, n_y, n_z, l0) (initial unit vector i -> j, initial length, m) and
+# bforce (B, 4) = (F_n, F_s,x, F_s,y, F_s,z) (N; F_n tension positive).
+
+# --------------------------------------------------------------------------------------------
+# geometry: inverse of each particle's least-squares matrix (Eq. 19's local strain)
+# --------------------------------------------------------------------------------------------
 
 
 @numba.njit(cache=True)
