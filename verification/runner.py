@@ -117,6 +117,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"verification: error: {exc}", file=sys.stderr)
         return 2
+    except FloatingPointError as exc:  # a diverged solve: say so in one line, keep what finished
+        print(f"verification: error: {exc}; finished scenes are kept under results/", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("verification: interrupted; finished scenes are kept under results/", file=sys.stderr)
         return 130
