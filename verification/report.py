@@ -55,6 +55,8 @@ def load_results(results: Path, level: str) -> list[tuple[Path, dict[str, Any]]]
 
 
 def _fmt(v: Any) -> str:
+    if v is None:
+        return ""
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
@@ -112,7 +114,8 @@ def write_report(results: Path, level: str, out: Path) -> Path:
         for f in s.get("files", []):
             src = path.parent / f
             if src.suffix == ".png" and src.is_file():
-                dst = fig_dir / f"{s['scene']}_{src.name}"
+                stem = s["scene"].replace("-", "_")
+                dst = fig_dir / (src.name if src.name.startswith(stem) else f"{stem}_{src.name}")
                 shutil.copyfile(src, dst)
                 figs.append(str(dst.relative_to(out)))
         md += _scene_markdown(path, s, figs)
