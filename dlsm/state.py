@@ -278,6 +278,12 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
     E = np.zeros(N)
     nu = np.zeros(N)
     if isinstance(material, ElasticMaterial):
+        if settings.fracture and material.nu > NU_DC_MAX:
+            import sys
+
+            sys.stderr.write(f"dlsm: warning: fracture with nu {material.nu} > {NU_DC_MAX}: "
+                             "particles that lose bonds keep negative shear springs and the run "
+                             "can diverge at the first break (measured); nu <= 0.25 is safe\n")
         E[:] = material.E_pa
         nu[:] = material.nu
         kn, ks = _elastic_constants(material.E_pa, material.nu, alpha)
