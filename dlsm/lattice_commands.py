@@ -17,9 +17,9 @@ from dlsm.errors import InputError
 
 
 def add_lattice_arguments(parser: argparse.ArgumentParser) -> None:
-    from dlsm.geometry.scenes import SCENES
+    from dlsm.geometry.scenes import ALIASES, SCENES
 
-    parser.add_argument("scene", help="scene name: " + ", ".join(SCENES))
+    parser.add_argument("scene", help="scene name: " + ", ".join(list(SCENES) + list(ALIASES)))
     parser.add_argument("--size", type=float, required=True, metavar="H",
                         help="particle size h in metres (e.g. 0.001 for the 20 mm cube)")
     parser.add_argument("--plot", metavar="PNG", help="render the particles coloured by group to this PNG")
@@ -31,11 +31,13 @@ def add_lattice_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_lattice(args: argparse.Namespace) -> int:
-    from dlsm.geometry.scenes import SCENES, build_scene
+    from dlsm.geometry.scenes import build_scene, scene_geometry
     from dlsm.lattice import build_lattice, lattice_quality
 
-    if args.scene not in SCENES:
-        raise InputError(f"option SCENE: unknown scene {args.scene!r} (known: {', '.join(SCENES)})")
+    try:
+        scene_geometry(args.scene)
+    except InputError as exc:
+        raise InputError(f"option SCENE: {exc}") from None
     if not (np.isfinite(args.size) and args.size > 0):
         raise InputError(f"option --size: particle size must be a positive length in metres, got {args.size}")
     t0 = time.perf_counter()

@@ -64,8 +64,14 @@ def plot_lattice(lat: Lattice, mesh: SceneMesh | None, path: str, bonds: bool = 
         cells = np.column_stack([np.full(lat.n_bonds, 2), lat.bond_i, lat.bond_j]).ravel()
         p.add_mesh(pv.PolyData(lat.x0, lines=cells), color="gray", line_width=1, opacity=0.4)
     try:
-        p.add_legend([[nm, c] for nm, c in zip(names, colours)], bcolor="white", loc="upper right",
-                     size=(0.14, min(0.9, 0.035 * len(names))))
+        height = min(0.9, 0.035 * len(names))
+        legend = p.add_legend([[nm, c] for nm, c in zip(names, colours)], bcolor="white",
+                              size=(0.14, height), face="circle")
+        # pyvista centres a tall legend; pin it to the upper right corner (normalised viewport)
+        for coord, value in ((legend.GetPositionCoordinate(), (0.85, 0.98 - height)),
+                             (legend.GetPosition2Coordinate(), (0.14, height))):
+            coord.SetCoordinateSystemToNormalizedViewport()
+            coord.SetValue(*value)
     except Exception:  # legends differ slightly between pyvista versions; the picture stays
         pass
     p.add_text(f"{mesh.name if mesh else 'lattice'}: {lat.n_particles} particles, h = {lat.spacing:g} m",

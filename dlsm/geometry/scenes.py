@@ -431,15 +431,28 @@ SCENES: dict[str, Callable[..., SceneMesh]] = {
 }
 
 
+#: the verification suite's scene names -> the geometry they use
+ALIASES = {"patch": "triaxial_cube", "notch": "notch_plate", "triaxial": "triaxial_cube",
+           "large-triaxial": "triaxial_cube", "notched-tension": "notched_tension",
+           "dam-settlement": "dam_settlement", "dam-seismic": "dam_seismic"}
+
+
+def scene_geometry(name: str) -> str:
+    """The :data:`SCENES` key for a geometry or verification scene name (InputError if unknown)."""
+    key = ALIASES.get(name, name)
+    if key not in SCENES:
+        known = ", ".join(list(SCENES) + list(ALIASES))
+        raise InputError(f"unknown scene {name!r} (known: {known})")
+    return key
+
+
 def build_scene(name: str, mesh_size_m: float | None = None, particle_size_m: float | None = None,
                 **dims: float) -> SceneMesh:
     """Build scene ``name`` from :data:`SCENES`; ``particle_size_m`` goes to builders that adapt
     to it (the dam slices' thickness), ``mesh_size_m`` overrides the default tet size."""
     import inspect
 
-    if name not in SCENES:
-        raise InputError(f"unknown scene {name!r} (known: {', '.join(SCENES)})")
-    builder = SCENES[name]
+    builder = SCENES[scene_geometry(name)]
     params = inspect.signature(builder).parameters
     kw = dict(dims)
     if mesh_size_m is not None:
