@@ -10,7 +10,10 @@ The total form (linear elastic only) uses u in 1-2 and sets F = k u.
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
+import threading
 import time as _time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -21,7 +24,7 @@ import numpy as np
 from dlsm import kernels
 from dlsm.conditions import Conditions, activate
 from dlsm.errors import InputError
-from dlsm.state import State
+from dlsm.state import NU_STABLE_MAX, ElasticMaterial, State
 
 
 # --------------------------------------------------------------------------------------------
@@ -86,6 +89,84 @@ def set_time_step(st: State) -> float:
     return st.dt
 
 
+# --------------------------------------------------------------------------------------------
+# guards: time step, stability limit of nu, non-finite state
+# --------------------------------------------------------------------------------------------
+DT_TOLERANCE = 1e-12  # round-off of dt_safety * critical_dt
+
+
+def moving_critical_dt(st: State) -> float:
+    """min sqrt(m_inert / K_i) (s) over placed particles with bonds and at least one free
+    (not restrained) component: particles held in every component do not integrate and cannot
+    go unstable. >= :func:`critical_dt`, so a step from :func:`set_time_step` always passes."""
+    K = particle_stiffness(st)
+    ok = st.active & (K > 0) & ~np.all(st.dof_fixed, axis=1)
+    if not np.any(ok):
+        return np.inf
+    return float(np.min(np.sqrt(st.m_inert[ok] / K[ok])))
+
+
+def check_time_step(st: State) -> None:
+    """Raise FloatingPointError if st.dt exceeds the critical step (the central-difference
+    limit 2/omega_max >= its Gershgorin bound sqrt(m/K) per particle, so at dt above that bound
+    nothing guarantees stability; with dt_safety <= 1 the engine never sets such a dt itself)."""
+    if not (st.dt >= 0 and np.isfinite(st.dt)):
+        raise FloatingPointError(f"step {st.steps}: time step dt = {st.dt} s is not a non-negative number")
+    crit = moving_critical_dt(st)
+    if st.dt > crit * (1.0 + DT_TOLERANCE):
+        raise FloatingPointError(
+            f"step {st.steps}: time step dt = {st.dt:.6e} s exceeds the critical step "
+            f"{crit:.6e} s ({st.dt / crit:.3f} x): the explicit scheme would blow up; set it with "
+            "set_time_step (EngineSettings.dt_safety <= 1)")
+
+
+def check_material(st: State) -> None:
+    """Refuse (InputError) a linear elastic nu above the lattice's measured stability limit
+    :data:`dlsm.state.NU_STABLE_MAX`: from nu = 0.45 the 18-neighbour simple-cubic lattice has
+    growing modes (negative real eigenvalues of its stiffness) and any run diverges. We refuse
+    rather than cap: capping would silently run a different material."""
+    m = st.material
+    if isinstance(m, ElasticMaterial) and m.nu > NU_STABLE_MAX:
+        raise InputError(
+            f"elastic material: nu = {m.nu} exceeds the lattice's stability limit "
+            f"{NU_STABLE_MAX} (NU_STABLE_MAX, measured: unstable modes from 0.45); use nu <= "
+            f"{NU_STABLE_MAX}")
+
+
+_AXES = "xyz"
+_COMPONENTS = {3: "xyz", 6: ("xx", "yy", "zz", "xy", "yz", "xz")}
+
+
+def check_finite(st: State, where: str) -> None:
+    """Raise FloatingPointError naming the step, ``where`` (increment/stage label), the particle
+    (or bond) and the quantity of the first non-finite value in the state, if any."""
+    per_particle = (("displacement", st.u), ("velocity", st.v), ("force", st.force),
+                    ("stress", st.stress), ("external force", st.fext),
+                    ("tangent modulus E_t", st.E_t), ("Poisson ratio nu_t", st.nu_t),
+                    ("normal spring constant k_n", st.kn_p), ("shear spring constant k_s", st.ks_p),
+                    ("inertial mass", st.m_inert))
+    for name, a in per_particle:
+        ok = np.isfinite(a)
+        if ok.all():
+            continue
+        bad = np.argwhere(~ok)[0]
+        i = int(bad[0])
+        comp = ""
+        if a.ndim == 2:
+            comp = f" (component {_COMPONENTS[a.shape[1]][int(bad[1])]})"
+        val = a[tuple(bad)]
+        raise FloatingPointError(f"step {st.steps}, {where}: {name} of particle {i} is {val}{comp}")
+    ok = np.isfinite(st.bforce)
+    if not ok.all():
+        b, c = (int(x) for x in np.argwhere(~ok)[0])
+        name = "normal force" if c == 0 else f"shear force (component {_AXES[c - 1]})"
+        raise FloatingPointError(
+            f"step {st.steps}, {where}: {name} of the bond between particle {int(st.bond_i[b])} "
+            f"and particle {int(st.bond_j[b])} (bond {b}) is {st.bforce[b, c]}")
+    if not (np.isfinite(st.dt) and np.isfinite(st.time)):
+        raise FloatingPointError(f"step {st.steps}, {where}: time step {st.dt} / time {st.time} not finite")
+
+
 def scale_masses(st: State) -> tuple[float, float]:
     """Mass scaling for quasi-static runs: m_inert_i = K_i (kg, with K_i in N/m) so that every
     particle has the same critical step (1 s of fictitious time); the static solution does not
@@ -106,7 +187,11 @@ def scale_masses(st: State) -> tuple[float, float]:
 def advance(st: State, n_steps: int, want_stress: bool = True) -> int:
     """Take n_steps explicit steps with dt = st.dt. Returns the number of bonds that broke.
 
-    The stress is recomputed on every DC step and on the last step (if want_stress)."""
+    The stress is recomputed on every DC step and on the last step (if want_stress).
+    Refuses (FloatingPointError, one line) a dt above the critical step of the particles that
+    move (see :func:`check_time_step`): a step past it grows without bound."""
+    if n_steps > 0:
+        check_time_step(st)
     s = st.settings
     inc = s.form == "incremental"
     field_ = st.v if inc else st.u
@@ -192,21 +277,27 @@ class RelaxResult:
 
 
 def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
-          progress: Progress | None = None, done_before: int = 0) -> RelaxResult:
+          progress: Progress | None = None, done_before: int = 0, *, where: str = "relaxation",
+          start: RelaxResult | None = None, on_chunk=None) -> RelaxResult:
     """Step until the unbalanced-force ratio < tol (checked every check_interval steps) or
     max_steps; non-convergence is returned, the caller reports it. ``done_before``: increments
-    finished before this one (for the progress bar)."""
+    finished before this one (for the progress bar). ``where``: the increment/stage label for
+    the non-finite guard (:func:`check_finite`, run every check_interval steps). ``start``:
+    continue a relaxation that stopped after start.steps steps (checkpoint resume).
+    ``on_chunk(result_so_far)`` runs after every chunk that did not converge, at a point where
+    the state is complete (masses rescaled): checkpoints and interruptions happen there."""
     ci = st.settings.check_interval
-    steps = 0
-    broken = 0
-    ratio = np.inf
+    steps = start.steps if start is not None else 0
+    broken = start.broken if start is not None else 0
+    ratio = start.ratio if start is not None else np.inf
     while steps < max_steps:
         n = min(ci, max_steps - steps)
         broken += advance(st, n)
         steps += n
+        check_finite(st, where)
         ratio = unbalanced_ratio(st)
-        if not np.isfinite(ratio) or not np.all(np.isfinite(st.u)):
-            raise FloatingPointError(f"explicit solver diverged after {st.steps} steps "
+        if not np.isfinite(ratio):
+            raise FloatingPointError(f"step {st.steps}, {where}: unbalanced-force ratio is {ratio} "
                                      f"(dt = {st.dt:.3e} s); check nu (stability) and dt_safety")
         if ratio < tol:
             return RelaxResult(steps, ratio, True, broken)
@@ -218,6 +309,8 @@ def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
         if progress is not None:  # this increment's share: log of the ratio on its way to tol
             share = min(1.0, max(0.0, np.log(ratio) / np.log(tol))) if 0 < ratio < 1 else 0.0
             progress.update(done_before + share, f"step {st.steps}, ratio {ratio:.1e} (tol {tol:.0e})")
+        if on_chunk is not None:
+            on_chunk(RelaxResult(steps, ratio, False, broken))
     return RelaxResult(steps, ratio, False, broken)
 
 
@@ -290,73 +383,220 @@ def record(st: State, hist: History, sets: list[str]) -> None:
         hist.applied.setdefault(name, []).append(st.fext[idx].sum(axis=0))
 
 
+class _Interrupts:
+    """While a checkpointed run is going: SIGINT and SIGTERM only set a flag, acted on at the
+    next point where the state is complete (a chunk of relaxation or an increment done), where
+    the run writes a checkpoint and then stops: KeyboardInterrupt for SIGINT (a second Ctrl-C
+    before that point interrupts at once), SystemExit(128 + 15) for SIGTERM (after calling the
+    previous handler if it was a function). The previous handlers are restored on exit; nothing
+    is installed outside the main thread or when disabled."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled and threading.current_thread() is threading.main_thread()
+        self.pending: int | None = None
+        self.prev: dict[int, object] = {}
+
+    def _handler(self, signum, frame) -> None:
+        if self.pending == signal.SIGINT and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.pending = signum
+
+    def __enter__(self) -> "_Interrupts":
+        if self.enabled:
+            for sig in self.SIGNALS:
+                prev = signal.getsignal(sig)
+                if prev is signal.SIG_IGN:
+                    continue
+                self.prev[sig] = prev
+                signal.signal(sig, self._handler)
+        return self
+
+    def restore(self) -> None:
+        for sig, prev in self.prev.items():
+            signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
+        self.prev = {}
+
+    def __exit__(self, *exc) -> None:
+        self.restore()
+
+    def stop(self, note: str) -> None:
+        """Act on a pending signal (the checkpoint is written): leave the run."""
+        signum = self.pending
+        if signum is None:
+            return
+        prev = self.prev.get(signum)
+        self.restore()
+        name = signal.Signals(signum).name
+        sys.stderr.write(f"dlsm: {name} received: {note}\n")
+        sys.stderr.flush()
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        if callable(prev):
+            prev(signum, None)
+        raise SystemExit(128 + signum)
+
+
+def _run_id(increments: list[Increment], settings: QuasiStaticSettings, sets: list[str]) -> str:
+    """A fingerprint of a quasi-static run's inputs: a checkpoint resumes only the run that
+    wrote it."""
+    import dataclasses
+    import json
+
+    incs = [[sorted((k, float(v)) for k, v in i.factors.items()),
+             sorted((k, float(v)) for k, v in i.displacements_m.items()), list(i.activate), i.label]
+            for i in increments]
+    return json.dumps([incs, dataclasses.asdict(settings), sets])
+
+
 def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                  settings: QuasiStaticSettings = QuasiStaticSettings(),
-                 measure_sets: list[str] | None = None, progress: bool = True) -> History:
+                 measure_sets: list[str] | None = None, progress: bool = True,
+                 checkpoint_path=None, checkpoint_every_steps: int = 0,
+                 resume: bool = False) -> History:
     """Run load/displacement increments, each relaxed to equilibrium (damped, Eq. 23).
 
     Mass scaling, if on, is applied before every increment and whenever stiffnesses change;
     its range is in History.mass_scaling. An increment that hits the step cap is flagged in
-    History.converged and warned about on stderr."""
+    History.converged and warned about on stderr. Every check_interval steps the state is
+    checked for NaN/inf (FloatingPointError naming step, increment, particle and quantity).
+
+    checkpoint_path: write a checkpoint (:mod:`dlsm.checkpoint`) after every increment and,
+    if checkpoint_every_steps > 0, every that many relaxation steps (at the next multiple of
+    check_interval); SIGINT/SIGTERM then write one before the run stops (see _Interrupts).
+    resume: continue from the checkpoint at checkpoint_path if there is one (finished
+    increments are skipped, an unfinished one continues where it stopped): ``st`` and
+    ``cond`` must be built as for the first run; they are overwritten in place and the result
+    is bit for bit that of an uninterrupted run. One path per quasi_static call: a checkpoint
+    written by a call with other increments or settings is refused (InputError)."""
     if st.settings.chi <= 0.0:
         raise InputError("quasi-static run needs local damping: engine settings chi > 0")
+    check_material(st)
     sets = list(measure_sets or [])
     for name in sets:
         if name not in st.lattice.sets:
             raise InputError(f"quasi-static: no particle set {name!r} to measure")
+    if checkpoint_every_steps < 0:
+        raise InputError(f"quasi-static: checkpoint_every_steps must be >= 0, got {checkpoint_every_steps}")
+    if resume and checkpoint_path is None:
+        raise InputError("quasi-static: resume needs a checkpoint_path")
+    run_id = _run_id(increments, settings, sets)
     hist = History()
+    start_k = 0
+    partial = None
+    if resume and os.path.exists(checkpoint_path):
+        from dlsm import checkpoint as ckp
+
+        ck = ckp.read_checkpoint(checkpoint_path)
+        if ck.meta.get("run") != run_id:
+            raise InputError(f"{checkpoint_path}: checkpoint written by another quasi-static run "
+                             "(other increments, settings or measured sets); remove it or use "
+                             "another path")
+        ckp.restore_into(st, cond, ck)
+        hist, start_k, partial = ck.history, ck.increment_index, ck.partial
+
+    def save(k_done: int, part: dict | None) -> None:
+        if checkpoint_path is not None:
+            from dlsm.checkpoint import save_checkpoint
+
+            save_checkpoint(checkpoint_path, st, cond, hist, k_done, part, {"run": run_id})
+
     bar = Progress(len(increments), "dlsm quasi-static", enabled=progress)
-    for k, incr in enumerate(increments):
-        for s in incr.activate:
-            activate(st, cond.set(s))
-        if incr.activate and st.is_dc:
-            from dlsm.state import update_dc
-            update_dc(st)
-        for name in incr.factors:
-            if name not in cond.loads:
-                raise InputError(f"increment {k}: no load named {name!r} (have {sorted(cond.loads)})")
-        for name in incr.displacements_m:
-            if name not in cond.controls:
-                raise InputError(f"increment {k}: no displacement control {name!r}")
-        if settings.mass_scaling:
-            ms = scale_masses(st)
-        else:
-            set_time_step(st)
-            ms = (1.0, 1.0)
-        cond.factors.update({n: float(f) for n, f in incr.factors.items()})
-        cond.apply(st)
-        steps = 0
-        broken = 0
-        if incr.displacements_m:  # ramp the controlled DOFs to their targets
-            nr = max(1, settings.ramp_steps)
-            for name, target in incr.displacements_m.items():
-                idx, c = cond.controls[name]
-                st.v_presc[idx, c] = (float(target) - st.u[idx, c]) / (nr * st.dt)
-            broken += advance(st, nr)
-            steps += nr
-            for name, target in incr.displacements_m.items():
-                idx, c = cond.controls[name]
-                st.v_presc[idx, c] = 0.0
-                st.u[idx, c] = float(target)  # remove the round-off of the ramp
-        res = relax(st, settings.tol, settings.max_steps - steps, settings.mass_scaling, bar, k)
-        steps += res.steps
-        broken += res.broken
-        hist.label.append(incr.label or f"increment {k + 1}")
-        hist.steps.append(steps)
-        hist.ratio.append(res.ratio)
-        hist.converged.append(res.converged)
-        hist.factors.append(dict(cond.factors))
-        hist.broken.append(broken)
-        hist.mass_scaling.append(ms)
-        hist.dt.append(st.dt)
-        record(st, hist, sets)
-        if not res.converged:
-            bar.close()
-            sys.stderr.write(f"dlsm: warning: {hist.label[-1]} stopped at the step cap "
-                             f"({steps} steps) with unbalanced-force ratio {res.ratio:.2e} "
-                             f"> tol {settings.tol:.1e}\n")
+    with _Interrupts(checkpoint_path is not None) as intr:
+        for k in range(start_k, len(increments)):
+            incr = increments[k]
+            where = f"increment {k + 1}" + (f" {incr.label!r}" if incr.label else "")
+            if partial is not None and partial["increment"] == k:  # resume inside it
+                ms = tuple(partial["ms"])
+                steps, broken = partial["ramp_steps"], partial["ramp_broken"]
+                start = RelaxResult(partial["relax_steps"], partial["ratio"], False,
+                                    partial["relax_broken"])
+                partial = None
+            else:
+                ms, steps, broken = _begin_increment(st, cond, incr, k, settings, where)
+                start = None
+
+            def part_of(r: RelaxResult, k=k, ms=ms, steps=steps, broken=broken) -> dict:
+                return {"increment": k, "ms": [float(x) for x in ms], "ramp_steps": steps,
+                        "ramp_broken": broken, "relax_steps": r.steps, "ratio": float(r.ratio),
+                        "relax_broken": r.broken}
+
+            if intr.pending is not None:  # interrupted during the ramp: the state is complete
+                save(k, part_of(RelaxResult(0, np.inf, False, 0)))
+                intr.stop(f"checkpoint of {where} written to {checkpoint_path}")
+            last = [start.steps if start is not None else 0]
+
+            def on_chunk(r: RelaxResult, part_of=part_of, where=where, last=last) -> None:
+                due = checkpoint_every_steps > 0 and r.steps - last[0] >= checkpoint_every_steps
+                if due or intr.pending is not None:
+                    save(k, part_of(r))
+                    last[0] = r.steps
+                if intr.pending is not None:
+                    intr.stop(f"checkpoint at step {st.steps} of {where} written to {checkpoint_path}")
+
+            res = relax(st, settings.tol, settings.max_steps - steps, settings.mass_scaling, bar, k,
+                        where=where, start=start, on_chunk=on_chunk)
+            steps += res.steps
+            broken += res.broken
+            hist.label.append(incr.label or f"increment {k + 1}")
+            hist.steps.append(steps)
+            hist.ratio.append(res.ratio)
+            hist.converged.append(res.converged)
+            hist.factors.append(dict(cond.factors))
+            hist.broken.append(broken)
+            hist.mass_scaling.append(ms)
+            hist.dt.append(st.dt)
+            record(st, hist, sets)
+            if not res.converged:
+                bar.close()
+                sys.stderr.write(f"dlsm: warning: {hist.label[-1]} stopped at the step cap "
+                                 f"({steps} steps) with unbalanced-force ratio {res.ratio:.2e} "
+                                 f"> tol {settings.tol:.1e}\n")
+            save(k + 1, None)
+            if intr.pending is not None:
+                intr.stop(f"checkpoint after {where} written to {checkpoint_path}")
     bar.close()
     return hist
+
+
+def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
+                     settings: QuasiStaticSettings, where: str) -> tuple[tuple, int, int]:
+    """An increment's start: placement, mass scaling, load factors, the displacement ramp.
+    Returns (mass scaling (min, max), steps taken, bonds broken)."""
+    for s in incr.activate:
+        activate(st, cond.set(s))
+    if incr.activate and st.is_dc:
+        from dlsm.state import update_dc
+        update_dc(st)
+    for name in incr.factors:
+        if name not in cond.loads:
+            raise InputError(f"increment {k}: no load named {name!r} (have {sorted(cond.loads)})")
+    for name in incr.displacements_m:
+        if name not in cond.controls:
+            raise InputError(f"increment {k}: no displacement control {name!r}")
+    if settings.mass_scaling:
+        ms = scale_masses(st)
+    else:
+        set_time_step(st)
+        ms = (1.0, 1.0)
+    cond.factors.update({n: float(f) for n, f in incr.factors.items()})
+    cond.apply(st)
+    steps = 0
+    broken = 0
+    if incr.displacements_m:  # ramp the controlled DOFs to their targets
+        nr = max(1, settings.ramp_steps)
+        for name, target in incr.displacements_m.items():
+            idx, c = cond.controls[name]
+            st.v_presc[idx, c] = (float(target) - st.u[idx, c]) / (nr * st.dt)
+        broken += advance(st, nr)
+        steps += nr
+        for name, target in incr.displacements_m.items():
+            idx, c = cond.controls[name]
+            st.v_presc[idx, c] = 0.0
+            st.u[idx, c] = float(target)  # remove the round-off of the ramp
+        check_finite(st, where)
+    return ms, steps, broken
 
 
 def dynamic(st: State, cond: Conditions, n_steps: int, every: int = 0,
@@ -364,6 +604,7 @@ def dynamic(st: State, cond: Conditions, n_steps: int, every: int = 0,
     """Undamped (chi as set) dynamics for n_steps with physical masses; the time step is
     re-evaluated every check_interval steps if stiffnesses change. callback(st) runs every
     ``every`` steps."""
+    check_material(st)
     st.m_inert[:] = st.mass
     cond.apply(st)
     if st.dt <= 0:
@@ -378,6 +619,7 @@ def dynamic(st: State, cond: Conditions, n_steps: int, every: int = 0,
         st.extra["v_prev"] = st.v.copy()  # v at t - dt/2, for the energy at t (leapfrog)
         broken += advance(st, 1)
         done += n
+        check_finite(st, "dynamic run")
         if st.is_dc or broken:
             set_time_step(st)
         if every and callback is not None and done % every == 0:

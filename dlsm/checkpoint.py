@@ -1,0 +1,276 @@
+"""Checkpoints of explicit runs: everything a run needs to continue, bit for bit, in one .npz.
+
+A checkpoint holds
+- every array and scalar of the :class:`dlsm.state.State` (u, v, force, fext, masses, strain,
+  stress, surface stress, E_t, nu_t, spring constants, DC flags, active, least-squares
+  inverses, restraints, bond forces and states, u_n references, time, steps, dt, mass scaling,
+  ndarray entries of ``State.extra``), bit-exact (raw float64 arrays, no text round trip);
+- the lattice (positions, volumes, bonds, CSR lists, sets with areas and normals), the
+  material and the engine settings, so :func:`load_checkpoint` rebuilds a complete State
+  without the scene;
+- the :class:`dlsm.conditions.Conditions` (restraints, prescribed velocities, loads, load
+  factors, displacement controls) and the quasi-static :class:`History` so far;
+- ``increment_index``: the number of finished increments, and ``partial``: where the
+  unfinished one stopped (None at a stage boundary), plus ``meta`` (which run wrote it).
+
+Written atomically (:func:`dlsm.io._atomic`: temporary file in the same folder, fsync, then
+``os.replace``), so a kill at any moment leaves the previous checkpoint or the new one, never a
+half-written file. Units as in the State (SI, tension positive).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dlsm.conditions import Conditions, Load
+from dlsm.errors import InputError
+from dlsm.io import _atomic
+from dlsm.lattice import Lattice
+
+FORMAT = "dlsm-checkpoint-1"
+
+# State scalars kept as 0-d arrays (exact binary values)
+_STATE_SCALARS = ("alpha3d", "time", "steps", "dt", "mass_scaling")
+_LATTICE_ARRAYS = ("x0", "volume", "radius", "bond_i", "bond_j", "l0", "n0", "nbr_ptr",
+                   "nbr_idx", "nbr_bond", "region")
+
+
+@dataclass
+class Checkpoint:
+    """What :func:`read_checkpoint` returns (see the module docstring)."""
+
+    state: object
+    conditions: Conditions
+    history: object
+    increment_index: int
+    partial: dict | None = None
+    meta: dict = field(default_factory=dict)
+
+
+# -- material, settings, history as JSON ------------------------------------------------------
+def material_to_dict(material) -> dict:
+    from dlsm.state import DCMaterial, ElasticMaterial
+
+    if isinstance(material, ElasticMaterial):
+        return {"type": "elastic", "E_pa": float(material.E_pa), "nu": float(material.nu)}
+    if isinstance(material, DCMaterial):
+        return {"type": "duncan-chang", "params": dataclasses.asdict(material.params),
+                "settings": dataclasses.asdict(material.settings)}
+    raise InputError(f"checkpoint: cannot store material {material!r}")
+
+
+def material_from_dict(d: dict):
+    from dlsm.material.duncan_chang import DCParams, DCSettings
+    from dlsm.state import DCMaterial, ElasticMaterial
+
+    if d["type"] == "elastic":
+        return ElasticMaterial(d["E_pa"], d["nu"])
+    return DCMaterial(DCParams(**d["params"]), DCSettings(**d["settings"]))
+
+
+def history_to_dict(h) -> dict:
+    return {
+        "label": list(h.label), "steps": [int(s) for s in h.steps],
+        "ratio": [float(r) for r in h.ratio], "converged": [bool(c) for c in h.converged],
+        "factors": [{k: float(v) for k, v in f.items()} for f in h.factors],
+        "broken": [int(b) for b in h.broken],
+        "mean_u": {k: [np.asarray(x, float).tolist() for x in v] for k, v in h.mean_u.items()},
+        "reaction": {k: [np.asarray(x, float).tolist() for x in v] for k, v in h.reaction.items()},
+        "applied": {k: [np.asarray(x, float).tolist() for x in v] for k, v in h.applied.items()},
+        "mass_scaling": [[float(a), float(b)] for a, b in h.mass_scaling],
+        "dt": [float(x) for x in h.dt],
+    }
+
+
+def history_from_dict(d: dict):
+    """JSON floats are written with repr (shortest round trip), so the values come back exact."""
+    from dlsm.solvers.explicit import History
+
+    arr = {k: {n: [np.array(x, dtype=float) for x in v] for n, v in d[k].items()}
+           for k in ("mean_u", "reaction", "applied")}
+    return History(label=list(d["label"]), steps=list(d["steps"]), ratio=list(d["ratio"]),
+                   converged=list(d["converged"]), factors=[dict(f) for f in d["factors"]],
+                   broken=list(d["broken"]), mean_u=arr["mean_u"], reaction=arr["reaction"],
+                   applied=arr["applied"],
+                   mass_scaling=[tuple(x) for x in d["mass_scaling"]], dt=list(d["dt"]))
+
+
+def _state_array_names(state) -> list[str]:
+    return [f.name for f in dataclasses.fields(state)
+            if isinstance(getattr(state, f.name), np.ndarray)]
+
+
+# -- writing ----------------------------------------------------------------------------------
+def save_checkpoint(path: str | Path, state, conditions: Conditions, history,
+                    increment_index: int, partial: dict | None = None,
+                    meta: dict | None = None) -> Path:
+    """Write a checkpoint of ``state`` (a :class:`dlsm.state.State`), ``conditions``, the
+    ``history`` (a :class:`dlsm.solvers.explicit.History`) and ``increment_index`` (finished
+    increments) to ``path`` (.npz), atomically. ``partial``: JSON-able description of where an
+    unfinished increment stopped; ``meta``: JSON-able facts about the run that wrote it."""
+    arrays: dict[str, np.ndarray] = {}
+    for name in _state_array_names(state):
+        arrays[f"state.{name}"] = getattr(state, name)
+    for name in _STATE_SCALARS:
+        v = getattr(state, name)
+        arrays[f"scalar.{name}"] = np.array(v, dtype=np.int64 if name == "steps" else np.float64)
+    extra_arrays = sorted(k for k, v in state.extra.items() if isinstance(v, np.ndarray))
+    extra_json = {k: v for k, v in state.extra.items() if not isinstance(v, np.ndarray)}
+    for i, k in enumerate(extra_arrays):
+        arrays[f"extra.{i}"] = state.extra[k]
+    lat: Lattice = state.lattice
+    for name in _LATTICE_ARRAYS:
+        arrays[f"lattice.{name}"] = getattr(lat, name)
+    set_names = sorted(lat.sets)
+    for i, k in enumerate(set_names):
+        arrays[f"lattice.set.{i}"] = lat.sets[k]
+        if k in lat.set_area:
+            arrays[f"lattice.set_area.{i}"] = lat.set_area[k]
+        if k in lat.set_normal:
+            arrays[f"lattice.set_normal.{i}"] = lat.set_normal[k]
+    arrays["cond.fixed"] = conditions.fixed
+    arrays["cond.v_presc"] = conditions.v_presc
+    load_names = list(conditions.loads)
+    for i, k in enumerate(load_names):
+        arrays[f"cond.load_idx.{i}"] = conditions.loads[k].idx
+        arrays[f"cond.load_value.{i}"] = conditions.loads[k].value
+    control_names = list(conditions.controls)
+    for i, k in enumerate(control_names):
+        arrays[f"cond.control_idx.{i}"] = conditions.controls[k][0]
+    header = {
+        "format": FORMAT,
+        "increment_index": int(increment_index),
+        "partial": partial,
+        "meta": meta or {},
+        "material": material_to_dict(state.material),
+        "settings": dataclasses.asdict(state.settings),
+        "extra_arrays": extra_arrays,
+        "extra_json": extra_json,
+        "lattice": {"spacing": float(lat.spacing), "alpha3d": float(lat.alpha3d),
+                    "plane_axis": lat.plane_axis, "sets": set_names,
+                    "area": [k in lat.set_area for k in set_names],
+                    "normal": [k in lat.set_normal for k in set_names]},
+        "conditions": {"loads": [[k, bool(conditions.loads[k].per_mass)] for k in load_names],
+                       "factors": {k: float(v) for k, v in conditions.factors.items()},
+                       "controls": [[k, int(conditions.controls[k][1])] for k in control_names]},
+        "history": history_to_dict(history) if history is not None else None,
+    }
+    arrays["header"] = np.array(json.dumps(header))
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    return _atomic(Path(path), write)
+
+
+# -- reading ----------------------------------------------------------------------------------
+def _read(path: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        header = json.loads(str(arrays["header"])) if "header" in arrays else {}
+    except FileNotFoundError:
+        raise InputError("checkpoint file not found", path=str(path)) from None
+    except Exception as exc:  # not a zip, truncated, pickled data, bad JSON ...
+        raise InputError(f"not a readable checkpoint ({type(exc).__name__}: {exc})",
+                         path=str(path)) from None
+    if header.get("format") != FORMAT:
+        raise InputError(f"not a dlsm checkpoint (format {header.get('format')!r}, want {FORMAT})",
+                         path=str(path))
+    return header, arrays
+
+
+def _lattice(header: dict, a: dict[str, np.ndarray]) -> Lattice:
+    h = header["lattice"]
+    sets, area, normal = {}, {}, {}
+    for i, k in enumerate(h["sets"]):
+        sets[k] = a[f"lattice.set.{i}"]
+        if h["area"][i]:
+            area[k] = a[f"lattice.set_area.{i}"]
+        if h["normal"][i]:
+            normal[k] = a[f"lattice.set_normal.{i}"]
+    return Lattice(**{n: a[f"lattice.{n}"] for n in _LATTICE_ARRAYS}, spacing=h["spacing"],
+                   alpha3d=h["alpha3d"], sets=sets, set_area=area, set_normal=normal,
+                   plane_axis=h["plane_axis"])
+
+
+def _conditions(header: dict, a: dict[str, np.ndarray], lattice: Lattice) -> Conditions:
+    h = header["conditions"]
+    c = Conditions(lattice, fixed=a["cond.fixed"].copy(), v_presc=a["cond.v_presc"].copy())
+    for i, (name, per_mass) in enumerate(h["loads"]):
+        c.loads[name] = Load(name, a[f"cond.load_idx.{i}"], a[f"cond.load_value.{i}"], per_mass)
+    c.factors = dict(h["factors"])
+    for i, (name, comp) in enumerate(h["controls"]):
+        c.controls[name] = (a[f"cond.control_idx.{i}"], int(comp))
+    return c
+
+
+def read_checkpoint(path: str | Path) -> Checkpoint:
+    """Everything in a checkpoint, with a complete new State (its own lattice)."""
+    from dlsm.state import EngineSettings, State
+
+    header, a = _read(path)
+    lat = _lattice(header, a)
+    kw = {k[len("state."):]: v for k, v in a.items() if k.startswith("state.")}
+    for name in _STATE_SCALARS:
+        v = a[f"scalar.{name}"]
+        kw[name] = int(v) if name == "steps" else float(v)
+    extra = dict(header["extra_json"])
+    for i, k in enumerate(header["extra_arrays"]):
+        extra[k] = a[f"extra.{i}"]
+    st = State(lattice=lat, material=material_from_dict(header["material"]),
+               settings=EngineSettings(**header["settings"]), extra=extra, **kw)
+    hist = history_from_dict(header["history"]) if header["history"] is not None else None
+    return Checkpoint(st, _conditions(header, a, lat), hist, int(header["increment_index"]),
+                      header["partial"], header["meta"])
+
+
+def load_checkpoint(path: str | Path):
+    """(state, conditions, history, increment_index) from a checkpoint written by
+    :func:`save_checkpoint`; the state carries its own rebuilt lattice."""
+    ck = read_checkpoint(path)
+    return ck.state, ck.conditions, ck.history, ck.increment_index
+
+
+def restore_into(state, conditions: Conditions, ck: Checkpoint) -> None:
+    """Copy a checkpoint into a run's own (freshly built) state and conditions, in place, so
+    that references the caller holds see the restored values. The lattice, material and
+    engine settings must be those the checkpoint was written with (InputError otherwise)."""
+    src = ck.state
+    if material_to_dict(state.material) != material_to_dict(src.material):
+        raise InputError("checkpoint: written with a different material than this run's")
+    if dataclasses.asdict(state.settings) != dataclasses.asdict(src.settings):
+        raise InputError("checkpoint: written with different engine settings than this run's")
+    lat, slat = state.lattice, src.lattice
+    if not (lat.x0.shape == slat.x0.shape and np.array_equal(lat.x0, slat.x0)
+            and np.array_equal(lat.bond_i, slat.bond_i) and np.array_equal(lat.bond_j, slat.bond_j)):
+        raise InputError("checkpoint: written for a different lattice than this run's")
+    for name in _state_array_names(state):
+        dst, val = getattr(state, name), getattr(src, name)
+        if dst.shape != val.shape or dst.dtype != val.dtype:
+            raise InputError(f"checkpoint: array {name} is {val.dtype}{val.shape}, this run "
+                             f"has {dst.dtype}{dst.shape}")
+        np.copyto(dst, val)
+    for name in _STATE_SCALARS:
+        setattr(state, name, getattr(src, name))
+    state.extra.clear()
+    state.extra.update({k: (v.copy() if isinstance(v, np.ndarray) else v)
+                        for k, v in src.extra.items()})
+    c = ck.conditions
+    if conditions.fixed.shape != c.fixed.shape:
+        raise InputError("checkpoint: conditions for a different lattice than this run's")
+    np.copyto(conditions.fixed, c.fixed)
+    np.copyto(conditions.v_presc, c.v_presc)
+    conditions.loads = dict(c.loads)
+    conditions.factors = dict(c.factors)
+    conditions.controls = dict(c.controls)
