@@ -116,7 +116,7 @@ def check_time_step(st: State) -> None:
     if st.dt > crit * (1.0 + DT_TOLERANCE):
         raise FloatingPointError(
             f"step {st.steps}: time step dt = {st.dt:.6e} s exceeds the critical step "
-            f"{crit:.6e} s ({st.dt / crit:.3f} x): the explicit scheme would blow up; set it with "
+            f"{crit:.6e} s ({st.dt / crit:.3f} x): above it the explicit scheme is not guaranteed stable; set it with "
             "set_time_step (EngineSettings.dt_safety <= 1)")
 
 

@@ -1,0 +1,254 @@
+"""Hard cases for the explicit engine (issue 9), each with its expected behaviour: time step
+at 0.9 and 1.1 of critical, stiffness contrast 1000, three particles across, a cascade of bond
+breakage, mass scaling on/off, nu at and past the lattice's limit, Duncan-Chang caps and the
+sigma3 floor, and the NaN/inf guard."""
+
+import numpy as np
+import pytest
+
+from dlsm import kernels, measure
+from dlsm.conditions import Conditions
+from dlsm.errors import InputError
+from dlsm.io import run_summary
+from dlsm.lattice import cubic_box_lattice
+from dlsm.material.duncan_chang import (FLAG_NU_CAP, FLAG_SIGMA3_FLOOR, TABLE1, DCSettings,
+                                        principal_material_kpa, tangent_moduli)
+from dlsm.solvers import explicit as ex
+from dlsm.state import NU_DC_MAX, NU_STABLE_MAX, DCMaterial, ElasticMaterial, EngineSettings, new_state
+
+E = 1.0e7  # Pa
+P = 1.0e4  # Pa
+H = 0.01  # m
+
+
+def vibrating_cube(dt_safety: float):
+    """An undamped free elastic cube with random initial velocities (all modes excited)."""
+    lat = cubic_box_lattice((5, 5, 5), H)
+    st = new_state(lat, ElasticMaterial(E, 0.2), 1000.0, EngineSettings(chi=0.0, dt_safety=dt_safety))
+    st.v[:] = np.random.default_rng(0).normal(scale=1e-3, size=st.v.shape)
+    ex.set_time_step(st)
+    return lat, st
+
+
+def test_time_step_at_0_9_of_critical_keeps_the_energy_bounded():
+    lat, st = vibrating_cube(0.9)
+    assert st.dt == pytest.approx(0.9 * ex.critical_dt(st), rel=1e-15)
+    energy = []
+    ex.dynamic(st, Conditions(lat), 3000, every=10, progress=False,
+               callback=lambda s: energy.append(ex.total_energy(s)))
+    e = np.array(energy) / energy[0]
+    # leapfrog conserves a shadow energy; the measured one (mean of the half-step velocities)
+    # oscillates by O((omega dt)^2) around it, measured 1.5 % here. An unstable mode would
+    # grow by orders of magnitude over 3000 steps: 10 % separates the two.
+    assert np.all(np.isfinite(e))
+    assert e.max() < 1.10 and e.min() > 0.90
+
+
+def test_time_step_at_1_1_of_critical_is_refused_with_one_line():
+    lat, st = vibrating_cube(1.0)
+    st.dt = 1.1 * ex.critical_dt(st)  # set by hand past the critical step
+    u0 = st.u.copy()
+    with pytest.raises(FloatingPointError, match=r"exceeds the critical step .*\(1\.100 x\)") as exc:
+        ex.dynamic(st, Conditions(lat), 100, progress=False)
+    assert "\n" not in str(exc.value)
+    assert np.array_equal(st.u, u0)  # refused before any step
+    # dt_safety = 1 sits exactly at the critical step and runs
+    ex.set_time_step(st)
+    ex.advance(st, 5)
+    # and the stiffness growing under a fixed dt is caught at the next advance
+    st.kn_p *= 1.5
+    with pytest.raises(FloatingPointError, match="exceeds the critical step"):
+        ex.advance(st, 1)
+
+
+def bar(shape, contrast=1.0, mass_scaling=True, tol=1e-6):
+    """A bar along x under pressure P on x1, rollers on the three near faces (uniaxial stress).
+    The far half (x > L/2) is ``contrast`` times stiffer."""
+    lat = cubic_box_lattice(shape, H)
+    st = new_state(lat, ElasticMaterial(E, 0.2), 1000.0, EngineSettings())
+    stiff = lat.x0[:, 0] > lat.x0[:, 0].max() / 2
+    for a in (st.kn_p, st.ks_p, st.E_t):
+        a[stiff] *= contrast  # Eqs. 12, 20 are linear in E
+    c = Conditions(lat)
+    for a in range(3):
+        c.roller(measure.face_pair(a)[0], a)
+    c.pressure("x1", P)
+    hist = ex.quasi_static(st, c, [ex.Increment()],
+                           ex.QuasiStaticSettings(tol=tol, max_steps=100_000, mass_scaling=mass_scaling),
+                           measure_sets=["x0", "x1"], progress=False)
+    return lat, st, hist, stiff
+
+
+def slope(lat, st, sel):
+    """Mean axial strain of a particle selection: slope of the layer-mean u_x over x, without
+    the selection's first and last layers (ends and interface)."""
+    x = lat.x0[:, 0]
+    xs = np.unique(x[sel])
+    m = [st.u[np.isclose(x, v), 0].mean() for v in xs]
+    return np.polyfit(xs[1:-1], m[1:-1], 1)[0]
+
+
+def test_stiffness_contrast_1000_between_two_halves_reaches_equilibrium():
+    lat, st, hist, stiff = bar((12, 3, 3), contrast=1000.0)
+    assert all(hist.converged)
+    assert np.all(np.isfinite(st.u))
+    # statics: the support carries the applied load; the unbalanced-force ratio (1e-6) bounds
+    # the imbalance, the soft half's slow modes leave ~1e-4 of the load (measured 6e-5)
+    assert hist.reaction["x0"][-1][0] == pytest.approx(-hist.applied["x1"][-1][0], rel=1e-3)
+    # same stress in both halves: strains in the ratio of the moduli. With 3 particles across
+    # both halves are softer than the continuum (boundary layer, measured x1.3), the stiff
+    # half's fit also sees the interface layer (measured ratio 850): within a factor 2 of 1000
+    ratio = slope(lat, st, ~stiff) / slope(lat, st, stiff)
+    assert 500 < ratio < 2000
+
+
+def test_three_particles_across_runs_and_is_softer_than_the_continuum():
+    lat, st, hist, _ = bar((3, 3, 3))
+    assert all(hist.converged)
+    eps = measure.face_strains(lat, st.u)[0]
+    # the missing surface bonds soften a lattice ~0.45/n for large n; at n = 3 (every particle
+    # on the surface) measured 29 %: softer than the continuum, but the same order
+    assert 1.0 < eps / (-P / E) < 2.0
+
+
+def test_mass_scaling_on_and_off_give_the_same_static_answer():
+    tol = 1e-6
+    _, st1, h1, _ = bar((6, 6, 6), mass_scaling=True, tol=tol)
+    _, st2, h2, _ = bar((6, 6, 6), mass_scaling=False, tol=tol)
+    assert all(h1.converged) and all(h2.converged)
+    assert h1.mass_scaling[0][1] > 1 and h2.mass_scaling[0] == (1.0, 1.0)
+    # both are the same equilibrium, each relaxed to an unbalanced-force ratio below tol: the
+    # displacement error of each is of order tol (measured differences 0.7 tol at tol = 1e-5
+    # and 1.4 tol at 1e-8 on this cube), 10 tol bounds it
+    diff = np.abs(st1.u - st2.u).max() / np.abs(st1.u).max()
+    assert diff < 10 * tol
+
+
+def test_cascade_of_bond_breakage_cuts_the_whole_section_without_nan():
+    lat = cubic_box_lattice((8, 4, 4), H)
+    us = 2e-4
+    st = new_state(lat, ElasticMaterial(E, 0.2), 1000.0, EngineSettings(fracture=True, un_star_m=us))
+    x = lat.x0[:, 0]
+    xs = np.unique(x)
+    xm = 0.5 * (xs[3] + xs[4])
+    xi, xj = x[st.bond_i], x[st.bond_j]
+    cross = (np.minimum(xi, xj) < xm) & (np.maximum(xi, xj) > xm)
+    # a weak section with scattered strengths (breaks one after the other, each break loading
+    # the rest), strong bonds elsewhere
+    st.un_star[:] = 10 * us
+    st.un_star[cross] = us * np.random.default_rng(0).uniform(0.5, 1.0, cross.sum())
+    c = Conditions(lat)
+    c.fix("x0")
+    c.fix("x1")  # held in y, z too: the part beyond the cut stays put once it is free
+    c.displacement_control("pull", "x1", 0)
+    incs = [ex.Increment(displacements_m={"pull": k * 0.5 * us}) for k in range(1, 12)]
+    hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-4, max_steps=5000),
+                           measure_sets=["x1"], progress=False)
+    broken = st.bond_state == kernels.BOND_BROKEN
+    assert np.array_equal(broken, cross)  # all of the section, nothing else
+    assert max(hist.broken) > 1  # more than one bond broke within one increment: a cascade
+    for name in ("u", "v", "force", "stress", "bforce"):
+        assert np.all(np.isfinite(getattr(st, name))), name
+    pull = np.array(hist.reaction["x1"])[:, 0]
+    # cut through: no load is carried (round-off of the relaxed free parts only)
+    assert abs(pull[-1]) < 1e-4 * np.max(np.abs(pull))
+
+
+@pytest.mark.parametrize("nu", [0.45, 0.49])
+def test_elastic_nu_above_the_lattice_limit_is_refused(nu):
+    lat = cubic_box_lattice((4, 4, 4), H)
+    st = new_state(lat, ElasticMaterial(E, nu), 1000.0, EngineSettings())
+    c = Conditions(lat)
+    c.fix("x0")
+    with pytest.raises(InputError, match=f"nu = {nu} exceeds the lattice's stability limit {NU_STABLE_MAX}"):
+        ex.quasi_static(st, c, [ex.Increment()], progress=False)
+    with pytest.raises(InputError, match="stability limit"):
+        ex.dynamic(st, c, 10, progress=False)
+
+
+def test_elastic_nu_at_the_limit_runs():
+    lat = cubic_box_lattice((4, 4, 4), H)
+    st = new_state(lat, ElasticMaterial(E, NU_STABLE_MAX), 1000.0, EngineSettings())
+    c = Conditions(lat)
+    for a in range(3):
+        c.roller(measure.face_pair(a)[0], a)
+    c.pressure("z1", P)
+    hist = ex.quasi_static(st, c, [ex.Increment()], ex.QuasiStaticSettings(tol=1e-5, max_steps=50_000),
+                           progress=False)
+    assert all(hist.converged) and np.all(np.isfinite(st.u))
+
+
+def dc_cube(material="I"):
+    lat = cubic_box_lattice((5, 5, 5), 1e-3)
+    st = new_state(lat, DCMaterial(TABLE1[material], DCSettings(nu_cap=NU_DC_MAX, nu_star=NU_DC_MAX)),
+                   2000.0, EngineSettings())
+    c = Conditions(lat)
+    for a in range(3):
+        c.roller(measure.face_pair(a)[0], a)
+    for n in "xyz":
+        c.pressure(f"{n}1", 1.0, name=n)
+    return lat, st, c
+
+
+def test_dc_fitted_nu_above_one_half_is_capped_and_reported():
+    # rockfill I of Table 1 at 300 kPa: Eq. 4 gives nu_t >= 0.5 (checked with the material
+    # model itself); the cap engages, the run stays stable, the summary counts the capped
+    lat, st, c = dc_cube("I")
+    incs = [ex.Increment(factors=dict(x=p, y=p, z=p)) for p in (100e3, 300e3)]
+    incs += [ex.Increment(factors=dict(z=p)) for p in (600e3, 900e3)]
+    hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-5, max_steps=20000), progress=False)
+    assert all(hist.converged)
+    s1, s3 = principal_material_kpa(st.stress_tensor())
+    raw = tangent_moduli(s1, s3, TABLE1["I"], DCSettings(nu_cap=0.499, modified=False))
+    assert np.count_nonzero(raw.flags & FLAG_NU_CAP) > st.n_particles // 2  # nu_t >= 0.499 there
+    assert np.all(st.nu_t <= NU_DC_MAX) and np.all(np.isfinite(st.u))
+    counts = run_summary(st)["dc_flag_counts"]
+    assert counts[str(FLAG_NU_CAP)] == np.count_nonzero(st.dc_flags & FLAG_NU_CAP) > 0
+
+
+def test_dc_with_zero_and_tensile_sigma3_engages_the_floor_without_nan():
+    lat, st, c = dc_cube("I")
+    assert np.all(st.dc_flags & FLAG_SIGMA3_FLOOR)  # at rest sigma3 = 0: floored from the start
+    # axial compression with a lateral pull: sigma3 < 0 (tension) in the cube
+    incs = [ex.Increment(factors=dict(x=-0.05 * p, y=0.0, z=p)) for p in (20e3, 50e3)]
+    hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-5, max_steps=20000), progress=False)
+    assert all(hist.converged)
+    _, s3 = principal_material_kpa(st.stress_tensor())
+    assert s3.min() < 0  # tensile somewhere
+    tensile = s3 <= 0
+    assert np.all(st.dc_flags[tensile] & FLAG_SIGMA3_FLOOR)
+    assert np.all(np.isfinite(st.E_t)) and np.all(st.E_t > 0)
+    for name in ("u", "v", "stress", "nu_t", "kn_p", "ks_p"):
+        assert np.all(np.isfinite(getattr(st, name))), name
+
+
+@pytest.mark.parametrize("quantity, array, label", [
+    ("velocity", "v", "velocity of particle 17 is nan (component y)"),
+    ("displacement", "u", "displacement of particle 17 is inf (component y)"),
+])
+def test_non_finite_state_stops_the_run_naming_step_increment_particle(quantity, array, label):
+    lat, st, c = dc_cube("II")
+    c.displacement_control("axial", "z1", 2)
+    real = ex.advance
+    calls = [0]
+
+    def poisoned(s, n, *a, **k):
+        out = real(s, n, *a, **k)
+        calls[0] += 1
+        if calls[0] == 11:  # 8 chunks of increment 1 (tol not reached), the ramp, 2 chunks
+            getattr(s, array)[17, 1] = np.nan if array == "v" else np.inf
+        return out
+
+    incs = [ex.Increment(factors=dict(x=1e5, y=1e5, z=1e5), label="confine"),
+            ex.Increment(displacements_m={"axial": -1e-6}, label="layer 3")]
+    ex.advance = poisoned
+    try:
+        with pytest.raises(FloatingPointError) as exc:
+            ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-12, max_steps=400),
+                            progress=False)
+    finally:
+        ex.advance = real
+    msg = str(exc.value)
+    assert "\n" not in msg
+    assert msg == f"step {st.steps}, increment 2 'layer 3': {label}"
+    assert st.steps == 400 + 100 + 100  # found at the end of the chunk it appeared in
