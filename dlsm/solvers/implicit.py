@@ -2,176 +2,260 @@
 
 The force function is exactly the explicit engine's (normal springs plus the shear term from the
 bond-averaged least-squares strain, Eqs. 11-20), written for small displacements ``u`` from the
-reference positions. It is linear in ``u`` for given spring constants, so
+reference positions. It is linear in ``u`` for given spring constants: f_int(u) = -K u, with
 
-    f_int(u) = -K u,      K = D diag(k_n n n^T) D^T  -  D diag(k_s l P) N E,
+    K_ii += k_n m m^T,  K_ic -= k_n m m^T                       (normal spring, Eq. 11)
+    f_i  += (k_s l0 / 2) P (eps_i + eps_c) m,  P = I - m m^T      (shear, Eqs. 17-19)
 
-with
-  D  (3N x 3B) bond incidence: +1 on the bond's first particle i, -1 on its second j;
-  E  (9N x 3N) per-particle symmetric least-squares strain, eps_p = sym(sum_q (u_q - u_p) w_pq^T),
-     w_pq = A_p^-1 (x_q - x_p), A_p = sum_q (x_q - x_p)(x_q - x_p)^T      (Eq. 19's particle strain);
-  N  (3B x 9N) bond strain times the bond direction, (eps_i + eps_j)/2 . n (Eq. 19);
-  P = I - n n^T projects onto the bond's shear plane and l is the bond length (Eq. 18).
+per bond (i, c) seen from i (m its unit vector from i to c), eps_p the particle's symmetric
+least-squares strain over its active bonds (Eq. 19). The shear term couples a bond to the
+neighbours of both its particles: K's pattern is particle to particle within two bond hops.
+:func:`dlsm.kernels.stiffness_values` assembles it directly in CSR (3x3 blocks, rows in particle
+order), from the state's own geometry arrays (cgeo, ainv), so K is the Jacobian of the explicit
+force function to round-off (tests/test_implicit.py probes it).
 
-The shear term couples a bond to the neighbours of both its particles, and K is not symmetric
-(SPEC.md measured 2 % asymmetry at nu = 0.3), so the Krylov method is GMRES, not CG.
+K is not symmetric (||K - K^T||_F / ||K||_F = 1.9 % at nu = 0.3 on a 6^3 cube, 1.5 % on the
+2.5 mm notch lattice; tests/test_implicit.py), so the Krylov method is GMRES, not CG; the preconditioner is PETSc's
+smoothed-aggregation AMG (GAMG) with the lattice's six rigid-body modes as near-null space.
 Sign convention: tension positive; ``f_int`` is the force the bonds exert on the particles.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import sys
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from dlsm.lattice import Lattice
+from dlsm import kernels
 
 
-def _bond_mask(lattice: Lattice, intact: np.ndarray | None) -> np.ndarray:
-    if intact is None:
-        return np.ones(lattice.n_bonds, dtype=bool)
-    return np.asarray(intact, dtype=bool)
+# --------------------------------------------------------------------------------------------
+# assembly
+# --------------------------------------------------------------------------------------------
+def _no_fixed(st) -> np.ndarray:
+    return np.zeros((st.n_particles, 3), dtype=np.bool_)
 
 
-def incidence(lattice: Lattice) -> sp.csr_matrix:
-    """D (3N x 3B): column block b has +I at particle i and -I at particle j."""
-    B, N = lattice.n_bonds, lattice.n_particles
-    b = np.arange(B)
-    rows, cols, vals = [], [], []
-    for a in range(3):
-        rows += [3 * lattice.bond_i + a, 3 * lattice.bond_j + a]
-        cols += [3 * b + a, 3 * b + a]
-        vals += [np.ones(B), -np.ones(B)]
-    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                         shape=(3 * N, 3 * B))
+def solver_fixed(st) -> np.ndarray:
+    """(N, 3) bool: the dofs the implicit solve does not solve for: restrained components and
+    every component of a particle not placed yet (staged construction)."""
+    return np.ascontiguousarray(st.dof_fixed | ~st.active[:, None])
 
 
-def strain_operator(lattice: Lattice, intact: np.ndarray | None = None) -> sp.csr_matrix:
-    """E (9N x 3N): u -> the symmetric least-squares strain of every particle, row-major 3x3.
+@dataclass
+class Pattern:
+    """K's sparsity over the state's active bonds: block CSR (ptr (N+1,), cols (nnzb,)) and
+    its scalar CSR (sptr (3N+1,), sidx (9 nnzb,)) with PETSc's integer type; ``key`` the
+    active-bond mask it was built for (a new pattern is needed when bonds are placed or
+    break)."""
 
-    Only intact bonds enter a particle's cluster. A particle with a rank-deficient cluster (fewer
-    than three non-coplanar intact neighbours) gets zero strain.
-    """
-    mask = _bond_mask(lattice, intact)
-    N = lattice.n_particles
-    bi, bj = lattice.bond_i[mask], lattice.bond_j[mask]
-    # each bond seen from both ends: (p, q, dx = x_q - x_p)
-    p = np.concatenate([bi, bj])
-    q = np.concatenate([bj, bi])
-    dx = lattice.x0[q] - lattice.x0[p]
-    A = np.zeros((N, 3, 3))
-    np.add.at(A, p, dx[:, :, None] * dx[:, None, :])
-    ok = np.linalg.matrix_rank(A, tol=1e-12 * lattice.spacing**2) == 3
-    Ainv = np.zeros_like(A)
-    Ainv[ok] = np.linalg.inv(A[ok])
-    w = np.einsum("kab,kb->ka", Ainv[p], dx)  # (2B, 3)
-    rows, cols, vals = [], [], []
-    for a in range(3):
-        for c in range(3):
-            # grad u: G_p[a, c] = sum_q (u_q,a - u_p,a) w_pq,c ; eps = (G + G^T)/2
-            for (r_a, r_c) in ((a, c), (c, a)):
-                r = 9 * p + 3 * r_a + r_c
-                rows += [r, r]
-                cols += [3 * q + a, 3 * p + a]
-                vals += [0.5 * w[:, c], -0.5 * w[:, c]]
-    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                         shape=(9 * N, 3 * N))
+    ptr: np.ndarray
+    cols: np.ndarray
+    sptr: np.ndarray
+    sidx: np.ndarray
+    key: np.ndarray
+
+    @property
+    def n_dofs(self) -> int:
+        return int(self.sptr.size - 1)
 
 
-def stiffness_matrix(lattice: Lattice, kn: np.ndarray, ks: np.ndarray,
-                     intact: np.ndarray | None = None) -> sp.csr_matrix:
-    """K (3N x 3N) with f_int = -K u, for per-bond spring constants ``kn``, ``ks`` (N/m).
-
-    Broken bonds (``intact`` False) carry no force and leave the strain clusters.
-    """
-    mask = _bond_mask(lattice, intact)
-    B, N = lattice.n_bonds, lattice.n_particles
-    n, l0 = lattice.n0, lattice.l0
-    kn_eff = np.where(mask, kn, 0.0)
-    ks_eff = np.where(mask, ks, 0.0)
-    D = incidence(lattice)
-    nn = n[:, :, None] * n[:, None, :]
-    Kn = _block_diag(kn_eff[:, None, None] * nn)
-    P = np.eye(3)[None] - nn
-    Ks = _block_diag((ks_eff * l0)[:, None, None] * P)
-    # N (3B x 9N): t_b,a = sum_c (eps_i + eps_j)[a, c] n_c / 2      (Eq. 19 times n)
-    b = np.arange(B)
-    rows, cols, vals = [], [], []
-    for a in range(3):
-        for c in range(3):
-            for part in (lattice.bond_i, lattice.bond_j):
-                rows.append(3 * b + a)
-                cols.append(9 * part + 3 * a + c)
-                vals.append(0.5 * n[:, c])
-    Nop = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                        shape=(3 * B, 9 * N))
-    E = strain_operator(lattice, mask)
-    K = D @ Kn @ D.T - D @ (Ks @ (Nop @ E))
-    return K.tocsr()
+def stiffness_pattern(st, index_dtype=np.int64) -> Pattern:
+    """The pattern of K for the state's active bonds (:func:`dlsm.kernels.stiffness_pattern`)."""
+    ptr, cols = kernels.stiffness_pattern(st.nbr_ptr, st.nbr_idx, st.cgeo)
+    nnz = 9 * int(ptr[-1])
+    if nnz >= np.iinfo(index_dtype).max:
+        raise OverflowError(f"stiffness pattern: {nnz} entries exceed the index type {index_dtype}")
+    sptr = np.empty(3 * st.n_particles + 1, dtype=index_dtype)
+    sidx = np.empty(nnz, dtype=index_dtype)
+    kernels.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
+    return Pattern(ptr, cols, sptr, sidx, st.bond_state == kernels.BOND_ACTIVE)
 
 
-def _block_diag(blocks: np.ndarray) -> sp.csr_matrix:
-    """Block-diagonal CSR matrix from (B, 3, 3) blocks."""
-    B = blocks.shape[0]
-    indptr = np.arange(0, 9 * B + 1, 3)
-    indices = (3 * np.arange(B)[:, None, None] + np.arange(3)[None, None, :]).repeat(3, axis=1)
-    return sp.csr_matrix((blocks.reshape(-1), indices.reshape(-1), indptr), shape=(3 * B, 3 * B))
+def stiffness_values(st, pat: Pattern, fixed: np.ndarray | None = None, unit: float = 1.0,
+                     out: np.ndarray | None = None) -> np.ndarray:
+    """K's values (N/m) in ``pat``'s scalar layout for the state's current k_n, k_s (Eqs. 12,
+    20); ``fixed`` (N, 3) dofs eliminated (row: ``unit`` on the diagonal; column: zero)."""
+    vals = np.empty(pat.sidx.size) if out is None else out
+    fx = _no_fixed(st) if fixed is None else np.ascontiguousarray(fixed, dtype=np.bool_)
+    kernels.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, st.kn_p, st.ks_p,
+                             pat.ptr, pat.cols, fx, float(unit), vals)
+    return vals
 
 
-def krylov_solve(A: sp.csr_matrix, b: np.ndarray, rtol: float = 1e-9,
-                 direct_below: int = 6000) -> tuple[np.ndarray, int]:
-    """Solve A x = b; returns (x, iterations).
-
-    Sparse LU below ``direct_below`` unknowns (3-D lattices fill in badly beyond that); above it
-    PETSc's GMRES (A is not symmetric) preconditioned by smoothed-aggregation AMG (GAMG), through
-    petsc4py, which Debian installs with dolfinx. Raises RuntimeError if GMRES does not converge.
-    """
-    n = A.shape[0]
-    if n == 0:
-        return np.zeros(0), 0
-    if n <= direct_below:
-        return spla.spsolve(A.tocsc(), b), 1
-    from petsc4py import PETSc
-
-    A = A.tocsr()
-    A.sort_indices()
-    M = PETSc.Mat().createAIJ(size=A.shape, csr=(A.indptr.astype(PETSc.IntType),
-                                                 A.indices.astype(PETSc.IntType), A.data),
-                              comm=PETSc.COMM_SELF)
-    rhs = M.createVecLeft()
-    rhs.array[:] = b
-    x = M.createVecRight()
-    ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
-    ksp.setOperators(M)
-    # Measured on the notch lattice (37,000 unknowns): GAMG with its default Chebyshev smoother
-    # (which assumes a symmetric positive definite operator) stalls on this non-symmetric K;
-    # a few GMRES iterations as smoother converge in ~65 outer iterations. The smoother is not
-    # a fixed linear operator, hence flexible GMRES outside.
-    prefix = f"dlsm_{id(ksp)}_"
-    opts = PETSc.Options()
-    for key, val in {"ksp_type": "fgmres", "ksp_gmres_restart": 100, "pc_type": "gamg",
-                     "mg_levels_ksp_type": "gmres", "mg_levels_ksp_max_it": 3,
-                     "mg_levels_pc_type": "bjacobi"}.items():
-        opts[prefix + key] = val
-    ksp.setOptionsPrefix(prefix)
-    ksp.setFromOptions()
-    ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
-    ksp.solve(rhs, x)
-    reason = ksp.getConvergedReason()
-    its = ksp.getIterationNumber()
-    out = x.array.copy()
-    for obj in (ksp, M, rhs, x):
-        obj.destroy()
-    for key in list(opts.getAll()):
-        if key.startswith(prefix):
-            opts.delValue(key)
-    if reason <= 0:
-        raise RuntimeError(f"GMRES+GAMG did not converge on {n} unknowns (reason {reason}, {its} iterations)")
-    return out, its
+def stiffness_matrix(st, fixed: np.ndarray | None = None) -> sp.csr_matrix:
+    """K (3N x 3N, N/m, dof 3i+a = particle i, component a) with f_int = -K u for the state's
+    active bonds and current spring constants; ``fixed`` (N, 3) dofs eliminated as in
+    :func:`stiffness_values` (default: none, K itself)."""
+    pat = stiffness_pattern(st)
+    vals = stiffness_values(st, pat, fixed)
+    n = pat.n_dofs
+    return sp.csr_matrix((vals, pat.sidx, pat.sptr), shape=(n, n))
 
 
+def rigid_body_modes(x0: np.ndarray) -> np.ndarray:
+    """(3N, 6) orthonormal basis of the rigid-body displacements of points x0 (N, 3), m:
+    three translations and three rotations about the centroid (GAMG's near-null space)."""
+    N = x0.shape[0]
+    V = np.zeros((3 * N, 6))
+    xc = x0 - x0.mean(axis=0)
+    for c in range(3):
+        V[c::3, c] = 1.0
+    V[0::3, 3], V[1::3, 3] = -xc[:, 1], xc[:, 0]
+    V[1::3, 4], V[2::3, 4] = -xc[:, 2], xc[:, 1]
+    V[2::3, 5], V[0::3, 5] = -xc[:, 0], xc[:, 2]
+    q, _ = np.linalg.qr(V)
+    return q
+
+
+# --------------------------------------------------------------------------------------------
+# the linear solver
+# --------------------------------------------------------------------------------------------
+# Measured on the 2.5 mm notch lattice (37,000 unknowns): GAMG without the rigid-body
+# near-null space needs ~160 FGMRES iterations (13 s) even with GMRES smoothers, and stalls with
+# its default Chebyshev smoother; with the near-null space and block size 3 the default
+# Chebyshev/Jacobi smoother converges in ~23 right-preconditioned GMRES iterations (0.5 s) once
+# weak couplings are dropped from the aggregation graph (threshold 0.02: 58 iterations at 0).
+# BoomerAMG: 71 iterations, 11 s; ILU(0): no convergence in 2000; MUMPS LU: 14 s. Right
+# preconditioning makes rtol a bound on the true residual. Reusing the aggregation for new
+# values on the same pattern: 1.1 s instead of 1.9 s per solve (DC increments).
+PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "right",
+                 "pc_type": "gamg", "pc_gamg_threshold": 0.02,
+                 "pc_gamg_reuse_interpolation": "true"}
+# Entries of K below this fraction of their row's largest are cancellation residue of the
+# two-hop sums (measured <= 5e-17 of the largest entry on the notch lattice, genuine couplings
+# >= 1e-6 of it): they are dropped, which removes 45 % of the pattern (structural zeros of the
+# 3x3 blocks and eliminated columns included) and makes GMRES 3x cheaper per iteration.
+DROP_BELOW = 1e-12
+
+
+@dataclass
+class LinearSystem:
+    """K du = r on all 3N dofs, solver-fixed dofs eliminated (rows: a diagonal entry; columns
+    dropped), kept between solves: the two-hop pattern is rebuilt only when the active bonds
+    change, and the PETSc matrix, KSP and GAMG aggregation are reused for new values while the
+    kept entries (see DROP_BELOW) stay the same.
+
+    direct_below: unknowns below which a sparse LU (scipy) solves instead of GMRES + GAMG.
+    Call :meth:`close` when done (frees PETSc objects)."""
+
+    direct_below: int = 6000
+    pattern: Pattern | None = None
+    patterns: int = 0  # two-hop patterns built
+    preconditioners: int = 0  # PETSc operators set up from scratch
+    _vals: np.ndarray | None = None
+    _csr: tuple | None = None
+    _new_structure: bool = True
+    _petsc: dict = field(default_factory=dict)
+
+    def assemble(self, st, fixed: np.ndarray) -> None:
+        """Build (or refill) the eliminated matrix for the state's bonds and stiffnesses."""
+        key = st.bond_state == kernels.BOND_ACTIVE
+        if self.pattern is None or not np.array_equal(self.pattern.key, key):
+            self.pattern = stiffness_pattern(st, _index_dtype())
+            self._vals = np.empty(self.pattern.sidx.size)
+            self.patterns += 1
+        pat = self.pattern
+        kn = st.kn_p[st.active]
+        unit = float(np.mean(kn)) if kn.size and np.mean(kn) > 0 else 1.0
+        vals = stiffness_values(st, pat, fixed, unit, self._vals)
+        counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
+        kernels.csr_drop_count(pat.sptr, vals, DROP_BELOW, counts)
+        indptr = np.zeros(pat.n_dofs + 1, dtype=pat.sptr.dtype)
+        np.cumsum(counts, out=indptr[1:])
+        indices = np.empty(int(indptr[-1]), dtype=pat.sidx.dtype)
+        data = np.empty(int(indptr[-1]))
+        kernels.csr_drop_fill(pat.sptr, pat.sidx, vals, DROP_BELOW, indptr, indices, data)
+        old = self._csr
+        self._new_structure = (old is None or not np.array_equal(old[0], indptr)
+                               or not np.array_equal(old[1], indices))
+        self._csr = (indptr, indices, data)
+
+    def matrix(self) -> sp.csr_matrix:
+        """The last assembled (eliminated, compacted) matrix."""
+        n = self.pattern.n_dofs
+        indptr, indices, data = self._csr
+        return sp.csr_matrix((data, indices, indptr), shape=(n, n))
+
+    def solve(self, st, b: np.ndarray, rtol: float) -> tuple[np.ndarray, int]:
+        """x with A x = b for the last assembled A; returns (x, iterations). Raises
+        RuntimeError if GMRES does not converge."""
+        n = self.pattern.n_dofs
+        if n <= self.direct_below:
+            return spla.spsolve(self.matrix().tocsc(), b), 1
+        from petsc4py import PETSc
+
+        indptr, indices, data = self._csr
+        ps = self._petsc
+        if ps and not self._new_structure:  # same pattern: new values, keep the aggregation
+            ps["M"].setValuesCSR(indptr, indices, data)
+            ps["M"].assemble()
+        else:
+            self.close()
+            self.preconditioners += 1
+            # a copy (createAIJ): PETSc's set-up on a matrix wrapping our arrays
+            # (createAIJWithArrays) was measured 30x slower
+            M = PETSc.Mat().createAIJ(size=(n, n), bsize=3, csr=(indptr, indices, data),
+                                      comm=PETSc.COMM_SELF)
+            vecs = []
+            for v in rigid_body_modes(st.lattice.x0).T:
+                pv = M.createVecRight()
+                pv.array[:] = v
+                vecs.append(pv)
+            null = PETSc.NullSpace().create(vectors=vecs, comm=PETSc.COMM_SELF)
+            M.setNearNullSpace(null)
+            ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
+            prefix = f"dlsm_implicit_{id(self)}_"
+            opts = PETSc.Options()
+            for key, val in PETSC_OPTIONS.items():
+                opts[prefix + key] = val
+            ksp.setOptionsPrefix(prefix)
+            ksp.setFromOptions()
+            for key in PETSC_OPTIONS:
+                opts.delValue(prefix + key)
+            ps.update(M=M, ksp=ksp, null=null, vecs=vecs, rhs=M.createVecLeft(),
+                      x=M.createVecRight())
+        M, ksp, rhs, x = ps["M"], ps["ksp"], ps["rhs"], ps["x"]
+        ksp.setOperators(M)
+        ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
+        rhs.array[:] = b
+        ksp.solve(rhs, x)
+        reason = ksp.getConvergedReason()
+        its = ksp.getIterationNumber()
+        if reason <= 0:
+            raise RuntimeError(f"GMRES+GAMG did not converge on {n} unknowns "
+                               f"(reason {reason}, {its} iterations)")
+        return x.array.copy(), its
+
+    def close(self) -> None:
+        """Free the PETSc objects (the next solve sets them up again)."""
+        for key in ("ksp", "M", "null", "rhs", "x"):
+            obj = self._petsc.get(key)
+            if obj is not None:
+                obj.destroy()
+        for v in self._petsc.get("vecs", []):
+            v.destroy()
+        self._petsc.clear()
+
+
+def _index_dtype():
+    """PETSc's integer type where petsc4py is there (the pattern is handed over without a
+    cast), int64 otherwise (serial scipy solves only)."""
+    try:
+        from petsc4py import PETSc
+
+        return PETSc.IntType
+    except ImportError:
+        return np.int64
+
+
+# --------------------------------------------------------------------------------------------
+# equilibrium steps and the quasi-static driver
+# --------------------------------------------------------------------------------------------
 @dataclass
 class ImplicitStep:
     """One equilibrium solve: unknowns, Krylov iterations, unbalanced-force ratio after it."""
@@ -181,7 +265,9 @@ class ImplicitStep:
     ratio: float
 
 
-def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 1e-9) -> ImplicitStep:
+def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 1e-9,
+                     system: LinearSystem | None = None,
+                     stats: ImplicitStats | None = None) -> ImplicitStep:
     """Bring a state to equilibrium with one tangent solve, the implicit twin of relaxing it.
 
     Solves K du = r, r the unbalanced force (external plus bond forces, N) on the free dofs of the
@@ -190,27 +276,35 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
     bond forces F += k du (Eqs. 11, 17, current tangent stiffnesses), fabric stress (Eq. 24),
     and, for Duncan-Chang, E_t, nu_t, k_n, k_s per particle. For a linear-elastic state starting
     from rest one step is the exact static answer; for Duncan-Chang, repeating it is an
-    equilibrium iteration with the tangent stiffness.
+    equilibrium iteration with the tangent stiffness. ``system``: reuse its pattern and
+    preconditioner set-up (one is made and closed here if None); ``stats``: timings added.
     """
-    from dlsm import kernels
+    t0 = time.perf_counter()
+    own = system is None
+    if own:
+        system = LinearSystem()
+    try:
+        fixed = solver_fixed(st)
+        system.assemble(st, fixed)
+        du = np.zeros((st.n_particles, 3))
+        if du_prescribed is not None:
+            du[fixed] = np.asarray(du_prescribed, float)[fixed]
+        du[~st.active] = 0.0
+        _update_forces(st)
+        r = st.force.copy()
+        if np.any(du):  # move K_fc du_c to the right-hand side (K du = -F_int(du))
+            from dlsm.solvers.explicit import internal_force
 
-    lat = st.lattice
-    intact = st.bond_state == kernels.BOND_ACTIVE
-    kn_b = 0.5 * (st.kn_p[st.bond_i] + st.kn_p[st.bond_j])
-    ks_b = 0.5 * (st.ks_p[st.bond_i] + st.ks_p[st.bond_j])
-    K = stiffness_matrix(lat, kn_b, ks_b, intact)
-    fixed = st.dof_fixed | ~st.active[:, None]
-    fixed_flat = fixed.reshape(-1)
-    du = np.zeros(3 * lat.n_particles)
-    if du_prescribed is not None:
-        du[fixed_flat] = np.asarray(du_prescribed, float).reshape(-1)[fixed_flat]
-    du[~st.active.repeat(3)] = 0.0
-    _update_forces(st)
-    r = st.force.reshape(-1) - K @ du
-    free = np.flatnonzero(~fixed_flat)
-    x, its = krylov_solve(K[free][:, free], r[free], rtol=rtol)
-    du[free] = x
-    du = du.reshape(-1, 3)
+            r += internal_force(st, du)
+        r[fixed] = 0.0
+        t1 = time.perf_counter()
+        x, its = system.solve(st, r.reshape(-1), rtol)
+        t2 = time.perf_counter()
+        x = x.reshape(-1, 3)
+        du[~fixed] = x[~fixed]
+    finally:
+        if own:
+            system.close()
     st.u += du
     strain = np.zeros_like(st.strain)
     kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.cgeo, du, st.ainv, strain)
@@ -220,14 +314,19 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
                         st.ks_p, st.bforce, 1.0, True, False, st.u, st.un_ref, st.un_star,
                         st.just_broken)
     _update_forces(st, dc=st.is_dc)
-    ratio = unbalanced(st)
-    return ImplicitStep(dofs=int(free.size), iterations=its, ratio=ratio)
+    step = ImplicitStep(dofs=int(np.count_nonzero(~fixed)), iterations=its, ratio=unbalanced(st))
+    if stats is not None:
+        stats.assembly_s += t1 - t0
+        stats.solve_s += t2 - t1
+        stats.update_s += time.perf_counter() - t2
+        stats.solves += 1
+        stats.iterations += its
+        stats.dofs = max(stats.dofs, step.dofs)
+    return step
 
 
 def _update_forces(st, dc: bool = False) -> None:
     """force = f_ext + bond forces, fabric stress and (``dc``) the DC update; no motion."""
-    from dlsm import kernels
-
     st.v[:] = 0.0
     kernels.particle_update(
         st.nbr_ptr, st.nbr_bond, st.cgeo, st.bforce, st.fext, st.volume,
@@ -243,28 +342,77 @@ def unbalanced(st) -> float:
     return float(unbalanced_ratio(st))
 
 
+@dataclass
+class ImplicitStats:
+    """Where an implicit run's time went (filled by :func:`quasi_static` when passed):
+    assembly_s (patterns and values), solve_s (linear solves incl. AMG set-up), update_s (force,
+    stress and DC updates after each solve), seconds; solves, Krylov iterations (sum), two-hop
+    patterns built, PETSc preconditioners set up from scratch, the largest unknown count."""
+
+    assembly_s: float = 0.0
+    solve_s: float = 0.0
+    update_s: float = 0.0
+    solves: int = 0
+    iterations: int = 0
+    patterns: int = 0
+    preconditioners: int = 0
+    dofs: int = 0
+
+
 @dataclass(frozen=True)
 class ImplicitSettings:
     """tol: unbalanced-force ratio that ends an increment's equilibrium iterations (the explicit
     driver's criterion); max_iterations: tangent solves per increment (hitting it is recorded
-    and warned about, never silent); rtol: Krylov tolerance of each solve."""
+    and warned about, never silent); rtol: Krylov tolerance of each solve.
+
+    scheme (Duncan-Chang only; a linear-elastic increment is one exact solve): "euler" takes
+    each increment with the tangent at its start (first order in the increment); "trapezoidal"
+    solves it once so (predictor), then again from the start with the mean of the start and
+    predicted tangents k_n, k_s (Heun; second order, two solves). Both end in equilibrium of the
+    bond forces they accumulate (F += k du is linear in du), as the explicit driver's do."""
 
     tol: float = 1e-5
     max_iterations: int = 30
     rtol: float = 1e-9
+    scheme: str = "trapezoidal"
+
+    def __post_init__(self) -> None:
+        from dlsm.errors import InputError
+
+        if self.scheme not in ("euler", "trapezoidal"):
+            raise InputError(f"implicit settings: scheme must be 'euler' or 'trapezoidal', got {self.scheme!r}")
+
+
+
+_INCREMENT_FIELDS = ("u", "bforce", "stress", "surface_stress", "force", "E_t", "nu_t", "kn_p",
+                     "ks_p", "dc_flags")
+
+
+def _trapezoidal_predictor(st, du0: np.ndarray, rtol: float, system: LinearSystem,
+                           stats: ImplicitStats | None) -> None:
+    """Heun's predictor for a DC increment: solve with the start tangent, read the tangent
+    at the predicted end, restore the start and leave k_n, k_s at the mean of the two (the
+    caller's solve then takes the increment with it)."""
+    saved = {name: getattr(st, name).copy() for name in _INCREMENT_FIELDS}
+    equilibrium_step(st, du0, rtol, system, stats)
+    kn1, ks1 = st.kn_p.copy(), st.ks_p.copy()
+    for name, val in saved.items():
+        getattr(st, name)[...] = val
+    st.kn_p[:] = 0.5 * (saved["kn_p"] + kn1)
+    st.ks_p[:] = 0.5 * (saved["ks_p"] + ks1)
 
 
 def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSettings(),
-                 measure_sets: list[str] | None = None, progress: bool = True):
+                 measure_sets: list[str] | None = None, progress: bool = True,
+                 stats: ImplicitStats | None = None):
     """The implicit twin of :func:`dlsm.solvers.explicit.quasi_static`: same increments, same
     placement rules (staged construction), same :class:`History` (``steps`` counts solves).
 
     Per increment: place the named sets, apply the load factors, move displacement controls to
     their targets, then tangent solves (:func:`equilibrium_step`) until the unbalanced-force
-    ratio is below ``settings.tol``.
+    ratio is below ``settings.tol``. One :class:`LinearSystem` serves the whole run (pattern
+    and AMG aggregation reused while the active bonds stay). ``stats``: filled with timings.
     """
-    import sys
-
     from dlsm.conditions import activate
     from dlsm.errors import InputError
     from dlsm.solvers.explicit import History, Progress, record
@@ -276,45 +424,56 @@ def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSett
             raise InputError(f"quasi-static: no particle set {name!r} to measure")
     hist = History()
     bar = Progress(len(increments), "dlsm implicit", enabled=progress)
-    for k, incr in enumerate(increments):
-        for s_name in incr.activate:
-            activate(st, cond.set(s_name))
-        if incr.activate and st.is_dc:
-            update_dc(st)
-        for name in incr.factors:
-            if name not in cond.loads:
-                raise InputError(f"increment {k}: no load named {name!r} (have {sorted(cond.loads)})")
-        cond.factors.update({n: float(f) for n, f in incr.factors.items()})
-        cond.apply(st)
-        du0 = np.zeros_like(st.u)
-        for name, target in incr.displacements_m.items():
-            if name not in cond.controls:
-                raise InputError(f"increment {k}: no displacement control {name!r}")
-            idx, c = cond.controls[name]
-            du0[idx, c] = float(target) - st.u[idx, c]
-        solves, ratio = 0, np.inf
-        while solves < settings.max_iterations:
-            res = equilibrium_step(st, du0 if solves == 0 else None, settings.rtol)
-            solves += 1
-            ratio = res.ratio
-            if not np.isfinite(ratio):
-                raise FloatingPointError(f"implicit solver: non-finite state in increment {k + 1}")
-            if ratio < settings.tol:
-                break
-        converged = ratio < settings.tol
-        hist.label.append(incr.label or f"increment {k + 1}")
-        hist.steps.append(solves)
-        hist.ratio.append(ratio)
-        hist.converged.append(converged)
-        hist.factors.append(dict(cond.factors))
-        hist.broken.append(0)
-        hist.mass_scaling.append((1.0, 1.0))
-        hist.dt.append(0.0)
-        record(st, hist, sets)
-        bar.update(k + 1)
-        if not converged:
-            bar.close()
-            sys.stderr.write(f"dlsm: warning: {hist.label[-1]}: {solves} implicit solves left the "
-                             f"unbalanced-force ratio at {ratio:.2e} > tol {settings.tol:.1e}\n")
+    system = LinearSystem()
+    try:
+        for k, incr in enumerate(increments):
+            for s_name in incr.activate:
+                activate(st, cond.set(s_name))
+            if incr.activate and st.is_dc:
+                update_dc(st)
+            for name in incr.factors:
+                if name not in cond.loads:
+                    raise InputError(f"increment {k}: no load named {name!r} (have {sorted(cond.loads)})")
+            cond.factors.update({n: float(f) for n, f in incr.factors.items()})
+            cond.apply(st)
+            du0 = np.zeros_like(st.u)
+            for name, target in incr.displacements_m.items():
+                if name not in cond.controls:
+                    raise InputError(f"increment {k}: no displacement control {name!r}")
+                idx, c = cond.controls[name]
+                du0[idx, c] = float(target) - st.u[idx, c]
+            solves, ratio = 0, np.inf
+            if st.is_dc and settings.scheme == "trapezoidal":
+                _trapezoidal_predictor(st, du0, settings.rtol, system, stats)
+                solves += 1
+            while solves < settings.max_iterations:
+                res = equilibrium_step(st, du0 if solves == 0 else None, settings.rtol, system,
+                                       stats)
+                solves += 1
+                ratio = res.ratio
+                if not np.isfinite(ratio):
+                    raise FloatingPointError(f"implicit solver: non-finite state in increment {k + 1}")
+                if ratio < settings.tol:
+                    break
+            converged = ratio < settings.tol
+            hist.label.append(incr.label or f"increment {k + 1}")
+            hist.steps.append(solves)
+            hist.ratio.append(ratio)
+            hist.converged.append(converged)
+            hist.factors.append(dict(cond.factors))
+            hist.broken.append(0)
+            hist.mass_scaling.append((1.0, 1.0))
+            hist.dt.append(0.0)
+            record(st, hist, sets)
+            bar.update(k + 1)
+            if not converged:
+                bar.close()
+                sys.stderr.write(f"dlsm: warning: {hist.label[-1]}: {solves} implicit solves left the "
+                                 f"unbalanced-force ratio at {ratio:.2e} > tol {settings.tol:.1e}\n")
+    finally:
+        system.close()
+        if stats is not None:
+            stats.patterns += system.patterns
+            stats.preconditioners += system.preconditioners
     bar.close()
     return hist
