@@ -16,5 +16,9 @@ test: setup
 	@$(PY) -m pytest -q; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing on purpose"; exit 1; fi; exit $$rc
 
+## bench: the benchmarks (print figures; minutes)
 bench: setup
-	@$(PY) -m benchmarks
+	@$(PY) -m benchmarks.bench_lattice
+	@$(PY) -m benchmarks.bench_fem
+	@$(PY) -m benchmarks.bench_implicit
+	@.venv/bin/dlsm bench
