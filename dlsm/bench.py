@@ -63,10 +63,12 @@ def bench(particles: int, steps: int = 10) -> dict:
     # a non-trivial state: a few steps of loading so that forces, strains and stresses are live
     ex.advance(st, 3)
 
-    def dc_step():
-        ex.advance(st, 1)
+    chunk = 10  # steps per advance call, as in a relaxation (advance checks dt once per call)
 
-    t_dc = _median_time(dc_step, steps)
+    def dc_steps():
+        ex.advance(st, chunk)
+
+    t_dc = _median_time(dc_steps, steps) / chunk
 
     k = 0.5 * (st.kn_p[st.bond_i] + st.kn_p[st.bond_j])
     u = st.u.copy()

@@ -306,7 +306,10 @@ def principal_material_kpa_sym(sxx: float, syy: float, szz: float, sxy: float, s
     c = szz - tr
     p = math.sqrt((a * a + b * b + c * c + 2.0 * p1) / 6.0)
     det = a * (b * c - syz * syz) - sxy * (sxy * c - syz * sxz) + sxz * (sxy * syz - b * sxz)
-    r = det / (2.0 * p * p * p)
+    p3 = 2.0 * p * p * p
+    if p3 <= 1e-300:  # deviator too small to resolve (p^3 underflows): hydrostatic
+        return -tr / 1000.0, -tr / 1000.0
+    r = det / p3
     if r <= -1.0:
         phi = math.pi / 3.0
     elif r >= 1.0:
