@@ -560,10 +560,10 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
     return hist
 
 
-def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
-                     settings: QuasiStaticSettings, where: str) -> tuple[tuple, int, int]:
-    """An increment's start: placement, mass scaling, load factors, the displacement ramp.
-    Returns (mass scaling (min, max), steps taken, bonds broken)."""
+def place_and_check(st: State, cond: Conditions, incr: Increment, k: int) -> None:
+    """An increment's placement (staged construction: the named sets become active, the DC
+    tangent of the new particles is evaluated) and the check that its loads and displacement
+    controls exist; shared by the explicit and implicit drivers."""
     for s in incr.activate:
         activate(st, cond.set(s))
     if incr.activate and st.is_dc:
@@ -575,6 +575,13 @@ def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
     for name in incr.displacements_m:
         if name not in cond.controls:
             raise InputError(f"increment {k}: no displacement control {name!r}")
+
+
+def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
+                     settings: QuasiStaticSettings, where: str) -> tuple[tuple, int, int]:
+    """An increment's start: placement, mass scaling, load factors, the displacement ramp.
+    Returns (mass scaling (min, max), steps taken, bonds broken)."""
+    place_and_check(st, cond, incr, k)
     if settings.mass_scaling:
         ms = scale_masses(st)
     else:

@@ -413,10 +413,8 @@ def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSett
     ratio is below ``settings.tol``. One :class:`LinearSystem` serves the whole run (pattern
     and AMG aggregation reused while the active bonds stay). ``stats``: filled with timings.
     """
-    from dlsm.conditions import activate
     from dlsm.errors import InputError
-    from dlsm.solvers.explicit import History, Progress, record
-    from dlsm.state import update_dc
+    from dlsm.solvers.explicit import History, Progress, place_and_check, record
 
     sets = list(measure_sets or [])
     for name in sets:
@@ -427,13 +425,7 @@ def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSett
     system = LinearSystem()
     try:
         for k, incr in enumerate(increments):
-            for s_name in incr.activate:
-                activate(st, cond.set(s_name))
-            if incr.activate and st.is_dc:
-                update_dc(st)
-            for name in incr.factors:
-                if name not in cond.loads:
-                    raise InputError(f"increment {k}: no load named {name!r} (have {sorted(cond.loads)})")
+            place_and_check(st, cond, incr, k)
             cond.factors.update({n: float(f) for n, f in incr.factors.items()})
             cond.apply(st)
             du0 = np.zeros_like(st.u)
