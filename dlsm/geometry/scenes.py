@@ -221,6 +221,34 @@ def _dam_faces(gmsh, xs: tuple[float, float, float, float], height: float, thick
     return out
 
 
+def _dam_dimensions(height_m, crest_width_m, upstream_slope, downstream_slope, thickness_m,
+                    particle_size_m, mesh_size_m) -> tuple[float, float, float, float, float, float]:
+    """Checked dam section dimensions (H, crest, upstream and downstream slope h/v, slice
+    thickness t, mesh size), m; with ``particle_size_m`` the slice thickness is rounded to a whole
+    number (>= 3) of particles (the periodic slice needs three)."""
+    H = _positive("height_m", height_m)
+    crest = _positive("crest_width_m", crest_width_m)
+    su, sd = _positive("upstream_slope", upstream_slope), _positive("downstream_slope", downstream_slope)
+    t = _positive("thickness_m", thickness_m)
+    if particle_size_m is not None:
+        hp = _positive("particle_size_m", particle_size_m)
+        t = max(3, int(round(t / hp))) * hp
+    return H, crest, su, sd, t, _positive("mesh_size_m", mesh_size_m)
+
+
+def _dam_meta(H: float, crest: float, su: float, sd: float, t: float, hmesh: float,
+              xs: tuple[float, float, float, float]) -> dict:
+    """The dimensions both dam scenes record in SceneMesh.meta."""
+    x0, x1 = xs[0], xs[3]
+    return {
+        "height_m": H, "crest_width_m": crest, "upstream_slope_h_per_v": su,
+        "downstream_slope_h_per_v": sd, "base_width_m": x1 - x0, "centre_line_x_m": 0.5 * (x0 + x1),
+        "thickness_m": t, "mesh_size_m": hmesh, "solid_volume_m3": 0.5 * (crest + (x1 - x0)) * H * t,
+        "axes": "x from upstream toe downstream, y up, z out of plane (plane strain)",
+        "profile_source": "chosen (paper gives none): crest 10 m, slopes 1V:1.5H both sides",
+    }
+
+
 def dam_settlement(
     height_m: float = 45.0,
     n_layers: int = 10,
@@ -248,16 +276,11 @@ def dam_settlement(
     x_c + crest/2 (the downstream crest edge, still inside every layer), "horizontal_1" at
     half height across the whole section.
     """
-    H = _positive("height_m", height_m)
     if not (isinstance(n_layers, int) and n_layers >= 1):
         raise InputError(f"dam_settlement: n_layers must be a positive integer, got {n_layers!r}")
-    crest = _positive("crest_width_m", crest_width_m)
-    su, sd = _positive("upstream_slope", upstream_slope), _positive("downstream_slope", downstream_slope)
-    t = _positive("thickness_m", thickness_m)
-    if particle_size_m is not None:
-        hp = _positive("particle_size_m", particle_size_m)
-        t = max(3, int(round(t / hp))) * hp
-    hmesh = _positive("mesh_size_m", mesh_size_m)
+    H, crest, su, sd, t, hmesh = _dam_dimensions(height_m, crest_width_m, upstream_slope,
+                                                 downstream_slope, thickness_m, particle_size_m,
+                                                 mesh_size_m)
     xs = _dam_profile(H, crest, su, sd)
     x0, xu, xd, x1 = xs
     dh = H / n_layers
@@ -290,14 +313,8 @@ def dam_settlement(
                 "horizontal_1": np.array([[x0 + su * H / 2, H / 2, t / 2], [x1 - sd * H / 2, H / 2, t / 2]]),
             },
             plane_axis=2,
-            meta={
-                "height_m": H, "n_layers": n_layers, "layer_height_m": dh, "crest_width_m": crest,
-                "upstream_slope_h_per_v": su, "downstream_slope_h_per_v": sd,
-                "base_width_m": x1 - x0, "centre_line_x_m": xc, "thickness_m": t, "mesh_size_m": hmesh,
-                "solid_volume_m3": 0.5 * (crest + (x1 - x0)) * H * t,
-                "axes": "x from upstream toe downstream, y up, z out of plane (plane strain)",
-                "profile_source": "chosen (paper gives none): crest 10 m, slopes 1V:1.5H both sides",
-            },
+            meta={**_dam_meta(H, crest, su, sd, t, hmesh, xs),
+                  "n_layers": n_layers, "layer_height_m": dh},
         )
 
 
@@ -320,15 +337,10 @@ def dam_seismic(
     mid-thickness. Faces as in :func:`dam_settlement`; lines "vertical_1" (centre line) and
     the point "crest_centre" (meta["points"]) for the centre-line displacement.
     """
-    H = _positive("height_m", height_m)
-    crest = _positive("crest_width_m", crest_width_m)
-    su, sd = _positive("upstream_slope", upstream_slope), _positive("downstream_slope", downstream_slope)
-    t = _positive("thickness_m", thickness_m)
-    if particle_size_m is not None:
-        hp = _positive("particle_size_m", particle_size_m)
-        t = max(3, int(round(t / hp))) * hp
+    H, crest, su, sd, t, hmesh = _dam_dimensions(height_m, crest_width_m, upstream_slope,
+                                                 downstream_slope, thickness_m, particle_size_m,
+                                                 mesh_size_m)
     a = _positive("heel_size_m", heel_size_m)
-    hmesh = _positive("mesh_size_m", mesh_size_m)
     xs = _dam_profile(H, crest, su, sd)
     x0, xu, xd, x1 = xs
     if a >= su * H:
@@ -359,15 +371,8 @@ def dam_seismic(
             "dam_seismic",
             lines={"vertical_1": np.array([[xc, 0.0, t / 2], [xc, H, t / 2]])},
             plane_axis=2,
-            meta={
-                "height_m": H, "crest_width_m": crest, "upstream_slope_h_per_v": su,
-                "downstream_slope_h_per_v": sd, "base_width_m": x1 - x0, "centre_line_x_m": xc,
-                "thickness_m": t, "heel_size_m": a, "mesh_size_m": hmesh,
-                "solid_volume_m3": 0.5 * (crest + (x1 - x0)) * H * t,
-                "points": {"heel_toe": [x0, 0.0, t / 2], "crest_centre": [xc, H, t / 2]},
-                "axes": "x from upstream toe downstream, y up, z out of plane (plane strain)",
-                "profile_source": "chosen (paper gives none): crest 10 m, slopes 1V:1.5H both sides",
-            },
+            meta={**_dam_meta(H, crest, su, sd, t, hmesh, xs), "heel_size_m": a,
+                  "points": {"heel_toe": [x0, 0.0, t / 2], "crest_centre": [xc, H, t / 2]}},
         )
 
 
