@@ -64,16 +64,38 @@ class Pattern:
         return int(self.sptr.size - 1)
 
 
-def stiffness_pattern(st, index_dtype=np.int64) -> Pattern:
-    """The pattern of K for the state's active bonds (:func:`dlsm.kernels.stiffness_pattern`)."""
-    ptr, cols = kernels.stiffness_pattern(st.nbr_ptr, st.nbr_idx, st.cgeo)
+def _placed_cgeo(st) -> np.ndarray:
+    """The per-CSR-entry geometry (kernels.csr_geometry) with broken bonds counted as
+    active: the pattern over placed bonds, which breakage does not change."""
+    broken = st.bond_state == kernels.BOND_BROKEN
+    if not np.any(broken):
+        return st.cgeo
+    bs = st.bond_state.copy()
+    bs[broken] = kernels.BOND_ACTIVE
+    cg = np.empty_like(st.cgeo)
+    kernels.csr_geometry(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, bs, cg)
+    return cg
+
+
+def stiffness_pattern(st, index_dtype=np.int64, placed: bool = False) -> Pattern:
+    """The pattern of K for the state's active bonds (:func:`dlsm.kernels.stiffness_pattern`);
+    ``placed``: over the placed bonds, broken ones included (they get zero values), so that
+    breakage keeps the pattern; its key is then the mask of bonds not broken-or-active."""
+    cgeo = _placed_cgeo(st) if placed else st.cgeo
+    ptr, cols = kernels.stiffness_pattern(st.nbr_ptr, st.nbr_idx, cgeo)
     nnz = 9 * int(ptr[-1])
     if nnz >= np.iinfo(index_dtype).max:
         raise OverflowError(f"stiffness pattern: {nnz} entries exceed the index type {index_dtype}")
     sptr = np.empty(3 * st.n_particles + 1, dtype=index_dtype)
     sidx = np.empty(nnz, dtype=index_dtype)
     kernels.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
-    return Pattern(ptr, cols, sptr, sidx, st.bond_state == kernels.BOND_ACTIVE)
+    return Pattern(ptr, cols, sptr, sidx, _pattern_key(st, placed))
+
+
+def _pattern_key(st, placed: bool) -> np.ndarray:
+    if placed:
+        return st.bond_state != kernels.BOND_INACTIVE
+    return st.bond_state == kernels.BOND_ACTIVE
 
 
 def stiffness_values(st, pat: Pattern, fixed: np.ndarray | None = None, unit: float = 1.0,
@@ -141,28 +163,43 @@ class LinearSystem:
     kept entries (see DROP_BELOW) stay the same.
 
     direct_below: unknowns below which a sparse LU (scipy) solves instead of GMRES + GAMG.
+    sticky (fracture runs): the pattern covers the placed bonds, broken ones included with zero
+    values, and an entry once kept stays in the compacted structure (union of the kept sets), so
+    a broken bond changes values only: the PETSc matrix and the GAMG aggregation are reused
+    across breakage events. The aggregation is set up again when a solve needs more than
+    ``rebuild_factor`` times the Krylov iterations of the first solve after the last set-up
+    (a crack the old aggregates straddle).
     Call :meth:`close` when done (frees PETSc objects)."""
 
     direct_below: int = 6000
+    sticky: bool = False
+    rebuild_factor: float = 3.0
     pattern: Pattern | None = None
     patterns: int = 0  # two-hop patterns built
     preconditioners: int = 0  # PETSc operators set up from scratch
     _vals: np.ndarray | None = None
     _csr: tuple | None = None
+    _mask: np.ndarray | None = None
     _new_structure: bool = True
+    _setup_its: int = 0
+    _rebuild: bool = False
     _petsc: dict = field(default_factory=dict)
 
     def assemble(self, st, fixed: np.ndarray) -> None:
         """Build (or refill) the eliminated matrix for the state's bonds and stiffnesses."""
-        key = st.bond_state == kernels.BOND_ACTIVE
+        key = _pattern_key(st, self.sticky)
         if self.pattern is None or not np.array_equal(self.pattern.key, key):
-            self.pattern = stiffness_pattern(st, _index_dtype())
+            self.pattern = stiffness_pattern(st, _index_dtype(), placed=self.sticky)
             self._vals = np.empty(self.pattern.sidx.size)
+            self._mask = None
             self.patterns += 1
         pat = self.pattern
         kn = st.kn_p[st.active]
         unit = float(np.mean(kn)) if kn.size and np.mean(kn) > 0 else 1.0
         vals = stiffness_values(st, pat, fixed, unit, self._vals)
+        if self.sticky:
+            self._assemble_sticky(pat, vals)
+            return
         counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
         kernels.csr_drop_count(pat.sptr, vals, DROP_BELOW, counts)
         indptr = np.zeros(pat.n_dofs + 1, dtype=pat.sptr.dtype)
@@ -174,6 +211,21 @@ class LinearSystem:
         self._new_structure = (old is None or not np.array_equal(old[0], indptr)
                                or not np.array_equal(old[1], indices))
         self._csr = (indptr, indices, data)
+
+    def _assemble_sticky(self, pat: Pattern, vals: np.ndarray) -> None:
+        """Compact with the DROP_BELOW rule, keeping every entry kept before (see sticky)."""
+        absv = np.abs(vals)
+        starts = pat.sptr[:-1].astype(np.int64)
+        rowmax = np.maximum.reduceat(absv, starts)  # every row has its diagonal block
+        mask = absv > DROP_BELOW * np.repeat(rowmax, np.diff(pat.sptr))
+        if self._mask is not None:
+            mask |= self._mask
+        self._new_structure = self._mask is None or not np.array_equal(mask, self._mask)
+        self._mask = mask
+        counts = np.add.reduceat(mask.astype(np.int64), starts)
+        indptr = np.zeros(pat.n_dofs + 1, dtype=pat.sptr.dtype)
+        np.cumsum(counts, out=indptr[1:])
+        self._csr = (indptr, pat.sidx[mask], vals[mask])
 
     def matrix(self) -> sp.csr_matrix:
         """The last assembled (eliminated, compacted) matrix."""
@@ -191,11 +243,13 @@ class LinearSystem:
 
         indptr, indices, data = self._csr
         ps = self._petsc
-        if ps and not self._new_structure:  # same pattern: new values, keep the aggregation
+        fresh = not ps or self._new_structure or self._rebuild
+        if not fresh:  # same pattern: new values, keep the aggregation
             ps["M"].setValuesCSR(indptr, indices, data)
             ps["M"].assemble()
         else:
             self.close()
+            self._rebuild = False
             self.preconditioners += 1
             # a copy (createAIJ): PETSc's set-up on a matrix wrapping our arrays
             # (createAIJWithArrays) was measured 30x slower
@@ -229,6 +283,10 @@ class LinearSystem:
         if reason <= 0:
             raise RuntimeError(f"GMRES+GAMG did not converge on {n} unknowns "
                                f"(reason {reason}, {its} iterations)")
+        if fresh:
+            self._setup_its = max(1, its)
+        elif self.sticky and its > self.rebuild_factor * self._setup_its:
+            self._rebuild = True  # the aggregation no longer fits the (cracked) matrix
         return x.array.copy(), its
 
     def close(self) -> None:
@@ -347,7 +405,13 @@ class ImplicitStats:
     """Where an implicit run's time went (filled by :func:`quasi_static` when passed):
     assembly_s (patterns and values), solve_s (linear solves incl. AMG set-up), update_s (force,
     stress and DC updates after each solve), seconds; solves, Krylov iterations (sum), two-hop
-    patterns built, PETSc preconditioners set up from scratch, the largest unknown count."""
+    patterns built, PETSc preconditioners set up from scratch, the largest unknown count.
+
+    Fracture (event-driven breakage, see :func:`quasi_static`): break_events (times the most
+    overloaded bond(s) were broken), bonds_broken, break_solves (equilibrium solves at fixed
+    load after an event), halvings (sub-increments halved because a cascade did not settle
+    within ImplicitSettings.max_events), uncapped (cascades let run to the end at the smallest
+    sub-increment); per increment: events_per_increment, halvings_per_increment."""
 
     assembly_s: float = 0.0
     solve_s: float = 0.0
@@ -357,35 +421,66 @@ class ImplicitStats:
     patterns: int = 0
     preconditioners: int = 0
     dofs: int = 0
+    break_events: int = 0
+    bonds_broken: int = 0
+    break_solves: int = 0
+    halvings: int = 0
+    uncapped: int = 0
+    events_per_increment: list = field(default_factory=list)
+    halvings_per_increment: list = field(default_factory=list)
 
 
 @dataclass(frozen=True)
 class ImplicitSettings:
     """tol: unbalanced-force ratio that ends an increment's equilibrium iterations (the explicit
-    driver's criterion); max_iterations: tangent solves per increment (hitting it is recorded
+    driver's criterion); max_iterations: tangent solves per equilibrium (hitting it is recorded
     and warned about, never silent); rtol: Krylov tolerance of each solve.
 
     scheme (Duncan-Chang only; a linear-elastic increment is one exact solve): "euler" takes
     each increment with the tangent at its start (first order in the increment); "trapezoidal"
     solves it once so (predictor), then again from the start with the mean of the start and
     predicted tangents k_n, k_s (Heun; second order, two solves). Both end in equilibrium of the
-    bond forces they accumulate (F += k du is linear in du), as the explicit driver's do."""
+    bond forces they accumulate (F += k du is linear in du), as the explicit driver's do.
+
+    Fracture (states with EngineSettings.fracture; see :func:`quasi_static`):
+    max_events: breakage events per (sub-)increment before the cascade counts as not settling
+    and the sub-increment is halved; max_halvings: halvings per increment, after which the
+    cascade at the smallest sub-increment runs until no bond is over u_n* (an unstable crack
+    under displacement control: no smaller step avoids it); break_band: 0 breaks the single
+    most overloaded bond per event (the reference); b > 0 breaks, per event, every bond over
+    u_n* whose overload u_n/u_n* is within the fraction b of the largest (batching ties, e.g.
+    a uniform section; b = 1e-9 batches round-off ties only)."""
 
     tol: float = 1e-5
     max_iterations: int = 30
     rtol: float = 1e-9
     scheme: str = "trapezoidal"
+    max_events: int = 100
+    max_halvings: int = 4
+    break_band: float = 0.0
 
     def __post_init__(self) -> None:
         from dlsm.errors import InputError
 
         if self.scheme not in ("euler", "trapezoidal"):
             raise InputError(f"implicit settings: scheme must be 'euler' or 'trapezoidal', got {self.scheme!r}")
-
+        if self.max_events < 1 or self.max_halvings < 0:
+            raise InputError(f"implicit settings: max_events must be >= 1 and max_halvings >= 0, "
+                             f"got {self.max_events}, {self.max_halvings}")
+        if not (0.0 <= self.break_band < 1.0):
+            raise InputError(f"implicit settings: break_band must lie in [0, 1), got {self.break_band}")
 
 
 _INCREMENT_FIELDS = ("u", "bforce", "stress", "surface_stress", "force", "E_t", "nu_t", "kn_p",
                      "ks_p", "dc_flags")
+# what a breakage event changes besides an increment's fields (restored when a sub-increment
+# is halved)
+_FRACTURE_FIELDS = _INCREMENT_FIELDS + ("bond_state", "just_broken", "cgeo", "ainv")
+# Forces below this fraction of the largest force sum the run has carried are round-off of the
+# incremental updates (F += k du accumulates ~1e-16 of the largest force ever carried): once a
+# specimen has parted, its unbalance is measured against this floor, not against its own
+# vanishing forces.
+FORCE_FLOOR = 1e-6
 
 
 def _trapezoidal_predictor(st, du0: np.ndarray, rtol: float, system: LinearSystem,
@@ -402,70 +497,234 @@ def _trapezoidal_predictor(st, du0: np.ndarray, rtol: float, system: LinearSyste
     st.ks_p[:] = 0.5 * (saved["ks_p"] + ks1)
 
 
+def force_sum(st) -> float:
+    """The denominator of the unbalanced-force ratio (kernels.unbalanced_ratio), N: over the
+    placed particles, |f_ext|_1 plus |F_n| + |F_s|_1 of each of their bonds."""
+    act = st.active
+    ends = act[st.bond_i].astype(float) + act[st.bond_j]
+    return float(np.abs(st.fext[act]).sum() + np.abs(st.bforce).sum(axis=1) @ ends)
+
+
+def bond_normal_deformation(st) -> np.ndarray:
+    """(B,) u_n = n . (u_j - u_i) - un_ref (m, elongation positive): the breakage measure of
+    :func:`dlsm.kernels.bond_forces` (Eq. 14, small-strain form, counted from placement)."""
+    d = st.u[st.bond_j] - st.u[st.bond_i]
+    return np.einsum("ij,ij->i", st.bgeo[:, :3], d) - st.un_ref
+
+
+def overloaded_bonds(st) -> tuple[np.ndarray, np.ndarray]:
+    """(indices, u_n / u_n*) of the active bonds at or over their ultimate normal deformation
+    (u_n >= u_n*: the spring no longer holds, Eq. 11)."""
+    un = bond_normal_deformation(st)
+    idx = np.nonzero((st.bond_state == kernels.BOND_ACTIVE) & (un >= st.un_star))[0]
+    return idx, un[idx] / st.un_star[idx]
+
+
+def break_bonds(st, idx: np.ndarray) -> None:
+    """Break bonds ``idx`` for good (Eq. 11): normal and shear spring together, forces zero,
+    state BOND_BROKEN, the particles' geometry (CSR entries, least-squares inverse) refreshed:
+    what :func:`dlsm.kernels.bond_forces` does on breakage."""
+    st.bond_state[idx] = kernels.BOND_BROKEN
+    st.just_broken[idx] = 1
+    st.bforce[idx] = 0.0
+    st.refresh_geometry()
+
+
+@dataclass
+class _Run:
+    """What the driver carries between equilibria: the settings, the linear system, the
+    stats and the largest force sum seen (FORCE_FLOOR)."""
+
+    settings: ImplicitSettings
+    system: LinearSystem
+    stats: ImplicitStats | None
+    force_max: float = 0.0
+
+    def converged(self, st, ratio: float) -> bool:
+        if ratio < self.settings.tol:
+            return True
+        den = force_sum(st)
+        self.force_max = max(self.force_max, den)
+        floor = FORCE_FLOOR * self.force_max
+        return bool(den < floor and ratio * den < self.settings.tol * floor)
+
+
+def _equilibrate(st, run: _Run, du0: np.ndarray | None, predict: bool) -> tuple[int, float, bool]:
+    """Tangent solves at the current loads until the unbalanced-force ratio is below tol (or
+    max_iterations); the first takes the prescribed increment ``du0`` (None: none), with
+    Heun's predictor first if ``predict`` and the state is DC with the trapezoidal scheme.
+    Returns (solves, ratio, converged)."""
+    s = run.settings
+    solves = 0
+    if predict and st.is_dc and s.scheme == "trapezoidal":
+        _trapezoidal_predictor(st, du0, s.rtol, run.system, run.stats)
+        solves += 1
+    first, ratio, ok = True, np.inf, False
+    while solves < s.max_iterations:
+        res = equilibrium_step(st, du0 if first else None, s.rtol, run.system, run.stats)
+        first = False
+        solves += 1
+        ratio = res.ratio
+        if not np.isfinite(ratio):
+            raise FloatingPointError(f"implicit solver: non-finite unbalanced-force ratio {ratio}")
+        run.force_max = max(run.force_max, force_sum(st))
+        ok = run.converged(st, ratio)
+        if ok:
+            break
+    return solves, ratio, ok
+
+
+def _cascade(st, run: _Run, cap: int | None) -> tuple[bool, int, int, int, float, bool]:
+    """Event-driven breakage at fixed load: while some bond is over u_n*, break the most
+    overloaded one (or the band of ImplicitSettings.break_band) and re-solve to equilibrium.
+    Stops unsettled after ``cap`` events (None: no cap). Returns (settled, events, bonds
+    broken, solves, last ratio, all equilibria converged); ratio is nan if no event."""
+    band = run.settings.break_band
+    events = broken = solves = 0
+    ratio, ok = float("nan"), True
+    while True:
+        idx, over = overloaded_bonds(st)
+        if idx.size == 0:
+            return True, events, broken, solves, ratio, ok
+        if cap is not None and events >= cap:
+            return False, events, broken, solves, ratio, ok
+        if band > 0.0:
+            sel = idx[over >= (1.0 - band) * over.max()]
+        else:
+            sel = idx[[int(np.argmax(over))]]  # ties: the lowest bond index (deterministic)
+        break_bonds(st, sel)
+        events += 1
+        broken += sel.size
+        n, ratio, conv = _equilibrate(st, run, None, predict=False)
+        solves += n
+        ok = ok and conv
+
+
 def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSettings(),
                  measure_sets: list[str] | None = None, progress: bool = True,
-                 stats: ImplicitStats | None = None):
+                 stats: ImplicitStats | None = None, system: LinearSystem | None = None):
     """The implicit twin of :func:`dlsm.solvers.explicit.quasi_static`: same increments, same
-    placement rules (staged construction), same :class:`History` (``steps`` counts solves).
+    placement rules (staged construction), same :class:`History` (``steps`` counts solves,
+    ``broken`` the bonds broken in the increment).
 
     Per increment: place the named sets, apply the load factors, move displacement controls to
     their targets, then tangent solves (:func:`equilibrium_step`) until the unbalanced-force
     ratio is below ``settings.tol``. One :class:`LinearSystem` serves the whole run (pattern
-    and AMG aggregation reused while the active bonds stay). ``stats``: filled with timings.
+    and AMG aggregation reused while the active bonds stay); ``system``: one to use (and leave
+    open) instead, e.g. across calls of one increment each. ``stats``: filled with timings.
+
+    Fracture (``st.settings.fracture``), event-driven: after each equilibrium, while some
+    active bond has u_n >= u_n* (Eq. 11), break the most overloaded one (largest u_n / u_n*;
+    normal and shear spring together, for good) and re-solve at the same load. If that cascade
+    has not settled after ``settings.max_events`` events, the state goes back to the start of
+    the (sub-)increment and it is taken in two halves (load factors and control targets
+    linearly interpolated), down to ``settings.max_halvings`` halvings; at that depth the
+    cascade runs until no bond is over u_n*. The pattern covers the placed bonds (broken ones
+    get zero stiffness) and the matrix structure and AMG aggregation are kept across events
+    (:class:`LinearSystem`, sticky). Events, re-solves and halvings go to ``stats``.
     """
     from dlsm.errors import InputError
-    from dlsm.solvers.explicit import History, Progress, place_and_check, record
+    from dlsm.solvers.explicit import History, Progress, check_finite, place_and_check, record
 
     sets = list(measure_sets or [])
     for name in sets:
         if name not in st.lattice.sets:
             raise InputError(f"quasi-static: no particle set {name!r} to measure")
+    fracture = bool(st.settings.fracture)
     hist = History()
     bar = Progress(len(increments), "dlsm implicit", enabled=progress)
-    system = LinearSystem()
+    own = system is None
+    if own:
+        system = LinearSystem(sticky=fracture)
+    system.sticky = system.sticky or fracture
+    patterns0, precs0 = system.patterns, system.preconditioners
+    run = _Run(settings, system, stats, force_sum(st))
     try:
         for k, incr in enumerate(increments):
             place_and_check(st, cond, incr, k)
-            cond.factors.update({n: float(f) for n, f in incr.factors.items()})
-            cond.apply(st)
-            du0 = np.zeros_like(st.u)
+            label = incr.label or f"increment {k + 1}"
+            f0 = {n: float(cond.factors[n]) for n in incr.factors}
+            controls = {}
             for name, target in incr.displacements_m.items():
-                if name not in cond.controls:
-                    raise InputError(f"increment {k}: no displacement control {name!r}")
                 idx, c = cond.controls[name]
-                du0[idx, c] = float(target) - st.u[idx, c]
-            solves, ratio = 0, np.inf
-            if st.is_dc and settings.scheme == "trapezoidal":
-                _trapezoidal_predictor(st, du0, settings.rtol, system, stats)
-                solves += 1
-            while solves < settings.max_iterations:
-                res = equilibrium_step(st, du0 if solves == 0 else None, settings.rtol, system,
-                                       stats)
-                solves += 1
-                ratio = res.ratio
-                if not np.isfinite(ratio):
-                    raise FloatingPointError(f"implicit solver: non-finite state in increment {k + 1}")
-                if ratio < settings.tol:
-                    break
-            converged = ratio < settings.tol
-            hist.label.append(incr.label or f"increment {k + 1}")
+                controls[name] = (idx, c, st.u[idx, c].copy(), float(target))
+            s0, depth = 0.0, 0
+            solves, broken, events, halvings = 0, 0, 0, 0
+            ratio, converged = np.inf, True
+            while s0 < 1.0:
+                s1 = min(1.0, s0 + 0.5 ** depth)
+                saved = None
+                if fracture:
+                    saved = ({n: getattr(st, n).copy() for n in _FRACTURE_FIELDS},
+                             dict(cond.factors), (solves, broken, events, ratio, converged))
+                for n, f in incr.factors.items():
+                    cond.factors[n] = f0[n] + s1 * (float(f) - f0[n])
+                cond.apply(st)
+                du0 = np.zeros_like(st.u)
+                for idx, c, ua, ub in controls.values():
+                    du0[idx, c] = (ua + s1 * (ub - ua)) - st.u[idx, c]
+                n, ratio, ok = _equilibrate(st, run, du0, predict=True)
+                solves += n
+                converged = converged and ok
+                if fracture:
+                    cap = settings.max_events if depth < settings.max_halvings else None
+                    settled, ev, nb, n, r, ok = _cascade(st, run, cap)
+                    solves += n
+                    events += ev
+                    broken += nb
+                    if stats is not None:
+                        stats.break_events += ev
+                        stats.bonds_broken += nb
+                        stats.break_solves += n
+                        stats.uncapped += int(cap is None and ev > settings.max_events)
+                    if not settled:  # back to the sub-increment's start, take it in halves
+                        fields, factors, counters = saved
+                        for name, val in fields.items():
+                            getattr(st, name)[...] = val
+                        cond.factors.clear()
+                        cond.factors.update(factors)
+                        cond.apply(st)
+                        solves_kept = solves  # the work is spent: count it
+                        solves, broken, events, ratio, converged = counters
+                        solves = solves_kept
+                        depth += 1
+                        halvings += 1
+                        if stats is not None:
+                            stats.halvings += 1
+                            stats.bonds_broken -= nb
+                        if progress:
+                            bar.close()
+                            sys.stderr.write(f"dlsm: {label}: breakage cascade not settled after "
+                                             f"{settings.max_events} events: sub-increment halved "
+                                             f"(1/{2 ** depth} of the increment)\n")
+                        continue
+                    if ev:
+                        ratio = r
+                        converged = converged and ok
+                s0 = s1
+            check_finite(st, label)
+            hist.label.append(label)
             hist.steps.append(solves)
             hist.ratio.append(ratio)
             hist.converged.append(converged)
             hist.factors.append(dict(cond.factors))
-            hist.broken.append(0)
+            hist.broken.append(broken)
             hist.mass_scaling.append((1.0, 1.0))
             hist.dt.append(0.0)
+            if stats is not None:
+                stats.events_per_increment.append(events)
+                stats.halvings_per_increment.append(halvings)
             record(st, hist, sets)
             bar.update(k + 1)
             if not converged:
                 bar.close()
-                sys.stderr.write(f"dlsm: warning: {hist.label[-1]}: {solves} implicit solves left the "
+                sys.stderr.write(f"dlsm: warning: {label}: {solves} implicit solves left the "
                                  f"unbalanced-force ratio at {ratio:.2e} > tol {settings.tol:.1e}\n")
     finally:
-        system.close()
+        if own:
+            system.close()
         if stats is not None:
-            stats.patterns += system.patterns
-            stats.preconditioners += system.preconditioners
+            stats.patterns += system.patterns - patterns0
+            stats.preconditioners += system.preconditioners - precs0
     bar.close()
     return hist
