@@ -19,13 +19,23 @@ import numpy as np
 from dlsm import kernels
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _atomic(path: Path, write) -> Path:
+    """Write ``path`` through ``write(tmp)`` on a temporary file in the same folder, then
+    rename it over ``path``: a reader, or a run killed at any moment, sees the old file or the
+    new one, never half of one (the temporary file is removed on any exception)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; a result file is as any other
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -106,5 +116,7 @@ def write_summary(path: str | Path, summary: dict) -> Path:
     def w(tmp):
         with open(tmp, "w", encoding="utf-8") as fh:
             fh.write(text + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())  # on disk before the rename: a crash leaves old or new
 
     return _atomic(Path(path), w)

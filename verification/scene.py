@@ -11,9 +11,10 @@ solves it with DLSM and with the FEM reference and compares the two. Each module
 
 from __future__ import annotations
 
+import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from dlsm.io import _jsonable
 
@@ -28,15 +29,65 @@ class Tolerance:
     reason: str
 
 
+# tag -> keyword arguments for dlsm.solvers.explicit.quasi_static (see RunContext.checkpoint)
+Checkpoints = Callable[[str], dict[str, Any]]
+
+
+def no_checkpoints(tag: str) -> dict[str, Any]:
+    """The :data:`Checkpoints` of a run outside the runner: no checkpoint kwargs at all."""
+    return {}
+
+
 @dataclass
 class RunContext:
-    """Everything a scene's ``run`` gets: level, options from the command line, output folder."""
+    """Everything a scene's ``run`` gets: level, options from the command line, output folder,
+    and where its explicit solves checkpoint.
+
+    Checkpoints (``python -m verification run ... --resume``): every explicit
+    ``quasi_static`` call of a scene passes ``**ctx.checkpoint(tag)``, with a ``tag`` that
+    names that call uniquely within the scene's run and is the same in every run with the
+    same level and options (build it from the call's own parameters, e.g. ``"h2.5mm"``,
+    ``"sigma3_300kpa_shear"``; never from a counter of wall time or anything random)::
+
+        hist = explicit.quasi_static(st, cond, incs, settings, measure_sets=sets,
+                                     **ctx.checkpoint(f"h{h * 1e3:g}mm"))
+
+    A helper that has no ``ctx`` takes a ``ck: Checkpoints = no_checkpoints`` argument (the
+    scene's ``run`` passes ``ck=ctx.checkpoint``) and calls ``**ck(tag)``. The build before
+    the call must be deterministic (the checkpoint is refused for another lattice, material
+    or settings). On ``--resume`` a finished call restores its end state and history from its
+    checkpoint and a call that was stopped continues where it stopped, bit for bit; the
+    implicit solver has no checkpoints (do not pass the kwargs to it). A tag used twice in
+    one run is a programming error (ValueError).
+
+    checkpoint_dir: None = no checkpoints; checkpoint_every_steps: relaxation steps between
+    checkpoints inside an increment (0: only at increment ends); resume: continue from the
+    checkpoints found in checkpoint_dir."""
 
     level: str
     out_dir: Path
     data_path: Path | None = None
     options: dict[str, Any] = field(default_factory=dict)
     solver: str = "explicit"
+    checkpoint_dir: Path | None = None
+    checkpoint_every_steps: int = 2000
+    resume: bool = False
+    _tags: set[str] = field(default_factory=set, repr=False)
+
+    def checkpoint(self, tag: str) -> dict[str, Any]:
+        """kwargs for ``explicit.quasi_static``: checkpoint_path (``checkpoint_dir/TAG.npz``,
+        characters other than letters, digits, ``.``, ``_``, ``-`` replaced by ``_``),
+        checkpoint_every_steps, resume; {} when this run has no checkpoint_dir."""
+        name = re.sub(r"[^A-Za-z0-9._-]", "_", str(tag)).strip(".") or "_"
+        if name in self._tags:
+            raise ValueError(f"checkpoint tag {tag!r} used twice in one scene run: tags must "
+                             "name each quasi_static call uniquely")
+        self._tags.add(name)
+        if self.checkpoint_dir is None:
+            return {}
+        return {"checkpoint_path": Path(self.checkpoint_dir) / f"{name}.npz",
+                "checkpoint_every_steps": int(self.checkpoint_every_steps),
+                "resume": bool(self.resume)}
 
 
 @dataclass

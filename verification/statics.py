@@ -20,13 +20,20 @@ class StaticResult:
 
 
 def solve_linear(st: State, cond: Conditions, solver: str, measure_sets: list[str] = (),
-                 tol: float = 1e-5) -> StaticResult:
-    """Apply every load at full factor and solve for static equilibrium (linear elastic)."""
+                 tol: float = 1e-5, *, checkpoint_path=None, checkpoint_every_steps: int = 0,
+                 resume: bool = False) -> StaticResult:
+    """Apply every load at full factor and solve for static equilibrium (linear elastic).
+
+    checkpoint_path, checkpoint_every_steps, resume: passed to the explicit solver's
+    :func:`dlsm.solvers.explicit.quasi_static` (a scene passes ``**ctx.checkpoint(tag)``);
+    the implicit solver has no checkpoints (a direct solve per increment, nothing to resume
+    inside it) and ignores them."""
     sets = list(measure_sets)
     if solver == "explicit":
         hist = explicit.quasi_static(st, cond, [explicit.Increment(label="load")],
                                      explicit.QuasiStaticSettings(tol=tol, max_steps=200_000),
-                                     measure_sets=sets)
+                                     measure_sets=sets, checkpoint_path=checkpoint_path,
+                                     checkpoint_every_steps=checkpoint_every_steps, resume=resume)
     elif solver == "implicit":
         hist = implicit.quasi_static(st, cond, [explicit.Increment(label="load")],
                                      implicit.ImplicitSettings(tol=tol), measure_sets=sets)

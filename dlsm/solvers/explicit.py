@@ -386,10 +386,13 @@ def record(st: State, hist: History, sets: list[str]) -> None:
 class _Interrupts:
     """While a checkpointed run is going: SIGINT and SIGTERM only set a flag, acted on at the
     next point where the state is complete (a chunk of relaxation or an increment done), where
-    the run writes a checkpoint and then stops: KeyboardInterrupt for SIGINT (a second Ctrl-C
-    before that point interrupts at once), SystemExit(128 + 15) for SIGTERM (after calling the
-    previous handler if it was a function). The previous handlers are restored on exit; nothing
-    is installed outside the main thread or when disabled."""
+    the run writes a checkpoint, says so in one line on stderr and then stops: it calls the
+    previous handler if that was a function, as ``prev(signum, None)`` (a frame of None tells
+    it the checkpoint is written and reported; Python's default SIGINT handler raises
+    KeyboardInterrupt), and otherwise raises KeyboardInterrupt for SIGINT (a second Ctrl-C
+    before that point interrupts at once) and SystemExit(128 + 15) for SIGTERM. The previous
+    handlers are restored on exit; nothing is installed outside the main thread or when
+    disabled."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -431,10 +434,10 @@ class _Interrupts:
         name = signal.Signals(signum).name
         sys.stderr.write(f"dlsm: {name} received: {note}\n")
         sys.stderr.flush()
-        if signum == signal.SIGINT:
-            raise KeyboardInterrupt
         if callable(prev):
             prev(signum, None)
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         raise SystemExit(128 + signum)
 
 
@@ -524,6 +527,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
 
             if intr.pending is not None:  # interrupted during the ramp: the state is complete
                 save(k, part_of(RelaxResult(0, np.inf, False, 0)))
+                bar.close()
                 intr.stop(f"checkpoint of {where} written to {checkpoint_path}")
             last = [start.steps if start is not None else 0]
 
@@ -533,6 +537,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                     save(k, part_of(r))
                     last[0] = r.steps
                 if intr.pending is not None:
+                    bar.close()
                     intr.stop(f"checkpoint at step {st.steps} of {where} written to {checkpoint_path}")
 
             res = relax(st, settings.tol, settings.max_steps - steps, settings.mass_scaling, bar, k,
@@ -555,6 +560,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                                  f"> tol {settings.tol:.1e}\n")
             save(k + 1, None)
             if intr.pending is not None:
+                bar.close()
                 intr.stop(f"checkpoint after {where} written to {checkpoint_path}")
     bar.close()
     return hist

@@ -40,7 +40,7 @@ from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit as ex
 from dlsm.state import DCMaterial, EngineSettings, new_state
 from verification.plots import line_plot
-from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 
 NAME = "dam-seismic"
 DESCRIPTION = "bonded dam, gravity + pseudo-static 0.2/0.5/0.8 g, DC rockfill I: broken bonds, centre-line displacement"
@@ -76,7 +76,8 @@ def _broken(st) -> np.ndarray:
     return st.bond_state == kernels.BOND_BROKEN
 
 
-def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, label: str) -> dict:
+def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, label: str,
+                 ck: Checkpoints = no_checkpoints) -> dict:
     """Apply the load factors and relax in chunks; returns steps, converged, collapsed, ratio."""
     steps, conv, collapsed, ratio = 0, False, False, float("nan")
     u_start = st.u[crest].copy()
@@ -86,7 +87,7 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
         first = False
         n = min(CHUNK, budget - steps)
         hist = ex.quasi_static(st, cond, [inc], ex.QuasiStaticSettings(tol=TOL, max_steps=n),
-                               progress=False) if n > 0 else None
+                               progress=False, **ck(f"{label}_from{steps}")) if n > 0 else None
         steps += hist.steps[0]
         ratio = float(hist.ratio[0])
         conv = bool(hist.converged[0])
@@ -137,7 +138,7 @@ def run(ctx: RunContext) -> SceneResult:
             if not ok_before_collapse:
                 rows.append({"label": label, "lambda": lam, "skipped": True})
                 continue
-            r = _relax_stage(st, cond, factors, budget, crest, H, label)
+            r = _relax_stage(st, cond, factors, budget, crest, H, label, ctx.checkpoint)
             total_steps += r["steps"]
             b = _broken(st)
             mid = 0.5 * (lat.x0[st.bond_i[b]] + lat.x0[st.bond_j[b]])

@@ -43,7 +43,7 @@ from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit, implicit
 from dlsm.state import NU_DC_MAX, DCMaterial, ElasticMaterial, EngineSettings, new_state
 from verification.plots import line_plot, speed_accuracy
-from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 
 NAME = "dam-settlement"
 DESCRIPTION = ("staged 10-layer rockfill dam (DC rockfill III, self-weight): settlement and "
@@ -102,7 +102,7 @@ def _rows(lat, name: str, along: int) -> tuple[np.ndarray, list[np.ndarray]]:
 LINES = {"vertical_1": (1, 1), "vertical_2": (1, 1), "horizontal_1": (0, 0)}  # name: (along, component)
 
 
-def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int) -> dict:
+def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints = no_checkpoints) -> dict:
     """Stage the dam on the lattice of size h (m), n_slice particles across the slice;
     per-row profiles of the lines (m)."""
     t0 = time.perf_counter()
@@ -121,7 +121,8 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int) -> dict:
                                activate=[f"layer_{k}"] if j == 1 else [], label=f"layer {k} ({j}/{n_sub})")
             for k in range(1, N_LAYERS + 1) for j in range(1, n_sub + 1)]
     if solver == "explicit":
-        hist = explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000))
+        hist = explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000),
+                                     **ck(f"{'le' if elastic else 'dc'}_h{h:g}m"))
     elif solver == "implicit":
         hist = implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=1e-5))
     else:
@@ -229,7 +230,7 @@ def run(ctx: RunContext) -> SceneResult:
     files: list[str] = []
     # --- linear-elastic twin: isolates the lattice's error from the DC model's
     _log("linear elastic: DLSM and FEM")
-    le_dl = dlsm_run(PARTICLES[ctx.level][-1], True, solver, SLICE_PARTICLES[ctx.level])
+    le_dl = dlsm_run(PARTICLES[ctx.level][-1], True, solver, SLICE_PARTICLES[ctx.level], ctx.checkpoint)
     le_fem = fem_run(FEM_MESH[ctx.level][-1], True)
     le_cmp = compare(le_dl, le_fem)
     metrics.update({f"le_{k}": v for k, v in le_cmp.items() if k != "fem_profiles"})
@@ -243,7 +244,7 @@ def run(ctx: RunContext) -> SceneResult:
     dls = []
     for h in PARTICLES[ctx.level]:
         _log(f"DC DLSM ({solver}), h = {h:g} m")
-        d = dlsm_run(h, False, solver, SLICE_PARTICLES[ctx.level])
+        d = dlsm_run(h, False, solver, SLICE_PARTICLES[ctx.level], ctx.checkpoint)
         d["cmp"] = compare(d, ref)
         dls.append(d)
         conv.append({"method": f"dlsm-{solver}", "size_m": h, "particles": d["particles"],

@@ -96,14 +96,15 @@ def run(ctx: RunContext) -> SceneResult:
     out = Path(ctx.out_dir)
     t0 = time.perf_counter()
     small = dlsm_triaxial(params, settings, SIGMA3_KPA, lv.n_small, SMALL_SIDE_M, targets, ctx.solver,
-                          lv.n_consol, lv.tol)
+                          lv.n_consol, lv.tol, ck=ctx.checkpoint)
     small_rel, small_ev = compare(params, settings, SIGMA3_KPA, small)
     _log(f"small cube {SMALL_SIDE_M * 1e3:g} mm, n = {lv.n_small}: q_rms_rel {small_rel:.4f} "
          f"({small['wall_s']:.1f} s)")
     runs = {}
     for side, h in lv.large:
         n = int(round(side / h))
-        d = dlsm_triaxial(params, settings, SIGMA3_KPA, n, side, targets, ctx.solver, lv.n_consol, lv.tol)
+        d = dlsm_triaxial(params, settings, SIGMA3_KPA, n, side, targets, ctx.solver, lv.n_consol, lv.tol,
+                          ck=ctx.checkpoint)
         rel, ev = compare(params, settings, SIGMA3_KPA, d)
         vs_small = float(np.sqrt(np.mean(((d["q_kpa"] - small["q_kpa"]) / qf) ** 2)))
         runs[side] = {"n": n, "particle_size_m": h, "curve": d, "q_rms_rel": rel, "ev_rms": ev,
@@ -114,7 +115,7 @@ def run(ctx: RunContext) -> SceneResult:
     if not same:
         side = float(lv.n_small * lv.large[0][1])
         d = dlsm_triaxial(params, settings, SIGMA3_KPA, lv.n_small, side, targets, ctx.solver,
-                          lv.n_consol, lv.tol)
+                          lv.n_consol, lv.tol, ck=ctx.checkpoint)
         same_rel = float(np.sqrt(np.mean(((d["q_kpa"] - small["q_kpa"]) / qf) ** 2)))
         scale_side = side
     else:

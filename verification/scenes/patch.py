@@ -17,7 +17,7 @@ from dlsm.errors import InputError
 from dlsm.lattice import cubic_box_lattice
 from dlsm.state import NU_STABLE_MAX, ElasticMaterial, EngineSettings, new_state
 from verification.plots import line_plot, speed_accuracy
-from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from verification.statics import solve_linear
 
 NAME = "patch"
@@ -36,7 +36,7 @@ TOLERANCES = {
 }
 
 
-def apparent(n: int, nu: float, solver: str) -> dict:
+def apparent(n: int, nu: float, solver: str, ck: Checkpoints = no_checkpoints) -> dict:
     """Apparent E (Pa) and nu of an n^3 cube; also particles, bonds, steps, wall time."""
     h = SIDE_M / n
     lat = cubic_box_lattice((n, n, n), h)
@@ -46,7 +46,7 @@ def apparent(n: int, nu: float, solver: str) -> dict:
     for a in range(3):
         cond.roller(measure.face_pair(a)[0], a)
     cond.pressure("x1", PRESSURE_PA)
-    res = solve_linear(st, cond, solver, measure_sets=["x0"])
+    res = solve_linear(st, cond, solver, measure_sets=["x0"], **ck(f"n{n}"))
     eps = measure.face_strains(lat, st.u)  # Eqs. 28-30
     sigma = measure.face_stress(lat, "x0", res.reaction["x0"])[0]  # Eq. 31
     wall = time.perf_counter() - t0
@@ -59,7 +59,7 @@ def run(ctx: RunContext) -> SceneResult:
     if not (-0.5 < nu < NU_STABLE_MAX):
         raise InputError(f"--nu {nu}: the default lattice is stable for nu < {NU_STABLE_MAX} "
                          "(measured; SPEC.md), give a value below it")
-    rows = [apparent(n, nu, ctx.solver) for n in SIZES[ctx.level]]
+    rows = [apparent(n, nu, ctx.solver, ctx.checkpoint) for n in SIZES[ctx.level]]
     last = rows[-1]
     metrics = {
         "E_rel_error": abs(last["E_app"] - E_PA) / E_PA,

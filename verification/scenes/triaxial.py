@@ -49,7 +49,7 @@ from dlsm.material.triaxial_data import TriaxialTest, read_triaxial_csv
 from dlsm.solvers import explicit, implicit
 from dlsm.state import DCMaterial, EngineSettings, new_state
 from verification.plots import speed_accuracy
-from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 
 NAME = "triaxial"
 DESCRIPTION = "drained triaxial cube from triaxial data (fit_dc): DLSM vs material point, DC FEM, data"
@@ -101,10 +101,10 @@ def shear_targets(eps_max: float, n: int, grading: float = 1.5) -> np.ndarray:
     return eps_max * (np.arange(1, n + 1) / n) ** grading
 
 
-def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str]):
-    if solver == "explicit":
+def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str], checkpoint: dict | None = None):
+    if solver == "explicit":  # checkpoint: RunContext.checkpoint kwargs (explicit only)
         return explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=tol, max_steps=20000),
-                                     measure_sets=sets, progress=False)
+                                     measure_sets=sets, progress=False, **(checkpoint or {}))
     if solver == "implicit":
         return implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=tol, max_iterations=40),
                                      measure_sets=sets, progress=False)
@@ -113,7 +113,7 @@ def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str]):
 
 def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: int, side_m: float,
                   eps_targets: np.ndarray, solver: str = "explicit", n_consol: int = 5,
-                  tol: float = 1e-4) -> dict:
+                  tol: float = 1e-4, ck: Checkpoints = no_checkpoints) -> dict:
     """Drained triaxial test of an n^3 DLSM cube of side ``side_m`` (m) at ``sigma3_kpa`` (kPa).
 
     Returns eps_axial, q_kpa, eps_vol (compression positive, from the end of consolidation, the
@@ -132,14 +132,15 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
     ps = seat * (p3 / seat) ** (np.arange(0, n_consol + 1) / n_consol)
     incs = [explicit.Increment(factors=dict(x=p, y=p, z=p), label=f"consolidation {p / 1e3:.0f} kPa")
             for p in ps]
-    h1 = _qs(solver, cond, st, incs, tol, faces)
+    tag = f"sigma3_{sigma3_kpa:g}kpa_n{n}_side{side_m * 1e3:g}mm_shear{len(eps_targets)}"  # ck: checkpoint kwargs
+    h1 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_consolidation"))
     u0 = {f: np.array(h1.mean_u[f][-1]) for f in faces}
     L = [measure.effective_length(lat, a) for a in range(3)]
     cond.displacement_control("axial", "z1", 2)
     uz0 = u0["z1"][2]
     incs = [explicit.Increment(factors=dict(z=0.0), displacements_m={"axial": uz0 - e * L[2]},
                                label=f"shear {100 * e:.2f} %") for e in eps_targets]
-    h2 = _qs(solver, cond, st, incs, tol, faces)
+    h2 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_shear"))
     area = measure.face_area(lat, "z1")
     ea, q, ev = [0.0], [0.0], [0.0]
     for k in range(len(eps_targets)):
@@ -276,7 +277,7 @@ def run(ctx: RunContext) -> SceneResult:
         s3 = float(t.sigma3_kpa)
         eps_max = float(min(EPS_CAP, np.max(t.eps_axial)))
         d = dlsm_triaxial(params, settings, s3, lv.n, SIDE_M, shear_targets(eps_max, lv.n_shear),
-                          ctx.solver, lv.n_consol, lv.tol)
+                          ctx.solver, lv.n_consol, lv.tol, ck=ctx.checkpoint)
         f = fem_triaxial(params, settings, s3, eps_max, lv.n_fem)
         mp = predict_curves(params, s3, eps_max, 300, settings=settings)
         q_rel, ev = compare(params, settings, s3, d)
@@ -316,7 +317,7 @@ def run(ctx: RunContext) -> SceneResult:
         study = {}
         for m in (lv.n_shear // 2, lv.n_shear * 2):
             d = dlsm_triaxial(params, settings, s3, lv.n, SIDE_M, shear_targets(eps_max, m), ctx.solver,
-                              lv.n_consol, lv.tol)
+                              lv.n_consol, lv.tol, ck=ctx.checkpoint)
             qr, evr = compare(params, settings, s3, d)
             study[m] = {"q_rms_rel": qr, "ev_rms": evr, "wall_s": d["wall_s"]}
             conv.append(_row(f"dlsm-{ctx.solver} increments", SIDE_M / lv.n, d["particles"], None, d["steps"],
