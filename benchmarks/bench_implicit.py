@@ -9,7 +9,13 @@ difference of a metric between the solvers: sigma_xx of the notch-root row (Pa) 
 notch, the apparent modulus E_app (Pa, Eqs. 28-31) for the cube. Timings exclude numba
 compilation (a warm-up solve on a small cube runs first).
 
+Fracture line: the notched-tension scene (verification/scenes/notched_tension.py, DC rockfill
+I, u_n* = 0.009 mm) at one level (``--notched test``; "quick" takes minutes, "none" skips it),
+run with both solvers: wall s, solves (implicit) or steps (explicit), breakage events and
+halvings (implicit), peak force, the displacement at which it comes and the broken bonds.
+
 Run: .venv/bin/python -m benchmarks.bench_implicit [--no-explicit-above N] [--sizes 0.0025,0.00125]
+     [--notched test|quick|none]
 """
 
 from __future__ import annotations
@@ -89,6 +95,29 @@ def _run(case, tol: float, with_explicit: bool) -> dict:
     return row
 
 
+def _notched(level: str) -> None:
+    """The notched-tension scene with each solver, one run each (figures printed)."""
+    import tempfile
+    from contextlib import redirect_stderr
+    from io import StringIO
+    from pathlib import Path
+
+    from verification.scene import RunContext
+    from verification.scenes import notched_tension as nt
+
+    print(f"notched tension ({level}): {'solver':<9}{'wall s':>8}{'solves/steps':>13}{'events':>7}"
+          f"{'halv.':>6}{'peak N':>9}{'u_peak mm':>10}{'broken':>7}")
+    for solver in ("explicit", "implicit"):
+        with tempfile.TemporaryDirectory() as tmp, redirect_stderr(StringIO()):
+            r = nt.run(RunContext(level=level, out_dir=Path(tmp), solver=solver))
+        m, d = r.metrics, r.methods["dlsm"]
+        ev = m.get("implicit_break_events", "-")
+        hv = m.get("implicit_halvings", "-")
+        print(f"{'':<26}{solver:<9}{d.wall_s:>8.1f}{d.steps:>13}{ev:>7}{hv:>6}"
+              f"{m['peak_force_n']:>9.2f}{m['peak_displacement_m'] * 1e3:>10.4f}{m['broken_bonds']:>7}",
+              flush=True)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="0.0025,0.00125", help="notch particle sizes (m), comma separated")
@@ -96,6 +125,8 @@ def main() -> None:
     p.add_argument("--tol", type=float, default=1e-5, help="unbalanced-force ratio, both solvers")
     p.add_argument("--no-explicit-above", type=int, default=10**9,
                    help="skip the explicit run on cases with more particles than this")
+    p.add_argument("--notched", default="test", choices=("test", "quick", "none"),
+                   help="level of the notched-tension fracture line (none: skip)")
     args = p.parse_args()
     _run(_cube_case(6), args.tol, True)  # numba compilation and PETSc start-up, not timed
     cases = [_notch_case(float(h)) for h in args.sizes.split(",")] + [_cube_case(args.cube)]
@@ -117,6 +148,8 @@ def main() -> None:
             line += (f"{ex_s:>9.1f}{r['explicit_steps']:>8}{ex_s / r['implicit_s']:>7.1f}  "
                      f"{r['metric']}: {diff:.1e} ({r['implicit_metric']:.5g} vs {r['explicit_metric']:.5g})")
         print(line, flush=True)
+    if args.notched != "none":
+        _notched(args.notched)
 
 
 if __name__ == "__main__":

@@ -5,8 +5,15 @@ Set-up (dlsm.geometry.scenes.notched_tension; the paper gives no dimensions): a 
 2 h wide (h the particle size; 2 mm at full, the builder's default): a rasterised notch must
 remove at least one whole column of cells, and with L / h even two columns centred on x = L/2
 are removed exactly. Grips: "left" (x = 0) clamped (u = 0), "right" (x = L) a rigid grip pulled
-in +x by explicit quasi-static displacement increments (u_y = u_z = 0 there). Fracture (Eq. 11)
-exists only in the explicit solver, so this scene is explicit whatever ``--solver`` says.
+in +x by quasi-static displacement increments (u_y = u_z = 0 there). ``--solver explicit`` (the
+paper's reference) relaxes each increment dynamically (damped, mass-scaled), and a bond breaks
+whenever its u_n reaches u_n* (Eq. 11) during that relaxation; ``--solver implicit`` takes the
+same increments with the implicit solver and event-driven breakage (after each equilibrium the
+most overloaded bond breaks and the state is re-solved at the same load, until no bond is over
+u_n*; a cascade that does not settle halves the increment, dlsm.solvers.implicit.quasi_static).
+The two agree up to the first break and on the peak (the same equilibria); after it their
+crack paths may differ where the explicit relaxation's transient overshoot breaks bonds that
+the static path spares.
 
 Material (choice): Duncan-Chang rockfill I (Table 1), as in the paper, with the default sigma3
 floor (0.1 p_a): in tension sigma3 < 0 is floored for E_i and q_f, and q = sigma1 - sigma3 is the
@@ -38,7 +45,9 @@ from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notched_tension
 from dlsm.lattice import build_lattice
 from dlsm.material.duncan_chang import PA_KPA, TABLE1, DCSettings
+from dlsm.errors import InputError
 from dlsm.solvers import explicit as ex
+from dlsm.solvers import implicit as im
 from dlsm.state import DCMaterial, EngineSettings, new_state
 from verification.plots import line_plot
 from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
@@ -55,6 +64,8 @@ PARTICLE = {"test": 0.005, "quick": 0.0025, "full": 0.001}
 N_INC = {"test": 24, "quick": 30, "full": 60}
 U_MAX_FACTOR = 0.8
 QS = ex.QuasiStaticSettings(tol=1e-4, max_steps=8000, ramp_steps=50)
+# implicit: the explicit run's equilibrium criterion; one bond per breakage event (the reference)
+IMPLICIT = im.ImplicitSettings(tol=1e-4, max_events=100, max_halvings=3)
 PARTED = 0.02  # force below 2 % of the peak after the peak: the specimen has parted
 
 
@@ -132,6 +143,9 @@ def _crack_png(path, mid, meta, h, first) -> None:
 
 def run(ctx: RunContext) -> SceneResult:
     h = PARTICLE[ctx.level]
+    solver = ctx.solver
+    if solver not in ("explicit", "implicit"):
+        raise InputError(f"notched-tension: --solver must be explicit or implicit, got {solver!r}")
     t0 = time.perf_counter()
     scene = notched_tension(notch_width_m=2 * h, mesh_size_m=max(h, 0.002))
     meta = scene.meta
@@ -149,10 +163,17 @@ def run(ctx: RunContext) -> SceneResult:
     du = U_MAX_FACTOR * eps_star * L / n_inc
     u_hist, f_hist, nb_hist, steps, conv = [0.0], [0.0], [0], 0, []
     first = np.zeros((0, 3))
+    stats = im.ImplicitStats()
+    system = im.LinearSystem(sticky=True) if solver == "implicit" else None
     for k in range(1, n_inc + 1):
         u = k * du
-        hist = ex.quasi_static(st, cond, [ex.Increment(displacements_m={"pull": u}, label=f"u={u:.3e}")],
-                               QS, measure_sets=["right"], progress=False)
+        incr = [ex.Increment(displacements_m={"pull": u}, label=f"u={u:.3e}")]
+        if solver == "implicit":
+            hist = im.quasi_static(st, cond, incr, IMPLICIT, measure_sets=["right"],
+                                   progress=False, stats=stats, system=system)
+        else:
+            hist = ex.quasi_static(st, cond, incr, QS, measure_sets=["right"], progress=False,
+                                   **ctx.checkpoint(f"pull_{k}"))
         steps += hist.steps[0]
         conv.append(bool(hist.converged[0]))
         u_hist.append(u)
@@ -165,6 +186,8 @@ def run(ctx: RunContext) -> SceneResult:
         fpk = max(f_hist)
         if fpk > 0 and f_hist[-1] < PARTED * fpk and nb_hist[-1] > 0:
             break
+    if system is not None:
+        system.close()
     wall = time.perf_counter() - t0
     u_arr, f_arr = np.array(u_hist), np.array(f_hist)
     ipk = int(np.argmax(f_arr))
@@ -199,6 +222,11 @@ def run(ctx: RunContext) -> SceneResult:
         "increments_converged": int(sum(conv)), "increments": len(conv),
         "notch_kt": kt_notch(d, h),
     }
+    if solver == "implicit":
+        metrics.update({"implicit_solves": stats.solves, "implicit_break_events": stats.break_events,
+                        "implicit_break_solves": stats.break_solves,
+                        "implicit_halvings": stats.halvings, "implicit_krylov_iterations": stats.iterations,
+                        "implicit_preconditioners": stats.preconditioners})
     files = []
     with open(ctx.out_dir / "force_displacement.csv", "w") as fh:
         fh.write("u_m,force_n,broken_bonds\n")
@@ -224,8 +252,10 @@ def run(ctx: RunContext) -> SceneResult:
     write_snapshot(ctx.out_dir / "notched_tension_dlsm.vtu", st)
     files.append("notched_tension_dlsm.vtu")
     notes = [
-        "explicit quasi-static displacement control (fracture exists only in the explicit solver)"
-        + ("" if ctx.solver == "explicit" else f"; --solver {ctx.solver} ignored"),
+        "explicit quasi-static displacement control, breakage during the damped relaxation"
+        if solver == "explicit" else
+        f"implicit quasi-static displacement control, event-driven breakage: {stats.break_events} "
+        f"events, {stats.solves} solves, {stats.halvings} halvings",
         f"DC rockfill I, nu cap {NU_CAP_FRACTURE} (k_s >= 0: the engine diverges on breakage with k_s < 0)",
         f"sigma_t = q_DC(u_n*/h) = {sigma_t / 1e6:.3f} MPa at h = {h * 1e3:g} mm (paper: ~0.48 MPa)",
         f"peak {f_peak:.1f} N = {ratio:.2f} x net-section estimate {f_net:.1f} N",
@@ -234,9 +264,10 @@ def run(ctx: RunContext) -> SceneResult:
         notes.append(f"{len(conv) - sum(conv)} increment(s) hit the step cap (see stderr)")
     return SceneResult(
         scene=NAME, level=ctx.level, metrics=metrics,
-        methods={"dlsm": MethodStats(wall_s=wall, particles=lat.n_particles, bonds=lat.n_bonds, steps=steps)},
+        methods={"dlsm": MethodStats(wall_s=wall, particles=lat.n_particles, bonds=lat.n_bonds, steps=steps,
+                                     dofs=stats.dofs if solver == "implicit" else None)},
         tolerances=_tolerances(ctx.level), files=files, notes=notes,
-        convergence=[{"method": "dlsm-explicit", "size_m": h, "particles": lat.n_particles,
+        convergence=[{"method": f"dlsm-{solver}", "size_m": h, "particles": lat.n_particles,
                       "bonds": lat.n_bonds, "steps": steps, "wall_s": wall,
                       "error": rms / W if np.isfinite(rms) else float("nan")}],
     )
