@@ -65,7 +65,9 @@ N_INC = {"test": 24, "quick": 30, "full": 60}
 U_MAX_FACTOR = 0.8
 QS = ex.QuasiStaticSettings(tol=1e-4, max_steps=8000, ramp_steps=50)
 # implicit: the explicit run's equilibrium criterion; one bond per breakage event (the reference)
-IMPLICIT = im.ImplicitSettings(tol=1e-4, max_events=100, max_halvings=3)
+# (quick level, measured: caps 100 events x 3 halvings and 50 x 2 give the same crack and peak;
+# the unstable crack settles at no sub-increment, so the lower caps waste 300 fewer solves)
+IMPLICIT = im.ImplicitSettings(tol=1e-4, max_events=50, max_halvings=2)
 PARTED = 0.02  # force below 2 % of the peak after the peak: the specimen has parted
 
 
