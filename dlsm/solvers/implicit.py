@@ -408,8 +408,9 @@ class ImplicitStats:
     patterns built, PETSc preconditioners set up from scratch, the largest unknown count.
 
     Fracture (event-driven breakage, see :func:`quasi_static`): break_events (times the most
-    overloaded bond(s) were broken), bonds_broken, break_solves (equilibrium solves at fixed
-    load after an event), halvings (sub-increments halved because a cascade did not settle
+    overloaded bond(s) were broken, those of sub-increments taken again after a halving
+    included), bonds_broken (kept ones only), break_solves (equilibrium solves at fixed load
+    after an event, likewise all), halvings (sub-increments halved because a cascade did not settle
     within ImplicitSettings.max_events), uncapped (cascades let run to the end at the smallest
     sub-increment); per increment: events_per_increment, halvings_per_increment."""
 
