@@ -39,16 +39,18 @@ def _median_time(fn, steps: int) -> float:
     return float(np.median(times))
 
 
-def bench(particles: int, steps: int = 10) -> dict:
-    """Build the lattice and the two steps, time them; returns the figures as a dict."""
+def bench_state(particles: int):
+    """The benched state: a simple-cubic 18-neighbour cube of side round(particles^(1/3)),
+    Duncan-Chang rockfill II (nu capped at NU_DC_MAX), rollers on x0, y0, z0, 300/300/400 kPa
+    on x1, y1, z1, masses scaled, after 3 loading steps (forces, strains, stresses live)."""
     from dlsm.conditions import Conditions
     from dlsm.lattice import cubic_box_lattice
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.solvers import explicit as ex
     from dlsm.state import NU_DC_MAX, DCMaterial, EngineSettings, new_state
 
-    if particles < 8 or steps < 1:
-        raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
+    if particles < 8:
+        raise InputError(f"--particles must be >= 8 (got {particles})")
     n = max(2, int(round(particles ** (1.0 / 3.0))))
     lat = cubic_box_lattice((n, n, n), 1.0e-3)
     st = new_state(lat, DCMaterial(TABLE1["II"], DCSettings(nu_cap=NU_DC_MAX)), 2000.0, EngineSettings())
@@ -62,6 +64,17 @@ def bench(particles: int, steps: int = 10) -> dict:
     ex.scale_masses(st)
     # a non-trivial state: a few steps of loading so that forces, strains and stresses are live
     ex.advance(st, 3)
+    return st
+
+
+def bench(particles: int, steps: int = 10) -> dict:
+    """Build the lattice and the two steps, time them; returns the figures as a dict."""
+    from dlsm.solvers import explicit as ex
+
+    if particles < 8 or steps < 1:
+        raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
+    st = bench_state(particles)
+    lat = st.lattice
 
     chunk = 10  # steps per advance call, as in a relaxation (advance checks dt once per call)
 

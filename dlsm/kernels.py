@@ -85,11 +85,13 @@ def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, ainv):
 # bond forces (Eqs. 11, 14-20) and breakage
 # --------------------------------------------------------------------------------------------
 @numba.njit(inline="always", **_OPTS)
-def _bond_update(b, i, j, bgeo, field, strain, kn_p, ks_p, bforce, scale, incremental):
-    nx = bgeo[b, 0]
-    ny = bgeo[b, 1]
-    nz = bgeo[b, 2]
-    L = bgeo[b, 3]
+def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bforce, scale, incremental):
+    """Bond b = (i, j) with geometry row geo[g] = (n, l0) (bgeo with g = b, or a geometry
+    table with g = the bond's code)."""
+    nx = geo[g, 0]
+    ny = geo[g, 1]
+    nz = geo[g, 2]
+    L = geo[g, 3]
     # Eqs. 15-16: normal relative velocity (or displacement)
     dn = (nx * (field[j, 0] - field[i, 0]) + ny * (field[j, 1] - field[i, 1])
           + nz * (field[j, 2] - field[i, 2]))
@@ -152,12 +154,12 @@ def bond_forces(bond_i, bond_j, bgeo, bond_state, field, strain, kn_p, ks_p, bfo
                     bforce[b, c] = 0.0
                 nbroken += 1
                 continue
-            _bond_update(b, i, j, bgeo, field, strain, kn_p, ks_p, bforce, scale, incremental)
+            _bond_update(b, b, i, j, bgeo, field, strain, kn_p, ks_p, bforce, scale, incremental)
     else:
         for b in prange(nb):
             if bond_state[b] != BOND_ACTIVE:
                 continue
-            _bond_update(b, bond_i[b], bond_j[b], bgeo, field, strain, kn_p, ks_p, bforce,
+            _bond_update(b, b, bond_i[b], bond_j[b], bgeo, field, strain, kn_p, ks_p, bforce,
                          scale, incremental)
     return nbroken
 
@@ -205,6 +207,33 @@ def csr_geometry(nbr_ptr, nbr_idx, nbr_bond, bgeo, bond_state, cgeo):
                 cgeo[k, c] = sg * bgeo[b, c]
 
 
+@numba.njit(inline="always", **_OPTS)
+def _ls_store(i, s00, s01, s02, s10, s11, s12, s20, s21, s22, ainv, out):
+    """out[i] = sym(S A_i^-1), S = sum (f_j - f_i) d^T (Eqs. 18-19)."""
+    b00 = ainv[i, 0]
+    b11 = ainv[i, 1]
+    b22 = ainv[i, 2]
+    b01 = ainv[i, 3]
+    b12 = ainv[i, 4]
+    b02 = ainv[i, 5]
+    # G = S A^-1 (A^-1 symmetric)
+    g00 = s00 * b00 + s01 * b01 + s02 * b02
+    g11 = s10 * b01 + s11 * b11 + s12 * b12
+    g22 = s20 * b02 + s21 * b12 + s22 * b22
+    g01 = s00 * b01 + s01 * b11 + s02 * b12
+    g10 = s10 * b00 + s11 * b01 + s12 * b02
+    g12 = s10 * b02 + s11 * b12 + s12 * b22
+    g21 = s20 * b01 + s21 * b11 + s22 * b12
+    g02 = s00 * b02 + s01 * b12 + s02 * b22
+    g20 = s20 * b00 + s21 * b01 + s22 * b02
+    out[i, 0] = g00
+    out[i, 1] = g11
+    out[i, 2] = g22
+    out[i, 3] = 0.5 * (g01 + g10)
+    out[i, 4] = 0.5 * (g12 + g21)
+    out[i, 5] = 0.5 * (g02 + g20)
+
+
 @numba.njit(parallel=True, **_OPTS)
 def local_strain(nbr_ptr, nbr_idx, cgeo, field, ainv, out):
     """Least-squares local strain (rate), streaming the per-CSR-entry geometry cgeo
@@ -246,28 +275,24 @@ def local_strain(nbr_ptr, nbr_idx, cgeo, field, ainv, out):
             s20 += g2 * d0
             s21 += g2 * d1
             s22 += g2 * d2
-        b00 = ainv[i, 0]
-        b11 = ainv[i, 1]
-        b22 = ainv[i, 2]
-        b01 = ainv[i, 3]
-        b12 = ainv[i, 4]
-        b02 = ainv[i, 5]
-        # G = S A^-1 (A^-1 symmetric)
-        g00 = s00 * b00 + s01 * b01 + s02 * b02
-        g11 = s10 * b01 + s11 * b11 + s12 * b12
-        g22 = s20 * b02 + s21 * b12 + s22 * b22
-        g01 = s00 * b01 + s01 * b11 + s02 * b12
-        g10 = s10 * b00 + s11 * b01 + s12 * b02
-        g12 = s10 * b02 + s11 * b12 + s12 * b22
-        g21 = s20 * b01 + s21 * b11 + s22 * b12
-        g02 = s00 * b02 + s01 * b12 + s02 * b22
-        g20 = s20 * b00 + s21 * b01 + s22 * b02
-        out[i, 0] = g00
-        out[i, 1] = g11
-        out[i, 2] = g22
-        out[i, 3] = 0.5 * (g01 + g10)
-        out[i, 4] = 0.5 * (g12 + g21)
-        out[i, 5] = 0.5 * (g02 + g20)
+        _ls_store(i, s00, s01, s02, s10, s11, s12, s20, s21, s22, ainv, out)
+
+
+@numba.njit(inline="always", **_OPTS)
+def _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags):
+    """Particle i's DC update from its stress (Pa, tension +): compression-positive kPa
+    principal stresses, (E_t, nu_t) (Eqs. 2-5, 10), k_n, k_s (Eqs. 12, 20)."""
+    sig1, sig3 = principal_kpa(
+        stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
+        stress[i, 5])
+    e_kpa, nu, fl = dc_tangent(sig1, sig3, packed)
+    e_pa = e_kpa * 1000.0
+    kn, ks = spring_constants(e_pa, nu, alpha3d)
+    E_t[i] = e_pa
+    nu_t[i] = nu
+    kn_p[i] = kn
+    ks_p[i] = ks
+    dc_flags[i] = fl
 
 
 @numba.njit(parallel=True, **_OPTS)
@@ -345,17 +370,7 @@ def particle_update(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
             if not active[i]:
                 continue
             if do_dc:
-                sig1, sig3 = principal_kpa(
-                    stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
-                    stress[i, 5])
-                e_kpa, nu, fl = dc_tangent(sig1, sig3, packed)
-                e_pa = e_kpa * 1000.0
-                kn, ks = spring_constants(e_pa, nu, alpha3d)
-                E_t[i] = e_pa
-                nu_t[i] = nu
-                kn_p[i] = kn
-                ks_p[i] = ks
-                dc_flags[i] = fl
+                _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags)
             if do_integrate:
                 _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
     else:
@@ -379,6 +394,265 @@ def particle_update(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
             force[i, 2] = f2
             if do_integrate and active[i]:
                 _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
+
+
+# --------------------------------------------------------------------------------------------
+# the explicit step over a geometry table (what dlsm.solvers.explicit runs): the bond geometry
+# (n, l0) takes few distinct values on a regular lattice (9 directions of the 18-neighbour
+# stencil, exact there: d = offset h), so each bond and each CSR entry carries a small code
+# into a table (State.geometry_codes) instead of its own float64 row. Same arithmetic on the
+# same values as the bgeo / cgeo kernels above, so bit-identical results; per step this
+# reads ~1 byte of geometry per CSR entry instead of 32 (the step is memory bound). A bond's
+# activity is read from bond_state (the codes never change).
+# --------------------------------------------------------------------------------------------
+@numba.njit(**_OPTS)
+def geometry_table(bgeo_bits, max_rows, btab_bits, bcode):
+    """Distinct rows of bgeo (compared bit for bit, as uint64 views) into btab_bits[:T] and
+    bcode[b] = the row of bond b; returns T, or -1 if there are more than max_rows."""
+    nb = bgeo_bits.shape[0]
+    t_n = 0
+    last = 0
+    for b in range(nb):
+        hit = -1
+        if t_n > 0 and (bgeo_bits[b, 0] == btab_bits[last, 0] and bgeo_bits[b, 1] == btab_bits[last, 1]
+                        and bgeo_bits[b, 2] == btab_bits[last, 2] and bgeo_bits[b, 3] == btab_bits[last, 3]):
+            hit = last
+        else:
+            for t in range(t_n):
+                if (bgeo_bits[b, 0] == btab_bits[t, 0] and bgeo_bits[b, 1] == btab_bits[t, 1]
+                        and bgeo_bits[b, 2] == btab_bits[t, 2] and bgeo_bits[b, 3] == btab_bits[t, 3]):
+                    hit = t
+                    break
+        if hit < 0:
+            if t_n == max_rows:
+                return -1
+            for c in range(4):
+                btab_bits[t_n, c] = bgeo_bits[b, c]
+            hit = t_n
+            t_n += 1
+        bcode[b] = hit
+        last = hit
+    return t_n
+
+
+@numba.njit(parallel=True, **_OPTS)
+def csr_codes(nbr_ptr, nbr_idx, nbr_bond, bcode, n_rows, ccode):
+    """ccode[k] = bcode[b] for CSR entry k of particle i at the bond's i end, bcode[b] + n_rows
+    at its j end: rows of the signed table (btab; -btab), i.e. cgeo's (s n, s l0)."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            c = bcode[nbr_bond[k]]
+            ccode[k] = c if nbr_idx[k] > i else c + n_rows
+
+
+@numba.njit(parallel=True, **_OPTS)
+def local_strain_coded(nbr_ptr, nbr_idx, nbr_bond, bond_state, ccode, ctab, field, ainv, out):
+    """:func:`local_strain` (Eqs. 18-19) with the entry geometry ctab[ccode[k]] = (s n, s l0)
+    and activity from bond_state."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        s00 = 0.0
+        s01 = 0.0
+        s02 = 0.0
+        s10 = 0.0
+        s11 = 0.0
+        s12 = 0.0
+        s20 = 0.0
+        s21 = 0.0
+        s22 = 0.0
+        f0 = field[i, 0]
+        f1 = field[i, 1]
+        f2 = field[i, 2]
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if bond_state[nbr_bond[k]] != BOND_ACTIVE:
+                continue
+            g = ccode[k]
+            L = abs(ctab[g, 3])
+            j = nbr_idx[k]
+            d0 = L * ctab[g, 0]
+            d1 = L * ctab[g, 1]
+            d2 = L * ctab[g, 2]
+            g0 = field[j, 0] - f0
+            g1 = field[j, 1] - f1
+            g2 = field[j, 2] - f2
+            s00 += g0 * d0
+            s01 += g0 * d1
+            s02 += g0 * d2
+            s10 += g1 * d0
+            s11 += g1 * d1
+            s12 += g1 * d2
+            s20 += g2 * d0
+            s21 += g2 * d1
+            s22 += g2 * d2
+        _ls_store(i, s00, s01, s02, s10, s11, s12, s20, s21, s22, ainv, out)
+
+
+@numba.njit(inline="always", **_OPTS)
+def _coded_bond(b, i, j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bforce, scale,
+                incremental, fracture, u, un_ref, un_star, just_broken):
+    """Bond b = (i, j)'s update as :func:`bond_forces` (Eqs. 11, 14-20; breakage check first if
+    fracture) with its geometry btab[bcode[b]] = (n, l0). Returns 1 if it broke, else 0."""
+    g = bcode[b]
+    if fracture:
+        un = (btab[g, 0] * (u[j, 0] - u[i, 0]) + btab[g, 1] * (u[j, 1] - u[i, 1])
+              + btab[g, 2] * (u[j, 2] - u[i, 2]) - un_ref[b])
+        if un >= un_star[b]:  # Eq. 11: the spring holds only while u_n < u_n*
+            bond_state[b] = BOND_BROKEN
+            just_broken[b] = 1
+            for c in range(4):
+                bforce[b, c] = 0.0
+            return 1
+    _bond_update(b, g, i, j, btab, field, strain, kn_p, ks_p, bforce, scale, incremental)
+    return 0
+
+
+@numba.njit(inline="always", **_OPTS)
+def _coded_particle(i, nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, volume, active,
+                    dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress, surface,
+                    do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
+                    dc_flags):
+    """Particle i's part of :func:`particle_update` (force sum, Eq. 24 stress, DC update,
+    Eqs. 21-23) with the entry geometry ctab[ccode[k]] = (s n, s l0); bonds that are not
+    active are skipped (their forces are zero: the same sums)."""
+    f0 = fext[i, 0]
+    f1 = fext[i, 1]
+    f2 = fext[i, 2]
+    if do_stress:
+        s00 = 0.0
+        s11 = 0.0
+        s22 = 0.0
+        s01 = 0.0
+        s12 = 0.0
+        s02 = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            if bond_state[b] != BOND_ACTIVE:
+                continue
+            g = ccode[k]
+            nx = ctab[g, 0]
+            ny = ctab[g, 1]
+            nz = ctab[g, 2]
+            lam = ctab[g, 3]
+            F = bforce[b, 0]
+            if lam >= 0.0:
+                g0 = F * nx + bforce[b, 1]
+                g1 = F * ny + bforce[b, 2]
+                g2 = F * nz + bforce[b, 3]
+            else:
+                g0 = F * nx - bforce[b, 1]
+                g1 = F * ny - bforce[b, 2]
+                g2 = F * nz - bforce[b, 3]
+            f0 += g0
+            f1 += g1
+            f2 += g2
+            L = abs(lam)  # Eq. 24
+            g0 *= L
+            g1 *= L
+            g2 *= L
+            s00 += g0 * nx
+            s11 += g1 * ny
+            s22 += g2 * nz
+            s01 += g0 * ny + g1 * nx
+            s12 += g1 * nz + g2 * ny
+            s02 += g0 * nz + g2 * nx
+        force[i, 0] = f0
+        force[i, 1] = f1
+        force[i, 2] = f2
+        c = 0.5 / volume[i]
+        stress[i, 0] = c * s00 + surface[i, 0]
+        stress[i, 1] = c * s11 + surface[i, 1]
+        stress[i, 2] = c * s22 + surface[i, 2]
+        stress[i, 3] = 0.5 * c * s01 + surface[i, 3]
+        stress[i, 4] = 0.5 * c * s12 + surface[i, 4]
+        stress[i, 5] = 0.5 * c * s02 + surface[i, 5]
+        if active[i] and do_dc:
+            _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags)
+    else:
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            if bond_state[b] != BOND_ACTIVE:
+                continue
+            F = bforce[b, 0]
+            g = ccode[k]
+            if ctab[g, 3] >= 0.0:
+                f0 += F * ctab[g, 0] + bforce[b, 1]
+                f1 += F * ctab[g, 1] + bforce[b, 2]
+                f2 += F * ctab[g, 2] + bforce[b, 3]
+            else:
+                f0 += F * ctab[g, 0] - bforce[b, 1]
+                f1 += F * ctab[g, 1] - bforce[b, 2]
+                f2 += F * ctab[g, 2] - bforce[b, 3]
+        force[i, 0] = f0
+        force[i, 1] = f1
+        force[i, 2] = f2
+    if do_integrate and active[i]:
+        _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
+
+
+@numba.njit(parallel=True, **_OPTS)
+def bond_forces_coded(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bforce,
+                      scale, incremental, fracture, u, un_ref, un_star, just_broken):
+    """:func:`bond_forces` (Eqs. 11, 14-20) with the bond geometry btab[bcode[b]] = (n, l0).
+    Returns the number of bonds that broke in this call."""
+    nbroken = 0
+    for b in prange(bond_i.shape[0]):
+        if bond_state[b] != BOND_ACTIVE:
+            continue
+        nbroken += _coded_bond(b, bond_i[b], bond_j[b], bcode, btab, bond_state, field, strain,
+                               kn_p, ks_p, bforce, scale, incremental, fracture, u, un_ref,
+                               un_star, just_broken)
+    return nbroken
+
+
+@numba.njit(parallel=True, **_OPTS)
+def particle_update_coded(nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, volume,
+                          active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
+                          surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
+                          kn_p, ks_p, dc_flags):
+    """:func:`particle_update` with the entry geometry ctab[ccode[k]] (see _coded_particle)."""
+    for i in prange(nbr_ptr.shape[0] - 1):
+        _coded_particle(i, nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, volume,
+                        active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
+                        surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
+                        kn_p, ks_p, dc_flags)
+
+
+@numba.njit(parallel=True, **_OPTS)
+def min_mass_stiffness_ratio(nbr_ptr, nbr_idx, nbr_bond, bond_state, kn_p, ks_p, m_inert,
+                             active, dof_fixed, moving_only):
+    """min over placed particles with K_i > 0 (and, if moving_only, at least one free
+    component) of m_inert_i / K_i (kg m/N = s^2), K_i as :func:`particle_stiffness` (same
+    sums in the same order); inf if there is none. The critical step is its square root.
+    Each particle's ratio is its own; the minimum (exact, order-free) is taken per block of
+    4096 particles in parallel and over the blocks serially: deterministic."""
+    n = nbr_ptr.shape[0] - 1
+    blk = 4096
+    nblk = (n + blk - 1) // blk
+    mins = np.full(nblk, np.inf)
+    for q in prange(nblk):
+        r = np.inf
+        for i in range(q * blk, min(n, (q + 1) * blk)):
+            if not active[i]:
+                continue
+            if moving_only and dof_fixed[i, 0] and dof_fixed[i, 1] and dof_fixed[i, 2]:
+                continue
+            s = 0.0
+            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+                if bond_state[nbr_bond[k]] != BOND_ACTIVE:
+                    continue
+                j = nbr_idx[k]
+                s += 0.5 * (kn_p[i] + kn_p[j]) + abs(0.5 * (ks_p[i] + ks_p[j]))
+            if s > 0.0:
+                x = m_inert[i] / s
+                if x < r:
+                    r = x
+        mins[q] = r
+    r = np.inf
+    for q in range(nblk):
+        if mins[q] < r:
+            r = mins[q]
+    return r
 
 
 # --------------------------------------------------------------------------------------------
@@ -453,12 +727,13 @@ def spring_particle_update(nbr_ptr, nbr_idx, nbr_bond, n0, fn, m, dt, v, u):
 # --------------------------------------------------------------------------------------------
 # diagnostics (serial reductions: deterministic)
 # --------------------------------------------------------------------------------------------
-@numba.njit(**_OPTS)
+@numba.njit(parallel=True, **_OPTS)
 def particle_stiffness(nbr_ptr, nbr_bond, bond_state, bond_i, bond_j, kn_p, ks_p, out):
     """out[i] = sum over i's active bonds of (k_n + |k_s|) (N/m): the stiffness bound that sets the
-    critical time step sqrt(m_i / out[i])."""
+    critical time step sqrt(m_i / out[i]). Each particle sums its own bonds in CSR order (no
+    reduction across particles: parallel and deterministic)."""
     n = nbr_ptr.shape[0] - 1
-    for i in range(n):
+    for i in prange(n):
         s = 0.0
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
             b = nbr_bond[k]

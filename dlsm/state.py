@@ -230,6 +230,36 @@ class State:
     def n_broken(self) -> int:
         return int(np.count_nonzero(self.bond_state == kernels.BOND_BROKEN))
 
+    def geometry_codes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(btab (T,4), bcode (B,), ctab (2T,4), ccode (2B,)): the bond geometry as a table of
+        its distinct rows, bgeo[b] == btab[bcode[b]] and (s n, s l0) of CSR entry k ==
+        ctab[ccode[k]] bit for bit (cgeo's values for an active bond), for the explicit step's
+        kernels (kernels.*_coded). A regular lattice has 9 distinct rows (uint8 codes); a
+        geometry with more than 127 gets the rows themselves (bcode = b). Derived from bgeo and
+        the CSR lists, which never change: built once, cached (not part of the saved state)."""
+        key = (self.bgeo, self.nbr_idx, self.nbr_bond)
+        cached = self.__dict__.get("_geometry_codes")
+        if cached is not None and all(a is b for a, b in zip(cached[0], key)):
+            return cached[1]
+        bgeo = np.ascontiguousarray(self.bgeo, dtype=np.float64)
+        max_rows = 127
+        tab_bits = np.zeros((max_rows, 4), dtype=np.uint64)
+        bcode = np.zeros(bgeo.shape[0], dtype=np.uint8)
+        t_n = kernels.geometry_table(bgeo.view(np.uint64), max_rows, tab_bits, bcode)
+        if t_n >= 0:
+            btab = tab_bits[:t_n].copy().view(np.float64)
+            ccode = np.zeros(self.nbr_idx.shape[0], dtype=np.uint8)
+        else:  # a general geometry: every bond its own row
+            btab = bgeo
+            t_n = bgeo.shape[0]
+            bcode = np.arange(t_n, dtype=np.int64)
+            ccode = np.zeros(self.nbr_idx.shape[0], dtype=np.int64)
+        ctab = np.ascontiguousarray(np.concatenate([btab, -btab]))
+        kernels.csr_codes(self.nbr_ptr, self.nbr_idx, self.nbr_bond, bcode, t_n, ccode)
+        codes = (btab, bcode, ctab, ccode)
+        self.__dict__["_geometry_codes"] = (key, codes)
+        return codes
+
     def refresh_geometry(self) -> None:
         """Recompute every particle's inverse least-squares matrix (after breakage/activation)."""
         kernels.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,

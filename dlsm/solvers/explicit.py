@@ -74,11 +74,11 @@ def critical_dt(st: State) -> float:
     """min over placed particles with bonds of sqrt(m_inert / K_i) (s); the step is
     dt_safety times this (a Gershgorin bound of the largest eigenfrequency; verified by the
     undamped energy test)."""
-    K = particle_stiffness(st)
-    ok = st.active & (K > 0)
-    if not np.any(ok):
-        return np.inf
-    return float(np.min(np.sqrt(st.m_inert[ok] / K[ok])))
+    # one parallel pass, no temporaries: sqrt of the least m/K_i, which is min sqrt(m/K_i)
+    # exactly (sqrt is monotonic and correctly rounded)
+    return float(np.sqrt(kernels.min_mass_stiffness_ratio(
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, st.kn_p, st.ks_p, st.m_inert,
+        st.active, st.dof_fixed, False)))
 
 
 def set_time_step(st: State) -> float:
@@ -99,11 +99,9 @@ def moving_critical_dt(st: State) -> float:
     """min sqrt(m_inert / K_i) (s) over placed particles with bonds and at least one free
     (not restrained) component: particles held in every component do not integrate and cannot
     go unstable. >= :func:`critical_dt`, so a step from :func:`set_time_step` always passes."""
-    K = particle_stiffness(st)
-    ok = st.active & (K > 0) & ~np.all(st.dof_fixed, axis=1)
-    if not np.any(ok):
-        return np.inf
-    return float(np.min(np.sqrt(st.m_inert[ok] / K[ok])))
+    return float(np.sqrt(kernels.min_mass_stiffness_ratio(  # as critical_dt, moving only
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, st.kn_p, st.ks_p, st.m_inert,
+        st.active, st.dof_fixed, True)))
 
 
 def check_time_step(st: State) -> None:
@@ -219,21 +217,24 @@ def _steps(st: State, n_steps: int, want_stress: bool, inc: bool, field_, scale:
            alpha: float, bgeo) -> int:
     s = st.settings
     broken_total = 0
+    # the geometry as small codes into a table (bit-identical values, 1/30 of the traffic)
+    btab, bcode, ctab, ccode = st.geometry_codes()
     for k in range(n_steps):
-        kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.cgeo, field_, st.ainv, st.strain)
+        kernels.local_strain_coded(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, ccode,
+                                   ctab, field_, st.ainv, st.strain)
         kernels.surface_stress_update(st.surface_idx, st.surface_normal, st.surface_shear,
                                       st.active, st.kn_p, st.ks_p, st.strain, scale, inc,
                                       st.surface_stress)
-        nb = kernels.bond_forces(st.bond_i, st.bond_j, bgeo, st.bond_state, field_, st.strain,
-                                 st.kn_p, st.ks_p, st.bforce, scale, inc, s.fracture, st.u,
-                                 st.un_ref, st.un_star, st.just_broken)
+        nb = kernels.bond_forces_coded(st.bond_i, st.bond_j, bcode, btab, st.bond_state, field_,
+                                       st.strain, st.kn_p, st.ks_p, st.bforce, scale, inc,
+                                       s.fracture, st.u, st.un_ref, st.un_star, st.just_broken)
         if nb:
             broken_total += nb
             st.refresh_geometry()
         do_dc = st.is_dc and (st.steps % s.dc_interval == 0)
         do_stress = do_dc or (want_stress and k == n_steps - 1)
-        kernels.particle_update(
-            st.nbr_ptr, st.nbr_bond, st.cgeo, st.bforce, st.fext, st.volume,
+        kernels.particle_update_coded(
+            st.nbr_ptr, st.nbr_bond, st.bond_state, ccode, ctab, st.bforce, st.fext, st.volume,
             st.active, st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v, st.u, st.force,
             st.stress, st.surface_stress, do_stress, do_dc, True, st.packed, alpha, st.E_t, st.nu_t, st.kn_p,
             st.ks_p, st.dc_flags)
