@@ -10,6 +10,20 @@ DLSM samples: the particles whose cells the line x = 100 mm, z = 5 mm crosses, a
 second-order estimate on the line). FEM (P2) is sampled at the same points. The "root" values
 are those of the row nearest the notch root, y = 80 mm - h/2, for both methods; the FEM value at
 the geometric root is reported as ``fem_sxx_notch_root_pa``.
+
+Both DLSM solvers (see :func:`runs`): the explicit solver, the paper's reference, runs the
+sizes it can afford at the level; the implicit solver (one sparse solve of the same force
+function) runs those and finer ones. The metrics come from the finest lattice of the run
+(``metrics_from`` names it); ``implicit_vs_explicit_sxx_max_rel`` checks, on the lattices both
+solved, that the implicit answer is the explicit one to the relaxation tolerance. The
+convergence rows and the speed-accuracy plot show both solvers and the FEM mesh sweep.
+
+What limits the accuracy (measured): along most of the line, the lattice's free-surface
+boundary layer (under uniform strain the edge and corner particles of the 10 mm thick plate
+carry a residual force, which overloads the interior by 2-5 %); at the notch root, the
+staircase: cells of size h approximate the R = 20 mm arc by a flat bottom of width about
+2 sqrt(R h) ended by re-entrant steps, which converges only like sqrt(h). Measured at quick
+(FEM notch mesh 0.5 mm): 24 % (5 mm), 10.3-10.6 % (2.5 mm), 7.5 % (1.67 mm).
 """
 
 from __future__ import annotations
@@ -23,21 +37,25 @@ from dlsm.geometry.scenes import notch_plate
 from dlsm.lattice import build_lattice
 from dlsm.state import ElasticMaterial, EngineSettings, new_state
 from verification.plots import line_plot, speed_accuracy
-from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from verification.statics import solve_linear
 
 NAME = "notch"
 DESCRIPTION = "notch plate, linear elastic: sigma_xx on the monitoring line, DLSM against FEM"
 E_PA, NU, RHO, TRACTION_PA = 30.0e9, 0.3, 2450.0, 1.0e6
-# particle sizes (m), coarse to fine (the last gives the metrics); FEM notch mesh sizes (m)
-# 5 mm leaves two particles through the 10 mm thickness (all surface particles): the coarse
-# point of the convergence study only. "test" runs the 2.5 mm lattice alone.
-PARTICLES = {"test": (0.0025,), "quick": (0.005, 0.0025), "full": (0.001, 0.0005)}
+# particle sizes (m), coarse to fine, per solver. 5 mm leaves two particles through the 10 mm
+# thickness (all surface particles): the coarse point of the convergence study only. The
+# explicit solver (the paper's reference) runs the sizes it can afford at the level; the
+# implicit solver (one sparse solve of the same force function) runs them too, and finer
+# ones: 10/6 mm tiles the plate exactly. "test" runs the 2.5 mm lattice alone.
+EXPLICIT = {"test": (0.0025,), "quick": (0.005, 0.0025), "full": (0.002, 0.001)}
+IMPLICIT = {"test": (), "quick": (0.005, 0.0025, 0.01 / 6), "full": (0.002, 0.001, 0.0005)}
 FEM_NOTCH = {"test": (0.001,), "quick": (0.002, 0.001, 0.0005), "full": (0.002, 0.001, 0.0005)}
 
 
 def tolerances(level: str) -> dict[str, Tolerance]:
-    """The issue's 8 % at quick and full. At test (2.5 mm, R/h = 8) the staircase of the notch
+    """The issue's 8 % at quick and full (at quick reached by the finest lattice, 1.67 mm,
+    which the implicit solver affords: 7.5 % measured; explicit 2.5 mm gives 10.6 %). At test (2.5 mm, R/h = 8) the staircase of the notch
     (cells of 2.5 mm on a 20 mm radius) and the lattice's boundary layer leave 10.8 % (measured,
     both solvers); 12 % is that with the relaxation tolerance's margin."""
     limit = 0.12 if level == "test" else 0.08
@@ -46,6 +64,12 @@ def tolerances(level: str) -> dict[str, Tolerance]:
     return {"sxx_rel_error_max": Tolerance(limit, why),
             "sxx_root_rel_error": Tolerance(limit + 0.02, "the root row sits in the steepest "
                                             "gradient, where the staircase error is largest")}
+
+
+# explicit relaxation stops at an unbalanced-force ratio of 1e-5; the plate's slow bending modes
+# leave ~0.3 % of max sigma_xx in the relaxed answer (measured at 2.5 mm); 1 % is three times it
+AGREEMENT = Tolerance(0.01, "the explicit run's own relaxation error (unbalanced-force ratio "
+                      "1e-5 leaves ~0.3 % in sigma_xx, measured); both solve the same lattice")
 
 
 TOLERANCES = tolerances("quick")
@@ -60,12 +84,13 @@ def _conditions(lat) -> Conditions:
     return cond
 
 
-def dlsm_profile(scene, h: float, solver: str) -> dict:
+def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints) -> dict:
     """sigma_xx (Pa) per particle row along the monitoring line, and run figures."""
     t0 = time.perf_counter()
     lat = build_lattice(scene, h)
     st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings())
-    res = solve_linear(st, _conditions(lat), solver)
+    kw = ck(f"h{h * 1e3:.4g}mm") if solver == "explicit" else {}
+    res = solve_linear(st, _conditions(lat), solver, **kw)
     idx = lat.sets["monitor"]
     y = lat.x0[idx, 1]
     rows = np.unique(np.round(y / (0.5 * h)).astype(np.int64))
@@ -73,7 +98,16 @@ def dlsm_profile(scene, h: float, solver: str) -> dict:
     sxx = np.array([np.mean(st.stress[idx[np.round(y / (0.5 * h)).astype(np.int64) == r], 0])
                     for r in rows])
     return {"size_m": h, "y": ys, "sxx": sxx, "particles": lat.n_particles, "bonds": lat.n_bonds,
-            "steps": res.steps, "wall_s": time.perf_counter() - t0, "state": st}
+            "steps": res.steps, "wall_s": time.perf_counter() - t0, "state": st, "solver": solver}
+
+
+def runs(level: str, solver: str) -> list[tuple[float, str]]:
+    """(particle size, solver) of each DLSM run: with ``--solver explicit`` (the default) the
+    explicit sizes by the explicit solver and the implicit sizes by the implicit one; with
+    ``--solver implicit`` every size by the implicit solver."""
+    if solver == "implicit":
+        return [(h, "implicit") for h in sorted(set(EXPLICIT[level]) | set(IMPLICIT[level]), reverse=True)]
+    return [(h, "explicit") for h in EXPLICIT[level]] + [(h, "implicit") for h in IMPLICIT[level]]
 
 
 def run(ctx: RunContext) -> SceneResult:
@@ -81,7 +115,7 @@ def run(ctx: RunContext) -> SceneResult:
 
     scene = notch_plate()
     x_line, z_line = 0.1, 0.5 * scene.meta.get("thickness_m", 0.01)
-    dl = [dlsm_profile(scene, h, ctx.solver) for h in PARTICLES[ctx.level]]
+    dl = [dlsm_profile(scene, h, solver, ctx.checkpoint) for h, solver in runs(ctx.level, ctx.solver)]
     fem = []
     for hn in FEM_NOTCH[ctx.level]:
         t0 = time.perf_counter()
@@ -98,7 +132,7 @@ def run(ctx: RunContext) -> SceneResult:
         d["fem"] = f
         d["err_max"] = float(np.max(np.abs(d["sxx"] - f)) / np.max(np.abs(f)))
         d["err_root"] = float(abs(d["sxx"][-1] - f[-1]) / abs(f[-1]))
-        conv.append({"method": f"dlsm-{ctx.solver}", "size_m": d["size_m"], "particles": d["particles"],
+        conv.append({"method": f"dlsm-{d['solver']}", "size_m": d["size_m"], "particles": d["particles"],
                      "bonds": d["bonds"], "steps": d["steps"], "wall_s": d["wall_s"], "error": d["err_max"]})
     root_ref = fem[-1]["sol"].extra["root_sxx_pa"]
     for f in fem:
@@ -106,17 +140,35 @@ def run(ctx: RunContext) -> SceneResult:
                      "wall_s": f["wall_s"],
                      "error": abs(f["sol"].extra["root_sxx_pa"] - root_ref) / abs(root_ref)
                      if f is not fem[-1] else 0.0})
-    last = dl[-1]
+    # the metrics come from the finest lattice of the run (the chosen solver's on a tie)
+    last = min(dl, key=lambda d: (d["size_m"], d["solver"] != ctx.solver))
+    main = [d for d in dl if d["solver"] == last["solver"]]
+    ref_runs = {d["size_m"]: d for d in dl if d["solver"] == "explicit"}
+    twins = [(ref_runs[d["size_m"]], d) for d in dl if d["solver"] == "implicit" and d["size_m"] in ref_runs]
     metrics = {
         "sxx_rel_error_max": last["err_max"], "sxx_root_rel_error": last["err_root"],
         "dlsm_sxx_root_pa": float(last["sxx"][-1]), "fem_sxx_root_pa": float(last["fem"][-1]),
         "fem_sxx_notch_root_pa": float(root_ref), "root_row_y_m": float(last["y"][-1]),
-        "sxx_rel_error_max_by_size": {f"{d['size_m']:g}": d["err_max"] for d in dl},
+        "metrics_from": f"dlsm-{last['solver']} h = {last['size_m'] * 1e3:.3g} mm",
+        "sxx_rel_error_max_by_size": {f"{d['size_m']:.4g}": d["err_max"] for d in dl
+                                      if d["solver"] == "explicit"},
+        "implicit_sxx_rel_error_max_by_size": {f"{d['size_m']:.4g}": d["err_max"] for d in dl
+                                               if d["solver"] == "implicit"},
     }
+    if twins:  # the same lattices solved by both solvers: the implicit answer is the explicit one
+        metrics["implicit_vs_explicit_sxx_max_rel"] = max(
+            float(np.max(np.abs(a["sxx"] - b["sxx"])) / np.max(np.abs(a["fem"]))) for a, b in twins)
+    tols = tolerances(ctx.level)
+    if twins:
+        tols["implicit_vs_explicit_sxx_max_rel"] = AGREEMENT
     files = []
     series = []
-    for d in dl:
-        series.append({"x": d["y"] * 1e3, "y": d["sxx"] / 1e6, "fmt": "o-", "label": f"DLSM h = {d['size_m'] * 1e3:g} mm"})
+    for d in dl:  # an implicit run beside an explicit one on the same lattice would coincide
+        if d["solver"] == "implicit" and d["size_m"] in ref_runs:
+            continue
+        series.append({"x": d["y"] * 1e3, "y": d["sxx"] / 1e6,
+                       "fmt": "o-" if d["solver"] == "explicit" else "s--",
+                       "label": f"DLSM h = {d['size_m'] * 1e3:.3g} mm ({d['solver']})"})
     yy = ref.lines["monitor"]["points"][:, 1]
     series.append({"x": yy * 1e3, "y": ref.extra["line_sxx_pa"] / 1e6, "fmt": "k-", "label": "FEM P2"})
     line_plot(ctx.out_dir / "notch_sxx.png", series, "y (mm), x = 100 mm, z = 5 mm",
@@ -125,11 +177,15 @@ def run(ctx: RunContext) -> SceneResult:
     speed_accuracy(ctx.out_dir / "notch_speed_accuracy.png", [c for c in conv if c["error"] > 0],
                    "notch: sigma_xx error (DLSM: max on line vs FEM; FEM: root vs finest)")
     files.append("notch_speed_accuracy.png")
-    with open(ctx.out_dir / "notch_line.csv", "w") as fh:
-        fh.write("size_m,y_m,dlsm_sxx_pa,fem_sxx_pa\n")
-        for d in dl:
-            for y, a, b in zip(d["y"], d["sxx"], d["fem"]):
-                fh.write(f"{d['size_m']:.6g},{y:.6g},{a:.6g},{b:.6g}\n")
+    for solver in dict.fromkeys(d["solver"] for d in dl):  # main solver first
+        name = "notch_line.csv" if solver == ctx.solver else f"notch_line_{solver}.csv"
+        with open(ctx.out_dir / name, "w") as fh:
+            fh.write("size_m,y_m,dlsm_sxx_pa,fem_sxx_pa\n")
+            for d in (d for d in dl if d["solver"] == solver):
+                for y, a, b in zip(d["y"], d["sxx"], d["fem"]):
+                    fh.write(f"{d['size_m']:.6g},{y:.6g},{a:.6g},{b:.6g}\n")
+        if name != "notch_line.csv":
+            files.append(name)
     files.append("notch_line.csv")
     from dlsm.io import write_snapshot
 
@@ -140,6 +196,8 @@ def run(ctx: RunContext) -> SceneResult:
         methods={"dlsm": MethodStats(wall_s=last["wall_s"], particles=last["particles"],
                                      bonds=last["bonds"], steps=last["steps"]),
                  "fem": MethodStats(wall_s=fem[-1]["wall_s"], dofs=fem[-1]["sol"].dofs)},
-        tolerances=tolerances(ctx.level), files=files, convergence=conv,
-        notes=[f"solver {ctx.solver}; FEM P2, notch mesh {FEM_NOTCH[ctx.level][-1] * 1e3:g} mm"],
+        tolerances=tols, files=files, convergence=conv,
+        notes=[f"metrics from {metrics['metrics_from']}; runs: "
+               + ", ".join(f"{d['solver']} {d['size_m'] * 1e3:.3g} mm" for d in dl)
+               + f"; FEM P2, notch mesh {FEM_NOTCH[ctx.level][-1] * 1e3:g} mm"],
     )
