@@ -78,7 +78,7 @@ def _scene_markdown(path: Path, s: dict[str, Any], figs: list[str]) -> list[str]
         lines.append(f"| {m} | {_fmt(st.get('wall_s'))} | {st.get('particles', '')} | "
                      f"{st.get('bonds', '')} | {st.get('steps', '')} | {st.get('dofs', '')} |")
     if s.get("convergence"):
-        keys = list(s["convergence"][0])
+        keys = list(dict.fromkeys(k for row in s["convergence"] for k in row))  # every row's keys
         lines += ["", "Convergence / speed against error:", "",
                   "| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
         for row in s["convergence"]:

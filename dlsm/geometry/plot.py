@@ -34,18 +34,10 @@ def plot_lattice(lat: Lattice, mesh: SceneMesh | None, path: str, bonds: bool = 
     """Render the particles (spheres of the lattice's radius, coloured by group) to ``path``."""
     import pyvista as pv
 
-    try:  # silence VTK's "bad X server connection" warning before it falls back to EGL
-        from vtkmodules.vtkCommonCore import vtkLogger
-
-        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
-    except Exception:
-        pass
-    pv.OFF_SCREEN = True
     label, names = particle_groups(lat, mesh)
     cloud = pv.PolyData(lat.x0)
     cloud["group"] = label
-    p = pv.Plotter(off_screen=True, window_size=list(window_size))
-    p.set_background("white")
+    p = _plotter(window_size)
     n_shown = lat.n_particles
     if n_shown <= 200_000:
         glyphs = cloud.glyph(geom=pv.Sphere(radius=0.5 * lat.spacing, theta_resolution=8, phi_resolution=6),
@@ -76,10 +68,63 @@ def plot_lattice(lat: Lattice, mesh: SceneMesh | None, path: str, bonds: bool = 
         pass
     p.add_text(f"{mesh.name if mesh else 'lattice'}: {lat.n_particles} particles, h = {lat.spacing:g} m",
                font_size=10, color="black")
-    p.view_isometric()
+    _view_and_save(p, lat, path)
+
+
+def _plotter(window_size: tuple[int, int]):
+    """An off-screen pyvista plotter on white (VTK's X-server warning silenced: it falls back
+    to EGL by itself)."""
+    import pyvista as pv
+
+    try:
+        from vtkmodules.vtkCommonCore import vtkLogger
+
+        vtkLogger.SetStderrVerbosity(vtkLogger.VERBOSITY_OFF)
+    except Exception:
+        pass
+    pv.OFF_SCREEN = True
+    p = pv.Plotter(off_screen=True, window_size=list(window_size))
+    p.set_background("white")
+    return p
+
+
+def _view_and_save(p, lat: Lattice, path: str, view: str = "isometric") -> None:
     if lat.plane_axis is not None:
-        p.view_vector([0, 0, 1] if lat.plane_axis == 2 else ([1, 0, 0] if lat.plane_axis == 0 else [0, 1, 0]),
-                      viewup=[0, 1, 0] if lat.plane_axis == 2 else [0, 0, 1])
+        view = "xyz"[lat.plane_axis]
+    if view == "isometric":
+        p.view_isometric()
+    else:  # look along that axis
+        a = "xyz".index(view)
+        p.view_vector(np.eye(3)[a], viewup=[0, 1, 0] if a == 2 else [0, 0, 1])
     p.reset_camera()
     p.screenshot(path)
     p.close()
+
+
+def plot_cracks(lat: Lattice, bond_broken: np.ndarray, u: np.ndarray, path: str, title: str,
+                magnify: float = 0.0, view: str = "z",
+                window_size: tuple[int, int] = (1200, 800)) -> None:
+    """Render a fractured lattice to ``path``: particles coloured by damage (the fraction of
+    their bonds that broke, 0-1), broken bonds as red lines between their particles.
+
+    bond_broken: (n_bonds,) bool; u: (N, 3) displacements (m), drawn ``magnify`` times
+    (0: undeformed positions); view: "isometric" or the axis to look along ("x", "y", "z";
+    a plane slice is always seen along its plane axis)."""
+    import pyvista as pv
+
+    x = lat.x0 + magnify * np.asarray(u)
+    count = np.bincount(lat.bond_i, minlength=lat.n_particles) + np.bincount(lat.bond_j, minlength=lat.n_particles)
+    b = np.nonzero(bond_broken)[0]
+    broken = (np.bincount(lat.bond_i[b], minlength=lat.n_particles)
+              + np.bincount(lat.bond_j[b], minlength=lat.n_particles))
+    cloud = pv.PolyData(x)
+    cloud["damage"] = broken / np.maximum(count, 1)
+    p = _plotter(window_size)
+    p.add_mesh(cloud, scalars="damage", cmap="viridis", clim=[0.0, 1.0], point_size=9,
+               render_points_as_spheres=True, scalar_bar_args={"title": "damage (broken / bonds)",
+                                                              "color": "black"})
+    if b.size:
+        cells = np.column_stack([np.full(b.size, 2), lat.bond_i[b], lat.bond_j[b]]).ravel()
+        p.add_mesh(pv.PolyData(x, lines=cells), color="red", line_width=2)
+    p.add_text(f"{title}: {b.size} broken bonds, h = {lat.spacing:g} m", font_size=10, color="black")
+    _view_and_save(p, lat, path, view)
