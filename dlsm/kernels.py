@@ -1026,3 +1026,89 @@ def csr_drop_fill(sptr, sidx, vals, drop, indptr, out_idx, out_vals):
                 out_idx[o] = sidx[t]
                 out_vals[o] = vals[t]
                 o += 1
+
+
+# ============================================================================================
+# The matrix-free implicit solve's preconditioner matrix (dlsm.solvers.implicit): the lattice's
+# springs as two-particle springs on one bond hop (block CSR, 3x3 blocks, symmetric), a cheap
+# stand-in for K whose two-hop shear pattern is too large to assemble on big lattices.
+# ============================================================================================
+@numba.njit(parallel=True, **_OPTS)
+def spring_stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
+    """Block CSR pattern (ptr (N+1,), cols (nnzb,)): row i holds the sorted particles {i} and
+    its active-bond neighbours (cgeo[k, 3] != 0), the one-hop stencil."""
+    n = nbr_ptr.shape[0] - 1
+    cnt = np.zeros(n, dtype=np.int64)
+    for i in prange(n):
+        c = 1
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if cgeo[k, 3] != 0.0:
+                c += 1
+        cnt[i] = c
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        ptr[i + 1] = ptr[i] + cnt[i]
+    cols = np.empty(ptr[n], dtype=np.int64)
+    for i in prange(n):
+        lo = ptr[i]
+        t = lo
+        cols[t] = i
+        t += 1
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if cgeo[k, 3] != 0.0:
+                cols[t] = nbr_idx[k]
+                t += 1
+        cols[lo:ptr[i + 1]] = np.sort(cols[lo:ptr[i + 1]])
+    return ptr, cols
+
+
+@numba.njit(parallel=True, **_OPTS)
+def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, ptr, cols, fixed, unit,
+                            vals):
+    """Values (N/m, scalar CSR layout of stiffness_scalar_pattern over spring_stiffness_pattern)
+    of the symmetric two-particle spring matrix: per active bond (i, c), m its unit vector,
+    k_n, k_s the means of the two particles' constants (Eqs. 12, 20),
+        S = k_n m m^T + shear k_s (I - m m^T),   S_ii += S,  S_ic -= S
+    (shear = 0: the normal springs of Eq. 11 alone; shear = 1: the shear term of Eqs. 17-19
+    for an affine displacement, k_s P (u_c - u_i), as a two-particle spring). ``fixed``,
+    ``unit``: eliminated dofs as in stiffness_values."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        lo = ptr[i]
+        hi = ptr[i + 1]
+        cnt = hi - lo
+        base = 9 * lo
+        for t in range(9 * cnt):
+            vals[base + t] = 0.0
+        pi = _block_pos(cols, lo, hi, i) - lo
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if cgeo[k, 3] == 0.0:
+                continue
+            c = np.int64(nbr_idx[k])
+            m0 = cgeo[k, 0]
+            m1 = cgeo[k, 1]
+            m2 = cgeo[k, 2]
+            kn = 0.5 * (kn_p[i] + kn_p[c])
+            ks = 0.5 * (ks_p[i] + ks_p[c]) * shear
+            pc = _block_pos(cols, lo, hi, c) - lo
+            for a in range(3):
+                ma = m0 if a == 0 else (m1 if a == 1 else m2)
+                for b in range(3):
+                    mb = m0 if b == 0 else (m1 if b == 1 else m2)
+                    v = (kn - ks) * ma * mb
+                    if a == b:
+                        v += ks
+                    vals[base + 3 * a * cnt + 3 * pi + b] += v
+                    vals[base + 3 * a * cnt + 3 * pc + b] -= v
+        for a in range(3):
+            rs = base + 3 * a * cnt
+            if fixed[i, a]:
+                for t in range(3 * cnt):
+                    vals[rs + t] = 0.0
+                vals[rs + 3 * pi + a] = unit
+                continue
+            for t in range(cnt):
+                r = cols[lo + t]
+                for b in range(3):
+                    if fixed[r, b]:
+                        vals[rs + 3 * t + b] = 0.0

@@ -17,6 +17,14 @@ force function to round-off (tests/test_implicit.py probes it).
 K is not symmetric (||K - K^T||_F / ||K||_F = 1.9 % at nu = 0.3 on a 6^3 cube, 1.5 % on the
 2.5 mm notch lattice; tests/test_implicit.py), so the Krylov method is GMRES, not CG; the preconditioner is PETSc's
 smoothed-aggregation AMG (GAMG) with the lattice's six rigid-body modes as near-null space.
+Large lattices (matrix-free path, :class:`KOperator`): the two-hop pattern holds ~90 3x3 blocks
+per particle (>15 GB at the notch plate's 0.5 mm, 4.8e6 unknowns). Above
+:data:`MATRIX_FREE_ABOVE_BYTES` of estimated assembled memory (:func:`assembled_bytes`) K is
+not assembled: GMRES applies it through the engine's own force kernels (the total-form force of a
+displacement field with the current spring constants is linear in it, so K v = -f_int(v)
+exactly, Duncan-Chang included with the current tangent k_n, k_s), and GAMG preconditions with
+the one-hop two-particle spring matrix (:func:`dlsm.kernels.spring_stiffness_values`: the
+normal springs plus the shear springs' affine share, symmetric, ~19 blocks per particle).
 Sign convention: tension positive; ``f_int`` is the force the bonds exert on the particles.
 """
 
@@ -134,6 +142,69 @@ def rigid_body_modes(x0: np.ndarray) -> np.ndarray:
     return q
 
 
+def assembled_bytes(st, samples: int = 512) -> float:
+    """Estimated memory (bytes) of the assembled path's K: the two-hop block count, from the
+    exact counts of ``samples`` evenly spread particles, times 9 scalars of (8-byte value +
+    PETSc index) for the full pattern, plus the compacted copy and PETSc's copy (each about
+    55 % of it after DROP_BELOW, measured on the notch lattice). GAMG's hierarchy and GMRES's
+    vectors come on top."""
+    N = st.n_particles
+    if N == 0:
+        return 0.0
+    idx = np.unique(np.linspace(0, N - 1, min(samples, N)).astype(np.int64))
+    mean = np.mean([kernels._two_hop(int(i), st.nbr_ptr, st.nbr_idx, st.cgeo).shape[0] for i in idx])
+    isz = np.dtype(_index_dtype()).itemsize
+    return float(mean * N * 9 * (8 + isz) * (1.0 + 2 * 0.55))
+
+
+class KOperator:
+    """The eliminated K (the assembled path's matrix, see :func:`stiffness_values`) applied to
+    a vector without assembling it: free rows (K P v), P zeroing the ``fixed`` dofs; fixed rows
+    ``unit`` v. K w = -f_int(w), the total-form force of :func:`dlsm.solvers.explicit.
+    internal_force` for displacements w (m -> N) with the state's current k_n, k_s, cgeo, ainv
+    (Eqs. 11, 17-20), evaluated by the engine's kernels into buffers kept between calls. Holds
+    a reference to ``st``: the values are those at the time of each call."""
+
+    def __init__(self, st, fixed: np.ndarray, unit: float):
+        self.st = st
+        self.fixed = np.ascontiguousarray(fixed, dtype=np.bool_)
+        self.unit = float(unit)
+        N, B = st.n_particles, st.bforce.shape[0]
+        self._w = np.zeros((N, 3))
+        self._strain = np.zeros_like(st.strain)
+        self._bforce = np.zeros((B, st.bforce.shape[1]))
+        self._force = np.zeros((N, 3))
+        self._stress = np.zeros_like(st.stress)
+        self._zero3 = np.zeros((N, 3))
+        self._zero6 = np.zeros_like(st.stress)
+        self._broken = np.zeros_like(st.just_broken)
+        self.calls = 0
+
+    def apply(self, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(3N,) A v, A the eliminated K (N/m) for v (3N,) in m."""
+        st, w = self.st, self._w
+        v3 = np.asarray(v).reshape(-1, 3)
+        w[:] = v3
+        w[self.fixed] = 0.0
+        self._bforce[:] = 0.0  # bonds not active keep zero force
+        kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.cgeo, w, st.ainv, self._strain)
+        kernels.bond_forces(st.bond_i, st.bond_j, st.bgeo, st.bond_state, w, self._strain,
+                            st.kn_p, st.ks_p, self._bforce, 1.0, False, False, w, st.un_ref,
+                            st.un_star, self._broken)
+        kernels.particle_update(
+            st.nbr_ptr, st.nbr_bond, st.cgeo, self._bforce, self._zero3, st.volume, st.active,
+            st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, self._force,
+            self._stress, self._zero6, False, False, False, st.packed, float(st.alpha3d),
+            st.E_t, st.nu_t, st.kn_p, st.ks_p, st.dc_flags)
+        y = np.negative(self._force, out=None if out is None else out.reshape(-1, 3))
+        y[self.fixed] = self.unit * v3[self.fixed]
+        self.calls += 1
+        return y.reshape(-1)
+
+    def mult(self, mat, x, y) -> None:  # petsc4py's Python-matrix protocol
+        self.apply(x.array_r, y.array)
+
+
 # --------------------------------------------------------------------------------------------
 # the linear solver
 # --------------------------------------------------------------------------------------------
@@ -153,6 +224,14 @@ PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "
 # >= 1e-6 of it): they are dropped, which removes 45 % of the pattern (structural zeros of the
 # 3x3 blocks and eliminated columns included) and makes GMRES 3x cheaper per iteration.
 DROP_BELOW = 1e-12
+# The matrix-free path (KOperator + GAMG on the one-hop spring matrix) takes over when the
+# assembled K would need more than this (assembled_bytes): on a 24 GB machine with 2 cores,
+# the assembled path's K plus GAMG set-up on it stays well inside the memory up to this size
+# (notch 1.0 mm: see benchmarks/bench_implicit.py --notch-mm for the figures of both paths).
+MATRIX_FREE_ABOVE_BYTES = 3.0e9
+# Shear share of the matrix-free path's preconditioner matrix
+# (kernels.spring_stiffness_values: 0 normal springs only, 1 the shear term's affine part).
+SPRING_SHEAR = 1.0
 
 
 @dataclass
@@ -169,11 +248,22 @@ class LinearSystem:
     across breakage events. The aggregation is set up again when a solve needs more than
     ``rebuild_factor`` times the Krylov iterations of the first solve after the last set-up
     (a crack the old aggregates straddle).
+    matrix_free: True/False forces the path, None (default) chooses it by size: matrix-free when
+    :func:`assembled_bytes` exceeds ``matrix_free_above_bytes`` (module docstring). Then the
+    Krylov operator is :class:`KOperator` (exact K, never assembled), the preconditioner GAMG
+    on the one-hop spring matrix, whose pattern follows the active bonds (``sticky`` is
+    ignored: breakage rebuilds it); no direct solve. ``mode`` says which path the last
+    assembly took ("assembled" or "matrix-free").
     Call :meth:`close` when done (frees PETSc objects)."""
 
     direct_below: int = 6000
     sticky: bool = False
     rebuild_factor: float = 3.0
+    matrix_free: bool | None = None
+    matrix_free_above_bytes: float = MATRIX_FREE_ABOVE_BYTES
+    spring_shear: float = SPRING_SHEAR
+    mode: str = ""
+    operator: KOperator | None = None
     pattern: Pattern | None = None
     patterns: int = 0  # two-hop patterns built
     preconditioners: int = 0  # PETSc operators set up from scratch
@@ -186,7 +276,16 @@ class LinearSystem:
     _petsc: dict = field(default_factory=dict)
 
     def assemble(self, st, fixed: np.ndarray) -> None:
-        """Build (or refill) the eliminated matrix for the state's bonds and stiffnesses."""
+        """Build (or refill) the eliminated matrix for the state's bonds and stiffnesses (the
+        matrix-free path: the preconditioner matrix, and the operator)."""
+        if not self.mode:
+            mf = self.matrix_free
+            if mf is None:
+                mf = assembled_bytes(st) > self.matrix_free_above_bytes
+            self.mode = "matrix-free" if mf else "assembled"
+        if self.mode == "matrix-free":
+            self._assemble_springs(st, fixed)
+            return
         key = _pattern_key(st, self.sticky)
         if self.pattern is None or not np.array_equal(self.pattern.key, key):
             self.pattern = stiffness_pattern(st, _index_dtype(), placed=self.sticky)
@@ -194,12 +293,38 @@ class LinearSystem:
             self._mask = None
             self.patterns += 1
         pat = self.pattern
-        kn = st.kn_p[st.active]
-        unit = float(np.mean(kn)) if kn.size and np.mean(kn) > 0 else 1.0
-        vals = stiffness_values(st, pat, fixed, unit, self._vals)
+        vals = stiffness_values(st, pat, fixed, _unit(st), self._vals)
         if self.sticky:
             self._assemble_sticky(pat, vals)
             return
+        self._compact(pat, vals)
+
+    def _assemble_springs(self, st, fixed: np.ndarray) -> None:
+        """The matrix-free path: the one-hop spring matrix (kernels.spring_stiffness_values)
+        over the active bonds, compacted as the assembled path's K, and the KOperator."""
+        key = _pattern_key(st, False)
+        if self.pattern is None or not np.array_equal(self.pattern.key, key):
+            ptr, cols = kernels.spring_stiffness_pattern(st.nbr_ptr, st.nbr_idx, st.cgeo)
+            idt = _index_dtype()
+            sptr = np.empty(3 * st.n_particles + 1, dtype=idt)
+            sidx = np.empty(9 * int(ptr[-1]), dtype=idt)
+            kernels.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
+            self.pattern = Pattern(ptr, cols, sptr, sidx, key)
+            self._vals = np.empty(sidx.size)
+            self.patterns += 1
+        pat = self.pattern
+        unit = _unit(st)
+        fx = np.ascontiguousarray(fixed, dtype=np.bool_)
+        kernels.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.kn_p, st.ks_p,
+                                        float(self.spring_shear), pat.ptr, pat.cols, fx, unit,
+                                        self._vals)
+        self._compact(pat, self._vals)
+        self.operator = KOperator(st, fx, unit) if (
+            self.operator is None or self.operator.st is not st) else self.operator
+        self.operator.fixed, self.operator.unit = fx, unit
+
+    def _compact(self, pat: Pattern, vals: np.ndarray) -> None:
+        """The DROP_BELOW compaction of ``vals`` into self._csr (new_structure when it moved)."""
         counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
         kernels.csr_drop_count(pat.sptr, vals, DROP_BELOW, counts)
         indptr = np.zeros(pat.n_dofs + 1, dtype=pat.sptr.dtype)
@@ -228,7 +353,8 @@ class LinearSystem:
         self._csr = (indptr, pat.sidx[mask], vals[mask])
 
     def matrix(self) -> sp.csr_matrix:
-        """The last assembled (eliminated, compacted) matrix."""
+        """The last assembled (eliminated, compacted) matrix: K, or on the matrix-free path
+        the preconditioner's spring matrix."""
         n = self.pattern.n_dofs
         indptr, indices, data = self._csr
         return sp.csr_matrix((data, indices, indptr), shape=(n, n))
@@ -237,7 +363,8 @@ class LinearSystem:
         """x with A x = b for the last assembled A; returns (x, iterations). Raises
         RuntimeError if GMRES does not converge."""
         n = self.pattern.n_dofs
-        if n <= self.direct_below:
+        mf = self.mode == "matrix-free"
+        if n <= self.direct_below and not mf:
             return spla.spsolve(self.matrix().tocsc(), b), 1
         from petsc4py import PETSc
 
@@ -273,8 +400,16 @@ class LinearSystem:
                 opts.delValue(prefix + key)
             ps.update(M=M, ksp=ksp, null=null, vecs=vecs, rhs=M.createVecLeft(),
                       x=M.createVecRight())
+            if mf:  # GMRES on the exact K, GAMG on the spring matrix
+                A = PETSc.Mat().createPython((n, n), context=self.operator, comm=PETSc.COMM_SELF)
+                A.setUp()
+                ps["A"] = A
         M, ksp, rhs, x = ps["M"], ps["ksp"], ps["rhs"], ps["x"]
-        ksp.setOperators(M)
+        if mf:
+            ps["A"].setPythonContext(self.operator)
+            ksp.setOperators(ps["A"], M)
+        else:
+            ksp.setOperators(M)
         ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
         rhs.array[:] = b
         ksp.solve(rhs, x)
@@ -291,13 +426,19 @@ class LinearSystem:
 
     def close(self) -> None:
         """Free the PETSc objects (the next solve sets them up again)."""
-        for key in ("ksp", "M", "null", "rhs", "x"):
+        for key in ("ksp", "A", "M", "null", "rhs", "x"):
             obj = self._petsc.get(key)
             if obj is not None:
                 obj.destroy()
         for v in self._petsc.get("vecs", []):
             v.destroy()
         self._petsc.clear()
+
+
+def _unit(st) -> float:
+    """The diagonal entry of an eliminated row (N/m): the mean k_n of the placed particles."""
+    kn = st.kn_p[st.active]
+    return float(np.mean(kn)) if kn.size and np.mean(kn) > 0 else 1.0
 
 
 def _index_dtype():
