@@ -27,6 +27,12 @@ z = mid-slice). A linear-elastic twin of the run (same lattice, same FEM mesh) s
 lattice's error from the DC model's; the closed form of a laterally confined column
 (reference_fem.staged.oedometer_settlement_m) is drawn on the LE plot for orientation only (the
 dam is not a confined column).
+
+Convergence study (quick, full): the DC run at every particle size with both DLSM solvers
+(rows "dlsm-explicit", "dlsm-implicit"; the metrics come from ctx.solver at the finest size) and
+the FEM at every mesh ("fem-P1"; staged DC is P1-only), each peak settlement against the finest
+FEM; observed orders (``dlsm_observed_order``, ``dlsm_observed_order_by_solver``,
+``fem_observed_order``), the speed-accuracy plot, and ``implicit_vs_explicit`` at the finest size.
 """
 
 from __future__ import annotations
@@ -57,16 +63,22 @@ MATERIAL = TABLE1["III"]
 # LE twin: E_i of rockfill III at sigma3 = 200 kPa (K p_a (2 p_a/p_a)^n ~ 110 MPa), nu = 0.3
 E_LE_PA, NU_LE = 110.0e6, 0.3
 # particle sizes (m), coarse to fine (the last gives the metrics); FEM mesh sizes (m)
-PARTICLES = {"test": (2.25,), "quick": (2.25, 1.5), "full": (1.0, 0.5)}
-FEM_MESH = {"test": (3.0,), "quick": (3.0, 2.0), "full": (3.0, 1.5)}
+# (4.5 m, one particle per layer, is the cheap coarse point of the convergence study)
+PARTICLES = {"test": (2.25,), "quick": (4.5, 2.25, 1.5), "full": (1.5, 1.0, 0.5)}
+FEM_MESH = {"test": (3.0,), "quick": (4.5, 3.0, 2.0), "full": (3.0, 2.0, 1.5)}
+# (no P2 rows: reference_fem.staged runs Duncan-Chang on P1 only, one stress state per cell)
+# both DLSM solvers run the particle sizes of the study (quick, full); at test only ctx.solver
+SOLVERS = ("explicit", "implicit")
 # particles across the DLSM slice (z): the lattice wraps its bonds around the slice (periodic,
 # dlsm.lattice.regular_lattice), so 3 — the fewest that wrap without doubling bonds — is exact.
 # (With free z faces the faces were a boundary layer: +15 % peak settlement with 3 across.)
 SLICE_PARTICLES = {"test": 3, "quick": 3, "full": 3}
 # increments per layer: explicit relaxation re-evaluates the tangent every step (4 sub-steps
-# instead of 1 moved the peak settlement by 2 % at h = 2.25 m); the implicit driver is forward
-# Euler per increment (first order), the FEM mid-increment (second order)
-N_SUB = {"explicit": 1, "implicit": 8}
+# instead of 1 moved the peak settlement by 2 % at h = 2.25 m); the implicit driver's
+# trapezoidal increments are second order: at h = 2.25 m the peak settlement with 2 / 4 / 8 per
+# layer was 0.55343 / 0.55468 / 0.55495 m (4 is 0.05 % from 8 at half the cost); the FEM is
+# mid-increment (second order)
+N_SUB = {"explicit": 1, "implicit": 4}
 FEM_N_SUB = 4
 
 TOLERANCES = {
@@ -139,8 +151,8 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
             "wall_s": time.perf_counter() - t0, "state": st, "scene": scene}
 
 
-def fem_run(mesh_m: float, elastic: bool) -> dict:
-    """The staged FEM on a one-element-thick slice (P1)."""
+def fem_run(mesh_m: float, elastic: bool, degree: int = 1) -> dict:
+    """The staged FEM on a one-element-thick slice (P1; P2 for the elastic twin only)."""
     from reference_fem.elastic import Fixed
     from reference_fem.staged import DCMaterial as FemDC
     from reference_fem.staged import LinearMaterial, solve_staged
@@ -150,10 +162,45 @@ def fem_run(mesh_m: float, elastic: bool) -> dict:
     mat = LinearMaterial(E_LE_PA, NU_LE) if elastic else FemDC(MATERIAL, DC_SETTINGS)
     fixed = [Fixed("foundation"), Fixed("back", (2,)), Fixed("front", (2,))]
     res = solve_staged(scene, [[f"layer_{k}"] for k in range(1, N_LAYERS + 1)], mat, RHO, fixed,
-                       degree=1, n_sub=1 if elastic else FEM_N_SUB, initial_pressure_kpa=0.0,
+                       degree=degree, n_sub=1 if elastic else FEM_N_SUB, initial_pressure_kpa=0.0,
                        n_line=4 * N_LAYERS + 1)
     return {"size_m": mesh_m, "res": res, "z_mid": 0.5 * scene.meta["thickness_m"],
-            "wall_s": time.perf_counter() - t0, "dofs": res.dofs}
+            "wall_s": time.perf_counter() - t0, "dofs": res.dofs, "degree": degree}
+
+
+def _row(method: str, size_m: float, wall_s: float, error: float, particles=None, bonds=None,
+         dofs=None, steps=None) -> dict:
+    """One convergence row, the same keys for every method (the report's table takes the
+    first row's keys)."""
+    return {"method": method, "size_m": size_m, "particles": particles, "bonds": bonds, "dofs": dofs,
+            "steps": steps, "wall_s": wall_s, "error": error}
+
+
+def observed_order(size_m, error) -> float:
+    """Least-squares slope of log(error) against log(size) (nan with < 2 positive errors)."""
+    h, e = np.asarray(size_m, float), np.asarray(error, float)
+    m = (e > 0) & np.isfinite(e)
+    if np.count_nonzero(m) < 2 or np.unique(h[m]).size < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(h[m]), np.log(e[m]), 1)[0])
+
+
+def _fem_peak_m(fem: dict) -> float:
+    """Peak settlement (m, positive down) on vertical_1 of a FEM run's line record."""
+    return float(-np.nanmin(fem["res"].lines["vertical_1"]["u_m"][-1][:, 1]))
+
+
+def agreement(a: dict, b: dict) -> dict:
+    """How far two DLSM runs on the same lattice lie apart: relative difference of their peak
+    settlements and the RMS of the settlement / u_x profile differences (over the rows of the
+    vertical / horizontal lines) relative to b's peak values."""
+    vert = ("vertical_1", "vertical_2")
+    wa = np.concatenate([-a["profiles"][n]["u"] for n in vert])
+    wb = np.concatenate([-b["profiles"][n]["u"] for n in vert])
+    xa, xb = a["profiles"]["horizontal_1"]["u"], b["profiles"]["horizontal_1"]["u"]
+    return {"settlement_max_rel_diff": float(abs(wa.max() - wb.max()) / wb.max()),
+            "settlement_profile_rms_rel_diff": float(np.sqrt(np.mean((wa - wb) ** 2)) / wb.max()),
+            "horizontal_profile_rms_rel_diff": float(np.sqrt(np.mean((xa - xb) ** 2)) / np.max(np.abs(xb)))}
 
 
 def fem_at(fem: dict, xy: np.ndarray, comp: int) -> np.ndarray:
@@ -242,22 +289,51 @@ def run(ctx: RunContext) -> SceneResult:
         fems.append(fem_run(hm, False))
     ref = fems[-1]
     dls = []
-    for h in PARTICLES[ctx.level]:
-        _log(f"DC DLSM ({solver}), h = {h:g} m")
-        d = dlsm_run(h, False, solver, SLICE_PARTICLES[ctx.level], ctx.checkpoint)
-        d["cmp"] = compare(d, ref)
-        dls.append(d)
-        conv.append({"method": f"dlsm-{solver}", "size_m": h, "particles": d["particles"],
-                     "bonds": d["bonds"], "steps": d["steps"], "wall_s": d["wall_s"],
-                     "error": d["cmp"]["settlement_max_rel_error"]})
-        _log(f"  settlement_max_rel_error {d['cmp']['settlement_max_rel_error']:.3f}, "
-             f"{d['steps']} steps, {d['wall_s']:.1f} s")
-    w_ref = ref["res"].lines["vertical_1"]["u_m"][-1][:, 1]
+    by_solver: dict[str, list[dict]] = {}
+    solvers = (solver,) + tuple(x for x in SOLVERS if x != solver and ctx.level != "test")
+    for sv in solvers:
+        runs = []
+        for h in PARTICLES[ctx.level]:
+            _log(f"DC DLSM ({sv}), h = {h:g} m")
+            d = dlsm_run(h, False, sv, SLICE_PARTICLES[ctx.level], ctx.checkpoint)
+            d["cmp"] = compare(d, ref)
+            runs.append(d)
+            conv.append(_row(f"dlsm-{sv}", h, d["wall_s"], d["cmp"]["settlement_max_rel_error"],
+                             particles=d["particles"], bonds=d["bonds"], steps=d["steps"]))
+            _log(f"  settlement_max_rel_error {d['cmp']['settlement_max_rel_error']:.3f}, "
+                 f"{d['steps']} steps, {d['wall_s']:.1f} s")
+        by_solver[sv] = runs
+    dls = by_solver[solver]
+    # FEM rows: peak settlement on vertical_1 against the finest P1 (the DLSM's reference)
+    w_ref = _fem_peak_m(ref)
     for f in fems:
-        w = f["res"].lines["vertical_1"]["u_m"][-1][:, 1]
-        conv.append({"method": "fem-P1-DC", "size_m": f["size_m"], "dofs": f["dofs"], "wall_s": f["wall_s"],
-                     "steps": N_LAYERS * FEM_N_SUB,
-                     "error": float(abs(np.nanmin(w) - np.nanmin(w_ref)) / abs(np.nanmin(w_ref)))})
+        conv.append(_row("fem-P1", f["size_m"], f["wall_s"], abs(_fem_peak_m(f) - w_ref) / w_ref,
+                         dofs=f["dofs"], steps=N_LAYERS * FEM_N_SUB))
+    orders = {sv: observed_order([d["size_m"] for d in runs],
+                                 [d["cmp"]["settlement_max_rel_error"] for d in runs])
+              for sv, runs in by_solver.items()}
+    metrics["dlsm_observed_order"] = orders[solver]
+    metrics["dlsm_observed_order_by_solver"] = orders
+    metrics["fem_observed_order"] = observed_order([f["size_m"] for f in fems[:-1]],
+                                                   [abs(_fem_peak_m(f) - w_ref) / w_ref for f in fems[:-1]])
+    if len(by_solver) == 2:
+        e, i = by_solver["explicit"][-1], by_solver["implicit"][-1]
+        me, mi = e["cmp"]["settlement_max_rel_error"], i["cmp"]["settlement_max_rel_error"]
+        ex = by_solver["explicit"]
+        # the explicit run's own convergence tolerance: how much its metric still moves in the
+        # last particle-size step of the study
+        own = (abs(ex[-1]["cmp"]["settlement_max_rel_error"] - ex[-2]["cmp"]["settlement_max_rel_error"])
+               if len(ex) >= 2 else float("nan"))
+        diff = agreement(i, e)
+        metrics["implicit_vs_explicit"] = {
+            "size_m": e["size_m"], "settlement_max_rel_error_explicit": me,
+            "settlement_max_rel_error_implicit": mi, "metric_rel_diff": abs(mi - me) / me, **diff,
+            "explicit_size_step_settlement_max_rel_error": own,
+            "within_explicit_tolerance": bool(diff["settlement_max_rel_diff"] <= own),
+            "wall_s_explicit": e["wall_s"], "wall_s_implicit": i["wall_s"]}
+        metrics["implicit_vs_explicit_settlement_max_rel_diff"] = diff["settlement_max_rel_diff"]
+        _log(f"implicit vs explicit (h = {e['size_m']:g} m): settlement_max_rel_error {mi:.4f} vs {me:.4f}, "
+             f"peaks {diff['settlement_max_rel_diff']:.4f} apart; explicit's last size step {own:.4f}")
     last = dls[-1]
     metrics.update({k: v for k, v in last["cmp"].items() if k != "fem_profiles"})
     metrics["settlement_max_rel_error_by_size"] = {f"{d['size_m']:g}": d["cmp"]["settlement_max_rel_error"]
@@ -266,8 +342,13 @@ def run(ctx: RunContext) -> SceneResult:
     files += _plots(ctx, "dc", dls, ref, last["cmp"], False)
     rows = [c for c in conv if c["error"] > 0]
     if rows:
-        speed_accuracy(ctx.out_dir / "dam_speed_accuracy.png", rows,
-                       "dam settlement: peak settlement error (DLSM vs finest FEM; FEM vs finest FEM)")
+        import warnings
+
+        with warnings.catch_warnings():  # at test: one size per method, no order to fit
+            warnings.simplefilter("ignore")
+            speed_accuracy(ctx.out_dir / "dam_speed_accuracy.png", rows,
+                           "dam settlement: peak settlement error against the finest P1 FEM "
+                           "(DLSM: both solvers)")
         files.append("dam_speed_accuracy.png")
     from dlsm.io import write_snapshot
 

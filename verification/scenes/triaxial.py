@@ -24,6 +24,13 @@ Metrics, per sigma3 in ``per_sigma3`` and as the max over pressures:
 ``q_rms_rel`` = RMS over the curve of (q_DLSM - q_MP) / q_f, q_f the Mohr-Coulomb deviator at
 failure; ``ev_rms`` = RMS of eps_vol(DLSM) - eps_vol(MP) (fraction); ``fem_q_rms_rel`` the same
 for FEM vs MP; ``data_q_rms_rel`` DLSM vs the data points (interpolated, up to the data's peak).
+
+Convergence study (quick, full), at the data's pressure nearest 300 kPa: q_rms_rel of the DLSM
+cube against the particle size with both solvers (rows "dlsm-explicit", "dlsm-implicit",
+study "size") and of the FEM cube against its mesh ("fem-P1"; the reference is P1-only), the
+observed orders (``dlsm_observed_order``, ``dlsm_observed_order_by_solver``,
+``fem_observed_order``), the speed-accuracy plot, and ``implicit_vs_explicit``: the two solvers
+at the main n against the explicit run's own convergence tolerance.
 """
 
 from __future__ import annotations
@@ -79,6 +86,20 @@ LEVELS = {
     "full": Level(n=20, n_shear=100, n_consol=8, n_fem=150, pressures=None),
 }
 
+# Convergence study (quick, full; not at test, which must stay fast): at one representative
+# confining pressure, the DLSM cube at coarser particle counts across (the main n is added) with
+# both solvers, and the FEM cube at several mesh sizes (side / k), each q_rms_rel against the
+# material point. The FEM cube is homogeneous (smooth platens, one stress state per P1 cell),
+# so its error does not move with the mesh: only its increments set it (a flat line, order ~0).
+SWEEP_SIGMA3_KPA = 300.0  # the data's pressure nearest to this one is used
+SWEEP_N = {"test": (), "quick": (4, 6, 8), "full": (6, 10, 14)}
+# FEM meshes of the study: gmsh's target size side / k (the main mesh, side / 2, is reused).
+# gmsh's own size from the box corners caps the elements at about side / 6, so side / 2 .. side /
+# 4 all give the same 337-node mesh; the rows carry the effective node spacing,
+# side / (nodes^(1/3) - 1). side / 12 (5676 dofs) costs 50 s for the same error to 1e-13.
+SWEEP_FEM_DIV = {"test": (), "quick": (8,), "full": (8, 12)}
+SOLVERS = ("explicit", "implicit")
+
 TOLERANCES = {
     "q_rms_rel": Tolerance(0.05, "the issue's 5 % at every pressure: the lattice's boundary layer "
                            "makes the cube softer by about 0.45/n (4.5 % at n = 10 on the elastic "
@@ -133,6 +154,8 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
     incs = [explicit.Increment(factors=dict(x=p, y=p, z=p), label=f"consolidation {p / 1e3:.0f} kPa")
             for p in ps]
     tag = f"sigma3_{sigma3_kpa:g}kpa_n{n}_side{side_m * 1e3:g}mm_shear{len(eps_targets)}"  # ck: checkpoint kwargs
+    if solver != "explicit":  # the implicit driver has no checkpoints: claim no tags
+        ck = no_checkpoints
     h1 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_consolidation"))
     u0 = {f: np.array(h1.mean_u[f][-1]) for f in faces}
     L = [measure.effective_length(lat, a) for a in range(3)]
@@ -157,13 +180,14 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
 
 
 def fem_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, eps_max: float,
-                 n_increments: int, side_m: float = SIDE_M) -> dict:
-    """The incremental DC FEM cube (homogeneous: smooth platens, so a coarse mesh is exact)."""
+                 n_increments: int, side_m: float = SIDE_M, mesh_size_m: float | None = None) -> dict:
+    """The incremental DC FEM cube (homogeneous: smooth platens, so a coarse mesh is exact);
+    mesh_size_m: gmsh target size (m), default side / 2."""
     from dlsm.geometry.scenes import triaxial_cube as cube_scene
     from reference_fem.duncan_chang import triaxial_cube
 
     t0 = time.perf_counter()
-    scene = cube_scene(side_m, mesh_size_m=side_m / 2)
+    scene = cube_scene(side_m, mesh_size_m=side_m / 2 if mesh_size_m is None else mesh_size_m)
     r = triaxial_cube(params, sigma3_kpa, eps_max, n_increments, settings, scene=scene, n_consolidation=3)
     return {"eps_axial": r.eps_axial, "q_kpa": r.q_kpa, "eps_vol": r.eps_vol, "dofs": r.dofs,
             "wall_s": time.perf_counter() - t0, "flags": r.flags}
@@ -243,14 +267,114 @@ def _plot(path: Path, tests: list[TriaxialTest], curves: dict, title: str) -> No
 
 
 def _row(method: str, size_m: float, particles, dofs, steps, increments: int, wall_s: float,
-         error: float, sigma3_kpa: float) -> dict:
-    """One convergence row (the same keys for every method, as the report's table wants)."""
-    return {"method": method, "size_m": size_m, "particles": particles, "dofs": dofs, "steps": steps,
-            "increments": increments, "wall_s": wall_s, "error": error, "sigma3_kpa": sigma3_kpa}
+         error: float, sigma3_kpa: float, study: str = "pressures", bonds=None) -> dict:
+    """One convergence row (the same keys for every method, as the report's table wants).
+    study: "pressures" (the main resolution at every sigma3), "size" (the particle-size / mesh
+    sweep at SWEEP_SIGMA3_KPA), "increments" (the increment study)."""
+    return {"method": method, "study": study, "size_m": size_m, "particles": particles, "bonds": bonds,
+            "dofs": dofs, "steps": steps, "increments": increments, "wall_s": wall_s, "error": error,
+            "sigma3_kpa": sigma3_kpa}
+
+
+def observed_order(size_m, error) -> float:
+    """Least-squares slope of log(error) against log(size): the observed order of convergence
+    (nan with fewer than two positive errors)."""
+    h, e = np.asarray(size_m, float), np.asarray(error, float)
+    m = (e > 0) & np.isfinite(e)
+    if np.count_nonzero(m) < 2 or np.unique(h[m]).size < 2:
+        return float("nan")
+    return float(np.polyfit(np.log(h[m]), np.log(e[m]), 1)[0])
+
+
+def curve_difference(params: DCParams, settings: DCSettings, sigma3_kpa: float, a: dict, b: dict) -> dict:
+    """How far two DLSM curves of one test lie apart: RMS (q_a - q_b) / q_f and RMS
+    (eps_vol_a - eps_vol_b), b interpolated onto a's strain grid (both start at 0)."""
+    qf = failure_q_kpa(sigma3_kpa, pack(params, settings))
+    qb = np.interp(a["eps_axial"], b["eps_axial"], b["q_kpa"])
+    vb = np.interp(a["eps_axial"], b["eps_axial"], b["eps_vol"])
+    return {"q_curve_rms_diff_rel": float(np.sqrt(np.mean(((a["q_kpa"] - qb) / qf) ** 2))),
+            "ev_curve_rms_diff": float(np.sqrt(np.mean((a["eps_vol"] - vb) ** 2)))}
 
 
 def _log(msg: str) -> None:
     print(f"triaxial: {msg}", file=sys.stderr, flush=True)
+
+
+def _size_study(ctx: RunContext, lv: Level, params: DCParams, settings: DCSettings, tests: list[TriaxialTest],
+                curves: dict, per: dict, conv: list[dict]) -> dict:
+    """The convergence study at the data's pressure nearest SWEEP_SIGMA3_KPA: DLSM at
+    SWEEP_N[level] + the main n with both solvers (the main run's curve is reused for
+    ctx.solver), FEM P1 at side / SWEEP_FEM_DIV[level]; appends study="size" rows to ``conv``
+    and returns the metrics: observed orders and the implicit-vs-explicit agreement."""
+    t = min(tests, key=lambda t: abs(t.sigma3_kpa - SWEEP_SIGMA3_KPA))
+    s3 = float(t.sigma3_kpa)
+    eps_max = float(min(EPS_CAP, np.max(t.eps_axial)))
+    targets = shear_targets(eps_max, lv.n_shear)
+    # one-off start-up (numba kernels, the implicit driver's solver set-up) outside the timed
+    # rows: a 3^3 cube, two shear increments, per solver
+    for solver in SOLVERS:
+        dlsm_triaxial(params, settings, s3, 3, SIDE_M, targets[:2], solver, 1, lv.tol)
+    main = {}  # solver -> curve at the main n
+    orders = {}
+    for solver in SOLVERS:
+        hs, es = [], []
+        for n in (*SWEEP_N[ctx.level], lv.n):
+            if n == lv.n and solver == ctx.solver:
+                d = curves[s3]["dlsm"]  # the main run at this pressure
+            else:
+                d = dlsm_triaxial(params, settings, s3, n, SIDE_M, targets, solver, lv.n_consol, lv.tol,
+                                  ck=ctx.checkpoint)
+            qr, evr = compare(params, settings, s3, d)
+            conv.append(_row(f"dlsm-{solver}", SIDE_M / n, d["particles"], None, d["steps"], lv.n_shear,
+                             d["wall_s"], qr, s3, study="size", bonds=d["bonds"]))
+            _log(f"size study sigma3 {s3:g}: {solver} n = {n}: q_rms_rel {qr:.4f} ev_rms {evr:.2e} "
+                 f"({d['wall_s']:.1f} s, converged {d['converged']})")
+            hs.append(SIDE_M / n)
+            es.append(qr)
+            if n == lv.n:
+                main[solver] = d
+        orders[solver] = observed_order(hs, es)
+    fh, fe = [], []
+    for k in (None, *SWEEP_FEM_DIV[ctx.level]):  # None: the main mesh, from the main run
+        f = curves[s3]["fem"] if k is None else fem_triaxial(params, settings, s3, eps_max, lv.n_fem,
+                                                             mesh_size_m=SIDE_M / k)
+        fq, _ = compare(params, settings, s3, f)
+        size = SIDE_M / ((f["dofs"] / 3) ** (1 / 3) - 1)  # effective node spacing (m)
+        conv.append(_row("fem-P1", size, None, f["dofs"], None, lv.n_fem, f["wall_s"], fq, s3, study="size"))
+        _log(f"size study sigma3 {s3:g}: FEM P1 mesh {size * 1e3:.2f} mm ({f['dofs']} dofs): q_rms_rel "
+             f"{fq:.2e} ({f['wall_s']:.1f} s)")
+        fh.append(size)
+        fe.append(fq)
+    # agreement of the two solvers at the main n: the relative difference of the scene's main
+    # metric and the distance between the curves, against the explicit run's own convergence
+    # tolerance (how much its q_rms_rel still moves: last particle-size step, plus the largest
+    # move on halving / doubling the increments in the increment study; the explicit DC update
+    # is first order in the increment, the implicit trapezoidal one second order)
+    qe, eve = compare(params, settings, s3, main["explicit"])
+    qi, evi = compare(params, settings, s3, main["implicit"])
+    ex_rows = [r for r in conv if r["study"] == "size" and r["method"] == "dlsm-explicit"]
+    ex_rows.sort(key=lambda r: r["size_m"])
+    size_step = abs(ex_rows[0]["error"] - ex_rows[1]["error"]) if len(ex_rows) >= 2 else float("nan")
+    inc = [r["error"] for r in conv if r["study"] == "increments" and r["method"] == "dlsm-explicit"
+           and r["sigma3_kpa"] == s3]
+    inc_spread = max(abs(e - qe) for e in inc) if inc else float("nan")
+    # both are errors of the explicit answer (particle size, increments): their sum bounds it
+    own_tol = float(np.nansum([size_step, inc_spread]))
+    diff = curve_difference(params, settings, s3, main["implicit"], main["explicit"])
+    agree = {"sigma3_kpa": s3, "particles_across": lv.n,
+             "q_rms_rel_explicit": qe, "q_rms_rel_implicit": qi,
+             "q_rms_rel_rel_diff": abs(qi - qe) / qe, "ev_rms_explicit": eve, "ev_rms_implicit": evi,
+             **diff, "explicit_size_step_q_rms_rel": size_step,
+             "explicit_increment_spread_q_rms_rel": inc_spread, "explicit_convergence_tol": own_tol,
+             "within_explicit_tolerance": bool(abs(qi - qe) <= own_tol
+                                               and diff["q_curve_rms_diff_rel"] <= own_tol),
+             "wall_s_explicit": main["explicit"]["wall_s"], "wall_s_implicit": main["implicit"]["wall_s"]}
+    _log(f"implicit vs explicit (n = {lv.n}, {s3:g} kPa): q_rms_rel {qi:.4f} vs {qe:.4f}, curves "
+         f"{diff['q_curve_rms_diff_rel']:.4f} of q_f apart; explicit's own tolerance {own_tol:.4f}")
+    return {"dlsm_observed_order": orders[ctx.solver], "dlsm_observed_order_by_solver": orders,
+            "fem_observed_order": observed_order(fh, fe), "size_study_sigma3_kpa": s3,
+            "implicit_vs_explicit_q_rms_rel_diff": agree["q_rms_rel_rel_diff"],
+            "implicit_vs_explicit": agree}
 
 
 def run(ctx: RunContext) -> SceneResult:
@@ -296,8 +420,8 @@ def run(ctx: RunContext) -> SceneResult:
         all_conv &= d["converged"]
         st_last = d["state"]
         conv.append(_row(f"dlsm-{ctx.solver}", SIDE_M / lv.n, d["particles"], None, d["steps"], lv.n_shear,
-                         d["wall_s"], q_rel, s3))
-        conv.append(_row("fem-dc", SIDE_M / 2, None, f["dofs"], None, lv.n_fem, f["wall_s"], fq_rel, s3))
+                         d["wall_s"], q_rel, s3, bonds=d["bonds"]))
+        conv.append(_row("fem-P1", SIDE_M / 2, None, f["dofs"], None, lv.n_fem, f["wall_s"], fq_rel, s3))
         _log(f"sigma3 {s3:g} kPa: DLSM q_rms_rel {q_rel:.4f} ev_rms {ev:.2e} ({d['wall_s']:.1f} s, "
              f"{d['steps']} steps); FEM {fq_rel:.4f} ({f['wall_s']:.1f} s)")
     notes = [f"data {data.name}: {len(tests_all)} tests; fitted {params.to_dict()}",
@@ -320,12 +444,13 @@ def run(ctx: RunContext) -> SceneResult:
                               lv.n_consol, lv.tol, ck=ctx.checkpoint)
             qr, evr = compare(params, settings, s3, d)
             study[m] = {"q_rms_rel": qr, "ev_rms": evr, "wall_s": d["wall_s"]}
-            conv.append(_row(f"dlsm-{ctx.solver} increments", SIDE_M / lv.n, d["particles"], None, d["steps"],
-                             m, d["wall_s"], qr, s3))
+            conv.append(_row(f"dlsm-{ctx.solver}", SIDE_M / lv.n, d["particles"], None, d["steps"],
+                             m, d["wall_s"], qr, s3, study="increments", bonds=d["bonds"]))
             _log(f"increment study sigma3 {s3:g}: {m} increments q_rms_rel {qr:.4f} ev_rms {evr:.2e}")
         study[lv.n_shear] = {"q_rms_rel": per[s3]["q_rms_rel"], "ev_rms": per[s3]["ev_rms"],
                              "wall_s": conv[0]["wall_s"]}
         metrics_extra["increment_study"] = {"sigma3_kpa": s3, "by_increments": dict(sorted(study.items()))}
+        metrics_extra.update(_size_study(ctx, lv, params, settings, tests, curves, per, conv))
     metrics = {
         "q_rms_rel": max(p["q_rms_rel"] for p in per.values()),
         "ev_rms": max(p["ev_rms"] for p in per.values()),
@@ -344,9 +469,16 @@ def run(ctx: RunContext) -> SceneResult:
     _plot(out / "triaxial_curves.png", tests, curves,
           f"triaxial ({data.name}): data, material point, FEM, DLSM {lv.n}^3 [{ctx.level}]")
     files.append("triaxial_curves.png")
-    with warnings.catch_warnings():  # one particle size per method: no order to fit
+    size_rows = [r for r in conv if r["study"] == "size"]
+    with warnings.catch_warnings():  # at test: one particle size per method, no order to fit
         warnings.simplefilter("ignore")
-        speed_accuracy(out / "triaxial_speed_accuracy.png", conv, "triaxial: q_rms_rel vs material point")
+        if size_rows:
+            s3s = size_rows[0]["sigma3_kpa"]
+            speed_accuracy(out / "triaxial_speed_accuracy.png", size_rows,
+                           f"triaxial {s3s:g} kPa: q_rms_rel vs material point (DLSM: particle size, "
+                           "both solvers; FEM P1: mesh size)")
+        else:
+            speed_accuracy(out / "triaxial_speed_accuracy.png", conv, "triaxial: q_rms_rel vs material point")
     files.append("triaxial_speed_accuracy.png")
     if st_last is not None:
         write_snapshot(out / "triaxial_last.vtu", st_last)
