@@ -27,8 +27,10 @@ equilibrium exists) or the step budget is spent; non-convergence is reported, ne
 
 from __future__ import annotations
 
+import re
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -76,18 +78,53 @@ def _broken(st) -> np.ndarray:
     return st.bond_state == kernels.BOND_BROKEN
 
 
+def _chunk_files(path: Path) -> list[tuple[int, int, Path]]:
+    """The chunk checkpoints of one stage's tag path: (chunk index, steps before the chunk,
+    file), in chunk order. File names: ``TAG_chunkJ_fromS.npz``."""
+    out = []
+    for f in path.parent.glob(f"{path.stem}_chunk*_from*.npz"):
+        m = re.fullmatch(re.escape(path.stem) + r"_chunk(\d+)_from(\d+)\.npz", f.name)
+        if m:
+            out.append((int(m.group(1)), int(m.group(2)), f))
+    return sorted(out)
+
+
 def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, label: str,
                  ck: Checkpoints = no_checkpoints) -> dict:
-    """Apply the load factors and relax in chunks; returns steps, converged, collapsed, ratio."""
-    steps, conv, collapsed, ratio = 0, False, False, float("nan")
-    u_start = st.u[crest].copy()
-    first = True
+    """Apply the load factors and relax in chunks of CHUNK steps (one quasi_static call each,
+    so the crest can be watched between them); returns steps, converged, collapsed, ratio.
+
+    Checkpoints: one tag per stage (``ck(label)``); chunk J writes ``TAG_chunkJ_fromS.npz``
+    (S: the stage's steps before it) and, once it has finished, the stage's older chunk files
+    are removed: at most two files per stage while a chunk runs, one after it. On resume the
+    stage jumps to its last chunk file (a finished chunk restores its end state, a stopped one
+    continues), the steps before it taken from the name: bit for bit the uninterrupted run."""
+    kw = ck(label)
+    path = kw.get("checkpoint_path")
+    j, steps = 0, 0
+    resume = False
+    if path is not None and kw.get("resume"):
+        found = _chunk_files(Path(path))
+        if found:
+            j, steps, _ = found[-1]
+            resume = True
+    conv, collapsed, ratio = False, False, float("nan")
+    u_start = st.u[crest].copy()  # the stage's start (on resume: restored by the previous stage)
     while steps < budget:
-        inc = ex.Increment(factors=factors if first else {}, label=label)
-        first = False
+        inc = ex.Increment(factors=factors if j == 0 else {}, label=label)
         n = min(CHUNK, budget - steps)
+        kwj = {}
+        if path is not None:
+            kwj = {"checkpoint_path": Path(path).with_name(f"{Path(path).stem}_chunk{j}_from{steps}.npz"),
+                   "checkpoint_every_steps": kw.get("checkpoint_every_steps", 0), "resume": resume}
         hist = ex.quasi_static(st, cond, [inc], ex.QuasiStaticSettings(tol=TOL, max_steps=n),
-                               progress=False, **ck(f"{label}_from{steps}")) if n > 0 else None
+                               progress=False, **kwj)
+        resume = False
+        if path is not None:  # chunk j has finished and is checkpointed: drop the older ones
+            for jj, _, f in _chunk_files(Path(path)):
+                if jj < j:
+                    f.unlink(missing_ok=True)
+        j += 1
         steps += hist.steps[0]
         ratio = float(hist.ratio[0])
         conv = bool(hist.converged[0])
