@@ -103,20 +103,41 @@ def _view_and_save(p, lat: Lattice, path: str, view: str = "isometric") -> None:
 
 def plot_cracks(lat: Lattice, bond_broken: np.ndarray, u: np.ndarray, path: str, title: str,
                 magnify: float = 0.0, view: str = "z",
-                window_size: tuple[int, int] = (1200, 800)) -> None:
+                window_size: tuple[int, int] = (1200, 800)) -> bool:
     """Render a fractured lattice to ``path``: particles coloured by damage (the fraction of
     their bonds that broke, 0-1), broken bonds as red lines between their particles.
 
     bond_broken: (n_bonds,) bool; u: (N, 3) displacements (m), drawn ``magnify`` times
     (0: undeformed positions); view: "isometric" or the axis to look along ("x", "y", "z";
-    a plane slice is always seen along its plane axis)."""
-    import pyvista as pv
+    a plane slice is always seen along its plane axis).
+
+    The picture is rendered in a fresh process: VTK's off-screen context was measured to abort
+    (std::bad_alloc) in a process that had run dolfinx before. Returns whether it was written
+    (a failed render is a warning, never a failed run)."""
+    import multiprocessing as mp
+    import warnings
 
     x = lat.x0 + magnify * np.asarray(u)
-    count = np.bincount(lat.bond_i, minlength=lat.n_particles) + np.bincount(lat.bond_j, minlength=lat.n_particles)
+    args = (x, lat.bond_i, lat.bond_j, np.asarray(bond_broken, dtype=bool), float(lat.spacing),
+            lat.plane_axis, str(path), title, view, tuple(window_size))
+    proc = mp.get_context("spawn").Process(target=_render_cracks, args=args)
+    proc.start()
+    proc.join()
+    if proc.exitcode != 0:
+        warnings.warn(f"{path}: the crack picture could not be rendered (exit {proc.exitcode})")
+        return False
+    return True
+
+
+def _render_cracks(x, bond_i, bond_j, bond_broken, spacing, plane_axis, path, title, view,
+                   window_size) -> None:
+    import pyvista as pv
+
+    n = x.shape[0]
+    lat = _View(plane_axis)
+    count = np.bincount(bond_i, minlength=n) + np.bincount(bond_j, minlength=n)
     b = np.nonzero(bond_broken)[0]
-    broken = (np.bincount(lat.bond_i[b], minlength=lat.n_particles)
-              + np.bincount(lat.bond_j[b], minlength=lat.n_particles))
+    broken = np.bincount(bond_i[b], minlength=n) + np.bincount(bond_j[b], minlength=n)
     cloud = pv.PolyData(x)
     cloud["damage"] = broken / np.maximum(count, 1)
     p = _plotter(window_size)
@@ -124,7 +145,14 @@ def plot_cracks(lat: Lattice, bond_broken: np.ndarray, u: np.ndarray, path: str,
                render_points_as_spheres=True, scalar_bar_args={"title": "damage (broken / bonds)",
                                                               "color": "black"})
     if b.size:
-        cells = np.column_stack([np.full(b.size, 2), lat.bond_i[b], lat.bond_j[b]]).ravel()
+        cells = np.column_stack([np.full(b.size, 2), bond_i[b], bond_j[b]]).ravel()
         p.add_mesh(pv.PolyData(x, lines=cells), color="red", line_width=2)
-    p.add_text(f"{title}: {b.size} broken bonds, h = {lat.spacing:g} m", font_size=10, color="black")
+    p.add_text(f"{title}: {b.size} broken bonds, h = {spacing:g} m", font_size=10, color="black")
     _view_and_save(p, lat, path, view)
+
+
+class _View:
+    """What :func:`_view_and_save` reads of a lattice (a spawned renderer gets no Lattice)."""
+
+    def __init__(self, plane_axis):
+        self.plane_axis = plane_axis

@@ -246,9 +246,9 @@ def run(ctx: RunContext) -> SceneResult:
     files.append("crack.png")
     from dlsm.geometry.plot import plot_cracks
 
-    plot_cracks(lat, st.bond_state == kernels.BOND_BROKEN, st.u, str(ctx.out_dir / "crack_3d.png"),
-                "notched tension (DC-DLSM)", view="isometric")
-    files.append("crack_3d.png")
+    if plot_cracks(lat, st.bond_state == kernels.BOND_BROKEN, st.u, str(ctx.out_dir / "crack_3d.png"),
+                   "notched tension (DC-DLSM)", view="isometric"):
+        files.append("crack_3d.png")
     with open(ctx.out_dir / "broken_bonds.csv", "w") as fh:
         fh.write("x_m,y_m,z_m\n")
         for p in mid:
