@@ -63,3 +63,40 @@ def test_every_pressure_within_tolerance_and_fem_tighter(scene_run):
         # the FEM cube is homogeneous: it differs from the material point only by its
         # second-order increments, well below the lattice's boundary-layer error
         assert p["fem_q_rms_rel"] < p["q_rms_rel"]
+
+
+
+def test_both_solvers_converge_with_particle_size_and_agree_within_the_explicit_tolerance():
+    """Issues #7/#8 at small scale: the 300 kPa cube at 4 and 6 particles across, both solvers,
+    the test level's 24 shear increments. The lattice's boundary layer (softer by ~0.45/n)
+    shrinks with n, so each solver's q_rms_rel against the material point must fall from n = 4
+    to 6. Both solve the same lattice equations and differ only in how an increment is
+    integrated (explicit: first order, tangent at the increment's start; implicit: trapezoidal),
+    so at each n they must agree to within the explicit run's own convergence tolerance: its
+    change over the size step plus its change when the increments are doubled (the scene's
+    implicit_vs_explicit criterion; the size step alone is not enough at 24 increments: measured
+    0.0074 apart at n = 6 against a size step of 0.0063)."""
+    import numpy as np
+
+    from dlsm.material.calibration import fit_dc
+    from dlsm.material.triaxial_data import read_triaxial_csv
+    from verification.scenes import triaxial as tri
+
+    tests = read_triaxial_csv(tri.DEFAULT_DATA)
+    params, settings = fit_dc(tests, source="bundled").params, tri.SCENE_SETTINGS
+    t = min(tests, key=lambda t: abs(t.sigma3_kpa - tri.SWEEP_SIGMA3_KPA))
+    s3 = float(t.sigma3_kpa)
+    eps_max = float(min(tri.EPS_CAP, np.max(t.eps_axial)))
+    m = tri.LEVELS["test"].n_shear
+    err = {}
+    for solver, n, inc in [(s, n, m) for s in tri.SOLVERS for n in (4, 6)] + [("explicit", 6, 2 * m)]:
+        d = tri.dlsm_triaxial(params, settings, s3, n, tri.SIDE_M, tri.shear_targets(eps_max, inc), solver, 4)
+        assert d["converged"]
+        err[solver, n, inc] = tri.compare(params, settings, s3, d)[0]
+    for solver in tri.SOLVERS:
+        assert err[solver, 6, m] < err[solver, 4, m], err
+    own = abs(err["explicit", 4, m] - err["explicit", 6, m]) + abs(err["explicit", 6, 2 * m] - err["explicit", 6, m])
+    for n in (4, 6):
+        assert abs(err["implicit", n, m] - err["explicit", n, m]) < own, err
+    assert tri.observed_order([tri.SIDE_M / 4, tri.SIDE_M / 6],
+                              [err["explicit", 4, m], err["explicit", 6, m]]) > 0
