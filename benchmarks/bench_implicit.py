@@ -16,6 +16,16 @@ halvings (implicit), peak force, the displacement at which it comes and the brok
 
 Run: .venv/bin/python -m benchmarks.bench_implicit [--no-explicit-above N] [--sizes 0.0025,0.00125]
      [--notched test|quick|none]
+
+Notch line (``--notch-mm 1.0[,0.5]``, replaces the cases above): the notch plate solved by the
+implicit solver alone at the given particle sizes (mm), each path of ``--paths`` (auto,
+assembled, matrix-free; see dlsm.solvers.implicit.LinearSystem) in a process of its own so that
+its peak memory (ru_maxrss, lattice and state included) is its own; then the FEM reference
+(P2, notch mesh ``--fem-mm``, default 0.5 mm, its finest) in another, sampled at the lattices'
+monitoring rows. Prints per run: path, particles, dofs, the estimated assembled K (GB), wall s
+(lattice build, solve, total), Krylov iterations, peak memory (GB), sigma_xx error against the
+FEM (max over the line / max |FEM|, as verification/scenes/notch.py), and the FEM's wall s,
+dofs and memory. ``--notch-mm 0.5`` (4.8e6 unknowns) takes minutes and ~10 GB.
 """
 
 from __future__ import annotations
@@ -118,6 +128,107 @@ def _notched(level: str) -> None:
               flush=True)
 
 
+def _notch_child(h: float, path: str, out: str) -> None:
+    """One implicit notch solve at particle size h (m) on ``path``; figures and the monitoring
+    line's rows written to ``out`` (npz)."""
+    import resource
+
+    from dlsm.geometry.scenes import notch_plate
+    from dlsm.lattice import build_lattice
+    from dlsm.solvers import explicit as ex
+    from dlsm.solvers import implicit as im
+    from dlsm.state import ElasticMaterial, EngineSettings, new_state
+    from verification.scenes.notch import E_PA, NU, RHO, _conditions
+
+    for mf in (False, True):  # numba (cached) and PETSc start-up, not timed
+        _, make, _, _, _, _ = _cube_case(6)
+        st, cond = make()
+        im.quasi_static(st, cond, [ex.Increment(label="warm-up")], progress=False,
+                        system=im.LinearSystem(matrix_free=mf, direct_below=0))
+    t0 = time.perf_counter()
+    lat = build_lattice(notch_plate(), h)
+    st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings())
+    cond = _conditions(lat)
+    t1 = time.perf_counter()
+    est = im.assembled_bytes(st)
+    system = im.LinearSystem(matrix_free={"auto": None, "assembled": False, "matrix-free": True}[path])
+    stats = im.ImplicitStats()
+    hist = im.quasi_static(st, cond, [ex.Increment(label="load")], im.ImplicitSettings(tol=1e-5),
+                           progress=False, stats=stats, system=system)
+    t2 = time.perf_counter()
+    mode = system.mode
+    system.close()
+    idx = lat.sets["monitor"]
+    y = lat.x0[idx, 1]
+    key = np.round(y / (0.5 * h)).astype(np.int64)  # rows as verification/scenes/notch.py
+    rows = np.unique(key)
+    ys = np.array([np.mean(y[key == r]) for r in rows])
+    sxx = np.array([np.mean(st.stress[idx[key == r], 0]) for r in rows])
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0
+    np.savez(out, y=ys, sxx=sxx, particles=lat.n_particles, dofs=stats.dofs, est=est,
+             build_s=t1 - t0, solve_s=t2 - t1, its=stats.iterations, solves=stats.solves,
+             rss=rss, mode=mode, converged=all(hist.converged), asm_s=stats.assembly_s,
+             lin_s=stats.solve_s)
+
+
+def _fem_child(hn: float, points: str, out: str) -> None:
+    import resource
+
+    from reference_fem.api import solve_notch_plate
+
+    pts = np.load(points)
+    t0 = time.perf_counter()
+    sol = solve_notch_plate(notch_mesh_size_m=hn, sample_points_m=pts)
+    wall = time.perf_counter() - t0
+    np.savez(out, sxx=sol.extra["points_sxx_pa"], wall=wall, dofs=sol.dofs,
+             rss=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0)
+
+
+def _notch_line(sizes_mm: list[float], paths: list[str], fem_mm: float) -> None:
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = []
+        for hmm in sizes_mm:
+            for path in paths:
+                out = str(Path(tmp) / f"r{len(runs)}.npz")
+                subprocess.run([sys.executable, "-m", "benchmarks.bench_implicit", "--_child",
+                                f"{hmm * 1e-3!r},{path},{out}"], check=True)
+                r = dict(np.load(out))
+                r.update(size_mm=hmm, path=path)
+                runs.append(r)
+        pts = np.concatenate([np.column_stack([np.full(r["y"].size, 0.1), r["y"],
+                                               np.full(r["y"].size, 0.005)]) for r in runs])
+        np.save(Path(tmp) / "pts.npy", pts)
+        fout = str(Path(tmp) / "fem.npz")
+        subprocess.run([sys.executable, "-m", "benchmarks.bench_implicit", "--_fem",
+                        f"{fem_mm * 1e-3!r},{Path(tmp) / 'pts.npy'},{fout}"], check=True)
+        fem = dict(np.load(fout))
+    print(f"notch implicit: {'h mm':>5} {'path':<12}{'particles':>10}{'dofs':>9}{'K est GB':>9}"
+          f"{'build s':>8}{'solve s':>8}{'(asm':>6}{'lin)':>6}{'total s':>8}{'its':>5}"
+          f"{'peak GB':>8}{'err max':>8}")
+    off = 0
+    base = {}
+    for r in runs:
+        f = fem["sxx"][off:off + r["y"].size]
+        off += r["y"].size
+        err = float(np.max(np.abs(r["sxx"] - f)) / np.max(np.abs(f)))
+        b = base.setdefault(r["size_mm"], r["sxx"])
+        same = float(np.max(np.abs(r["sxx"] - b)) / np.max(np.abs(b)))
+        print(f"{'':16}{r['size_mm']:>5g} {str(r['mode']):<12}{int(r['particles']):>10}"
+              f"{int(r['dofs']):>9}{float(r['est']) / 1e9:>9.2f}{float(r['build_s']):>8.1f}"
+              f"{float(r['solve_s']):>8.1f}{float(r['asm_s']):>6.1f}{float(r['lin_s']):>6.1f}"
+              f"{float(r['build_s'] + r['solve_s']):>8.1f}{int(r['its']):>5}"
+              f"{float(r['rss']) / 1e9:>8.2f}{err:>8.4f}"
+              + ("" if same == 0.0 else f"  (sxx vs first path: {same:.1e})")
+              + ("" if bool(r["converged"]) else "  NOT CONVERGED"), flush=True)
+    print(f"FEM P2 notch mesh {fem_mm:g} mm: {float(fem['wall']):.1f} s, {int(fem['dofs'])} dofs, "
+          f"peak {float(fem['rss']) / 1e9:.2f} GB")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="0.0025,0.00125", help="notch particle sizes (m), comma separated")
@@ -127,7 +238,29 @@ def main() -> None:
                    help="skip the explicit run on cases with more particles than this")
     p.add_argument("--notched", default="test", choices=("test", "quick", "none"),
                    help="level of the notched-tension fracture line (none: skip)")
+    p.add_argument("--notch-mm", default="", help="notch line: implicit particle sizes (mm), "
+                   "comma separated (replaces the other cases)")
+    p.add_argument("--paths", default="auto", help="notch line: linear-solver paths, comma "
+                   "separated: auto, assembled, matrix-free")
+    p.add_argument("--fem-mm", type=float, default=0.5, help="notch line: FEM notch mesh (mm)")
+    p.add_argument("--_child", default="", help=argparse.SUPPRESS)
+    p.add_argument("--_fem", default="", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args._child:
+        h, path, out = args._child.split(",")
+        _notch_child(float(h), path, out)
+        return
+    if args._fem:
+        hn, pts, out = args._fem.split(",")
+        _fem_child(float(hn), pts, out)
+        return
+    if args.notch_mm:
+        paths = args.paths.split(",")
+        for pth in paths:
+            if pth not in ("auto", "assembled", "matrix-free"):
+                p.error(f"--paths: unknown path {pth!r} (auto, assembled, matrix-free)")
+        _notch_line([float(x) for x in args.notch_mm.split(",")], paths, args.fem_mm)
+        return
     _run(_cube_case(6), args.tol, True)  # numba compilation and PETSc start-up, not timed
     cases = [_notch_case(float(h)) for h in args.sizes.split(",")] + [_cube_case(args.cube)]
     head = (f"{'case':<20}{'particles':>10}{'dofs':>9}{'asm s':>8}{'solve s':>9}{'its':>5}"
