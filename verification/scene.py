@@ -58,16 +58,16 @@ class RunContext:
     or settings). On ``--resume`` a finished call restores its end state and history from its
     checkpoint and a call that was stopped continues where it stopped, bit for bit; the
     implicit solver has no checkpoints (do not pass the kwargs to it). A tag used twice in
-    one run is a programming error (ValueError). For the scenes still to be wired:
-    ``notch.py`` passes ``**ctx.checkpoint(f"h{h * 1e3:g}mm")`` (through a ``ck`` argument of
-    its profile helper) to :func:`verification.statics.solve_linear`, which forwards it to the
-    explicit solver; ``notched_tension.py`` calls ``ex.quasi_static`` once per displacement
-    increment, so its tag names the increment (e.g. ``f"inc{k}"``).
+    one run is a programming error (ValueError). ``notch.py`` passes
+    ``**ck(f"h{h * 1e3:.4g}mm")`` through :func:`verification.statics.solve_linear`;
+    ``notched_tension.py`` calls ``ex.quasi_static`` once per displacement increment and tags
+    each (``f"pull_{k}"``).
 
     Disk: each tag keeps a complete checkpoint (the whole state, about 330 bytes per bond)
     until the scene's summary is written, because on resume the scene code between two calls
-    reads the state each call left. A loop of many short calls (dam-seismic's 1000-step
-    chunks) therefore keeps one file per chunk: prefer one call per stage.
+    reads the state each call left. A loop of many short calls keeps one file per call unless
+    it removes what it no longer needs: dam-seismic keeps one tag per stage and deletes a
+    chunk's file once the next chunk has finished (at most two per stage).
 
     checkpoint_dir: None = no checkpoints; checkpoint_every_steps: relaxation steps between
     checkpoints inside an increment (0: only at increment ends); resume: continue from the
