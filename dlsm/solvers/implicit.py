@@ -225,9 +225,15 @@ PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "
 # 3x3 blocks and eliminated columns included) and makes GMRES 3x cheaper per iteration.
 DROP_BELOW = 1e-12
 # The matrix-free path (KOperator + GAMG on the one-hop spring matrix) takes over when the
-# assembled K would need more than this (assembled_bytes): on a 24 GB machine with 2 cores,
-# the assembled path's K plus GAMG set-up on it stays well inside the memory up to this size
-# (notch 1.0 mm: see benchmarks/bench_implicit.py --notch-mm for the figures of both paths).
+# assembled K would need more than this (assembled_bytes). Measured on the notch plate, 2 cores
+# (benchmarks/bench_implicit.py --notch-mm, both paths, same sigma_xx to 7e-11):
+#   1.67 mm, 125,205 unknowns, K est. 0.71 GB: assembled 11.8 s, 22 its, peak 1.33 GB;
+#                                              matrix-free 4.3 s, 24 its, peak 0.70 GB
+#   1.0 mm, 580,037 unknowns, K est. 3.58 GB:  assembled 63.2 s, 19 its, peak 5.42 GB;
+#                                              matrix-free 20.9 s, 22 its, peak 2.17 GB
+# The matrix-free path is faster already at mid sizes (its V-cycle works on ~19 blocks per
+# row instead of ~50 kept of ~90); the assembled path stays the default below 3 GB, where it
+# is the tested reference (exact K, LU below direct_below, sticky fracture patterns).
 MATRIX_FREE_ABOVE_BYTES = 3.0e9
 # Shear share of the matrix-free path's preconditioner matrix (kernels.spring_stiffness_values:
 # 0 normal springs only, 1 the shear term's affine part; negative k_s, nu > 0.25 by Eq. 20,
