@@ -25,7 +25,8 @@ its peak memory (ru_maxrss, lattice and state included) is its own; then the FEM
 monitoring rows. Prints per run: path, particles, dofs, the estimated assembled K (GB), wall s
 (lattice build, solve, total), Krylov iterations, peak memory (GB), sigma_xx error against the
 FEM (max over the line / max |FEM|, as verification/scenes/notch.py), and the FEM's wall s,
-dofs and memory. ``--notch-mm 0.5`` (4.8e6 unknowns) takes minutes and ~10 GB.
+dofs and memory. ``--notch-mm 0.5`` (4.6e6 unknowns, matrix-free) took 215 s and 15.9 GB
+peak on 2 cores (21 GMRES iterations; sigma_xx error 6.2 % against FEM at 0.5 mm, 1.0 mm: 6.0 %).
 """
 
 from __future__ import annotations
