@@ -76,9 +76,10 @@ SLICE_PARTICLES = {"test": 3, "quick": 3, "full": 3}
 # increments per layer: explicit relaxation re-evaluates the tangent every step (4 sub-steps
 # instead of 1 moved the peak settlement by 2 % at h = 2.25 m); the implicit driver's
 # trapezoidal increments are second order: at h = 2.25 m the peak settlement with 2 / 4 / 8 per
-# layer was 0.55343 / 0.55468 / 0.55495 m (4 is 0.05 % from 8 at half the cost); the FEM is
-# mid-increment (second order)
-N_SUB = {"explicit": 1, "implicit": 4}
+# layer was 0.55343 / 0.55468 / 0.55495 m: 2 is 0.3 % from 8, well inside the explicit
+# reference's own 2 % increment error, at a quarter of the cost; the FEM is mid-increment
+# (second order)
+N_SUB = {"explicit": 1, "implicit": 2}
 FEM_N_SUB = 4
 
 TOLERANCES = {
