@@ -275,6 +275,12 @@ def run(ctx: RunContext) -> SceneResult:
               "dam-seismic: crest displacement against lambda", logy=True)
     files.append("crest_vs_lambda.png")
     files += ["dam_seismic_final.vtu"] + (["dam_seismic_0.5g.vtu"] if r05 is not None else [])
+    from dlsm.geometry.plot import plot_cracks
+
+    last = done[-1]["label"] if done else "gravity"
+    if plot_cracks(lat, st.bond_state == kernels.BOND_BROKEN, st.u, str(ctx.out_dir / "cracks.png"),
+                   f"dam-seismic after {last}"):
+        files.append("cracks.png")
     return SceneResult(
         scene=NAME, level=ctx.level, metrics=metrics,
         methods={"dlsm": MethodStats(wall_s=wall, particles=lat.n_particles, bonds=lat.n_bonds,
