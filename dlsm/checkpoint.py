@@ -1,4 +1,5 @@
-"""Checkpoints of explicit runs: everything a run needs to continue, bit for bit, in one .npz.
+"""Checkpoints of explicit and implicit runs: everything a run needs to continue, bit for bit,
+in one .npz.
 
 A checkpoint holds
 - every array and scalar of the :class:`dlsm.state.State` (u, v, force, fext, masses, strain,
@@ -11,7 +12,11 @@ A checkpoint holds
 - the :class:`dlsm.conditions.Conditions` (restraints, prescribed velocities, loads, load
   factors, displacement controls) and the quasi-static :class:`History` so far;
 - ``increment_index``: the number of finished increments, and ``partial``: where the
-  unfinished one stopped (None at a stage boundary), plus ``meta`` (which run wrote it).
+  unfinished one stopped (None at a stage boundary), plus ``meta`` (which run wrote it);
+- ``aux``: what a solver carries besides the state (the implicit driver's linear-system state:
+  sticky matrix mask, preconditioner set-up values, counters; see
+  :meth:`dlsm.solvers.implicit.LinearSystem.checkpoint_state`), ndarray values stored raw,
+  the rest as JSON.
 
 Written atomically (:func:`dlsm.io._atomic`: temporary file in the same folder, fsync, then
 ``os.replace``), so a kill at any moment leaves the previous checkpoint or the new one, never a
@@ -51,6 +56,7 @@ class Checkpoint:
     increment_index: int
     partial: dict | None = None
     meta: dict = field(default_factory=dict)
+    aux: dict = field(default_factory=dict)
 
 
 # -- material, settings, history as JSON ------------------------------------------------------
@@ -109,11 +115,13 @@ def _state_array_names(state) -> list[str]:
 # -- writing ----------------------------------------------------------------------------------
 def save_checkpoint(path: str | Path, state, conditions: Conditions, history,
                     increment_index: int, partial: dict | None = None,
-                    meta: dict | None = None) -> Path:
+                    meta: dict | None = None, aux: dict | None = None) -> Path:
     """Write a checkpoint of ``state`` (a :class:`dlsm.state.State`), ``conditions``, the
     ``history`` (a :class:`dlsm.solvers.explicit.History`) and ``increment_index`` (finished
     increments) to ``path`` (.npz), atomically. ``partial``: JSON-able description of where an
-    unfinished increment stopped; ``meta``: JSON-able facts about the run that wrote it."""
+    unfinished increment stopped; ``meta``: JSON-able facts about the run that wrote it;
+    ``aux``: a solver's own state, name -> ndarray (stored raw, bit-exact) or JSON-able value.
+    ``history`` may be None (a dynamic run)."""
     arrays: dict[str, np.ndarray] = {}
     for name in _state_array_names(state):
         arrays[f"state.{name}"] = getattr(state, name)
@@ -143,6 +151,10 @@ def save_checkpoint(path: str | Path, state, conditions: Conditions, history,
     control_names = list(conditions.controls)
     for i, k in enumerate(control_names):
         arrays[f"cond.control_idx.{i}"] = conditions.controls[k][0]
+    aux = aux or {}
+    aux_arrays = sorted(k for k, v in aux.items() if isinstance(v, np.ndarray))
+    for i, k in enumerate(aux_arrays):
+        arrays[f"aux.{i}"] = aux[k]
     header = {
         "format": FORMAT,
         "increment_index": int(increment_index),
@@ -160,6 +172,8 @@ def save_checkpoint(path: str | Path, state, conditions: Conditions, history,
                        "factors": {k: float(v) for k, v in conditions.factors.items()},
                        "controls": [[k, int(conditions.controls[k][1])] for k in control_names]},
         "history": history_to_dict(history) if history is not None else None,
+        "aux_arrays": aux_arrays,
+        "aux_json": {k: v for k, v in aux.items() if not isinstance(v, np.ndarray)},
     }
     arrays["header"] = np.array(json.dumps(header))
 
@@ -231,8 +245,11 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     st = State(lattice=lat, material=material_from_dict(header["material"]),
                settings=EngineSettings(**header["settings"]), extra=extra, **kw)
     hist = history_from_dict(header["history"]) if header["history"] is not None else None
+    aux = dict(header.get("aux_json", {}))
+    for i, k in enumerate(header.get("aux_arrays", [])):
+        aux[k] = a[f"aux.{i}"]
     return Checkpoint(st, _conditions(header, a, lat), hist, int(header["increment_index"]),
-                      header["partial"], header["meta"])
+                      header["partial"], header["meta"], aux)
 
 
 def load_checkpoint(path: str | Path):

@@ -614,31 +614,73 @@ def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
 
 
 def dynamic(st: State, cond: Conditions, n_steps: int, every: int = 0,
-            callback=None, progress: bool = True) -> None:
+            callback=None, progress: bool = True, checkpoint_path=None,
+            checkpoint_every_steps: int = 0, resume: bool = False) -> None:
     """Undamped (chi as set) dynamics for n_steps with physical masses; the time step is
     re-evaluated every check_interval steps if stiffnesses change. callback(st) runs every
-    ``every`` steps."""
+    ``every`` steps.
+
+    checkpoint_path: write a checkpoint (:mod:`dlsm.checkpoint`, history None) at the end and,
+    if checkpoint_every_steps > 0, every that many steps (at the next chunk end: chunks are
+    check_interval steps, or ``every`` if smaller); SIGINT/SIGTERM then write one at the next
+    chunk end and stop (see _Interrupts). resume: continue from the checkpoint at
+    checkpoint_path if there is one (``st`` and ``cond`` built as for the first run, restored
+    in place), bit for bit the uninterrupted run; the callback runs only for the steps taken
+    after the resume. A checkpoint of a call with another n_steps or ``every`` is refused."""
+    if checkpoint_every_steps < 0:
+        raise InputError(f"dynamic: checkpoint_every_steps must be >= 0, got {checkpoint_every_steps}")
+    if resume and checkpoint_path is None:
+        raise InputError("dynamic: resume needs a checkpoint_path")
     check_material(st)
     st.m_inert[:] = st.mass
     cond.apply(st)
     if st.dt <= 0:
         set_time_step(st)
-    bar = Progress(n_steps, "dlsm dynamic", enabled=progress)
+    run_id = f"dynamic n_steps={int(n_steps)} every={int(every)}"
     done = 0
+    if resume and os.path.exists(checkpoint_path):
+        from dlsm import checkpoint as ckp
+
+        ck = ckp.read_checkpoint(checkpoint_path)
+        if ck.meta.get("run") != run_id:
+            raise InputError(f"{checkpoint_path}: checkpoint written by another run (not a "
+                             f"dynamic run of {n_steps} steps, every {every}); remove it or use "
+                             "another path")
+        ckp.restore_into(st, cond, ck)
+        done = int(ck.partial["done"])
+
+    def save() -> None:
+        from dlsm.checkpoint import save_checkpoint
+
+        save_checkpoint(checkpoint_path, st, cond, None, int(done >= n_steps),
+                        {"done": done}, {"run": run_id})
+
+    bar = Progress(n_steps, "dlsm dynamic", enabled=progress)
     ci = st.settings.check_interval
     chunk = min(ci, every) if every else ci
-    while done < n_steps:
-        n = min(chunk, n_steps - done)
-        broken = advance(st, n - 1, want_stress=False) if n > 1 else 0
-        st.extra["v_prev"] = st.v.copy()  # v at t - dt/2, for the energy at t (leapfrog)
-        broken += advance(st, 1)
-        done += n
-        check_finite(st, "dynamic run")
-        if st.is_dc or broken:
-            set_time_step(st)
-        if every and callback is not None and done % every == 0:
-            callback(st)
-        bar.update(done)
+    last = done
+    with _Interrupts(checkpoint_path is not None) as intr:
+        while done < n_steps:
+            n = min(chunk, n_steps - done)
+            broken = advance(st, n - 1, want_stress=False) if n > 1 else 0
+            st.extra["v_prev"] = st.v.copy()  # v at t - dt/2, for the energy at t (leapfrog)
+            broken += advance(st, 1)
+            done += n
+            check_finite(st, "dynamic run")
+            if st.is_dc or broken:
+                set_time_step(st)
+            if every and callback is not None and done % every == 0:
+                callback(st)
+            bar.update(done)
+            if checkpoint_path is not None and (
+                    done >= n_steps or intr.pending is not None
+                    or (checkpoint_every_steps > 0 and done - last >= checkpoint_every_steps)):
+                save()
+                last = done
+            if intr.pending is not None:
+                bar.close()
+                intr.stop(f"checkpoint at step {st.steps} of the dynamic run written to "
+                          f"{checkpoint_path}")
     bar.close()
 
 

@@ -263,6 +263,10 @@ class LinearSystem:
     on the one-hop spring matrix, whose pattern follows the active bonds (``sticky`` is
     ignored: breakage rebuilds it); no direct solve. ``mode`` says which path the last
     assembly took ("assembled" or "matrix-free").
+    keep_setup (checkpointed runs; :func:`quasi_static` sets it): keep a copy of the matrix
+    values the preconditioner was last set up with (one float per kept entry), so that
+    :meth:`checkpoint_state` / :meth:`restore_state` can rebuild, after a resume, the very GAMG
+    aggregation the interrupted run was reusing (see :meth:`restore_state`).
     Call :meth:`close` when done (frees PETSc objects)."""
 
     direct_below: int = 6000
@@ -283,6 +287,52 @@ class LinearSystem:
     _setup_its: int = 0
     _rebuild: bool = False
     _petsc: dict = field(default_factory=dict)
+    keep_setup: bool = False
+    _setup_data: np.ndarray | None = None
+    _replay: np.ndarray | None = None
+    _restored_key: np.ndarray | None = None
+
+    def checkpoint_state(self) -> dict:
+        """What a resumed run needs to solve bit for bit as this system would: the path
+        (mode), the sticky mask (kept entries, history dependent), the last compacted
+        structure, the preconditioner's set-up iteration count and rebuild flag, and, if a
+        PETSc preconditioner is live and keep_setup is on, the values it was set up with.
+        name -> ndarray or JSON value (:func:`dlsm.checkpoint.save_checkpoint` aux)."""
+        out: dict = {"ls.mode": self.mode, "ls.setup_its": int(self._setup_its),
+                     "ls.rebuild": bool(self._rebuild), "ls.live": bool(self._petsc)}
+        if self._mask is not None:
+            out["ls.mask"] = self._mask
+            out["ls.key"] = self.pattern.key
+        if self._csr is not None:
+            out["ls.indptr"], out["ls.indices"] = self._csr[0], self._csr[1]
+        if self._petsc and self._setup_data is not None:
+            out["ls.setup_data"] = self._setup_data
+        return out
+
+    def restore_state(self, d: dict) -> None:
+        """Take over a :meth:`checkpoint_state` (the pattern is rebuilt from the state, which
+        determines it). The next solve on the PETSc path, if the checkpointed system had a live
+        preconditioner whose set-up values were kept, first sets GAMG up with those values and
+        then hands it the current ones as the interrupted run did (pc_gamg_reuse_interpolation:
+        the aggregation and interpolation of the old set-up, coarse operators and smoothers of
+        the new values), so the Krylov solve is the same computation."""
+        if "ls.mode" not in d:
+            return
+        self.close()
+        self.pattern = None
+        self.mode = self.mode or str(d["ls.mode"])
+        self._setup_its = int(d["ls.setup_its"])
+        self._rebuild = bool(d["ls.rebuild"])
+        self._mask = np.array(d["ls.mask"]) if "ls.mask" in d else None
+        self._restored_key = np.array(d["ls.key"]) if "ls.key" in d else None
+        self._csr = ((np.array(d["ls.indptr"]), np.array(d["ls.indices"]), None)
+                     if "ls.indptr" in d else None)
+        self._new_structure = self._csr is None
+        sd = d.get("ls.setup_data")
+        self._replay = np.array(sd) if sd is not None else None
+        self._setup_data = self._replay
+        if d["ls.live"] and self._replay is None:
+            self._rebuild = True  # no set-up values kept: a fresh set-up (to Krylov tolerance)
 
     def assemble(self, st, fixed: np.ndarray) -> None:
         """Build (or refill) the eliminated matrix for the state's bonds and stiffnesses (the
@@ -297,10 +347,15 @@ class LinearSystem:
             return
         key = _pattern_key(st, self.sticky)
         if self.pattern is None or not np.array_equal(self.pattern.key, key):
+            # after restore_state: the checkpointed mask belongs to this pattern if the keys agree
+            keep = (self.pattern is None and self._restored_key is not None
+                    and np.array_equal(self._restored_key, key))
             self.pattern = stiffness_pattern(st, _index_dtype(), placed=self.sticky)
             self._vals = np.empty(self.pattern.sidx.size)
-            self._mask = None
+            if not keep:
+                self._mask = None
             self.patterns += 1
+        self._restored_key = None
         pat = self.pattern
         vals = stiffness_values(st, pat, fixed, _unit(st), self._vals)
         if self.sticky:
@@ -381,6 +436,10 @@ class LinearSystem:
         indptr, indices, data = self._csr
         ps = self._petsc
         fresh = not ps or self._new_structure or self._rebuild
+        # after restore_state: set up with the interrupted run's set-up values, then reuse
+        replay = self._replay if (fresh and not ps and not self._new_structure
+                                  and not self._rebuild) else None
+        self._replay = None
         if not fresh:  # same pattern: new values, keep the aggregation
             ps["M"].setValuesCSR(indptr, indices, data)
             ps["M"].assemble()
@@ -388,9 +447,12 @@ class LinearSystem:
             self.close()
             self._rebuild = False
             self.preconditioners += 1
+            setup = data if replay is None else replay
+            if self.keep_setup and replay is None:
+                self._setup_data = data.copy()
             # a copy (createAIJ): PETSc's set-up on a matrix wrapping our arrays
             # (createAIJWithArrays) was measured 30x slower
-            M = PETSc.Mat().createAIJ(size=(n, n), bsize=3, csr=(indptr, indices, data),
+            M = PETSc.Mat().createAIJ(size=(n, n), bsize=3, csr=(indptr, indices, setup),
                                       comm=PETSc.COMM_SELF)
             vecs = []
             for v in rigid_body_modes(st.lattice.x0).T:
@@ -421,6 +483,11 @@ class LinearSystem:
         else:
             ksp.setOperators(M)
         ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
+        if replay is not None:  # the old set-up, then the current values (as uninterrupted)
+            ksp.setUp()
+            M.setValuesCSR(indptr, indices, data)
+            M.assemble()
+            fresh = False
         rhs.array[:] = b
         ksp.solve(rhs, x)
         reason = ksp.getConvergedReason()
@@ -754,7 +821,8 @@ def _cascade(st, run: _Run, cap: int | None) -> tuple[bool, int, int, int, float
 
 def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSettings(),
                  measure_sets: list[str] | None = None, progress: bool = True,
-                 stats: ImplicitStats | None = None, system: LinearSystem | None = None):
+                 stats: ImplicitStats | None = None, system: LinearSystem | None = None,
+                 checkpoint_path=None, checkpoint_every_steps: int = 0, resume: bool = False):
     """The implicit twin of :func:`dlsm.solvers.explicit.quasi_static`: same increments, same
     placement rules (staged construction), same :class:`History` (``steps`` counts solves,
     ``broken`` the bonds broken in the increment).
@@ -774,14 +842,37 @@ def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSett
     cascade runs until no bond is over u_n*. The pattern covers the placed bonds (broken ones
     get zero stiffness) and the matrix structure and AMG aggregation are kept across events
     (:class:`LinearSystem`, sticky). Events, re-solves and halvings go to ``stats``.
+
+    Checkpoints (the explicit driver's keywords, :mod:`dlsm.checkpoint`): with
+    ``checkpoint_path`` a checkpoint is written after every increment (state, conditions,
+    history, and the solver's own state: the largest force sum seen, the linear system's
+    :meth:`LinearSystem.checkpoint_state`); SIGINT/SIGTERM during an increment are acted on at
+    its end, after its checkpoint (:class:`dlsm.solvers.explicit._Interrupts`: KeyboardInterrupt
+    or SystemExit(143)). The increment is the unit: its solves (and a fracture increment's
+    cascade and halvings) are not interrupted, so ``checkpoint_every_steps`` (>= 0) is accepted
+    for the explicit driver's signature and ignored. ``resume``: continue from the checkpoint
+    at checkpoint_path if there is one (finished increments skipped, ``st``, ``cond`` and a
+    passed ``system`` restored in place; a checkpoint of other increments, settings or measured
+    sets is refused): the result is bit for bit that of an uninterrupted run (the direct solve
+    is a function of the matrix alone, the sticky mask is restored; on the GMRES + GAMG path
+    the preconditioner is set up again with the values the interrupted run had set it up with
+    and then reused, see :meth:`LinearSystem.restore_state`). ``stats`` counts the work done in
+    this call only.
     """
+    import os
+
     from dlsm.errors import InputError
-    from dlsm.solvers.explicit import History, Progress, check_finite, place_and_check, record
+    from dlsm.solvers.explicit import (History, Progress, _Interrupts, _run_id, check_finite,
+                                       place_and_check, record)
 
     sets = list(measure_sets or [])
     for name in sets:
         if name not in st.lattice.sets:
             raise InputError(f"quasi-static: no particle set {name!r} to measure")
+    if checkpoint_every_steps < 0:
+        raise InputError(f"quasi-static: checkpoint_every_steps must be >= 0, got {checkpoint_every_steps}")
+    if resume and checkpoint_path is None:
+        raise InputError("quasi-static: resume needs a checkpoint_path")
     fracture = bool(st.settings.fracture)
     hist = History()
     bar = Progress(len(increments), "dlsm implicit", enabled=progress)
@@ -789,10 +880,37 @@ def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSett
     if own:
         system = LinearSystem(sticky=fracture)
     system.sticky = system.sticky or fracture
+    system.keep_setup = system.keep_setup or checkpoint_path is not None
     patterns0, precs0 = system.patterns, system.preconditioners
     run = _Run(settings, system, stats, force_sum(st))
+    run_id = "implicit " + _run_id(list(increments), settings, sets)
+    start_k = 0
+    if resume and os.path.exists(checkpoint_path):
+        from dlsm import checkpoint as ckp
+
+        ck = ckp.read_checkpoint(checkpoint_path)
+        if ck.meta.get("run") != run_id:
+            raise InputError(f"{checkpoint_path}: checkpoint written by another quasi-static run "
+                             "(other solver, increments, settings or measured sets); remove it "
+                             "or use another path")
+        ckp.restore_into(st, cond, ck)
+        hist, start_k = ck.history, ck.increment_index
+        run.force_max = float(ck.aux["force_max"])
+        system.restore_state(ck.aux)
+
+    def save(k_done: int) -> None:
+        if checkpoint_path is not None:
+            from dlsm.checkpoint import save_checkpoint
+
+            save_checkpoint(checkpoint_path, st, cond, hist, k_done, None,
+                            {"run": run_id, "solver": "implicit"},
+                            {"force_max": float(run.force_max), **system.checkpoint_state()})
+
+    intr = _Interrupts(checkpoint_path is not None)
+    intr.__enter__()
     try:
-        for k, incr in enumerate(increments):
+        for k in range(start_k, len(increments)):
+            incr = increments[k]
             place_and_check(st, cond, incr, k)
             label = incr.label or f"increment {k + 1}"
             f0 = {n: float(cond.factors[n]) for n in incr.factors}
@@ -872,7 +990,12 @@ def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSett
                 bar.close()
                 sys.stderr.write(f"dlsm: warning: {label}: {solves} implicit solves left the "
                                  f"unbalanced-force ratio at {ratio:.2e} > tol {settings.tol:.1e}\n")
+            save(k + 1)
+            if intr.pending is not None:
+                bar.close()
+                intr.stop(f"checkpoint after {label} written to {checkpoint_path}")
     finally:
+        intr.restore()
         if own:
             system.close()
         if stats is not None:
