@@ -41,10 +41,10 @@ def no_checkpoints(tag: str) -> dict[str, Any]:
 @dataclass
 class RunContext:
     """Everything a scene's ``run`` gets: level, options from the command line, output folder,
-    and where its explicit solves checkpoint.
+    and where its solves checkpoint.
 
-    Checkpoints (``python -m verification run ... --resume``): every explicit
-    ``quasi_static`` call of a scene passes ``**ctx.checkpoint(tag)``, with a ``tag`` that
+    Checkpoints (``python -m verification run ... --resume``): every ``quasi_static`` call of a
+    scene, explicit or implicit, passes ``**ctx.checkpoint(tag)``, with a ``tag`` that
     names that call uniquely within the scene's run and is the same in every run with the
     same level and options (build it from the call's own parameters, e.g. ``"h2.5mm"``,
     ``"sigma3_300kpa_shear"``; never from a counter of wall time or anything random)::
@@ -56,12 +56,18 @@ class RunContext:
     scene's ``run`` passes ``ck=ctx.checkpoint``) and calls ``**ck(tag)``. The build before
     the call must be deterministic (the checkpoint is refused for another lattice, material
     or settings). On ``--resume`` a finished call restores its end state and history from its
-    checkpoint and a call that was stopped continues where it stopped, bit for bit; the
-    implicit solver has no checkpoints (do not pass the kwargs to it). A tag used twice in
-    one run is a programming error (ValueError). ``notch.py`` passes
-    ``**ck(f"h{h * 1e3:.4g}mm")`` through :func:`verification.statics.solve_linear`;
-    ``notched_tension.py`` calls ``ex.quasi_static`` once per displacement increment and tags
-    each (``f"pull_{k}"``).
+    checkpoint and a call that was stopped continues where it stopped, bit for bit. The
+    implicit driver (:func:`dlsm.solvers.implicit.quasi_static`) checkpoints after every
+    increment (its solves are not interrupted; checkpoint_every_steps is ignored) and resumes
+    at the first unfinished one, bit for bit too (its linear system's state, sticky fracture
+    mask and GAMG set-up included). Its calls take tags of their own, distinct from the
+    explicit calls of the same scene run (both solvers may run in one): triaxial appends
+    ``_implicit``, dam-settlement ``..._implicit``. A tag used twice in one run is a
+    programming error (ValueError). ``notch.py`` passes ``**ck(f"h{h * 1e3:.4g}mm")``
+    through :func:`verification.statics.solve_linear` for its explicit sizes only;
+    ``notched_tension.py`` calls ``quasi_static`` once per displacement increment and tags each
+    (``f"pull_{k}"``, implicit ``f"pull_{k}_implicit"``; the implicit calls share one
+    LinearSystem, which each resumed call restores).
 
     Disk: each tag keeps a complete checkpoint (the whole state, about 330 bytes per bond)
     until the scene's summary is written, because on resume the scene code between two calls
@@ -84,7 +90,7 @@ class RunContext:
     _tags: set[str] = field(default_factory=set, repr=False)
 
     def checkpoint(self, tag: str) -> dict[str, Any]:
-        """kwargs for ``explicit.quasi_static``: checkpoint_path (``checkpoint_dir/TAG.npz``,
+        """kwargs for ``explicit.quasi_static`` / ``implicit.quasi_static``: checkpoint_path (``checkpoint_dir/TAG.npz``,
         characters other than letters, digits, ``.``, ``_``, ``-`` replaced by ``_``),
         checkpoint_every_steps, resume; {} when this run has no checkpoint_dir."""
         name = re.sub(r"[^A-Za-z0-9._-]", "_", str(tag)).strip(".") or "_"

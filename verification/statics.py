@@ -24,10 +24,10 @@ def solve_linear(st: State, cond: Conditions, solver: str, measure_sets: list[st
                  resume: bool = False) -> StaticResult:
     """Apply every load at full factor and solve for static equilibrium (linear elastic).
 
-    checkpoint_path, checkpoint_every_steps, resume: passed to the explicit solver's
-    :func:`dlsm.solvers.explicit.quasi_static` (a scene passes ``**ctx.checkpoint(tag)``);
-    the implicit solver has no checkpoints (a direct solve per increment, nothing to resume
-    inside it) and ignores them."""
+    checkpoint_path, checkpoint_every_steps, resume: passed to the solver's ``quasi_static``
+    (:func:`dlsm.solvers.explicit.quasi_static`, :func:`dlsm.solvers.implicit.quasi_static`;
+    a scene passes ``**ctx.checkpoint(tag)``, with a tag of its own per solver). The implicit
+    solver checkpoints after its one increment and ignores checkpoint_every_steps."""
     sets = list(measure_sets)
     if solver == "explicit":
         hist = explicit.quasi_static(st, cond, [explicit.Increment(label="load")],
@@ -36,7 +36,8 @@ def solve_linear(st: State, cond: Conditions, solver: str, measure_sets: list[st
                                      checkpoint_every_steps=checkpoint_every_steps, resume=resume)
     elif solver == "implicit":
         hist = implicit.quasi_static(st, cond, [explicit.Increment(label="load")],
-                                     implicit.ImplicitSettings(tol=tol), measure_sets=sets)
+                                     implicit.ImplicitSettings(tol=tol), measure_sets=sets,
+                                     checkpoint_path=checkpoint_path, resume=resume)
     else:
         raise InputError(f"unknown solver {solver!r} (explicit or implicit)")
     return StaticResult(steps=int(sum(hist.steps)), converged=all(hist.converged),

@@ -137,7 +137,8 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
         hist = explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000),
                                      **ck(f"{'le' if elastic else 'dc'}_h{h:g}m"))
     elif solver == "implicit":
-        hist = implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=1e-5))
+        hist = implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=1e-5),
+                                     **ck(f"{'le' if elastic else 'dc'}_h{h:g}m_implicit"))
     else:
         from dlsm.errors import InputError
 

@@ -172,7 +172,8 @@ def run(ctx: RunContext) -> SceneResult:
         incr = [ex.Increment(displacements_m={"pull": u}, label=f"u={u:.3e}")]
         if solver == "implicit":
             hist = im.quasi_static(st, cond, incr, IMPLICIT, measure_sets=["right"],
-                                   progress=False, stats=stats, system=system)
+                                   progress=False, stats=stats, system=system,
+                                   **ctx.checkpoint(f"pull_{k}_implicit"))
         else:
             hist = ex.quasi_static(st, cond, incr, QS, measure_sets=["right"], progress=False,
                                    **ctx.checkpoint(f"pull_{k}"))

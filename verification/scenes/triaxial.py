@@ -123,12 +123,12 @@ def shear_targets(eps_max: float, n: int, grading: float = 1.5) -> np.ndarray:
 
 
 def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str], checkpoint: dict | None = None):
-    if solver == "explicit":  # checkpoint: RunContext.checkpoint kwargs (explicit only)
+    if solver == "explicit":  # checkpoint: RunContext.checkpoint kwargs
         return explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=tol, max_steps=20000),
                                      measure_sets=sets, progress=False, **(checkpoint or {}))
     if solver == "implicit":
         return implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=tol, max_iterations=40),
-                                     measure_sets=sets, progress=False)
+                                     measure_sets=sets, progress=False, **(checkpoint or {}))
     raise InputError(f"--solver {solver!r}: explicit or implicit")
 
 
@@ -154,8 +154,8 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
     incs = [explicit.Increment(factors=dict(x=p, y=p, z=p), label=f"consolidation {p / 1e3:.0f} kPa")
             for p in ps]
     tag = f"sigma3_{sigma3_kpa:g}kpa_n{n}_side{side_m * 1e3:g}mm_shear{len(eps_targets)}"  # ck: checkpoint kwargs
-    if solver != "explicit":  # the implicit driver has no checkpoints: claim no tags
-        ck = no_checkpoints
+    if solver != "explicit":  # its own tags: both solvers may run in one scene run
+        tag += f"_{solver}"
     h1 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_consolidation"))
     u0 = {f: np.array(h1.mean_u[f][-1]) for f in faces}
     L = [measure.effective_length(lat, a) for a in range(3)]
