@@ -23,7 +23,9 @@ boundary layer (under uniform strain the edge and corner particles of the 10 mm 
 carry a residual force, which overloads the interior by 2-5 %); at the notch root, the
 staircase: cells of size h approximate the R = 20 mm arc by a flat bottom of width about
 2 sqrt(R h) ended by re-entrant steps, which converges only like sqrt(h). Measured at quick
-(FEM notch mesh 0.5 mm): 24 % (5 mm), 10.3-10.6 % (2.5 mm), 7.5 % (1.67 mm).
+(FEM notch mesh 0.5 mm): 24 % (5 mm), 10.3-10.6 % (2.5 mm), 7.5 % (1.67 mm); at full
+(implicit): 6.0 % (1.0 mm, 21 s) and 6.2 % (0.5 mm, 1.55e6 particles, 194 s and 16 GB against
+the FEM's 12 s): the max-norm error near a staircase boundary stops falling there.
 """
 
 from __future__ import annotations
@@ -89,8 +91,8 @@ def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints)
     t0 = time.perf_counter()
     lat = build_lattice(scene, h)
     st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings())
-    kw = ck(f"h{h * 1e3:.4g}mm") if solver == "explicit" else {}
-    res = solve_linear(st, _conditions(lat), solver, **kw)
+    res = solve_linear(st, _conditions(lat), solver,
+                       **ck(f"h{h * 1e3:.4g}mm" + ("" if solver == "explicit" else "_implicit")))
     idx = lat.sets["monitor"]
     y = lat.x0[idx, 1]
     rows = np.unique(np.round(y / (0.5 * h)).astype(np.int64))
