@@ -57,33 +57,20 @@ def kernel_times(particles: int, repeat: int) -> list[tuple[str, float]]:
         rows.append((name, _median(fn, repeat)))
 
     with ex.threads_for(st):
-        t("local_strain", lambda: kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.cgeo, f,
-                                                       st.ainv, st.strain))
+        btab, bcode, ctab, ccode = st.geometry_codes()
+        t("local_strain", lambda: kernels.local_strain(
+            st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, ccode, ctab, f, st.ainv,
+            st.strain))
         t("surface_stress_update", lambda: kernels.surface_stress_update(
             st.surface_idx, st.surface_normal, st.surface_shear, st.active, st.kn_p, st.ks_p,
             st.strain, sc, inc, st.surface_stress))
         t("bond_forces", lambda: kernels.bond_forces(
-            st.bond_i, st.bond_j, st.bgeo, st.bond_state, f, st.strain, st.kn_p, st.ks_p,
+            st.bond_i, st.bond_j, bcode, btab, st.bond_state, f, st.strain, st.kn_p, st.ks_p,
             st.bforce, sc, inc, s.fracture, st.u, st.un_ref, st.un_star, st.just_broken))
         for name, stress, dc in (("particle_update (force+integrate)", False, False),
                                  ("particle_update (+stress)", True, False),
                                  ("particle_update (+stress+DC)", True, True)):
             t(name, lambda stress=stress, dc=dc: kernels.particle_update(
-                st.nbr_ptr, st.nbr_bond, st.cgeo, st.bforce, st.fext, st.volume, st.active,
-                st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v, st.u, st.force,
-                st.stress, st.surface_stress, stress, dc, True, st.packed, alpha, st.E_t,
-                st.nu_t, st.kn_p, st.ks_p, st.dc_flags))
-        btab, bcode, ctab, ccode = st.geometry_codes()
-        t("local_strain_coded", lambda: kernels.local_strain_coded(
-            st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, ccode, ctab, f, st.ainv,
-            st.strain))
-        t("bond_forces_coded", lambda: kernels.bond_forces_coded(
-            st.bond_i, st.bond_j, bcode, btab, st.bond_state, f, st.strain, st.kn_p, st.ks_p,
-            st.bforce, sc, inc, s.fracture, st.u, st.un_ref, st.un_star, st.just_broken))
-        for name, stress, dc in (("particle_update_coded (force+integ.)", False, False),
-                                 ("particle_update_coded (+stress)", True, False),
-                                 ("particle_update_coded (+stress+DC)", True, True)):
-            t(name, lambda stress=stress, dc=dc: kernels.particle_update_coded(
                 st.nbr_ptr, st.nbr_bond, st.bond_state, ccode, ctab, st.bforce, st.fext,
                 st.volume, st.active, st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v,
                 st.u, st.force, st.stress, st.surface_stress, stress, dc, True, st.packed, alpha,

@@ -122,48 +122,6 @@ def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bforce, scale, incr
         bforce[b, 3] = ks * (w2 - wn * nz)
 
 
-@numba.njit(parallel=True, **_OPTS)
-def bond_forces(bond_i, bond_j, bgeo, bond_state, field, strain, kn_p, ks_p, bforce,
-                scale, incremental, fracture, u, un_ref, un_star, just_broken):
-    """Update the normal force F_n (N, tension positive) and shear force vector F_s (N) of every
-    active bond (bforce rows). Returns the number of bonds that broke in this call.
-
-    incremental (Eqs. 11, 17): F_n += k_n (n . (v_j - v_i)) dt, F_s += k_s l (P_n eps_dot_b n) dt
-        with field = velocities, strain = local strain rates, scale = dt.
-    total: F_n = k_n n . (u_j - u_i), F_s = k_s l P_n eps_b n with field = displacements,
-        strain = local strains, scale = 1 (the linear-elastic check of the incremental form).
-    k_n, k_s of the bond: mean of its two particles' values (Eqs. 12, 20); eps_b = mean of the two
-    particles' local strains (Eq. 19); P_n = I - n n^T removes the normal part (Eq. 18).
-    fracture: before the update, a bond whose normal deformation u_n = n . (u_j - u_i) - un_ref
-    (Eq. 14, small-strain form, counted from the bond's placement) reaches un_star (m) breaks:
-    normal and shear spring together, forces set to zero, state BOND_BROKEN for good."""
-    nb = bond_i.shape[0]
-    nbroken = 0
-    if fracture:
-        for b in prange(nb):
-            if bond_state[b] != BOND_ACTIVE:
-                continue
-            i = bond_i[b]
-            j = bond_j[b]
-            un = (bgeo[b, 0] * (u[j, 0] - u[i, 0]) + bgeo[b, 1] * (u[j, 1] - u[i, 1])
-                  + bgeo[b, 2] * (u[j, 2] - u[i, 2]) - un_ref[b])
-            if un >= un_star[b]:  # Eq. 11: the spring holds only while u_n < u_n*
-                bond_state[b] = BOND_BROKEN
-                just_broken[b] = 1
-                for c in range(4):
-                    bforce[b, c] = 0.0
-                nbroken += 1
-                continue
-            _bond_update(b, b, i, j, bgeo, field, strain, kn_p, ks_p, bforce, scale, incremental)
-    else:
-        for b in prange(nb):
-            if bond_state[b] != BOND_ACTIVE:
-                continue
-            _bond_update(b, b, bond_i[b], bond_j[b], bgeo, field, strain, kn_p, ks_p, bforce,
-                         scale, incremental)
-    return nbroken
-
-
 # --------------------------------------------------------------------------------------------
 # per particle: force sum, fabric stress, DC update, integration (Eqs. 2-10 via dc_tangent,
 # 12, 20, 21-25)
@@ -234,50 +192,6 @@ def _ls_store(i, s00, s01, s02, s10, s11, s12, s20, s21, s22, ainv, out):
     out[i, 5] = 0.5 * (g02 + g20)
 
 
-@numba.njit(parallel=True, **_OPTS)
-def local_strain(nbr_ptr, nbr_idx, cgeo, field, ainv, out):
-    """Least-squares local strain (rate), streaming the per-CSR-entry geometry cgeo
-    (csr_geometry). out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
-
-    ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
-    (m -> strain; total form). Tension positive."""
-    n = nbr_ptr.shape[0] - 1
-    for i in prange(n):
-        s00 = 0.0
-        s01 = 0.0
-        s02 = 0.0
-        s10 = 0.0
-        s11 = 0.0
-        s12 = 0.0
-        s20 = 0.0
-        s21 = 0.0
-        s22 = 0.0
-        f0 = field[i, 0]
-        f1 = field[i, 1]
-        f2 = field[i, 2]
-        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            L = abs(cgeo[k, 3])
-            if L == 0.0:  # bond not active
-                continue
-            j = nbr_idx[k]
-            d0 = L * cgeo[k, 0]
-            d1 = L * cgeo[k, 1]
-            d2 = L * cgeo[k, 2]
-            g0 = field[j, 0] - f0
-            g1 = field[j, 1] - f1
-            g2 = field[j, 2] - f2
-            s00 += g0 * d0
-            s01 += g0 * d1
-            s02 += g0 * d2
-            s10 += g1 * d0
-            s11 += g1 * d1
-            s12 += g1 * d2
-            s20 += g2 * d0
-            s21 += g2 * d1
-            s22 += g2 * d2
-        _ls_store(i, s00, s01, s02, s10, s11, s12, s20, s21, s22, ainv, out)
-
-
 @numba.njit(inline="always", **_OPTS)
 def _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags):
     """Particle i's DC update from its stress (Pa, tension +): compression-positive kPa
@@ -295,116 +209,6 @@ def _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags):
     dc_flags[i] = fl
 
 
-@numba.njit(parallel=True, **_OPTS)
-def particle_update(nbr_ptr, nbr_bond, cgeo, bforce, fext, volume, active,
-                        dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress, surface,
-                        do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
-                        dc_flags):
-    """Per particle, streaming the per-CSR-entry geometry cgeo (csr_geometry). For each particle i (independent of the others, so race-free):
-
-    force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
-    do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
-        + surface[i], the share of the bonds a surface particle lacks (surface_stress_update)
-    do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
-        (:func:`principal_kpa`), (E_t, nu_t) = dc_tangent
-        (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
-        dc_flags[i] = that call's cap flags.
-    do_integrate: v += (F - chi |F| sgn(v)) dt / m (Eqs. 21, 23, per component; chi = 0 gives
-        Eq. 21), or v = v_presc on restrained components; u += v dt (Eq. 22). Inactive
-        particles (not placed yet) stay at rest."""
-    n = nbr_ptr.shape[0] - 1
-    if do_stress:
-        for i in prange(n):
-            f0 = fext[i, 0]
-            f1 = fext[i, 1]
-            f2 = fext[i, 2]
-            s00 = 0.0
-            s11 = 0.0
-            s22 = 0.0
-            s01 = 0.0
-            s12 = 0.0
-            s02 = 0.0
-            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-                b = nbr_bond[k]
-                # m = s n, lam = s l0 (s = -1 at the bond's j end): the force on i is
-                # s (F_n n + F_s) = F_n m + s F_s
-                nx = cgeo[k, 0]
-                ny = cgeo[k, 1]
-                nz = cgeo[k, 2]
-                lam = cgeo[k, 3]
-                F = bforce[b, 0]
-                if lam >= 0.0:
-                    g0 = F * nx + bforce[b, 1]
-                    g1 = F * ny + bforce[b, 2]
-                    g2 = F * nz + bforce[b, 3]
-                else:
-                    g0 = F * nx - bforce[b, 1]
-                    g1 = F * ny - bforce[b, 2]
-                    g2 = F * nz - bforce[b, 3]
-                f0 += g0
-                f1 += g1
-                f2 += g2
-                # Eq. 24: l0 (F_n n + F_s) (x) n = |lam| (force on i) (x) m at either end
-                L = abs(lam)
-                g0 *= L
-                g1 *= L
-                g2 *= L
-                s00 += g0 * nx
-                s11 += g1 * ny
-                s22 += g2 * nz
-                s01 += g0 * ny + g1 * nx
-                s12 += g1 * nz + g2 * ny
-                s02 += g0 * nz + g2 * nx
-            force[i, 0] = f0
-            force[i, 1] = f1
-            force[i, 2] = f2
-            c = 0.5 / volume[i]
-            stress[i, 0] = c * s00
-            stress[i, 1] = c * s11
-            stress[i, 2] = c * s22
-            stress[i, 3] = 0.5 * c * s01
-            stress[i, 4] = 0.5 * c * s12
-            stress[i, 5] = 0.5 * c * s02
-            for c6 in range(6):  # the missing surface bonds' share (surface_stress_update)
-                stress[i, c6] += surface[i, c6]
-            if not active[i]:
-                continue
-            if do_dc:
-                _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags)
-            if do_integrate:
-                _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
-    else:
-        for i in prange(n):
-            f0 = fext[i, 0]
-            f1 = fext[i, 1]
-            f2 = fext[i, 2]
-            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-                b = nbr_bond[k]
-                F = bforce[b, 0]
-                if cgeo[k, 3] >= 0.0:
-                    f0 += F * cgeo[k, 0] + bforce[b, 1]
-                    f1 += F * cgeo[k, 1] + bforce[b, 2]
-                    f2 += F * cgeo[k, 2] + bforce[b, 3]
-                else:
-                    f0 += F * cgeo[k, 0] - bforce[b, 1]
-                    f1 += F * cgeo[k, 1] - bforce[b, 2]
-                    f2 += F * cgeo[k, 2] - bforce[b, 3]
-            force[i, 0] = f0
-            force[i, 1] = f1
-            force[i, 2] = f2
-            if do_integrate and active[i]:
-                _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
-
-
-# --------------------------------------------------------------------------------------------
-# the explicit step over a geometry table (what dlsm.solvers.explicit runs): the bond geometry
-# (n, l0) takes few distinct values on a regular lattice (9 directions of the 18-neighbour
-# stencil, exact there: d = offset h), so each bond and each CSR entry carries a small code
-# into a table (State.geometry_codes) instead of its own float64 row. Same arithmetic on the
-# same values as the bgeo / cgeo kernels above, so bit-identical results; per step this
-# reads ~1 byte of geometry per CSR entry instead of 32 (the step is memory bound). A bond's
-# activity is read from bond_state (the codes never change).
-# --------------------------------------------------------------------------------------------
 @numba.njit(**_OPTS)
 def geometry_table(bgeo_bits, max_rows, btab_bits, bcode):
     """Distinct rows of bgeo (compared bit for bit, as uint64 views) into btab_bits[:T] and
@@ -447,9 +251,13 @@ def csr_codes(nbr_ptr, nbr_idx, nbr_bond, bcode, n_rows, ccode):
 
 
 @numba.njit(parallel=True, **_OPTS)
-def local_strain_coded(nbr_ptr, nbr_idx, nbr_bond, bond_state, ccode, ctab, field, ainv, out):
-    """:func:`local_strain` (Eqs. 18-19) with the entry geometry ctab[ccode[k]] = (s n, s l0)
-    and activity from bond_state."""
+def local_strain(nbr_ptr, nbr_idx, nbr_bond, bond_state, ccode, ctab, field, ainv, out):
+    """Least-squares local strain (rate), with the entry geometry ctab[ccode[k]] = (s n, s l0)
+    (State.geometry_codes) and activity from bond_state (Eqs. 18-19):
+    out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
+
+    ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
+    (m -> strain; total form). Tension positive."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
         s00 = 0.0
@@ -512,7 +320,7 @@ def _coded_particle(i, nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext,
                     dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress, surface,
                     do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
                     dc_flags):
-    """Particle i's part of :func:`particle_update` (force sum, Eq. 24 stress, DC update,
+    """Particle i's part of the particle update (force sum, Eq. 24 stress, DC update,
     Eqs. 21-23) with the entry geometry ctab[ccode[k]] = (s n, s l0); bonds that are not
     active are skipped (their forces are zero: the same sums)."""
     f0 = fext[i, 0]
@@ -591,10 +399,21 @@ def _coded_particle(i, nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext,
 
 
 @numba.njit(parallel=True, **_OPTS)
-def bond_forces_coded(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bforce,
-                      scale, incremental, fracture, u, un_ref, un_star, just_broken):
-    """:func:`bond_forces` (Eqs. 11, 14-20) with the bond geometry btab[bcode[b]] = (n, l0).
-    Returns the number of bonds that broke in this call."""
+def bond_forces(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bforce,
+                scale, incremental, fracture, u, un_ref, un_star, just_broken):
+    """Update the normal force F_n (N, tension positive) and shear force vector F_s (N) of every
+    active bond (bforce rows), with the bond geometry btab[bcode[b]] = (n, l0)
+    (State.geometry_codes). Returns the number of bonds that broke in this call.
+
+    incremental (Eqs. 11, 17): F_n += k_n (n . (v_j - v_i)) dt, F_s += k_s l (P_n eps_dot_b n) dt
+        with field = velocities, strain = local strain rates, scale = dt.
+    total: F_n = k_n n . (u_j - u_i), F_s = k_s l P_n eps_b n with field = displacements,
+        strain = local strains, scale = 1 (the linear-elastic check of the incremental form).
+    k_n, k_s of the bond: mean of its two particles' values (Eqs. 12, 20); eps_b = mean of the two
+    particles' local strains (Eq. 19); P_n = I - n n^T removes the normal part (Eq. 18).
+    fracture: before the update, a bond whose normal deformation u_n = n . (u_j - u_i) - un_ref
+    (Eq. 14, small-strain form, counted from the bond's placement) reaches un_star (m) breaks:
+    normal and shear spring together, forces set to zero, state BOND_BROKEN for good."""
     nbroken = 0
     for b in prange(bond_i.shape[0]):
         if bond_state[b] != BOND_ACTIVE:
@@ -606,11 +425,24 @@ def bond_forces_coded(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn
 
 
 @numba.njit(parallel=True, **_OPTS)
-def particle_update_coded(nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, volume,
-                          active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
-                          surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
-                          kn_p, ks_p, dc_flags):
-    """:func:`particle_update` with the entry geometry ctab[ccode[k]] (see _coded_particle)."""
+def particle_update(nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, volume,
+                    active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
+                    surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
+                    kn_p, ks_p, dc_flags):
+    """Per particle, with the entry geometry ctab[ccode[k]] = (s n, s l0)
+    (State.geometry_codes; bonds that are not active are skipped). For each particle i
+    (independent of the others, so race-free):
+
+    force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
+    do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
+        + surface[i], the share of the bonds a surface particle lacks (surface_stress_update)
+    do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
+        (:func:`principal_kpa`), (E_t, nu_t) = dc_tangent
+        (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
+        dc_flags[i] = that call's cap flags.
+    do_integrate: v += (F - chi |F| sgn(v)) dt / m (Eqs. 21, 23, per component; chi = 0 gives
+        Eq. 21), or v = v_presc on restrained components; u += v dt (Eq. 22). Inactive
+        particles (not placed yet) stay at rest."""
     for i in prange(nbr_ptr.shape[0] - 1):
         _coded_particle(i, nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, volume,
                         active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,

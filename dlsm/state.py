@@ -18,6 +18,10 @@ from dlsm.lattice import Lattice, surface_stress_operators
 from dlsm.material.duncan_chang import DCParams, DCSettings, N_PACKED, pack
 
 
+# distinct bond-geometry rows a table holds (uint8 codes); more: every bond its own row
+GEOMETRY_TABLE_MAX_ROWS = 127
+
+
 @dataclass(frozen=True)
 class ElasticMaterial:
     """Linear elastic: constant Young's modulus E_pa (Pa) and Poisson ratio nu.
@@ -234,7 +238,7 @@ class State:
         """(btab (T,4), bcode (B,), ctab (2T,4), ccode (2B,)): the bond geometry as a table of
         its distinct rows, bgeo[b] == btab[bcode[b]] and (s n, s l0) of CSR entry k ==
         ctab[ccode[k]] bit for bit (cgeo's values for an active bond), for the explicit step's
-        kernels (kernels.*_coded). A regular lattice has 9 distinct rows (uint8 codes); a
+        kernels (local_strain, bond_forces, particle_update). A regular lattice has 9 distinct rows (uint8 codes); a
         geometry with more than 127 gets the rows themselves (bcode = b). Derived from bgeo and
         the CSR lists, which never change: built once, cached (not part of the saved state)."""
         key = (self.bgeo, self.nbr_idx, self.nbr_bond)
@@ -242,7 +246,7 @@ class State:
         if cached is not None and all(a is b for a, b in zip(cached[0], key)):
             return cached[1]
         bgeo = np.ascontiguousarray(self.bgeo, dtype=np.float64)
-        max_rows = 127
+        max_rows = GEOMETRY_TABLE_MAX_ROWS
         tab_bits = np.zeros((max_rows, 4), dtype=np.uint64)
         bcode = np.zeros(bgeo.shape[0], dtype=np.uint8)
         t_n = kernels.geometry_table(bgeo.view(np.uint64), max_rows, tab_bits, bcode)
@@ -259,6 +263,16 @@ class State:
         codes = (btab, bcode, ctab, ccode)
         self.__dict__["_geometry_codes"] = (key, codes)
         return codes
+
+    def bond_geometry(self) -> tuple[np.ndarray, np.ndarray]:
+        """(bcode, btab) of :meth:`geometry_codes`: the bond kernels' geometry arguments."""
+        btab, bcode, _, _ = self.geometry_codes()
+        return bcode, btab
+
+    def entry_geometry(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ccode, ctab) of :meth:`geometry_codes`: the per-particle kernels' arguments."""
+        _, _, ctab, ccode = self.geometry_codes()
+        return ccode, ctab
 
     def refresh_geometry(self) -> None:
         """Recompute every particle's inverse least-squares matrix (after breakage/activation)."""
@@ -360,7 +374,7 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
 def update_dc(st: State) -> None:
     """Stress (Eq. 24) from the current bond forces, then E_t, nu_t, k_n, k_s per particle."""
     kernels.particle_update(
-        st.nbr_ptr, st.nbr_bond, st.cgeo, st.bforce, st.fext, st.volume,
+        st.nbr_ptr, st.nbr_bond, st.bond_state, *st.entry_geometry(), st.bforce, st.fext, st.volume,
         st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
         st.stress, st.surface_stress, True, st.is_dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t,
         st.kn_p, st.ks_p, st.dc_flags)

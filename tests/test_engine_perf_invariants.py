@@ -1,9 +1,10 @@
-"""The explicit step's fast paths compute exactly what the reference kernels do.
+"""The explicit step's geometry table computes exactly what one row per bond does.
 
-The step runs on a geometry table (State.geometry_codes, kernels.*_coded) instead of the
-per-bond / per-CSR-entry float rows, and the time-step check on one parallel pass
-(kernels.min_mass_stiffness_ratio). Both are rewrites of the same arithmetic on the same
-values, so the comparisons here are bit for bit (np.array_equal), not within a tolerance."""
+The step's kernels read the bond geometry from a table of its distinct rows
+(State.geometry_codes: 9 rows on a regular lattice, uint8 codes) and fall back to one row per
+bond for a general geometry. Both are the same arithmetic on the same values, so the
+comparisons here are bit for bit (np.array_equal), not within a tolerance; so is the time-step
+check's one-pass kernel (kernels.min_mass_stiffness_ratio) against the per-particle formula."""
 
 import numpy as np
 import pytest
@@ -40,30 +41,15 @@ def rough_state(material, fracture=False, shape=(6, 5, 4)):
     return st
 
 
-def reference_steps(st, n):
-    """The explicit step on the reference kernels (bgeo rows, cgeo rows)."""
-    s = st.settings
-    for k in range(n):
-        kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.cgeo, st.v, st.ainv, st.strain)
-        kernels.surface_stress_update(st.surface_idx, st.surface_normal, st.surface_shear,
-                                      st.active, st.kn_p, st.ks_p, st.strain, st.dt, True,
-                                      st.surface_stress)
-        nb = kernels.bond_forces(st.bond_i, st.bond_j, st.bgeo, st.bond_state, st.v, st.strain,
-                                 st.kn_p, st.ks_p, st.bforce, st.dt, True, s.fracture, st.u,
-                                 st.un_ref, st.un_star, st.just_broken)
-        if nb:
-            st.refresh_geometry()
-        kernels.particle_update(
-            st.nbr_ptr, st.nbr_bond, st.cgeo, st.bforce, st.fext, st.volume, st.active,
-            st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v, st.u, st.force, st.stress,
-            st.surface_stress, True, st.is_dc, True, st.packed, float(st.alpha3d), st.E_t,
-            st.nu_t, st.kn_p, st.ks_p, st.dc_flags)
-        st.steps += 1
-        st.time += st.dt
-
-
 FIELDS = ("u", "v", "force", "stress", "strain", "E_t", "nu_t", "kn_p", "ks_p", "bforce",
           "bond_state", "surface_stress")
+
+
+def per_bond_rows(monkeypatch):
+    """Make State.geometry_codes fall back to one row per bond (a table of no rows)."""
+    import dlsm.state
+
+    monkeypatch.setattr(dlsm.state, "GEOMETRY_TABLE_MAX_ROWS", 0)
 
 
 @pytest.mark.parametrize("material,fracture,shape", [
@@ -74,11 +60,14 @@ FIELDS = ("u", "v", "force", "stress", "strain", "E_t", "nu_t", "kn_p", "ks_p", 
     (DCMaterial(TABLE1["II"], DCSettings(nu_cap=0.25)), False, (20, 17, 16)),
     (ElasticMaterial(1e8, 0.2), True, (20, 17, 16)),
 ], ids=["elastic", "elastic-fracture", "duncan-chang", "dc-5440", "fracture-5440"])
-def test_coded_step_is_bit_identical_to_the_reference_kernels(material, fracture, shape):
+def test_table_step_is_bit_identical_to_one_row_per_bond(material, fracture, shape, monkeypatch):
     a = rough_state(material, fracture, shape)
-    b = rough_state(material, fracture, shape)
     ex.advance(a, 6)
-    reference_steps(b, 6)
+    assert a.geometry_codes()[0].shape[0] == 9  # the table path ran
+    per_bond_rows(monkeypatch)
+    b = rough_state(material, fracture, shape)
+    ex.advance(b, 6)
+    assert b.geometry_codes()[0].shape[0] == b.n_bonds  # the per-bond path ran
     if fracture:
         assert a.n_broken() > 40  # breakage took part (40 broken by hand)
     for name in FIELDS:
@@ -92,21 +81,15 @@ def test_geometry_table_of_a_regular_lattice_and_of_a_general_one():
     assert np.array_equal(btab[bcode].view(np.uint64), st.bgeo.view(np.uint64))
     live = np.repeat(st.bond_state[st.nbr_bond] == kernels.BOND_ACTIVE, 4).reshape(-1, 4)
     assert np.array_equal(np.where(live, ctab[ccode], 0.0), st.cgeo)
-    # a geometry with more distinct rows than a table holds: every bond its own row, and the
-    # step still equals the reference
+    # a geometry with more distinct rows than a table holds: every bond its own row
     a = rough_state(ElasticMaterial(1e8, 0.2))
-    b = rough_state(ElasticMaterial(1e8, 0.2))
     jitter = 1.0 + 1e-9 * np.random.default_rng(0).uniform(size=a.n_bonds)
-    for s in (a, b):
-        s.bgeo[:, 3] *= jitter
-        s.refresh_geometry()
-        ex.set_time_step(s)
+    a.bgeo[:, 3] *= jitter
+    a.refresh_geometry()
+    ex.set_time_step(a)
     btab, bcode, _, _ = a.geometry_codes()
     assert btab.shape[0] == a.n_bonds
-    ex.advance(a, 4)
-    reference_steps(b, 4)
-    for name in FIELDS:
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert np.array_equal(btab[bcode].view(np.uint64), a.bgeo.view(np.uint64))
 
 
 def test_critical_step_equals_the_per_particle_formula():

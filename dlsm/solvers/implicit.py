@@ -187,12 +187,14 @@ class KOperator:
         w[:] = v3
         w[self.fixed] = 0.0
         self._bforce[:] = 0.0  # bonds not active keep zero force
-        kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.cgeo, w, st.ainv, self._strain)
-        kernels.bond_forces(st.bond_i, st.bond_j, st.bgeo, st.bond_state, w, self._strain,
+        kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state,
+                             *st.entry_geometry(), w, st.ainv, self._strain)
+        kernels.bond_forces(st.bond_i, st.bond_j, *st.bond_geometry(), st.bond_state, w, self._strain,
                             st.kn_p, st.ks_p, self._bforce, 1.0, False, False, w, st.un_ref,
                             st.un_star, self._broken)
         kernels.particle_update(
-            st.nbr_ptr, st.nbr_bond, st.cgeo, self._bforce, self._zero3, st.volume, st.active,
+            st.nbr_ptr, st.nbr_bond, st.bond_state, *st.entry_geometry(), self._bforce,
+            self._zero3, st.volume, st.active,
             st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, self._force,
             self._stress, self._zero6, False, False, False, st.packed, float(st.alpha3d),
             st.E_t, st.nu_t, st.kn_p, st.ks_p, st.dc_flags)
@@ -583,10 +585,11 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
             system.close()
     st.u += du
     strain = np.zeros_like(st.strain)
-    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.cgeo, du, st.ainv, strain)
+    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, *st.entry_geometry(),
+                         du, st.ainv, strain)
     kernels.surface_stress_update(st.surface_idx, st.surface_normal, st.surface_shear, st.active,
                                   st.kn_p, st.ks_p, strain, 1.0, True, st.surface_stress)
-    kernels.bond_forces(st.bond_i, st.bond_j, st.bgeo, st.bond_state, du, strain, st.kn_p,
+    kernels.bond_forces(st.bond_i, st.bond_j, *st.bond_geometry(), st.bond_state, du, strain, st.kn_p,
                         st.ks_p, st.bforce, 1.0, True, False, st.u, st.un_ref, st.un_star,
                         st.just_broken)
     _update_forces(st, dc=st.is_dc)
@@ -605,7 +608,7 @@ def _update_forces(st, dc: bool = False) -> None:
     """force = f_ext + bond forces, fabric stress and (``dc``) the DC update; no motion."""
     st.v[:] = 0.0
     kernels.particle_update(
-        st.nbr_ptr, st.nbr_bond, st.cgeo, st.bforce, st.fext, st.volume,
+        st.nbr_ptr, st.nbr_bond, st.bond_state, *st.entry_geometry(), st.bforce, st.fext, st.volume,
         st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
         st.stress, st.surface_stress, True, dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t, st.kn_p,
         st.ks_p, st.dc_flags)
