@@ -252,6 +252,17 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
                       header["partial"], header["meta"], aux)
 
 
+def read_for_run(path: str | Path, run_id: str) -> Checkpoint:
+    """:func:`read_checkpoint`, refused (InputError, one line) unless it was written by the run
+    ``run_id`` fingerprints (a quasi-static driver's increments, settings, measured sets and
+    solver): a checkpoint resumes only the run that wrote it."""
+    ck = read_checkpoint(path)
+    if ck.meta.get("run") != run_id:
+        raise InputError(f"{path}: checkpoint written by another quasi-static run (other solver, "
+                         "increments, settings or measured sets); remove it or use another path")
+    return ck
+
+
 def load_checkpoint(path: str | Path):
     """(state, conditions, history, increment_index) from a checkpoint written by
     :func:`save_checkpoint`; the state carries its own rebuilt lattice."""

@@ -735,6 +735,25 @@ def _block_pos(cols, lo, hi, r):
     return lo
 
 
+@numba.njit(inline="always", **_OPTS)
+def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
+    """Eliminate the restrained dofs from particle i's block row (cnt blocks from vals[base],
+    its diagonal block at position pi): a fixed row becomes unit times the identity, a fixed
+    column zero (the solve's K for the free dofs, prescribed values moved to the right side)."""
+    for a in range(3):
+        rs = base + 3 * a * cnt
+        if fixed[i, a]:
+            for t in range(3 * cnt):
+                vals[rs + t] = 0.0
+            vals[rs + 3 * pi + a] = unit
+            continue
+        for t in range(cnt):
+            r = cols[lo + t]
+            for b in range(3):
+                if fixed[r, b]:
+                    vals[rs + 3 * t + b] = 0.0
+
+
 @numba.njit(parallel=True, **_OPTS)
 def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, ptr, cols, fixed, unit, vals):
     """Values of K (N/m) in the scalar CSR layout of stiffness_scalar_pattern: f_int = -K u is
@@ -812,18 +831,7 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, ptr, cols, fixed,
                             cab *= 0.5 * h
                             vals[base + 3 * a * cnt + 3 * pq + b] -= cab
                             vals[base + 3 * a * cnt + 3 * pp + b] += cab
-        for a in range(3):
-            rs = base + 3 * a * cnt
-            if fixed[i, a]:
-                for t in range(3 * cnt):
-                    vals[rs + t] = 0.0
-                vals[rs + 3 * pi + a] = unit
-                continue
-            for t in range(cnt):
-                r = cols[lo + t]
-                for b in range(3):
-                    if fixed[r, b]:
-                        vals[rs + 3 * t + b] = 0.0
+        _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
 
 
 @numba.njit(parallel=True, **_OPTS)
@@ -932,15 +940,4 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, ptr, cols
                         v += ks
                     vals[base + 3 * a * cnt + 3 * pi + b] += v
                     vals[base + 3 * a * cnt + 3 * pc + b] -= v
-        for a in range(3):
-            rs = base + 3 * a * cnt
-            if fixed[i, a]:
-                for t in range(3 * cnt):
-                    vals[rs + t] = 0.0
-                vals[rs + 3 * pi + a] = unit
-                continue
-            for t in range(cnt):
-                r = cols[lo + t]
-                for b in range(3):
-                    if fixed[r, b]:
-                        vals[rs + 3 * t + b] = 0.0
+        _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)

@@ -891,11 +891,7 @@ def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSett
     if resume and os.path.exists(checkpoint_path):
         from dlsm import checkpoint as ckp
 
-        ck = ckp.read_checkpoint(checkpoint_path)
-        if ck.meta.get("run") != run_id:
-            raise InputError(f"{checkpoint_path}: checkpoint written by another quasi-static run "
-                             "(other solver, increments, settings or measured sets); remove it "
-                             "or use another path")
+        ck = ckp.read_for_run(checkpoint_path, run_id)
         ckp.restore_into(st, cond, ck)
         hist, start_k = ck.history, ck.increment_index
         run.force_max = float(ck.aux["force_max"])
