@@ -454,6 +454,22 @@ def _run_id(increments: list[Increment], settings: QuasiStaticSettings, sets: li
     return json.dumps([incs, dataclasses.asdict(settings), sets])
 
 
+def check_run_arguments(st: State, measure_sets, checkpoint_path, checkpoint_every_steps: int,
+                        resume: bool) -> list[str]:
+    """Refuse (InputError, one line) a quasi-static run's bad arguments, either driver's:
+    an unknown measured set, a negative checkpoint interval, resume without a path. Returns
+    the measured sets as a list."""
+    sets = list(measure_sets or [])
+    for name in sets:
+        if name not in st.lattice.sets:
+            raise InputError(f"quasi-static: no particle set {name!r} to measure")
+    if checkpoint_every_steps < 0:
+        raise InputError(f"quasi-static: checkpoint_every_steps must be >= 0, got {checkpoint_every_steps}")
+    if resume and checkpoint_path is None:
+        raise InputError("quasi-static: resume needs a checkpoint_path")
+    return sets
+
+
 def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                  settings: QuasiStaticSettings = QuasiStaticSettings(),
                  measure_sets: list[str] | None = None, progress: bool = True,
@@ -477,14 +493,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
     if st.settings.chi <= 0.0:
         raise InputError("quasi-static run needs local damping: engine settings chi > 0")
     check_material(st)
-    sets = list(measure_sets or [])
-    for name in sets:
-        if name not in st.lattice.sets:
-            raise InputError(f"quasi-static: no particle set {name!r} to measure")
-    if checkpoint_every_steps < 0:
-        raise InputError(f"quasi-static: checkpoint_every_steps must be >= 0, got {checkpoint_every_steps}")
-    if resume and checkpoint_path is None:
-        raise InputError("quasi-static: resume needs a checkpoint_path")
+    sets = check_run_arguments(st, measure_sets, checkpoint_path, checkpoint_every_steps, resume)
     run_id = _run_id(increments, settings, sets)
     hist = History()
     start_k = 0

@@ -866,16 +866,9 @@ def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSett
 
     from dlsm.errors import InputError
     from dlsm.solvers.explicit import (History, Progress, _Interrupts, _run_id, check_finite,
-                                       place_and_check, record)
+                                       check_run_arguments, place_and_check, record)
 
-    sets = list(measure_sets or [])
-    for name in sets:
-        if name not in st.lattice.sets:
-            raise InputError(f"quasi-static: no particle set {name!r} to measure")
-    if checkpoint_every_steps < 0:
-        raise InputError(f"quasi-static: checkpoint_every_steps must be >= 0, got {checkpoint_every_steps}")
-    if resume and checkpoint_path is None:
-        raise InputError("quasi-static: resume needs a checkpoint_path")
+    sets = check_run_arguments(st, measure_sets, checkpoint_path, checkpoint_every_steps, resume)
     fracture = bool(st.settings.fracture)
     hist = History()
     bar = Progress(len(increments), "dlsm implicit", enabled=progress)
