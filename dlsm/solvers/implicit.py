@@ -253,6 +253,9 @@ class LinearSystem:
     kept entries (see DROP_BELOW) stay the same.
 
     direct_below: unknowns below which a sparse LU (scipy) solves instead of GMRES + GAMG.
+        The two-hop stencil fills a 3D lattice's LU fast: measured on Duncan-Chang cubes
+        (92 solves each), 8^3 (1536 unknowns) 0.023 s per LU solve against 0.005 s GAMG, 10^3
+        (3000) 0.18 s against 0.012 s; hence 1500, not more.
     sticky (fracture runs): the pattern covers the placed bonds, broken ones included with zero
     values, and an entry once kept stays in the compacted structure (union of the kept sets), so
     a broken bond changes values only: the PETSc matrix and the GAMG aggregation are reused
@@ -271,7 +274,7 @@ class LinearSystem:
     aggregation the interrupted run was reusing (see :meth:`restore_state`).
     Call :meth:`close` when done (frees PETSc objects)."""
 
-    direct_below: int = 6000
+    direct_below: int = 1500
     sticky: bool = False
     rebuild_factor: float = 3.0
     matrix_free: bool | None = None
