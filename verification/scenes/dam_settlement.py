@@ -98,6 +98,13 @@ TOLERANCES = {
 }
 
 
+# both solvers solve the same lattice: their peak settlements may differ by no more than the
+# explicit run's own convergence tolerance, measured in the same run (metric: the excess over it)
+AGREEMENT = Tolerance(0.0, "implicit and explicit solve the same lattice: their peak settlements "
+                      "may differ by at most the explicit run's own convergence tolerance (its last "
+                      "particle-size step plus its increment doubling, both measured in this run)")
+
+
 def _log(msg: str) -> None:
     sys.stderr.write(f"[dam-settlement] {msg}\n")
     sys.stderr.flush()
@@ -115,9 +122,10 @@ def _rows(lat, name: str, along: int) -> tuple[np.ndarray, list[np.ndarray]]:
 LINES = {"vertical_1": (1, 1), "vertical_2": (1, 1), "horizontal_1": (0, 0)}  # name: (along, component)
 
 
-def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints = no_checkpoints) -> dict:
-    """Stage the dam on the lattice of size h (m), n_slice particles across the slice;
-    per-row profiles of the lines (m)."""
+def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints = no_checkpoints,
+             n_sub: int | None = None) -> dict:
+    """Stage the dam on the lattice of size h (m), n_slice particles across the slice, n_sub
+    load increments per layer (default N_SUB[solver]); per-row profiles of the lines (m)."""
     t0 = time.perf_counter()
     scene = dam_settlement(particle_size_m=h, mesh_size_m=max(h, 3.0), thickness_m=n_slice * h)
     lat = build_lattice(scene, h)
@@ -129,13 +137,14 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
     for k in range(1, N_LAYERS + 1):
         cond.body_acceleration((0.0, -G, 0.0), f"weight_{k}", f"layer_{k}")
         cond.factors[f"weight_{k}"] = 0.0
-    n_sub = N_SUB[solver]
+    n_sub = N_SUB[solver] if n_sub is None else n_sub
+    sub_tag = "" if n_sub == N_SUB[solver] else f"_sub{n_sub}"
     incs = [explicit.Increment(factors={f"weight_{k}": j / n_sub},
                                activate=[f"layer_{k}"] if j == 1 else [], label=f"layer {k} ({j}/{n_sub})")
             for k in range(1, N_LAYERS + 1) for j in range(1, n_sub + 1)]
     if solver == "explicit":
         hist = explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000),
-                                     **ck(f"{'le' if elastic else 'dc'}_h{h:g}m"))
+                                     **ck(f"{'le' if elastic else 'dc'}_h{h:g}m{sub_tag}"))
     elif solver == "implicit":
         hist = implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=1e-5),
                                      **ck(f"{'le' if elastic else 'dc'}_h{h:g}m_implicit"))
@@ -323,19 +332,34 @@ def run(ctx: RunContext) -> SceneResult:
         me, mi = e["cmp"]["settlement_max_rel_error"], i["cmp"]["settlement_max_rel_error"]
         ex = by_solver["explicit"]
         # the explicit run's own convergence tolerance: how much its metric still moves in the
-        # last particle-size step of the study
-        own = (abs(ex[-1]["cmp"]["settlement_max_rel_error"] - ex[-2]["cmp"]["settlement_max_rel_error"])
-               if len(ex) >= 2 else float("nan"))
+        # last particle-size step of the study, plus how much its peak moves when the increments
+        # per layer are doubled (measured at the study's middle size: the explicit DC update is
+        # first order in the increment)
+        size_step = (abs(ex[-1]["cmp"]["settlement_max_rel_error"] - ex[-2]["cmp"]["settlement_max_rel_error"])
+                     if len(ex) >= 2 else float("nan"))
+        mid = ex[len(ex) // 2]
+        _log(f"DC DLSM (explicit), h = {mid['size_m']:g} m, {2 * N_SUB['explicit']} increments per layer")
+        fine = dlsm_run(mid["size_m"], False, "explicit", SLICE_PARTICLES[ctx.level], ctx.checkpoint,
+                        n_sub=2 * N_SUB["explicit"])
+        inc_step = agreement(fine, mid)["settlement_max_rel_diff"]
+        own = size_step + inc_step
         diff = agreement(i, e)
         metrics["implicit_vs_explicit"] = {
             "size_m": e["size_m"], "settlement_max_rel_error_explicit": me,
             "settlement_max_rel_error_implicit": mi, "metric_rel_diff": abs(mi - me) / me, **diff,
-            "explicit_size_step_settlement_max_rel_error": own,
+            "explicit_size_step_settlement_max_rel_error": size_step,
+            "explicit_increment_step_settlement_max_rel_diff": inc_step,
+            "explicit_tolerance": own,
             "within_explicit_tolerance": bool(diff["settlement_max_rel_diff"] <= own),
             "wall_s_explicit": e["wall_s"], "wall_s_implicit": i["wall_s"]}
         metrics["implicit_vs_explicit_settlement_max_rel_diff"] = diff["settlement_max_rel_diff"]
+        metrics["implicit_vs_explicit_beyond_tolerance"] = max(0.0, diff["settlement_max_rel_diff"] - own)
         _log(f"implicit vs explicit (h = {e['size_m']:g} m): settlement_max_rel_error {mi:.4f} vs {me:.4f}, "
-             f"peaks {diff['settlement_max_rel_diff']:.4f} apart; explicit's last size step {own:.4f}")
+             f"peaks {diff['settlement_max_rel_diff']:.4f} apart; explicit's own tolerance {own:.4f} "
+             f"(size step {size_step:.4f} + increment doubling {inc_step:.4f})")
+    tols = dict(TOLERANCES)
+    if len(by_solver) == 2:
+        tols["implicit_vs_explicit_beyond_tolerance"] = AGREEMENT
     last = dls[-1]
     metrics.update({k: v for k, v in last["cmp"].items() if k != "fem_profiles"})
     metrics["settlement_max_rel_error_by_size"] = {f"{d['size_m']:g}": d["cmp"]["settlement_max_rel_error"]
@@ -361,7 +385,7 @@ def run(ctx: RunContext) -> SceneResult:
         methods={"dlsm": MethodStats(wall_s=last["wall_s"], particles=last["particles"],
                                      bonds=last["bonds"], steps=last["steps"]),
                  "fem": MethodStats(wall_s=ref["wall_s"], dofs=ref["dofs"])},
-        tolerances=TOLERANCES, files=files, convergence=conv,
+        tolerances=tols, files=files, convergence=conv,
         notes=[f"solver {solver}, {N_SUB[solver]} increment(s) per layer; FEM P1 DC, mesh "
                f"{ref['size_m']:g} m, {FEM_N_SUB} mid-increment steps per layer",
                "rockfill III parameters as printed in Table 1 (fitted by the paper to Fu et al.'s "
