@@ -46,9 +46,11 @@ def wait_for(cond, proc: subprocess.Popen, what: str, limit_s: float = 60.0) -> 
 
 
 def messages(err: str) -> list[str]:
-    """stderr lines without the progress bar (which redraws itself with carriage returns)."""
+    """stderr lines without the progress bar (which redraws itself with carriage returns) and
+    the start-up note on compiling the kernels (printed when that is slow, before any run)."""
     parts = re.split(r"[\r\n]", err)
-    return [p.strip() for p in parts if p.strip() and not p.startswith("dlsm quasi-static [")]
+    return [p.strip() for p in parts if p.strip() and not p.startswith("dlsm quasi-static [")
+            and not p.startswith("verification: numba kernels")]
 
 
 def state_arrays(path: Path) -> dict[str, np.ndarray]:

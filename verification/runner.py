@@ -226,6 +226,15 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         options = {"nu": args.nu} if args.nu is not None else {}
         names = list(available()) if args.scene == "all" else [args.scene]
+        if args.scene != "all" and args.scene not in available():
+            raise InputError(f"unknown scene '{args.scene}' (known: {', '.join(available()) or 'none'})")
+        from dlsm.warmup import compile_kernels
+
+        # compile the kernels before anything is timed (a fresh checkout: ~40 s, then cached)
+        t_compile = compile_kernels()
+        if t_compile > 5.0:
+            print(f"verification: numba kernels compiled in {t_compile:.0f} s (cached from now on)",
+                  file=sys.stderr)
         failed = 0
         current = names[0]
         with _stop_on_signals():
