@@ -2,7 +2,7 @@
 
 import json
 
-from verification.report import write_report
+from verification.report import report_names, write_report
 from verification.runner import main, run_scene
 
 
@@ -12,7 +12,7 @@ def test_report_is_rebuilt_from_saved_summaries(tmp_path):
     summary = json.loads((results / "patch" / "test" / "summary.json").read_text())
     out = tmp_path / "reports"
     html = write_report(results, "test", out)
-    md = (out / "REPORT.md").read_text()
+    md = (out / report_names("test")[0]).read_text()
     # the verdict and the metric as saved, with the summary's path next to it
     assert "## patch — PASSED" in md
     assert f"{summary['metrics']['E_rel_error']:.4g}" in md

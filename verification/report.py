@@ -1,7 +1,8 @@
 """The report: regenerated from saved results (``results/SCENE/LEVEL/summary.json``) alone.
 
-Writes ``reports/index.html`` and its Markdown twin ``reports/REPORT.md``, with the figures each
-scene saved copied under ``reports/figures/``. Every number in the report is read from a
+Writes ``reports/index.html`` and its Markdown twin ``reports/REPORT.md`` (``index_full.html`` and
+``REPORT_full.md`` for ``--level full``), with the figures each scene saved copied under
+``reports/figures/LEVEL/``. Every number in the report is read from a
 summary file, whose path is printed next to it.
 """
 
@@ -91,8 +92,16 @@ def _scene_markdown(path: Path, s: dict[str, Any], figs: list[str]) -> list[str]
     return lines
 
 
+def report_names(level: str) -> tuple[str, str]:
+    """(Markdown, HTML) file names of a level's report: REPORT.md and index.html for the main
+    job's quick level, REPORT_LEVEL.md and index_LEVEL.html for the others (a full run does not
+    overwrite the quick report)."""
+    return ("REPORT.md", "index.html") if level == "quick" else (f"REPORT_{level}.md", f"index_{level}.html")
+
+
 def write_report(results: Path, level: str, out: Path) -> Path:
-    """Write ``out/REPORT.md`` and ``out/index.html`` from the saved results; returns the HTML path."""
+    """Write the level's report (:func:`report_names`) into ``out`` from the saved results;
+    returns the HTML path."""
     out.mkdir(parents=True, exist_ok=True)
     fig_dir = out / "figures" / level
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -120,8 +129,9 @@ def write_report(results: Path, level: str, out: Path) -> Path:
                 figs.append(str(dst.relative_to(out)))
         md += _scene_markdown(path, s, figs)
     md += _cost_markdown(results, level, fig_dir, out)
-    (out / "REPORT.md").write_text("\n".join(md) + "\n")
-    html_path = out / "index.html"
+    md_name, html_name = report_names(level)
+    (out / md_name).write_text("\n".join(md) + "\n")
+    html_path = out / html_name
     html_path.write_text(_markdown_to_html("\n".join(md)))
     return html_path
 
