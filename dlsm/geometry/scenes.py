@@ -35,18 +35,23 @@ def _mesh_3d(gmsh, size_max: float, size_min: float | None = None) -> None:
     gmsh.model.mesh.generate(3)
 
 
+def _face_box(lo: np.ndarray, hi: np.ndarray, axis: int, side: int) -> tuple[np.ndarray, np.ndarray]:
+    """The flat box (lo', hi') of the face of box [lo, hi] normal to ``axis`` at side 0 (lo) or 1 (hi)."""
+    flo, fhi = lo.copy(), hi.copy()
+    if side == 0:
+        fhi[axis] = lo[axis]
+    else:
+        flo[axis] = hi[axis]
+    return flo, fhi
+
+
 def _box_face_groups(gmsh, lo: np.ndarray, hi: np.ndarray, names: dict[str, tuple[int, int]],
                      tag0: int, tol: float) -> dict[str, int]:
     """Physical 2-D groups for box-aligned planar faces: name -> (axis, side 0/1)."""
     surfaces = [s for _, s in gmsh.model.getEntities(2)]
     tags = {}
     for k, (gname, (axis, side)) in enumerate(names.items()):
-        flo, fhi = lo.copy(), hi.copy()
-        if side == 0:
-            fhi[axis] = lo[axis]
-        else:
-            flo[axis] = hi[axis]
-        found = surfaces_by_box(surfaces, flo, fhi, tol)
+        found = surfaces_by_box(surfaces, *_face_box(lo, hi, axis, side), tol)
         if not found:
             raise RuntimeError(f"scene geometry: no surface found for face group {gname}")
         tags[gname] = gmsh.model.addPhysicalGroup(2, found, tag0 + k)
@@ -107,12 +112,7 @@ def _plate_face_groups(gmsh, L: float, W: float, t: float, tol: float) -> None:
     lo, hi = np.zeros(3), np.array([L, W, t])
     used: set[int] = set()
     for k, (gname, (axis, side)) in enumerate(PLATE_FACES.items()):
-        flo, fhi = lo.copy(), hi.copy()
-        if side == 0:
-            fhi[axis] = lo[axis]
-        else:
-            flo[axis] = hi[axis]
-        found = surfaces_by_box(surfaces, flo, fhi, tol)
+        found = surfaces_by_box(surfaces, *_face_box(lo, hi, axis, side), tol)
         used.update(found)
         _add_group(gmsh, 2, found, FACE_TAG0 + k, gname)
     _add_group(gmsh, 2, [s for s in surfaces if s not in used], FACE_TAG0 + len(PLATE_FACES), "notch")
