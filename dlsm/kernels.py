@@ -835,34 +835,38 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, ptr, cols, fixed,
 
 
 @numba.njit(parallel=True, **_OPTS)
-def csr_drop_count(sptr, vals, drop, counts):
-    """counts[r] = entries of CSR row r with |v| > drop * max |row r| (the rest: cancellation
-    residue, see dlsm.solvers.implicit.DROP_BELOW)."""
+def csr_keep_mask(sptr, vals, drop, mask, counts):
+    """mask[t] |= |vals[t]| > drop * max |row r| for every entry t of CSR row r (the rest:
+    cancellation residue, see dlsm.solvers.implicit.DROP_BELOW); counts[r] = the row's kept
+    entries. Returns the number of entries newly kept."""
     n = sptr.shape[0] - 1
+    added = 0
     for r in prange(n):
         mx = 0.0
         for t in range(sptr[r], sptr[r + 1]):
             mx = max(mx, abs(vals[t]))
         thr = drop * mx
         c = 0
+        a = 0
         for t in range(sptr[r], sptr[r + 1]):
-            if abs(vals[t]) > thr:
+            if not mask[t] and abs(vals[t]) > thr:
+                mask[t] = True
+                a += 1
+            if mask[t]:
                 c += 1
         counts[r] = c
+        added += a
+    return added
 
 
 @numba.njit(parallel=True, **_OPTS)
-def csr_drop_fill(sptr, sidx, vals, drop, indptr, out_idx, out_vals):
-    """The kept entries (csr_drop_count) of each row, in order, at indptr[r]."""
+def csr_keep_fill(sptr, sidx, vals, mask, indptr, out_idx, out_vals):
+    """The kept entries (csr_keep_mask) of each row, in order, at indptr[r]."""
     n = sptr.shape[0] - 1
     for r in prange(n):
-        mx = 0.0
-        for t in range(sptr[r], sptr[r + 1]):
-            mx = max(mx, abs(vals[t]))
-        thr = drop * mx
         o = indptr[r]
         for t in range(sptr[r], sptr[r + 1]):
-            if abs(vals[t]) > thr:
+            if mask[t]:
                 out_idx[o] = sidx[t]
                 out_vals[o] = vals[t]
                 o += 1

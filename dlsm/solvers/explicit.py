@@ -334,13 +334,44 @@ class Increment:
 class QuasiStaticSettings:
     """tol: unbalanced-force ratio that ends an increment's relaxation; max_steps: step cap per
     increment (hitting it is recorded and warned about, never silent); ramp_steps: steps over
-    which a displacement increment is applied; mass_scaling: scale inertial masses (always
-    reported in the history)."""
+    which an increment's displacement controls and load factors go from their old to their new
+    values (loads in up to LOAD_RAMP_LEVELS equal stages); mass_scaling: scale inertial masses
+    (always reported in the history).
+
+    The ramp is the loading path of the Duncan-Chang run: the tangent follows each particle's
+    stress every step, so an increment applied faster than the lattice can spread it (a few
+    wave transits, each ~3 steps per particle across with mass scaling) sends a stress front
+    from the loaded face that takes the particles behind it along another stress path than
+    the homogeneous one, and the relaxation does not undo it (the DC tangent is path
+    dependent). Measured on the 16^3 rockfill II cube, 24 shear increments to 15 %: ramp 100
+    steps 6.5 % off the material point (tol 1e-4 or 1e-6 alike), 300 steps 2.5 %, 1000 steps
+    2.5 % (implicit 3.0 %); the 40 m cube (n = 40) at ramp 100 was 6.4 % off (implicit
+    1.26 %). Scenes choose it with :func:`ramp_for`."""
 
     tol: float = 1e-5
     max_steps: int = 20000
     ramp_steps: int = 100
     mass_scaling: bool = True
+
+
+# stages of a load ramp (a load factor change applied in this many equal parts)
+LOAD_RAMP_LEVELS = 20
+# ramp steps per particle across the loaded extent (ramp_for). Measured on the 16^3 cube (see
+# QuasiStaticSettings): 19 steps per particle gave q within 2.5 % but eps_vol 2.5e-3 off the
+# material point, 62 per particle 7e-4, 190 per particle 3.9e-4 (implicit 4.4e-4); on the
+# staged dam (1.5 m, 31 particles high) a 1000-step load ramp moved the peak settlement from
+# 1.6 % to 0.2 % below the implicit solver's at no extra steps (the relaxation it replaced).
+RAMP_STEPS_PER_PARTICLE = 40
+
+
+def ramp_for(lattice, axis: int | None = None, minimum: int = 100) -> int:
+    """Ramp length (steps) for a lattice: RAMP_STEPS_PER_PARTICLE per particle across its extent
+    along ``axis`` (the loading direction; None: the widest extent), at least ``minimum`` (see
+    QuasiStaticSettings)."""
+    x0 = lattice.x0
+    ext = x0.max(axis=0) - x0.min(axis=0)
+    across = float(ext[axis] if axis is not None else np.max(ext)) / lattice.spacing + 1.0
+    return max(int(minimum), int(np.ceil(RAMP_STEPS_PER_PARTICLE * across)))
 
 
 @dataclass
@@ -599,22 +630,38 @@ def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
     else:
         set_time_step(st)
         ms = (1.0, 1.0)
-    cond.factors.update({n: float(f) for n, f in incr.factors.items()})
-    cond.apply(st)
+    old = {n: cond.factors[n] for n in incr.factors}
+    new = {n: float(f) for n, f in incr.factors.items()}
+    loads_move = any(old[n] != new[n] for n in new)
     steps = 0
     broken = 0
-    if incr.displacements_m:  # ramp the controlled DOFs to their targets
-        nr = max(1, settings.ramp_steps)
-        for name, target in incr.displacements_m.items():
+    if not (incr.displacements_m or loads_move):
+        cond.apply(st)
+        return ms, steps, broken
+    nr = max(1, settings.ramp_steps)
+    # a load change in equal stages, the controlled DOFs at constant velocity, over nr steps
+    levels = min(nr, LOAD_RAMP_LEVELS) if loads_move else 1
+    rates = {}
+    for name, target in incr.displacements_m.items():
+        idx, c = cond.controls[name]
+        rates[name] = (float(target) - st.u[idx, c]) / (nr * st.dt)
+    for j in range(1, levels + 1):
+        t = j / levels
+        cond.factors.update({n: old[n] + t * (new[n] - old[n]) for n in new})
+        cond.apply(st)
+        for name, rate in rates.items():
             idx, c = cond.controls[name]
-            st.v_presc[idx, c] = (float(target) - st.u[idx, c]) / (nr * st.dt)
-        broken += advance(st, nr)
-        steps += nr
-        for name, target in incr.displacements_m.items():
-            idx, c = cond.controls[name]
-            st.v_presc[idx, c] = 0.0
-            st.u[idx, c] = float(target)  # remove the round-off of the ramp
-        check_finite(st, where)
+            st.v_presc[idx, c] = rate
+        n_j = (j * nr) // levels - ((j - 1) * nr) // levels
+        broken += advance(st, n_j)
+        steps += n_j
+    cond.factors.update(new)  # exactly the increment's factors (no round-off of the ramp)
+    cond.apply(st)
+    for name, target in incr.displacements_m.items():
+        idx, c = cond.controls[name]
+        st.v_presc[idx, c] = 0.0
+        st.u[idx, c] = float(target)  # remove the round-off of the ramp
+    check_finite(st, where)
     return ms, steps, broken
 
 

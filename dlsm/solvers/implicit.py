@@ -226,6 +226,9 @@ PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "
 # >= 1e-6 of it): they are dropped, which removes 45 % of the pattern (structural zeros of the
 # 3x3 blocks and eliminated columns included) and makes GMRES 3x cheaper per iteration.
 DROP_BELOW = 1e-12
+# k_s / k_n of the generic values that seed the kept entries (_generic_mask): any
+# value away from 0 (nu = 0.25) fills the shear term's entries
+GENERIC_KS_SHARE = 0.3
 # The matrix-free path (KOperator + GAMG on the one-hop spring matrix) takes over when the
 # assembled K would need more than this (assembled_bytes). Measured on the notch plate, 2 cores
 # (benchmarks/bench_implicit.py --notch-mm, both paths, same sigma_xx to 7e-11):
@@ -359,14 +362,21 @@ class LinearSystem:
             self._vals = np.empty(self.pattern.sidx.size)
             if not keep:
                 self._mask = None
+                self._csr = None  # a new structure
             self.patterns += 1
         self._restored_key = None
         pat = self.pattern
-        vals = stiffness_values(st, pat, fixed, _unit(st), self._vals)
-        if self.sticky:
-            self._assemble_sticky(pat, vals)
-            return
-        self._compact(pat, vals)
+        fx = np.ascontiguousarray(fixed, dtype=np.bool_)
+        unit = _unit(st)
+
+        def values(kn, ks, out):
+            kernels.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, kn, ks, pat.ptr,
+                                     pat.cols, fx, unit, out)
+
+        if self._mask is None:  # the entries any stiffness values can fill (see _generic_mask)
+            self._mask = _generic_mask(st, pat, values)
+        values(st.kn_p, st.ks_p, self._vals)
+        self._assemble_sticky(pat, self._vals)
 
     def _assemble_springs(self, st, fixed: np.ndarray) -> None:
         """The matrix-free path: the one-hop spring matrix (kernels.spring_stiffness_values)
@@ -380,47 +390,39 @@ class LinearSystem:
             kernels.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
             self.pattern = Pattern(ptr, cols, sptr, sidx, key)
             self._vals = np.empty(sidx.size)
+            self._mask = None
+            self._csr = None  # a new structure
             self.patterns += 1
         pat = self.pattern
         unit = _unit(st)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
-        ks = np.maximum(st.ks_p, 0.0) if self.spring_shear else st.ks_p
-        kernels.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.kn_p, ks,
-                                        float(self.spring_shear), pat.ptr, pat.cols, fx, unit,
-                                        self._vals)
-        self._compact(pat, self._vals)
+
+        def values(kn, ks, out):
+            kernels.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, kn, ks,
+                                            float(self.spring_shear), pat.ptr, pat.cols, fx,
+                                            unit, out)
+
+        if self._mask is None:
+            self._mask = _generic_mask(st, pat, values)
+        values(st.kn_p, np.maximum(st.ks_p, 0.0) if self.spring_shear else st.ks_p, self._vals)
+        self._assemble_sticky(pat, self._vals)
         self.operator = KOperator(st, fx, unit) if (
             self.operator is None or self.operator.st is not st) else self.operator
         self.operator.fixed, self.operator.unit = fx, unit
 
-    def _compact(self, pat: Pattern, vals: np.ndarray) -> None:
-        """The DROP_BELOW compaction of ``vals`` into self._csr (new_structure when it moved)."""
+    def _assemble_sticky(self, pat: Pattern, vals: np.ndarray) -> None:
+        """Compact with the DROP_BELOW rule, keeping every entry kept before (the generic mask
+        and, in sticky fracture runs, the entries of broken bonds); a new structure when the
+        pattern is new or the kept set grew."""
         counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
-        kernels.csr_drop_count(pat.sptr, vals, DROP_BELOW, counts)
+        added = kernels.csr_keep_mask(pat.sptr, vals, DROP_BELOW, self._mask, counts)
+        self._new_structure = self._csr is None or added > 0
         indptr = np.zeros(pat.n_dofs + 1, dtype=pat.sptr.dtype)
         np.cumsum(counts, out=indptr[1:])
         indices = np.empty(int(indptr[-1]), dtype=pat.sidx.dtype)
         data = np.empty(int(indptr[-1]))
-        kernels.csr_drop_fill(pat.sptr, pat.sidx, vals, DROP_BELOW, indptr, indices, data)
-        old = self._csr
-        self._new_structure = (old is None or not np.array_equal(old[0], indptr)
-                               or not np.array_equal(old[1], indices))
+        kernels.csr_keep_fill(pat.sptr, pat.sidx, vals, self._mask, indptr, indices, data)
         self._csr = (indptr, indices, data)
-
-    def _assemble_sticky(self, pat: Pattern, vals: np.ndarray) -> None:
-        """Compact with the DROP_BELOW rule, keeping every entry kept before (see sticky)."""
-        absv = np.abs(vals)
-        starts = pat.sptr[:-1].astype(np.int64)
-        rowmax = np.maximum.reduceat(absv, starts)  # every row has its diagonal block
-        mask = absv > DROP_BELOW * np.repeat(rowmax, np.diff(pat.sptr))
-        if self._mask is not None:
-            mask |= self._mask
-        self._new_structure = self._mask is None or not np.array_equal(mask, self._mask)
-        self._mask = mask
-        counts = np.add.reduceat(mask.astype(np.int64), starts)
-        indptr = np.zeros(pat.n_dofs + 1, dtype=pat.sptr.dtype)
-        np.cumsum(counts, out=indptr[1:])
-        self._csr = (indptr, pat.sidx[mask], vals[mask])
 
     def matrix(self) -> sp.csr_matrix:
         """The last assembled (eliminated, compacted) matrix: K, or on the matrix-free path
@@ -515,6 +517,23 @@ class LinearSystem:
         for v in self._petsc.get("vecs", []):
             v.destroy()
         self._petsc.clear()
+
+
+def _generic_mask(st, pat: Pattern, values) -> np.ndarray:
+    """The entries of ``pat`` above DROP_BELOW for generic stiffnesses (k_n varied from
+    particle to particle, k_s = GENERIC_KS_SHARE k_n; ``values(kn, ks, out)`` fills the
+    matrix's values): what the active bonds and the eliminated dofs can fill, whatever the
+    tangent. Seeding LinearSystem's kept set with it keeps the compacted structure, and so
+    GAMG's aggregation, when k_s passes through 0 (nu_t at the DC cap 0.25) or comes back
+    (measured on the 2.25 m dam: 10 set-ups in 40 solves, one per layer, instead of 30); the
+    structural zeros (3x3 blocks of axis bonds, eliminated columns) are dropped as before."""
+    i = np.arange(st.n_particles)
+    kn = np.abs(st.kn_p) * (1.0 + 0.25 * np.sin(1.7 * i))  # no accidental cancellation
+    vals = np.empty(pat.sidx.size)
+    values(kn, GENERIC_KS_SHARE * kn, vals)
+    mask = np.zeros(vals.size, dtype=np.bool_)
+    kernels.csr_keep_mask(pat.sptr, vals, DROP_BELOW, mask, np.empty(pat.n_dofs, dtype=pat.sptr.dtype))
+    return mask
 
 
 def _unit(st) -> float:

@@ -143,7 +143,8 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
                                activate=[f"layer_{k}"] if j == 1 else [], label=f"layer {k} ({j}/{n_sub})")
             for k in range(1, N_LAYERS + 1) for j in range(1, n_sub + 1)]
     if solver == "explicit":
-        hist = explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000),
+        qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000, ramp_steps=explicit.ramp_for(lat, axis=1))
+        hist = explicit.quasi_static(st, cond, incs, qs,
                                      **ck(f"{'le' if elastic else 'dc'}_h{h:g}m{sub_tag}"))
     elif solver == "implicit":
         hist = implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=1e-5),

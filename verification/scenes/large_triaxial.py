@@ -59,12 +59,11 @@ class Level:
 
 LEVELS = {
     "test": Level(large=((6.0, 1.0), (10.0, 1.0)), n_small=6, n_shear=24),
-    # quick: 10 m of 1 m and 20 m of 2 m particles (both n = 10, the small cube's n). Measured with
-    # 24 increments: 16 m of 1 m particles (n = 16) was 6.5 % off the material point (q at 15 %
-    # 8 % of q_f low, vs 5 % at n = 10; tol 1e-5 changes nothing): the error grows with n near
-    # failure. At full the 40 m cube (n = 40) is 6.4 % off with the explicit solver but 1.26 % with
-    # the implicit one (same lattice, same increments): the explicit relaxation's stopping rule
-    # (unbalanced-force ratio) stops too early on large lattices near failure, not the lattice.
+    # quick: 10 m of 1 m and 20 m of 2 m particles (both n = 10, the small cube's n). With the old
+    # fixed 100-step displacement ramp the error grew with n (n = 16: 6.5 %, n = 40: 6.4 % at full;
+    # relaxation tol 1e-6 changed nothing, implicit gave 3.0 % and 1.26 %): the platen increment
+    # outran the lattice's wave transit and sent the particles along another DC stress path. The
+    # ramp now grows with n (explicit.ramp_for): n = 16 at 300-1000 steps is 2.5 % off.
     "quick": Level(large=((10.0, 1.0), (20.0, 2.0)), n_small=10, n_shear=24),
     "full": Level(large=((10.0, 1.0), (20.0, 1.0), (40.0, 1.0)), n_small=20, n_shear=60),
 }

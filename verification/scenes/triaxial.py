@@ -124,7 +124,8 @@ def shear_targets(eps_max: float, n: int, grading: float = 1.5) -> np.ndarray:
 
 def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str], checkpoint: dict | None = None):
     if solver == "explicit":  # checkpoint: RunContext.checkpoint kwargs
-        return explicit.quasi_static(st, cond, incs, explicit.QuasiStaticSettings(tol=tol, max_steps=20000),
+        qs = explicit.QuasiStaticSettings(tol=tol, max_steps=20000, ramp_steps=explicit.ramp_for(st.lattice))
+        return explicit.quasi_static(st, cond, incs, qs,
                                      measure_sets=sets, progress=False, **(checkpoint or {}))
     if solver == "implicit":
         return implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=tol, max_iterations=40),
