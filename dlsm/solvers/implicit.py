@@ -237,9 +237,16 @@ GENERIC_KS_SHARE = 0.3
 #   1.0 mm, 580,037 unknowns, K est. 3.58 GB:  assembled 63.2 s, 19 its, peak 5.42 GB;
 #                                              matrix-free 20.9 s, 22 its, peak 2.17 GB
 # The matrix-free path is faster already at mid sizes (its V-cycle works on ~19 blocks per
-# row instead of ~50 kept of ~90); the assembled path stays the default below 3 GB, where it
-# is the tested reference (exact K, LU below direct_below, sticky fracture patterns).
-MATRIX_FREE_ABOVE_BYTES = 3.0e9
+# row instead of ~50 kept of ~90). Measured on Duncan-Chang runs (1 thread, same answers):
+#   10^3 triaxial cube (15 MB est.): assembled 4.6 s, matrix-free 2.4 s
+#   16^3 triaxial cube (73 MB):      assembled 32.5 s, matrix-free 8.9 s
+#   1.5 m staged dam (4635 particles): assembled 11-12 s, matrix-free 6.2-6.7 s
+# so it is the default from 10 MB up. Fracture runs (sticky patterns) keep the assembled path
+# up to FRACTURE_MATRIX_FREE_ABOVE_BYTES: its kept structure and GAMG aggregation survive the
+# breakage events, where the spring matrix's pattern follows the active bonds and is set up
+# again after every event.
+MATRIX_FREE_ABOVE_BYTES = 1.0e7
+FRACTURE_MATRIX_FREE_ABOVE_BYTES = 3.0e9
 # Shear share of the matrix-free path's preconditioner matrix (kernels.spring_stiffness_values:
 # 0 normal springs only, 1 the shear term's affine part; negative k_s, nu > 0.25 by Eq. 20,
 # is clipped to 0: a negative shear spring makes the matrix indefinite). Measured on the 5 mm
@@ -266,7 +273,8 @@ class LinearSystem:
     ``rebuild_factor`` times the Krylov iterations of the first solve after the last set-up
     (a crack the old aggregates straddle).
     matrix_free: True/False forces the path, None (default) chooses it by size: matrix-free when
-    :func:`assembled_bytes` exceeds ``matrix_free_above_bytes`` (module docstring). Then the
+    :func:`assembled_bytes` exceeds ``matrix_free_above_bytes`` (``sticky``: at least
+    FRACTURE_MATRIX_FREE_ABOVE_BYTES; module docstring). Then the
     Krylov operator is :class:`KOperator` (exact K, never assembled), the preconditioner GAMG
     on the one-hop spring matrix, whose pattern follows the active bonds (``sticky`` is
     ignored: breakage rebuilds it); no direct solve. ``mode`` says which path the last
@@ -348,7 +356,10 @@ class LinearSystem:
         if not self.mode:
             mf = self.matrix_free
             if mf is None:
-                mf = assembled_bytes(st) > self.matrix_free_above_bytes
+                above = self.matrix_free_above_bytes
+                if self.sticky:
+                    above = max(above, FRACTURE_MATRIX_FREE_ABOVE_BYTES)
+                mf = assembled_bytes(st) > above
             self.mode = "matrix-free" if mf else "assembled"
         if self.mode == "matrix-free":
             self._assemble_springs(st, fixed)
