@@ -181,7 +181,9 @@ def run(ctx: RunContext) -> SceneResult:
                "available here); the material point is the reference",
                f"solver {ctx.solver}; {lv.n_consol} consolidation + {lv.n_shear} shear increments to "
                f"{100 * EPS_MAX:g} %", NU_CAP_NOTE,
-               "measured (quick-size check): n = 16 (16 m of 1 m particles) was 6.5 % of q_f off "
-               "the material point against 3.7 % at n = 10: near failure the cube's q falls further "
-               "below the material point as n grows; the paper's full sizes (n = 20, 40) may exceed "
-               "the 5 % tolerance"])
+               "explicit loading path: each increment is ramped over "
+               "explicit.ramp_for(lattice) steps (40 per particle across); with a fixed 100-step "
+               "platen ramp the error grew with n (16^3 cube 6.5 %, 40 m cube 6.4 % of q_f), "
+               "because the increment outran the wave transit and took the particles along "
+               "another DC stress path; with the ramp the 16^3 cube is 2.45 % off (implicit 3.0 %)"
+               ])
