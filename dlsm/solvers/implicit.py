@@ -179,6 +179,7 @@ class KOperator:
         self._zero6 = np.zeros_like(st.stress)
         self._broken = np.zeros_like(st.just_broken)
         self.calls = 0
+        self.partition: _Partition | None = None  # set by LinearSystem.solve
 
     def apply(self, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(3N,) A v, A the eliminated K (N/m) for v (3N,) in m."""
@@ -204,7 +205,11 @@ class KOperator:
         return y.reshape(-1)
 
     def mult(self, mat, x, y) -> None:  # petsc4py's Python-matrix protocol
-        self.apply(x.array_r, y.array)
+        part = self.partition
+        if part is None or part.size == 1:
+            self.apply(x.array_r, y.array)
+        else:  # replicated state: the whole product from the gathered vector, own rows kept
+            y.array[:] = self.apply(part.gather(x.array_r))[part.lo:part.hi]
 
 
 # --------------------------------------------------------------------------------------------
@@ -253,6 +258,41 @@ FRACTURE_MATRIX_FREE_ABOVE_BYTES = 3.0e9
 # notch lattice (nu = 0.3, k_s < 0): normal springs alone bound K from above (largest
 # eigenvalue of S^-1 K: 1.000), GMRES with an exact S solve converges in 15 iterations.
 SPRING_SHEAR = 0.0
+
+
+class _Partition:
+    """Rows of the eliminated system owned by this MPI rank (PETSc.COMM_WORLD): whole
+    particles, an even split, rank r holding rows [lo, hi). Under ``mpirun`` every rank keeps
+    the whole lattice state (replicated, updated identically from the gathered solution);
+    only the Krylov solve and its preconditioner are distributed. One rank: all rows."""
+
+    def __init__(self, n: int, comm):
+        self.comm = comm
+        size, rank = comm.getSize(), comm.getRank()
+        parts = n // 3
+        bounds = [3 * (parts * r // size) for r in range(size + 1)]
+        self.lo, self.hi = bounds[rank], bounds[rank + 1]
+        self.sizes = (self.hi - self.lo, n)
+        self.counts = np.diff(bounds)
+        self.size = size
+
+    def csr(self, indptr: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The owned rows' (offsets from 0, global column indices)."""
+        if self.size == 1:
+            return indptr, indices
+        a, b = indptr[self.lo], indptr[self.hi]
+        return indptr[self.lo:self.hi + 1] - a, indices[a:b]
+
+    def values(self, indptr: np.ndarray, data: np.ndarray) -> np.ndarray:
+        return data if self.size == 1 else data[indptr[self.lo]:indptr[self.hi]]
+
+    def gather(self, local: np.ndarray) -> np.ndarray:
+        """The whole vector from every rank's owned part (a copy)."""
+        if self.size == 1:
+            return np.array(local)
+        out = np.empty(int(self.counts.sum()))
+        self.comm.tompi4py().Allgatherv(np.ascontiguousarray(local), [out, self.counts])
+        return out
 
 
 @dataclass
@@ -451,6 +491,8 @@ class LinearSystem:
             return spla.spsolve(self.matrix().tocsc(), b), 1
         from petsc4py import PETSc
 
+        comm = PETSc.COMM_WORLD
+        part = _Partition(n, comm)
         indptr, indices, data = self._csr
         ps = self._petsc
         fresh = not ps or self._new_structure or self._rebuild
@@ -458,8 +500,9 @@ class LinearSystem:
         replay = self._replay if (fresh and not ps and not self._new_structure
                                   and not self._rebuild) else None
         self._replay = None
+        rows = part.csr(indptr, indices)
         if not fresh:  # same pattern: new values, keep the aggregation
-            ps["M"].setValuesCSR(indptr, indices, data)
+            ps["M"].setValuesCSR(*rows, part.values(indptr, data))
             ps["M"].assemble()
         else:
             self.close()
@@ -470,16 +513,16 @@ class LinearSystem:
                 self._setup_data = data.copy()
             # a copy (createAIJ): PETSc's set-up on a matrix wrapping our arrays
             # (createAIJWithArrays) was measured 30x slower
-            M = PETSc.Mat().createAIJ(size=(n, n), bsize=3, csr=(indptr, indices, setup),
-                                      comm=PETSc.COMM_SELF)
+            M = PETSc.Mat().createAIJ(size=(part.sizes, part.sizes), bsize=3,
+                                      csr=(*rows, part.values(indptr, setup)), comm=comm)
             vecs = []
             for v in rigid_body_modes(st.lattice.x0).T:
                 pv = M.createVecRight()
-                pv.array[:] = v
+                pv.array[:] = v[part.lo:part.hi]
                 vecs.append(pv)
-            null = PETSc.NullSpace().create(vectors=vecs, comm=PETSc.COMM_SELF)
+            null = PETSc.NullSpace().create(vectors=vecs, comm=comm)
             M.setNearNullSpace(null)
-            ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
+            ksp = PETSc.KSP().create(comm=comm)
             prefix = f"dlsm_implicit_{id(self)}_"
             opts = PETSc.Options()
             for key, val in PETSC_OPTIONS.items():
@@ -491,11 +534,13 @@ class LinearSystem:
             ps.update(M=M, ksp=ksp, null=null, vecs=vecs, rhs=M.createVecLeft(),
                       x=M.createVecRight())
             if mf:  # GMRES on the exact K, GAMG on the spring matrix
-                A = PETSc.Mat().createPython((n, n), context=self.operator, comm=PETSc.COMM_SELF)
+                A = PETSc.Mat().createPython((part.sizes, part.sizes), context=self.operator,
+                                             comm=comm)
                 A.setUp()
                 ps["A"] = A
         M, ksp, rhs, x = ps["M"], ps["ksp"], ps["rhs"], ps["x"]
         if mf:
+            self.operator.partition = part
             ps["A"].setPythonContext(self.operator)
             ksp.setOperators(ps["A"], M)
         else:
@@ -503,10 +548,10 @@ class LinearSystem:
         ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
         if replay is not None:  # the old set-up, then the current values (as uninterrupted)
             ksp.setUp()
-            M.setValuesCSR(indptr, indices, data)
+            M.setValuesCSR(*rows, part.values(indptr, data))
             M.assemble()
             fresh = False
-        rhs.array[:] = b
+        rhs.array[:] = b[part.lo:part.hi]
         ksp.solve(rhs, x)
         reason = ksp.getConvergedReason()
         its = ksp.getIterationNumber()
@@ -517,7 +562,7 @@ class LinearSystem:
             self._setup_its = max(1, its)
         elif self.sticky and its > self.rebuild_factor * self._setup_its:
             self._rebuild = True  # the aggregation no longer fits the (cracked) matrix
-        return x.array.copy(), its
+        return part.gather(x.array_r), its
 
     def close(self) -> None:
         """Free the PETSc objects (the next solve sets them up again)."""

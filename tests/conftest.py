@@ -1,0 +1,40 @@
+"""Shared fixtures."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HERE = Path(__file__).parent
+
+
+@pytest.fixture
+def mpi_answers(tmp_path):
+    """run(n, script): an answers script (tests/mpi/) run serially (n = 1) or under
+    ``mpirun -n n``; the npz it writes on rank 0, as a dict. Skips if there is no mpirun."""
+
+    def run(n: int, script: Path) -> dict:
+        out = tmp_path / f"{script.stem}_{n}.npz"
+        env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+                   PYTHONPATH=str(HERE.parent) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+        cmd = [sys.executable, str(script), str(out)]
+        if n > 1:
+            mpirun = shutil.which("mpirun")
+            if mpirun is None:
+                pytest.skip("no mpirun")
+            ver = subprocess.run([mpirun, "--version"], capture_output=True, text=True).stdout
+            extra = ["--oversubscribe"]
+            if "Open MPI) 4" in ver or "Open MPI) 3" in ver:
+                extra.append("--allow-run-as-root")
+            cmd = [mpirun, "-n", str(n), *extra, *cmd]
+        r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-3000:]
+        return dict(np.load(out))
+
+    return run
