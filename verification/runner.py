@@ -29,13 +29,20 @@ The rules, kept simple:
   refused (one-line error: run without ``--resume``). Wall times in a resumed scene's summary
   count the resumed part only (a note says so);
 - ``summary.json`` is written atomically, and only then are the scene's checkpoints removed
-  (``--keep-checkpoints``: kept, only ``run.json`` goes). The implicit solver writes none.
+  (``--keep-checkpoints``: kept, only ``run.json`` goes). Both solvers checkpoint.
+
+Under ``mpirun -n K`` (``--solver implicit``): every rank runs the scene with the lattice state
+replicated, and the implicit solver's Krylov solves and GAMG (and the FEM references) are
+distributed over the ranks; rank 0 writes results/ and reports/ and prints, the other ranks
+keep their files under ``results/.rank<r>/`` (their own checkpoints, so ``--resume`` works
+under the same ``mpirun``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import signal
 import sys
@@ -209,8 +216,25 @@ def _print_skipped(summary: dict, out_dir: Path, as_json: bool) -> None:
           f"{out_dir / 'summary.json'}; skipped by --resume)")
 
 
+def mpi_rank() -> tuple[int, int]:
+    """(rank, size) of this process under mpirun (Open MPI or MPICH/Hydra environment), (0, 1)
+    otherwise (mpi4py is imported only then)."""
+    for var in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE"):
+        if int(os.environ.get(var, "1")) > 1:
+            from mpi4py import MPI
+
+            return MPI.COMM_WORLD.rank, MPI.COMM_WORLD.size
+    return 0, 1
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    rank, _ = mpi_rank()
+    if rank > 0:  # see the module docstring: rank 0 speaks and writes the results
+        if args.command == "report":
+            return 0
+        args.results = args.results / f".rank{rank}"
+        sys.stdout = sys.stderr = open(os.devnull, "w")
     try:
         if args.command == "list":
             mods = available()
@@ -262,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
 
                 run_cost(args.level, args.results)
 
-                print(f"report written: {write_report(args.results, args.level, Path('reports'))}")
+                if rank == 0:
+                    print(f"report written: {write_report(args.results, args.level, Path('reports'))}")
         return 1 if failed else 0
     except InputError as exc:
         print(f"verification: error: {exc}", file=sys.stderr)
