@@ -15,11 +15,12 @@ HERE = Path(__file__).parent
 
 @pytest.mark.mpi
 def test_implicit_two_ranks_match_serial(mpi_answers):
-    """Each increment's GMRES stops at a relative residual below the relaxation tolerance
-    (1e-6 here); two ranks aggregate differently (other iterates), so the answers agree to
-    about that tolerance times K's condition growth over the increments: 1e-5 of the largest
-    value (measured: 4e-9 on u, 2e-10 on q), far below the lattice's discretisation error
-    (~1e-2)."""
+    """Two ranks aggregate differently (other Krylov iterates), so the answers agree to the
+    order of the loosest solver tolerance, the trapezoidal predictor's Krylov rtol (1e-4,
+    ImplicitSettings.predictor_rtol: the mean tangent moves by that much): measured 8e-5 of the
+    largest displacement, 5e-6 of the largest q. The bound, 1e-3, is 100 times below the
+    lattice's discretisation error (~1e-1 of q at these n) and far below what a wrong row
+    split would give (O(1))."""
     script = HERE / "mpi" / "implicit_answers.py"
     s = mpi_answers(1, script)
     p = mpi_answers(2, script)
@@ -31,4 +32,4 @@ def test_implicit_two_ranks_match_serial(mpi_answers):
             scale = np.abs(s[key]).max()
             assert scale > 0
             err = np.abs(p[key] - s[key]).max() / scale
-            assert err < 1e-5, (key, err)
+            assert err < 1e-3, (key, err)

@@ -639,22 +639,30 @@ def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
         cond.apply(st)
         return ms, steps, broken
     nr = max(1, settings.ramp_steps)
-    # a load change in equal stages, the controlled DOFs at constant velocity, over nr steps
+    # a load change in equal stages, the controlled DOFs at constant velocity, over nr steps;
+    # in chunks of check_interval steps, after each of which the step is kept stable as in
+    # relax (the controlled DOFs' velocity then re-aimed at their targets: dt may change)
     levels = min(nr, LOAD_RAMP_LEVELS) if loads_move else 1
-    rates = {}
-    for name, target in incr.displacements_m.items():
-        idx, c = cond.controls[name]
-        rates[name] = (float(target) - st.u[idx, c]) / (nr * st.dt)
+    ci = st.settings.check_interval
     for j in range(1, levels + 1):
         t = j / levels
         cond.factors.update({n: old[n] + t * (new[n] - old[n]) for n in new})
         cond.apply(st)
-        for name, rate in rates.items():
-            idx, c = cond.controls[name]
-            st.v_presc[idx, c] = rate
-        n_j = (j * nr) // levels - ((j - 1) * nr) // levels
-        broken += advance(st, n_j)
-        steps += n_j
+        end = (j * nr) // levels
+        while steps < end:
+            n_c = min(ci, end - steps)
+            for name, target in incr.displacements_m.items():
+                idx, c = cond.controls[name]
+                st.v_presc[idx, c] = (float(target) - st.u[idx, c]) / ((nr - steps) * st.dt)
+            b = advance(st, n_c)
+            broken += b
+            steps += n_c
+            check_finite(st, where)
+            if st.is_dc or b:  # stiffnesses changed: keep the step stable
+                if settings.mass_scaling:
+                    scale_masses(st)
+                else:
+                    set_time_step(st)
     cond.factors.update(new)  # exactly the increment's factors (no round-off of the ramp)
     cond.apply(st)
     for name, target in incr.displacements_m.items():

@@ -147,12 +147,14 @@ def assembled_bytes(st, samples: int = 512) -> float:
     exact counts of ``samples`` evenly spread particles, times 9 scalars of (8-byte value +
     PETSc index) for the full pattern, plus the compacted copy and PETSc's copy (each about
     55 % of it after DROP_BELOW, measured on the notch lattice). GAMG's hierarchy and GMRES's
-    vectors come on top."""
+    vectors come on top. Counted over all the lattice's bonds, placed or not, broken or not:
+    the size a staged or fracture run's K reaches (the path is chosen once per run)."""
     N = st.n_particles
     if N == 0:
         return 0.0
     idx = np.unique(np.linspace(0, N - 1, min(samples, N)).astype(np.int64))
-    mean = np.mean([kernels._two_hop(int(i), st.nbr_ptr, st.nbr_idx, st.cgeo).shape[0] for i in idx])
+    every = np.broadcast_to(np.ones(4), (st.nbr_idx.shape[0], 4))  # every bond counts
+    mean = np.mean([kernels._two_hop(int(i), st.nbr_ptr, st.nbr_idx, every).shape[0] for i in idx])
     isz = np.dtype(_index_dtype()).itemsize
     return float(mean * N * 9 * (8 + isz) * (1.0 + 2 * 0.55))
 
@@ -734,7 +736,13 @@ class ImplicitStats:
 class ImplicitSettings:
     """tol: unbalanced-force ratio that ends an increment's equilibrium iterations (the explicit
     driver's criterion); max_iterations: tangent solves per equilibrium (hitting it is recorded
-    and warned about, never silent); rtol: Krylov tolerance of each solve.
+    and warned about, never silent); rtol: Krylov tolerance of each solve (100 times below the
+    default tol: one solve per increment meets tol, and the unbalanced-force check, not rtol,
+    decides); predictor_rtol: that of the trapezoidal predictor's solve (it only reads the
+    tangent at the predicted end: an error e in its du moves that tangent by O(e)). Measured
+    on the 1.5 m dam (40 solves): rtol 1e-9 for both, 501 GMRES iterations, 7.6 s; rtol 1e-7
+    and predictor 1e-3, 307 iterations, 5.8 s, the peak settlement 1e-6 apart (the default
+    predictor 1e-4: tests/test_implicit_mpi.py saw 1.4e-4 of q move between partitions at 1e-3).
 
     scheme (Duncan-Chang only; a linear-elastic increment is one exact solve): "euler" takes
     each increment with the tangent at its start (first order in the increment); "trapezoidal"
@@ -753,7 +761,8 @@ class ImplicitSettings:
 
     tol: float = 1e-5
     max_iterations: int = 30
-    rtol: float = 1e-9
+    rtol: float = 1e-7
+    predictor_rtol: float = 1e-4
     scheme: str = "trapezoidal"
     max_events: int = 100
     max_halvings: int = 4
@@ -857,7 +866,7 @@ def _equilibrate(st, run: _Run, du0: np.ndarray | None, predict: bool) -> tuple[
     s = run.settings
     solves = 0
     if predict and st.is_dc and s.scheme == "trapezoidal":
-        _trapezoidal_predictor(st, du0, s.rtol, run.system, run.stats)
+        _trapezoidal_predictor(st, du0, max(s.rtol, s.predictor_rtol), run.system, run.stats)
         solves += 1
     first, ratio, ok = True, np.inf, False
     while solves < s.max_iterations:
