@@ -17,6 +17,9 @@ halvings (implicit), peak force, the displacement at which it comes and the brok
 Run: .venv/bin/python -m benchmarks.bench_implicit [--no-explicit-above N] [--sizes 0.0025,0.00125]
      [--notched test|quick|none]
 
+Dam line (``--dam 2.25,1.5 [--dam-fem 2.0]``, replaces the cases above): the staged dam with
+both solvers at each particle size (m) and the peak settlement's error against the staged DC FEM.
+
 Notch line (``--notch-mm 1.0[,0.5]``, replaces the cases above): the notch plate solved by the
 implicit solver alone at the given particle sizes (mm), each path of ``--paths`` (auto,
 assembled, matrix-free; see dlsm.solvers.implicit.LinearSystem) in a process of its own so that
@@ -230,6 +233,31 @@ def _notch_line(sizes_mm: list[float], paths: list[str], fem_mm: float) -> None:
           f"peak {float(fem['rss']) / 1e9:.2f} GB")
 
 
+def _dam(sizes_m: list[float], fem_mesh_m: float) -> None:
+    """The staged dam (verification/scenes/dam_settlement.py, DC rockfill III, ten layers) with
+    each solver at each particle size, and the staged DC FEM at one mesh: per run the wall s,
+    particles, steps (explicit) or solves (implicit), and the peak settlement's error against the
+    FEM (the scene's settlement_max_rel_error), so that equal error can be read off."""
+    import warnings
+    from contextlib import redirect_stderr
+    from io import StringIO
+
+    from verification.scenes import dam_settlement as ds
+
+    with redirect_stderr(StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fem = ds.fem_run(fem_mesh_m, elastic=False)
+    print(f"dam settlement (FEM mesh {fem_mesh_m:g} m, {fem['wall_s']:.1f} s)")
+    print(f"{'solver':<10}{'h m':>6}{'particles':>10}{'steps/solves':>13}{'wall s':>8}{'error':>8}")
+    for h in sizes_m:
+        for solver in ("explicit", "implicit"):
+            with redirect_stderr(StringIO()):
+                d = ds.dlsm_run(h, False, solver, ds.SLICE_PARTICLES["quick"])
+            err = ds.compare(d, fem)["settlement_max_rel_error"]
+            print(f"{solver:<10}{h:>6g}{d['particles']:>10}{d['steps']:>13}{d['wall_s']:>8.1f}"
+                  f"{err:>8.4f}", flush=True)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="0.0025,0.00125", help="notch particle sizes (m), comma separated")
@@ -244,6 +272,9 @@ def main() -> None:
     p.add_argument("--paths", default="auto", help="notch line: linear-solver paths, comma "
                    "separated: auto, assembled, matrix-free")
     p.add_argument("--fem-mm", type=float, default=0.5, help="notch line: FEM notch mesh (mm)")
+    p.add_argument("--dam", default="", help="dam line: particle sizes (m), comma separated, "
+                   "both solvers against the staged FEM (replaces the other cases)")
+    p.add_argument("--dam-fem", type=float, default=2.0, help="dam line: FEM mesh size (m)")
     p.add_argument("--_child", default="", help=argparse.SUPPRESS)
     p.add_argument("--_fem", default="", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -254,6 +285,12 @@ def main() -> None:
     if args._fem:
         hn, pts, out = args._fem.split(",")
         _fem_child(float(hn), pts, out)
+        return
+    if args.dam:
+        from dlsm.warmup import compile_kernels
+
+        compile_kernels()
+        _dam([float(x) for x in args.dam.split(",")], args.dam_fem)
         return
     if args.notch_mm:
         paths = args.paths.split(",")
