@@ -132,13 +132,19 @@ def test_run_killed_at_a_random_step_resumes_bit_for_bit(tmp_path, monkeypatch, 
 def test_sigint_writes_a_checkpoint_and_raises_keyboardinterrupt(tmp_path, monkeypatch, reference):
     ref_st, _, ref_h, n_calls = reference
     path = tmp_path / "run.npz"
-    before = signal.getsignal(signal.SIGINT)
-    monkeypatch.setattr(ex, "advance", killing_advance(n_calls // 2,
-                                                       lambda: os.kill(os.getpid(), signal.SIGINT)))
-    with pytest.raises(KeyboardInterrupt):
-        run(path)
-    monkeypatch.undo()
-    assert signal.getsignal(signal.SIGINT) is before  # the previous handler is back
+    # Python's own SIGINT handler, whatever the test process inherited (a shell's background
+    # job starts with SIGINT ignored, and an ignored signal is left alone by the run)
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        before = signal.getsignal(signal.SIGINT)
+        monkeypatch.setattr(ex, "advance", killing_advance(
+            n_calls // 2, lambda: os.kill(os.getpid(), signal.SIGINT)))
+        with pytest.raises(KeyboardInterrupt):
+            run(path)
+        monkeypatch.undo()
+        assert signal.getsignal(signal.SIGINT) is before  # the previous handler is back
+    finally:
+        signal.signal(signal.SIGINT, inherited)
     ck = ckp.read_checkpoint(path)
     assert ck.partial is not None or 0 < ck.increment_index < len(INCS)
     st, _, h = run(path, resume=True)

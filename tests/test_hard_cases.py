@@ -235,7 +235,9 @@ def test_non_finite_state_stops_the_run_naming_step_increment_particle(quantity,
     def poisoned(s, n, *a, **k):
         out = real(s, n, *a, **k)
         calls[0] += 1
-        if calls[0] == 11:  # 8 chunks of increment 1 (tol not reached), the ramp, 2 chunks
+        # increment 1: 400 steps (ramp and relaxation, tol not reached); increment 2: its
+        # 100-step ramp, then the second 50-step relaxation chunk ends at step 600
+        if s.steps == 400 + 100 + 100:
             getattr(s, array)[17, 1] = np.nan if array == "v" else np.inf
         return out
 
