@@ -81,3 +81,39 @@ def test_dam_seismic_passes_its_physics_checks(dam):
         rows = list(csv.DictReader(fh))
     assert [r["stage"] for r in rows][:3] == ["gravity", "lambda=0.2", "lambda=0.5"]
     assert all(r["converged"] == "1" for r in rows[:3])
+
+
+def test_dam_seismic_reports_a_state_that_diverges_in_a_collapse_as_that_collapse(tmp_path, monkeypatch):
+    """A collapsing stage whose explicit state turns non-finite (the 0.5 m dam at full, 0.8 g)
+    ends as a collapse reported from its last finite chunk; a non-finite state where nothing
+    is collapsing stays an error."""
+    from dlsm.solvers import explicit as ex
+    from verification.scenes import dam_seismic as ds
+
+    real = ex.quasi_static
+    calls = {"0.8": 0}
+
+    def diverging(st, cond, incs, *a, **k):
+        if incs[0].label == "lambda=0.8":
+            calls["0.8"] += 1
+            if calls["0.8"] == 2:  # the collapse's second chunk (bonds broke in the first)
+                st.u[:] = np.nan
+                raise FloatingPointError("step 1, increment 1 'lambda=0.8': displacement of particle 0 is nan")
+        return real(st, cond, incs, *a, **k)
+
+    monkeypatch.setattr(ds.ex, "quasi_static", diverging)
+    res = run_scene("dam-seismic", "test", data=None, options={}, solver="explicit", results=tmp_path)
+    m = res.metrics
+    assert m["diverged_0.8"] and m["collapsed_0.8"] and not m["diverged_0.5"]
+    assert res.passed  # the verdict is about gravity to 0.5 g; 0.8 g is reported
+    assert math.isfinite(m["crest_displacement_m_0.8"]) and m["broken_bonds_0.8"] > m["broken_bonds_0.5"]
+    assert any("diverged during the collapse" in n for n in res.notes)
+
+    calls["0.8"] = 0
+
+    def diverging_at_rest(st, cond, incs, *a, **k):  # the gravity stage: nothing collapses
+        raise FloatingPointError("step 1, increment 1 'gravity': displacement of particle 0 is nan")
+
+    monkeypatch.setattr(ds.ex, "quasi_static", diverging_at_rest)
+    with pytest.raises(FloatingPointError):
+        run_scene("dam-seismic", "test", data=None, options={}, solver="explicit", results=tmp_path / "b")

@@ -56,6 +56,12 @@ STAGE_STEPS = {"test": 6000, "quick": 8000, "full": 60000}
 CHUNK = 1000
 TOL = 1e-4
 COLLAPSE_FRACTION = 0.02  # crest displacement > 2 % of H (0.9 m): a mechanism, not a static state
+# a stage whose explicit state turns non-finite while bonds break and its unbalanced-force ratio
+# is above this (a mechanism far from any equilibrium: measured 0.43-0.65 through the 0.5 m
+# dam's collapse at 0.8 g, against <= 3e-4 in the stages that settle) is a collapse; what a
+# report needs of the last finite state is kept after every chunk
+COLLAPSE_RATIO = 1e-2
+LAST_FINITE = ("u", "v", "bond_state", "stress")
 HEEL_PARTICLES = 4  # "near the heel": within 4 particle sizes of the toe (region "heel")
 
 TOLERANCES = {
@@ -109,7 +115,9 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
             j, steps, _ = found[-1]
             resume = True
     conv, collapsed, ratio = False, False, float("nan")
+    diverged = None
     u_start = st.u[crest].copy()  # the stage's start (on resume: restored by the previous stage)
+    broken_start = st.n_broken()
     while steps < budget:
         inc = ex.Increment(factors=factors if j == 0 else {}, label=label)
         n = min(CHUNK, budget - steps)
@@ -117,8 +125,24 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
         if path is not None:
             kwj = {"checkpoint_path": Path(path).with_name(f"{Path(path).stem}_chunk{j}_from{steps}.npz"),
                    "checkpoint_every_steps": kw.get("checkpoint_every_steps", 0), "resume": resume}
-        hist = ex.quasi_static(st, cond, [inc], ex.QuasiStaticSettings(tol=TOL, max_steps=n),
-                               progress=False, **kwj)
+        last = {name: getattr(st, name).copy() for name in LAST_FINITE}
+        try:
+            hist = ex.quasi_static(st, cond, [inc], ex.QuasiStaticSettings(tol=TOL, max_steps=n),
+                                   progress=False, **kwj)
+        except FloatingPointError as exc:
+            # a mechanism under way (bonds breaking in this stage, far from equilibrium): its
+            # fast motion outran the mass-scaled step; the stage is a collapse, reported from
+            # the last finite state (the end of the previous chunk). Anything else is an error.
+            if not (j > 0 and st.n_broken() > broken_start and ratio > COLLAPSE_RATIO):
+                raise
+            for name, val in last.items():
+                getattr(st, name)[...] = val
+            st.refresh_geometry()
+            diverged = str(exc)
+            collapsed = True
+            print(f"dam-seismic: {label}: the state diverged during the collapse ({exc}); "
+                  f"reported from the end of chunk {j}", file=sys.stderr)
+            break
         resume = False
         if path is not None:  # chunk j has finished and is checkpointed: drop the older ones
             for jj, _, f in _chunk_files(Path(path)):
@@ -136,7 +160,8 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
         if moved > COLLAPSE_FRACTION * H:
             collapsed = True
             break
-    return {"steps": steps, "converged": conv, "collapsed": collapsed, "ratio": ratio}
+    return {"steps": steps, "converged": conv, "collapsed": collapsed, "ratio": ratio,
+            "diverged": diverged}
 
 
 def run(ctx: RunContext) -> SceneResult:
@@ -226,6 +251,7 @@ def run(ctx: RunContext) -> SceneResult:
             metrics[f"broken_centroid_y_m_{k}"] = r["broken_centroid_m"][1]
         metrics[f"converged_{k}"] = r["converged"]
         metrics[f"collapsed_{k}"] = r["collapsed"]
+        metrics[f"diverged_{k}"] = r["diverged"] is not None
     notes = [f"DC rockfill I, nu cap 0.25, h = {h:g} m, heel = within {max(3.0, HEEL_PARTICLES * h):g} m "
              f"of the toe; loading path gravity -> 0.2 -> 0.5 -> 0.8 g"]
     for r in rows:
@@ -235,6 +261,9 @@ def run(ctx: RunContext) -> SceneResult:
         state = "equilibrium" if r["converged"] else ("COLLAPSE (no pseudo-static equilibrium)"
                                                       if r["collapsed"] else
                                                       f"not converged (ratio {r['ratio']:.1e})")
+        if r["diverged"] is not None:
+            state += (f" (the explicit state diverged during the collapse, {r['diverged']}: "
+                      "reported from the last finite chunk)")
         notes.append(f"{r['label']}: {state}; broken {r['broken']} ({100 * r['broken_fraction']:.2f} %), "
                      f"{r['heel_broken']} near the heel; crest |u| {r['crest_disp_m']:.3g} m")
     first_break = next((r for r in seis if r["broken"] > 0), None)
