@@ -204,6 +204,9 @@ def run(ctx: RunContext) -> SceneResult:
             total_steps += r["steps"]
             b = _broken(st)
             mid = 0.5 * (lat.x0[st.bond_i[b]] + lat.x0[st.bond_j[b]])
+            live = st.bond_state == kernels.BOND_ACTIVE
+            bonded = np.bincount(np.concatenate([st.bond_i[live], st.bond_j[live]]),
+                                 minlength=lat.n_particles) > 0
             r.update({
                 "label": label, "lambda": 0.0 if lam is None else lam, "skipped": False,
                 "broken": int(b.sum()), "broken_fraction": float(b.mean()),
@@ -212,7 +215,11 @@ def run(ctx: RunContext) -> SceneResult:
                 "broken_centroid_m": mid.mean(axis=0).tolist() if mid.size else None,
                 "crest_u_m": st.u[crest].tolist(),
                 "crest_disp_m": float(np.linalg.norm(st.u[crest])),
-                "centre_line_mean_disp_m": float(np.mean(np.linalg.norm(st.u[line], axis=1))),
+                # over the centre-line particles still bonded: a detached one (all its bonds
+                # broken in a collapse) has no stiffness and drifts without bound in the
+                # mass-scaled relaxation (221 km for some at full, 0.8 g): not a displacement
+                "centre_line_mean_disp_m": float(np.mean(np.linalg.norm(st.u[line[bonded[line]]], axis=1))),
+                "centre_line_detached": int(np.count_nonzero(~bonded[line])),
             })
             rows.append(r)
             order = np.argsort(lat.x0[line, 1])
@@ -246,6 +253,7 @@ def run(ctx: RunContext) -> SceneResult:
         metrics[f"heel_broken_fraction_{k}"] = r["heel_broken_fraction"]
         metrics[f"crest_displacement_m_{k}"] = r["crest_disp_m"]
         metrics[f"centre_line_mean_displacement_m_{k}"] = r["centre_line_mean_disp_m"]
+        metrics[f"centre_line_detached_{k}"] = r["centre_line_detached"]
         if r["broken_centroid_m"] is not None:
             metrics[f"broken_centroid_x_m_{k}"] = r["broken_centroid_m"][0]
             metrics[f"broken_centroid_y_m_{k}"] = r["broken_centroid_m"][1]
