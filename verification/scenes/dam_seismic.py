@@ -84,6 +84,18 @@ def _broken(st) -> np.ndarray:
     return st.bond_state == kernels.BOND_BROKEN
 
 
+def _attached(st, foundation: np.ndarray) -> np.ndarray:
+    """(N,) bool: particles joined to a foundation particle by a path of intact bonds."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    live = st.bond_state == kernels.BOND_ACTIVE
+    n = st.n_particles
+    g = coo_matrix((np.ones(int(live.sum())), (st.bond_i[live], st.bond_j[live])), shape=(n, n))
+    _, comp = connected_components(g, directed=False)
+    return np.isin(comp, np.unique(comp[foundation]))
+
+
 def _chunk_files(path: Path) -> list[tuple[int, int, Path]]:
     """The chunk checkpoints of one stage's tag path: (chunk index, steps before the chunk,
     file), in chunk order. File names: ``TAG_chunkJ_fromS.npz``."""
@@ -204,9 +216,7 @@ def run(ctx: RunContext) -> SceneResult:
             total_steps += r["steps"]
             b = _broken(st)
             mid = 0.5 * (lat.x0[st.bond_i[b]] + lat.x0[st.bond_j[b]])
-            live = st.bond_state == kernels.BOND_ACTIVE
-            bonded = np.bincount(np.concatenate([st.bond_i[live], st.bond_j[live]]),
-                                 minlength=lat.n_particles) > 0
+            bonded = _attached(st, lat.sets["foundation"])
             r.update({
                 "label": label, "lambda": 0.0 if lam is None else lam, "skipped": False,
                 "broken": int(b.sum()), "broken_fraction": float(b.mean()),
@@ -215,9 +225,9 @@ def run(ctx: RunContext) -> SceneResult:
                 "broken_centroid_m": mid.mean(axis=0).tolist() if mid.size else None,
                 "crest_u_m": st.u[crest].tolist(),
                 "crest_disp_m": float(np.linalg.norm(st.u[crest])),
-                # over the centre-line particles still bonded: a detached one (all its bonds
-                # broken in a collapse) has no stiffness and drifts without bound in the
-                # mass-scaled relaxation (221 km for some at full, 0.8 g): not a displacement
+                # over the centre-line particles still attached to the foundation by intact
+                # bonds: a detached block (cut off in a collapse) has no support and drifts
+                # without bound in the mass-scaled relaxation (221 km at full, 0.8 g)
                 "centre_line_mean_disp_m": float(np.mean(np.linalg.norm(st.u[line[bonded[line]]], axis=1))),
                 "centre_line_detached": int(np.count_nonzero(~bonded[line])),
             })
