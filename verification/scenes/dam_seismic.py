@@ -230,6 +230,9 @@ def run(ctx: RunContext) -> SceneResult:
                 # without bound in the mass-scaled relaxation (221 km at full, 0.8 g)
                 "centre_line_mean_disp_m": float(np.mean(np.linalg.norm(st.u[line[bonded[line]]], axis=1))),
                 "centre_line_detached": int(np.count_nonzero(~bonded[line])),
+                # a collapse's mean is the sliding block's (hundreds of m at full, 0.8 g: no
+                # equilibrium, shear springs never break); the median is the line's own
+                "centre_line_median_disp_m": float(np.median(np.linalg.norm(st.u[line[bonded[line]]], axis=1))),
             })
             rows.append(r)
             order = np.argsort(lat.x0[line, 1])
@@ -264,6 +267,7 @@ def run(ctx: RunContext) -> SceneResult:
         metrics[f"crest_displacement_m_{k}"] = r["crest_disp_m"]
         metrics[f"centre_line_mean_displacement_m_{k}"] = r["centre_line_mean_disp_m"]
         metrics[f"centre_line_detached_{k}"] = r["centre_line_detached"]
+        metrics[f"centre_line_median_displacement_m_{k}"] = r["centre_line_median_disp_m"]
         if r["broken_centroid_m"] is not None:
             metrics[f"broken_centroid_x_m_{k}"] = r["broken_centroid_m"][0]
             metrics[f"broken_centroid_y_m_{k}"] = r["broken_centroid_m"][1]
