@@ -39,7 +39,7 @@ def environment() -> dict[str, str]:
     try:
         import numba
 
-        info["threads"] = str(numba.get_num_threads())
+        info["threads (this report's process; each scene's own in its row)"] = str(numba.get_num_threads())
     except Exception:
         pass
     return info
@@ -109,11 +109,13 @@ def write_report(results: Path, level: str, out: Path) -> Path:
     entries = load_results(results, level)
     md = [f"# DC-DLSM verification report ({level})", ""]
     md += ["| | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in env.items()] + [""]
-    md += ["| scene | verdict | DLSM wall s | FEM wall s |", "|---|---|---|---|"]
+    md += ["| scene | verdict | DLSM wall s | FEM wall s | threads | run at |", "|---|---|---|---|---|---|"]
     for _, s in entries:
         d, f = s["methods"].get("dlsm", {}), s["methods"].get("fem", {})
+        when = s.get("run", {})
         md.append(f"| {s['scene']} | {'PASSED' if s['passed'] else '**FAILED**'} | "
-                  f"{_fmt(d.get('wall_s', ''))} | {_fmt(f.get('wall_s', ''))} |")
+                  f"{_fmt(d.get('wall_s', ''))} | {_fmt(f.get('wall_s', ''))} | "
+                  f"{s.get('threads', 'not recorded')} | {when.get('finished', 'not recorded')} |")
     missing = [n for n in SCENES if n not in {s['scene'] for _, s in entries}]
     if missing:
         md += ["", f"No results at this level for: {', '.join(missing)}."]

@@ -109,7 +109,8 @@ def finished_summary(out_dir: Path, record: dict) -> dict | None:
         summary = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    return summary if summary.get("run") == record else None
+    run = {k: v for k, v in (summary.get("run") or {}).items() if k != "finished"}
+    return summary if run == record else None
 
 
 def run_scene(name: str, level: str, *, data: Path | None, options: dict, solver: str,
@@ -156,7 +157,12 @@ def run_scene(name: str, level: str, *, data: Path | None, options: dict, solver
     if resumed:
         result.notes.append("resumed from checkpoints: wall times count the resumed part only")
     summary = result.to_dict()
-    summary["run"] = record
+    import datetime
+
+    import numba
+
+    summary["run"] = {**record, "finished": datetime.datetime.now().strftime("%Y-%m-%d %H:%M")}
+    summary["threads"] = int(numba.get_num_threads())
     write_summary(out_dir / "summary.json", summary)  # atomic; only then the checkpoints go
     if keep_checkpoints:
         marker.unlink()
