@@ -429,7 +429,7 @@ class LinearSystem:
         if self._mask is None:  # the entries any stiffness values can fill (see _generic_mask)
             self._mask = _generic_mask(st, pat, values)
         values(st.kn_p, st.ks_p, self._vals)
-        self._assemble_sticky(pat, self._vals)
+        self._compact(pat, self._vals)
 
     def _assemble_springs(self, st, fixed: np.ndarray) -> None:
         """The matrix-free path: the one-hop spring matrix (kernels.spring_stiffness_values)
@@ -458,15 +458,15 @@ class LinearSystem:
         if self._mask is None:
             self._mask = _generic_mask(st, pat, values)
         values(st.kn_p, np.maximum(st.ks_p, 0.0) if self.spring_shear else st.ks_p, self._vals)
-        self._assemble_sticky(pat, self._vals)
+        self._compact(pat, self._vals)
         self.operator = KOperator(st, fx, unit) if (
             self.operator is None or self.operator.st is not st) else self.operator
         self.operator.fixed, self.operator.unit = fx, unit
 
-    def _assemble_sticky(self, pat: Pattern, vals: np.ndarray) -> None:
-        """Compact with the DROP_BELOW rule, keeping every entry kept before (the generic mask
-        and, in sticky fracture runs, the entries of broken bonds); a new structure when the
-        pattern is new or the kept set grew."""
+    def _compact(self, pat: Pattern, vals: np.ndarray) -> None:
+        """Compact ``vals`` into self._csr with the DROP_BELOW rule, keeping every entry kept
+        before (the generic mask and, in sticky fracture runs, the entries of broken bonds); a
+        new structure when the pattern is new or the kept set grew."""
         counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
         added = kernels.csr_keep_mask(pat.sptr, vals, DROP_BELOW, self._mask, counts)
         self._new_structure = self._csr is None or added > 0
