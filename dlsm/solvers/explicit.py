@@ -182,6 +182,15 @@ def scale_masses(st: State) -> tuple[float, float]:
 
 
 # --------------------------------------------------------------------------------------------
+def keep_stable(st: State, mass_scaling: bool) -> None:
+    """After stiffnesses changed (DC update, breakage): rescale the masses (quasi-static runs)
+    or recompute the time step, so the next steps stay below the critical step."""
+    if mass_scaling:
+        scale_masses(st)
+    else:
+        set_time_step(st)
+
+
 def advance(st: State, n_steps: int, want_stress: bool = True) -> int:
     """Take n_steps explicit steps with dt = st.dt. Returns the number of bonds that broke.
 
@@ -303,10 +312,7 @@ def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
         if ratio < tol:
             return RelaxResult(steps, ratio, True, broken)
         if st.is_dc or broken:  # stiffnesses changed: keep the step stable
-            if rescale_masses:
-                scale_masses(st)
-            else:
-                set_time_step(st)
+            keep_stable(st, rescale_masses)
         if progress is not None:  # this increment's share: log of the ratio on its way to tol
             share = min(1.0, max(0.0, np.log(ratio) / np.log(tol))) if 0 < ratio < 1 else 0.0
             progress.update(done_before + share, f"step {st.steps}, ratio {ratio:.1e} (tol {tol:.0e})")
@@ -659,10 +665,7 @@ def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
             steps += n_c
             check_finite(st, where)
             if st.is_dc or b:  # stiffnesses changed: keep the step stable
-                if settings.mass_scaling:
-                    scale_masses(st)
-                else:
-                    set_time_step(st)
+                keep_stable(st, settings.mass_scaling)
     cond.factors.update(new)  # exactly the increment's factors (no round-off of the ramp)
     cond.apply(st)
     for name, target in incr.displacements_m.items():
