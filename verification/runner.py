@@ -41,6 +41,7 @@ under the same ``mpirun``).
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
 import shutil
@@ -157,9 +158,7 @@ def run_scene(name: str, level: str, *, data: Path | None, options: dict, solver
     if resumed:
         result.notes.append("resumed from checkpoints: wall times count the resumed part only")
     summary = result.to_dict()
-    import datetime
-
-    import numba
+    import numba  # not at module level: `list` and `report` need no numba
 
     summary["run"] = {**record, "finished": datetime.datetime.now().strftime("%Y-%m-%d %H:%M")}
     summary["threads"] = int(numba.get_num_threads())

@@ -182,9 +182,12 @@ def scale_masses(st: State) -> tuple[float, float]:
 
 
 # --------------------------------------------------------------------------------------------
-def keep_stable(st: State, mass_scaling: bool) -> None:
-    """After stiffnesses changed (DC update, breakage): rescale the masses (quasi-static runs)
-    or recompute the time step, so the next steps stay below the critical step."""
+def keep_stable(st: State, mass_scaling: bool, broken: int) -> None:
+    """After a chunk of steps: if stiffnesses may have changed (a DC state, or ``broken``
+    bonds broke), rescale the masses (quasi-static runs) or recompute the time step, so the
+    next steps stay below the critical step."""
+    if not (st.is_dc or broken):
+        return
     if mass_scaling:
         scale_masses(st)
     else:
@@ -311,8 +314,7 @@ def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
                                      f"(dt = {st.dt:.3e} s); check nu (stability) and dt_safety")
         if ratio < tol:
             return RelaxResult(steps, ratio, True, broken)
-        if st.is_dc or broken:  # stiffnesses changed: keep the step stable
-            keep_stable(st, rescale_masses)
+        keep_stable(st, rescale_masses, broken)
         if progress is not None:  # this increment's share: log of the ratio on its way to tol
             share = min(1.0, max(0.0, np.log(ratio) / np.log(tol))) if 0 < ratio < 1 else 0.0
             progress.update(done_before + share, f"step {st.steps}, ratio {ratio:.1e} (tol {tol:.0e})")
@@ -664,8 +666,7 @@ def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
             broken += b
             steps += n_c
             check_finite(st, where)
-            if st.is_dc or b:  # stiffnesses changed: keep the step stable
-                keep_stable(st, settings.mass_scaling)
+            keep_stable(st, settings.mass_scaling, b)
     cond.factors.update(new)  # exactly the increment's factors (no round-off of the ramp)
     cond.apply(st)
     for name, target in incr.displacements_m.items():

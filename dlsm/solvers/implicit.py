@@ -426,10 +426,7 @@ class LinearSystem:
             kernels.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, kn, ks, pat.ptr,
                                      pat.cols, fx, unit, out)
 
-        if self._mask is None:  # the entries any stiffness values can fill (see _generic_mask)
-            self._mask = _generic_mask(st, pat, values)
-        values(st.kn_p, st.ks_p, self._vals)
-        self._compact(pat, self._vals)
+        self._compact(st, pat, values, st.ks_p)
 
     def _assemble_springs(self, st, fixed: np.ndarray) -> None:
         """The matrix-free path: the one-hop spring matrix (kernels.spring_stiffness_values)
@@ -455,18 +452,20 @@ class LinearSystem:
                                             float(self.spring_shear), pat.ptr, pat.cols, fx,
                                             unit, out)
 
-        if self._mask is None:
-            self._mask = _generic_mask(st, pat, values)
-        values(st.kn_p, np.maximum(st.ks_p, 0.0) if self.spring_shear else st.ks_p, self._vals)
-        self._compact(pat, self._vals)
+        self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if self.spring_shear else st.ks_p)
         self.operator = KOperator(st, fx, unit) if (
             self.operator is None or self.operator.st is not st) else self.operator
         self.operator.fixed, self.operator.unit = fx, unit
 
-    def _compact(self, pat: Pattern, vals: np.ndarray) -> None:
-        """Compact ``vals`` into self._csr with the DROP_BELOW rule, keeping every entry kept
-        before (the generic mask and, in sticky fracture runs, the entries of broken bonds); a
-        new structure when the pattern is new or the kept set grew."""
+    def _compact(self, st, pat: Pattern, values, ks: np.ndarray) -> None:
+        """Fill the values (``values(kn, ks, out)``, the state's k_n and ``ks``) and compact them
+        into self._csr with the DROP_BELOW rule, keeping every entry kept before: the generic
+        mask (seeded once per pattern, see _generic_mask) and, in sticky fracture runs, the
+        entries of broken bonds; a new structure when the pattern is new or the kept set grew."""
+        if self._mask is None:
+            self._mask = _generic_mask(st, pat, values)
+        vals = self._vals
+        values(st.kn_p, ks, vals)
         counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
         added = kernels.csr_keep_mask(pat.sptr, vals, DROP_BELOW, self._mask, counts)
         self._new_structure = self._csr is None or added > 0

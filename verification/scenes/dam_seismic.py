@@ -217,6 +217,7 @@ def run(ctx: RunContext) -> SceneResult:
             b = _broken(st)
             mid = 0.5 * (lat.x0[st.bond_i[b]] + lat.x0[st.bond_j[b]])
             bonded = _attached(st, lat.sets["foundation"])
+            line_disp = np.linalg.norm(st.u[line[bonded[line]]], axis=1)
             r.update({
                 "label": label, "lambda": 0.0 if lam is None else lam, "skipped": False,
                 "broken": int(b.sum()), "broken_fraction": float(b.mean()),
@@ -228,11 +229,11 @@ def run(ctx: RunContext) -> SceneResult:
                 # over the centre-line particles still attached to the foundation by intact
                 # bonds: a detached block (cut off in a collapse) has no support and drifts
                 # without bound in the mass-scaled relaxation (221 km at full, 0.8 g)
-                "centre_line_mean_disp_m": float(np.mean(np.linalg.norm(st.u[line[bonded[line]]], axis=1))),
+                "centre_line_mean_disp_m": float(np.mean(line_disp)),
                 "centre_line_detached": int(np.count_nonzero(~bonded[line])),
                 # a collapse's mean is the sliding block's (hundreds of m at full, 0.8 g: no
                 # equilibrium, shear springs never break); the median is the line's own
-                "centre_line_median_disp_m": float(np.median(np.linalg.norm(st.u[line[bonded[line]]], axis=1))),
+                "centre_line_median_disp_m": float(np.median(line_disp)),
             })
             rows.append(r)
             order = np.argsort(lat.x0[line, 1])
