@@ -57,9 +57,10 @@ def kernel_times(particles: int, repeat: int) -> list[tuple[str, float]]:
         rows.append((name, _median(fn, repeat)))
 
     with ex.threads_for(st):
-        btab, bcode, ctab, ccode = st.geometry_codes()
+        bcode, btab = st.bond_geometry()
+        ccode, ctab = st.entry_geometry()
         t("local_strain", lambda: kernels.local_strain(
-            st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, ccode, ctab, f, st.ainv,
+            st.nbr_ptr, st.nbr_idx, ccode, ctab, f, st.ainv,
             st.strain))
         t("surface_stress_update", lambda: kernels.surface_stress_update(
             st.surface_idx, st.surface_normal, st.surface_shear, st.active, st.kn_p, st.ks_p,
@@ -71,7 +72,7 @@ def kernel_times(particles: int, repeat: int) -> list[tuple[str, float]]:
                                  ("particle_update (+stress)", True, False),
                                  ("particle_update (+stress+DC)", True, True)):
             t(name, lambda stress=stress, dc=dc: kernels.particle_update(
-                st.nbr_ptr, st.nbr_bond, st.bond_state, ccode, ctab, st.bforce, st.fext,
+                st.nbr_ptr, st.nbr_bond, ccode, ctab, st.bforce, st.fext,
                 st.volume, st.active, st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v,
                 st.u, st.force, st.stress, st.surface_stress, stress, dc, True, st.packed, alpha,
                 st.E_t, st.nu_t, st.kn_p, st.ks_p, st.dc_flags))

@@ -5,7 +5,8 @@ same process. The DC-DLSM step is everything a quasi-static Duncan-Chang run doe
 least-squares strain rate, incremental normal and shear bond forces, force sum + fabric stress
 + DC update (principal stresses, E_t, nu_t, k_n, k_s) + damped integration. The central-spring
 step is the minimal bond kernel (k n.(u_j - u_i)) plus the gathered force sum and integration.
-Figures are bond updates per second: bonds / wall time of one step (median of the timed steps).
+Figures are bond updates per second: bonds / wall time of one step (median of the timed repeats;
+a DC-DLSM repeat is check_interval steps, one relaxation chunk).
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from dlsm.errors import InputError
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--particles", type=int, default=1_000_000,
                         help="approximate number of particles (a cube of side round(N^(1/3)))")
-    parser.add_argument("--steps", type=int, default=10, help="timed steps of each kind")
+    parser.add_argument("--steps", type=int, default=5,
+                        help="timed repeats of each kind (DC-DLSM: check_interval steps each)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -67,7 +69,7 @@ def bench_state(particles: int):
     return st
 
 
-def bench(particles: int, steps: int = 10) -> dict:
+def bench(particles: int, steps: int = 5) -> dict:
     """Build the lattice and the two steps, time them; returns the figures as a dict."""
     from dlsm.solvers import explicit as ex
 
@@ -76,7 +78,9 @@ def bench(particles: int, steps: int = 10) -> dict:
     st = bench_state(particles)
     lat = st.lattice
 
-    chunk = 10  # steps per advance call, as in a relaxation (advance checks dt once per call)
+    # steps per advance call as in a relaxation: check_interval steps between its checks
+    # (advance checks the time step once per call)
+    chunk = st.settings.check_interval
 
     def dc_steps():
         ex.advance(st, chunk)

@@ -289,6 +289,7 @@ def restore_into(state, conditions: Conditions, ck: Checkpoint) -> None:
             raise InputError(f"checkpoint: array {name} is {val.dtype}{val.shape}, this run "
                              f"has {dst.dtype}{dst.shape}")
         np.copyto(dst, val)
+    state.refresh_geometry()  # the derived entry codes follow the restored bond states
     for name in _STATE_SCALARS:
         setattr(state, name, getattr(src, name))
     state.extra.clear()

@@ -13,7 +13,9 @@ Bond states: ``BOND_INACTIVE`` (a particle not placed yet, staged construction),
 Determinism: every parallel loop writes only its own particle's or bond's entries; particle
 force sums are gathered over the CSR neighbour list (no scatter, no atomics), and every reduction
 over particles runs serially. Results are therefore bit-identical for any number of threads.
-``fastmath`` stays off.
+Of ``fastmath`` only ``contract`` is on: a * b + c may become one fused multiply-add, decided
+when the kernel is compiled, the same for every thread (the arithmetic stays IEEE: no
+reassociation, no approximate division or square root, NaN and inf kept).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ BOND_INACTIVE = 0
 BOND_ACTIVE = 1
 BOND_BROKEN = 2
 
-_OPTS = dict(cache=True, fastmath=False)
+_OPTS = dict(cache=True, fastmath={"contract"})
 
 
 @numba.njit(parallel=True, **_OPTS)
@@ -251,14 +253,25 @@ def csr_codes(nbr_ptr, nbr_idx, nbr_bond, bcode, n_rows, ccode):
 
 
 @numba.njit(parallel=True, **_OPTS)
-def local_strain(nbr_ptr, nbr_idx, nbr_bond, bond_state, ccode, ctab, field, ainv, out):
+def csr_live_codes(nbr_bond, bond_state, ccode, dead, out):
+    """out[k] = ccode[k] where entry k's bond is active, else ``dead`` (the geometry table's
+    last row, zeros): the per-particle gathers then skip dead entries without reading
+    bond_state."""
+    for k in prange(ccode.shape[0]):
+        out[k] = ccode[k] if bond_state[nbr_bond[k]] == BOND_ACTIVE else dead
+
+
+@numba.njit(parallel=True, **_OPTS)
+def local_strain(nbr_ptr, nbr_idx, ccode, ctab, field, ainv, out):
     """Least-squares local strain (rate), with the entry geometry ctab[ccode[k]] = (s n, s l0)
-    (State.geometry_codes) and activity from bond_state (Eqs. 18-19):
+    (State.entry_geometry: the live codes, where an entry whose bond is not active has the
+    table's last row, all zeros, and is skipped) (Eqs. 18-19):
     out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
 
     ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
     (m -> strain; total form). Tension positive."""
     n = nbr_ptr.shape[0] - 1
+    dead = ctab.shape[0] - 1
     for i in prange(n):
         s00 = 0.0
         s01 = 0.0
@@ -273,9 +286,9 @@ def local_strain(nbr_ptr, nbr_idx, nbr_bond, bond_state, ccode, ctab, field, ain
         f1 = field[i, 1]
         f2 = field[i, 2]
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            if bond_state[nbr_bond[k]] != BOND_ACTIVE:
-                continue
             g = ccode[k]
+            if g == dead:
+                continue
             L = abs(ctab[g, 3])
             j = nbr_idx[k]
             d0 = L * ctab[g, 0]
@@ -316,13 +329,14 @@ def _coded_bond(b, i, j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bfo
 
 
 @numba.njit(inline="always", **_OPTS)
-def _coded_particle(i, nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, volume, active,
+def _coded_particle(i, nbr_ptr, nbr_bond, ccode, ctab, bforce, fext, volume, active,
                     dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress, surface,
                     do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
                     dc_flags):
     """Particle i's part of the particle update (force sum, Eq. 24 stress, DC update,
-    Eqs. 21-23) with the entry geometry ctab[ccode[k]] = (s n, s l0); bonds that are not
-    active are skipped (their forces are zero: the same sums)."""
+    Eqs. 21-23) with the live entry geometry ctab[ccode[k]] = (s n, s l0); entries with the
+    table's last row (bonds that are not active) are skipped."""
+    dead = ctab.shape[0] - 1
     f0 = fext[i, 0]
     f1 = fext[i, 1]
     f2 = fext[i, 2]
@@ -334,10 +348,10 @@ def _coded_particle(i, nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext,
         s12 = 0.0
         s02 = 0.0
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            b = nbr_bond[k]
-            if bond_state[b] != BOND_ACTIVE:
-                continue
             g = ccode[k]
+            if g == dead:
+                continue
+            b = nbr_bond[k]
             nx = ctab[g, 0]
             ny = ctab[g, 1]
             nz = ctab[g, 2]
@@ -378,11 +392,11 @@ def _coded_particle(i, nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext,
             _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags)
     else:
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            b = nbr_bond[k]
-            if bond_state[b] != BOND_ACTIVE:
-                continue
-            F = bforce[b, 0]
             g = ccode[k]
+            if g == dead:
+                continue
+            b = nbr_bond[k]
+            F = bforce[b, 0]
             if ctab[g, 3] >= 0.0:
                 f0 += F * ctab[g, 0] + bforce[b, 1]
                 f1 += F * ctab[g, 1] + bforce[b, 2]
@@ -425,12 +439,12 @@ def bond_forces(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn_p, ks
 
 
 @numba.njit(parallel=True, **_OPTS)
-def particle_update(nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, volume,
+def particle_update(nbr_ptr, nbr_bond, ccode, ctab, bforce, fext, volume,
                     active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
                     surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
                     kn_p, ks_p, dc_flags):
-    """Per particle, with the entry geometry ctab[ccode[k]] = (s n, s l0)
-    (State.geometry_codes; bonds that are not active are skipped). For each particle i
+    """Per particle, with the live entry geometry ctab[ccode[k]] = (s n, s l0)
+    (State.entry_geometry; bonds that are not active are skipped). For each particle i
     (independent of the others, so race-free):
 
     force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
@@ -444,7 +458,7 @@ def particle_update(nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, vo
         Eq. 21), or v = v_presc on restrained components; u += v dt (Eq. 22). Inactive
         particles (not placed yet) stay at rest."""
     for i in prange(nbr_ptr.shape[0] - 1):
-        _coded_particle(i, nbr_ptr, nbr_bond, bond_state, ccode, ctab, bforce, fext, volume,
+        _coded_particle(i, nbr_ptr, nbr_bond, ccode, ctab, bforce, fext, volume,
                         active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
                         surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
                         kn_p, ks_p, dc_flags)

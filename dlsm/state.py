@@ -235,12 +235,14 @@ class State:
         return int(np.count_nonzero(self.bond_state == kernels.BOND_BROKEN))
 
     def geometry_codes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(btab (T,4), bcode (B,), ctab (2T,4), ccode (2B,)): the bond geometry as a table of
+        """(btab (T,4), bcode (B,), ctab (2T+1,4), ccode (2B,)): the bond geometry as a table of
         its distinct rows, bgeo[b] == btab[bcode[b]] and (s n, s l0) of CSR entry k ==
         ctab[ccode[k]] bit for bit (cgeo's values for an active bond), for the explicit step's
-        kernels (local_strain, bond_forces, particle_update). A regular lattice has 9 distinct rows (uint8 codes); a
-        geometry with more than 127 gets the rows themselves (bcode = b). Derived from bgeo and
-        the CSR lists, which never change: built once, cached (not part of the saved state)."""
+        kernels (local_strain, bond_forces, particle_update); ctab's last row is zeros, the
+        code of a dead entry in :meth:`entry_geometry`. A regular lattice has 9 distinct rows
+        (uint8 codes); a geometry with more than 127 gets the rows themselves (bcode = b).
+        Derived from bgeo and the CSR lists, which never change: built once, cached (not part
+        of the saved state)."""
         key = (self.bgeo, self.nbr_idx, self.nbr_bond)
         cached = self.__dict__.get("_geometry_codes")
         if cached is not None and all(a is b for a, b in zip(cached[0], key)):
@@ -258,7 +260,7 @@ class State:
             t_n = bgeo.shape[0]
             bcode = np.arange(t_n, dtype=np.int64)
             ccode = np.zeros(self.nbr_idx.shape[0], dtype=np.int64)
-        ctab = np.ascontiguousarray(np.concatenate([btab, -btab]))
+        ctab = np.ascontiguousarray(np.concatenate([btab, -btab, np.zeros((1, 4))]))
         kernels.csr_codes(self.nbr_ptr, self.nbr_idx, self.nbr_bond, bcode, t_n, ccode)
         codes = (btab, bcode, ctab, ccode)
         self.__dict__["_geometry_codes"] = (key, codes)
@@ -270,15 +272,28 @@ class State:
         return bcode, btab
 
     def entry_geometry(self) -> tuple[np.ndarray, np.ndarray]:
-        """(ccode, ctab) of :meth:`geometry_codes`: the per-particle kernels' arguments."""
+        """(live ccode, ctab): :meth:`geometry_codes`' entry codes with every entry whose bond
+        is not active set to ctab's last row (zeros), the per-particle kernels' arguments (they
+        skip that row instead of reading bond_state). Kept current by :meth:`refresh_geometry`,
+        which every change of bond_state calls (as it must for cgeo and ainv)."""
         _, _, ctab, ccode = self.geometry_codes()
-        return ccode, ctab
+        live = self.__dict__.get("_live_codes")
+        if live is None or live.shape != ccode.shape or live.dtype != ccode.dtype:
+            live = np.empty_like(ccode)
+            kernels.csr_live_codes(self.nbr_bond, self.bond_state, ccode, ctab.shape[0] - 1, live)
+            self.__dict__["_live_codes"] = live
+        return live, ctab
 
     def refresh_geometry(self) -> None:
-        """Recompute every particle's inverse least-squares matrix (after breakage/activation)."""
+        """After breakage/activation: every particle's inverse least-squares matrix, cgeo and
+        the live entry codes (updated in place)."""
         kernels.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
                              self.bond_state, self.cgeo)
         kernels.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
+        live = self.__dict__.get("_live_codes")
+        if live is not None:
+            _, _, ctab, ccode = self.geometry_codes()
+            kernels.csr_live_codes(self.nbr_bond, self.bond_state, ccode, ctab.shape[0] - 1, live)
 
 
 def bulk_alpha3d(lattice: Lattice) -> float:
@@ -374,7 +389,7 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
 def update_dc(st: State) -> None:
     """Stress (Eq. 24) from the current bond forces, then E_t, nu_t, k_n, k_s per particle."""
     kernels.particle_update(
-        st.nbr_ptr, st.nbr_bond, st.bond_state, *st.entry_geometry(), st.bforce, st.fext, st.volume,
+        st.nbr_ptr, st.nbr_bond, *st.entry_geometry(), st.bforce, st.fext, st.volume,
         st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
         st.stress, st.surface_stress, True, st.is_dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t,
         st.kn_p, st.ks_p, st.dc_flags)

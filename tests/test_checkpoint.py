@@ -2,6 +2,7 @@
 (an exception, as from kill -9; SIGINT; SIGTERM; SIGKILL of a subprocess) and resumed gives the
 uninterrupted run's result bit for bit."""
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -203,7 +204,7 @@ def test_load_checkpoint_rebuilds_every_array(tmp_path, reference):
     path = ckp.save_checkpoint(tmp_path / "x.npz", ref_st, ref_c, ref_h, len(INCS))
     st, c, h, k = ckp.load_checkpoint(path)
     assert k == len(INCS)
-    for name, val in vars(ref_st).items():
+    for name, val in ((f.name, getattr(ref_st, f.name)) for f in dataclasses.fields(ref_st)):
         if isinstance(val, np.ndarray):
             got = getattr(st, name)
             assert got.dtype == val.dtype and np.array_equal(got, val), name

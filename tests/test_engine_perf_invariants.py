@@ -81,6 +81,13 @@ def test_geometry_table_of_a_regular_lattice_and_of_a_general_one():
     assert np.array_equal(btab[bcode].view(np.uint64), st.bgeo.view(np.uint64))
     live = np.repeat(st.bond_state[st.nbr_bond] == kernels.BOND_ACTIVE, 4).reshape(-1, 4)
     assert np.array_equal(np.where(live, ctab[ccode], 0.0), st.cgeo)
+    # the live codes the gathers use: cgeo itself (dead entries on the zero row), also after
+    # more bonds break (refresh_geometry updates them in place)
+    lc, _ = st.entry_geometry()
+    assert np.array_equal(ctab[lc], st.cgeo)
+    st.bond_state[np.flatnonzero(st.bond_state == kernels.BOND_ACTIVE)[::7]] = kernels.BOND_BROKEN
+    st.refresh_geometry()
+    assert st.entry_geometry()[0] is lc and np.array_equal(ctab[lc], st.cgeo)
     # a geometry with more distinct rows than a table holds: every bond its own row
     a = rough_state(ElasticMaterial(1e8, 0.2))
     jitter = 1.0 + 1e-9 * np.random.default_rng(0).uniform(size=a.n_bonds)

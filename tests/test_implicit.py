@@ -100,12 +100,15 @@ def _implicit_u(make, increments, settings=im.ImplicitSettings()):
 
 
 def _relaxation_check(make, increments, tol=1e-5):
-    """The implicit answer lies closer to a 100x tighter explicit relaxation than the explicit
-    run at ``tol`` does, by a decade: relaxation converges geometrically, so the run at tol/100
-    is ~100x closer to the static answer than the one at tol; an exact implicit solve then
-    differs from it by ~1/100 of the explicit run's own relaxation error."""
+    """The implicit answer lies closer to a 10^4x tighter explicit relaxation than the explicit
+    run at ``tol`` does, by a decade: relaxation converges geometrically, so the run at
+    tol/10^4 is far closer to the static answer than the one at tol, and an exact implicit
+    solve differs from it by a small fraction of the explicit run's own relaxation error.
+    (Not tol/100: where the unbalanced-ratio check stops is not proportional to tol; on the
+    staged column tol/100 came only 3.3x closer, tol/10^4 83x, and the implicit answer lay
+    5e-12 m from a tol = 1e-11 run, against 1.2e-8 m for tol = 1e-5.)"""
     u_tol = _explicit_u(make, increments, tol)
-    u_fine = _explicit_u(make, increments, tol / 100)
+    u_fine = _explicit_u(make, increments, tol / 1e4)
     u_im = _implicit_u(make, increments)
     e_explicit = np.max(np.abs(u_tol - u_fine))
     assert e_explicit > 0

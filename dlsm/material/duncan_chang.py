@@ -175,6 +175,9 @@ def pack(params: DCParams, settings: DCSettings = DCSettings()) -> np.ndarray:
     return p
 
 
+_LOG10_E = 1.0 / math.log(10.0)
+
+
 @numba.njit(cache=True)
 def failure_q_kpa(sigma3_kpa: float, packed: np.ndarray) -> float:
     """Mohr-Coulomb deviator at failure q_f (kPa) at confinement sigma3 (kPa, not floored here)."""
@@ -200,7 +203,8 @@ def dc_tangent(sigma1_kpa: float, sigma3_kpa: float, packed: np.ndarray) -> tupl
     q = sigma1_kpa - sigma3_kpa
     if q < 0.0:
         q = 0.0
-    ei = packed[P_K] * pa * (s3 / pa) ** packed[P_N]  # Eq. 3
+    log_s3 = math.log(s3 / pa)  # one logarithm serves Eqs. 3 and 4
+    ei = packed[P_K] * pa * math.exp(packed[P_N] * log_s3)  # Eq. 3
     qf = failure_q_kpa(s3, packed)
     smax = packed[P_S_MAX]
     if qf > 0.0:
@@ -214,7 +218,7 @@ def dc_tangent(sigma1_kpa: float, sigma3_kpa: float, packed: np.ndarray) -> tupl
     et = ei * one_m * one_m  # Eq. 2
     # Eq. 5: axial strain of the hyperbola at this q (with the capped stress level).
     eps1 = q / (ei * one_m)
-    f = packed[P_G] - packed[P_F] * math.log10(s3 / pa)
+    f = packed[P_G] - packed[P_F] * (log_s3 * _LOG10_E)  # Eq. 4: G - F log10(sigma3/pa)
     denom = 1.0 - packed[P_D] * eps1
     nu_cap = packed[P_NU_CAP]
     if denom <= 0.0:

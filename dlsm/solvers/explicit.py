@@ -230,9 +230,10 @@ def _steps(st: State, n_steps: int, want_stress: bool, inc: bool, field_, scale:
     s = st.settings
     broken_total = 0
     # the geometry as small codes into a table (bit-identical values, 1/30 of the traffic)
-    btab, bcode, ctab, ccode = st.geometry_codes()
+    bcode, btab = st.bond_geometry()
+    ccode, ctab = st.entry_geometry()  # live codes: refresh_geometry updates them in place
     for k in range(n_steps):
-        kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, ccode,
+        kernels.local_strain(st.nbr_ptr, st.nbr_idx, ccode,
                                    ctab, field_, st.ainv, st.strain)
         kernels.surface_stress_update(st.surface_idx, st.surface_normal, st.surface_shear,
                                       st.active, st.kn_p, st.ks_p, st.strain, scale, inc,
@@ -246,7 +247,7 @@ def _steps(st: State, n_steps: int, want_stress: bool, inc: bool, field_, scale:
         do_dc = st.is_dc and (st.steps % s.dc_interval == 0)
         do_stress = do_dc or (want_stress and k == n_steps - 1)
         kernels.particle_update(
-            st.nbr_ptr, st.nbr_bond, st.bond_state, ccode, ctab, st.bforce, st.fext, st.volume,
+            st.nbr_ptr, st.nbr_bond, ccode, ctab, st.bforce, st.fext, st.volume,
             st.active, st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v, st.u, st.force,
             st.stress, st.surface_stress, do_stress, do_dc, True, st.packed, alpha, st.E_t, st.nu_t, st.kn_p,
             st.ks_p, st.dc_flags)
@@ -758,13 +759,13 @@ def internal_force(st: State, u: np.ndarray) -> np.ndarray:
     force = np.zeros_like(st.force)
     stress = np.zeros_like(st.stress)
     u = np.ascontiguousarray(u, dtype=float)
-    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, *st.entry_geometry(),
+    kernels.local_strain(st.nbr_ptr, st.nbr_idx, *st.entry_geometry(),
                          u, st.ainv, strain)
     kernels.bond_forces(st.bond_i, st.bond_j, *st.bond_geometry(), st.bond_state, u, strain, st.kn_p,
                         st.ks_p, bforce, 1.0, False, False, u, st.un_ref, st.un_star,
                         np.zeros_like(st.just_broken))
     kernels.particle_update(
-        st.nbr_ptr, st.nbr_bond, st.bond_state, *st.entry_geometry(), bforce, np.zeros_like(st.fext),
+        st.nbr_ptr, st.nbr_bond, *st.entry_geometry(), bforce, np.zeros_like(st.fext),
         st.volume, st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, force,
         stress, np.zeros_like(st.stress), False, False, False, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
         st.ks_p, st.dc_flags)

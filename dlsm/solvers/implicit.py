@@ -190,13 +190,13 @@ class KOperator:
         w[:] = v3
         w[self.fixed] = 0.0
         self._bforce[:] = 0.0  # bonds not active keep zero force
-        kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state,
+        kernels.local_strain(st.nbr_ptr, st.nbr_idx,
                              *st.entry_geometry(), w, st.ainv, self._strain)
         kernels.bond_forces(st.bond_i, st.bond_j, *st.bond_geometry(), st.bond_state, w, self._strain,
                             st.kn_p, st.ks_p, self._bforce, 1.0, False, False, w, st.un_ref,
                             st.un_star, self._broken)
         kernels.particle_update(
-            st.nbr_ptr, st.nbr_bond, st.bond_state, *st.entry_geometry(), self._bforce,
+            st.nbr_ptr, st.nbr_bond, *st.entry_geometry(), self._bforce,
             self._zero3, st.volume, st.active,
             st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, self._force,
             self._stress, self._zero6, False, False, False, st.packed, float(st.alpha3d),
@@ -664,7 +664,7 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
             system.close()
     st.u += du
     strain = np.zeros_like(st.strain)
-    kernels.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, *st.entry_geometry(),
+    kernels.local_strain(st.nbr_ptr, st.nbr_idx, *st.entry_geometry(),
                          du, st.ainv, strain)
     kernels.surface_stress_update(st.surface_idx, st.surface_normal, st.surface_shear, st.active,
                                   st.kn_p, st.ks_p, strain, 1.0, True, st.surface_stress)
@@ -687,7 +687,7 @@ def _update_forces(st, dc: bool = False) -> None:
     """force = f_ext + bond forces, fabric stress and (``dc``) the DC update; no motion."""
     st.v[:] = 0.0
     kernels.particle_update(
-        st.nbr_ptr, st.nbr_bond, st.bond_state, *st.entry_geometry(), st.bforce, st.fext, st.volume,
+        st.nbr_ptr, st.nbr_bond, *st.entry_geometry(), st.bforce, st.fext, st.volume,
         st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
         st.stress, st.surface_stress, True, dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t, st.kn_p,
         st.ks_p, st.dc_flags)
@@ -782,8 +782,8 @@ class ImplicitSettings:
 _INCREMENT_FIELDS = ("u", "bforce", "stress", "surface_stress", "force", "E_t", "nu_t", "kn_p",
                      "ks_p", "dc_flags")
 # what a breakage event changes besides an increment's fields (restored when a sub-increment
-# is halved)
-_FRACTURE_FIELDS = _INCREMENT_FIELDS + ("bond_state", "just_broken", "cgeo", "ainv")
+# is halved; the geometry derived from bond_state then by refresh_geometry)
+_FRACTURE_FIELDS = _INCREMENT_FIELDS + ("bond_state", "just_broken")
 # Forces below this fraction of the largest force sum the run has carried are round-off of the
 # incremental updates (F += k du accumulates ~1e-16 of the largest force ever carried): once a
 # specimen has parted, its unbalance is measured against this floor, not against its own
@@ -1029,6 +1029,7 @@ def quasi_static(st, cond, increments, settings: ImplicitSettings = ImplicitSett
                         fields, factors, counters = saved
                         for name, val in fields.items():
                             getattr(st, name)[...] = val
+                        st.refresh_geometry()
                         cond.factors.clear()
                         cond.factors.update(factors)
                         cond.apply(st)
