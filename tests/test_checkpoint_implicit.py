@@ -70,9 +70,10 @@ def stop_after(monkeypatch, k: int, how: str):
     return (SystemExit, RuntimeError)[how == "crash"]
 
 
-def run_dc(path=None, resume=False, direct_below=6000):
+def run_dc(path=None, resume=False, direct_below=6000, matrix_free=None, lag_factor=1.5):
     st, cond, incs = dc_column()
-    system = im.LinearSystem(direct_below=direct_below)
+    system = im.LinearSystem(direct_below=direct_below, matrix_free=matrix_free,
+                             lag_factor=lag_factor)
     try:
         hist = im.quasi_static(st, cond, incs, im.ImplicitSettings(tol=1e-7), progress=False,
                                system=system, checkpoint_path=path, resume=resume)
@@ -101,19 +102,30 @@ def test_dc_staged_run_resumes_bit_for_bit(tmp_path, monkeypatch, how):
     assert_same(st2, ref, hist2, href)
 
 
-def test_gmres_gamg_run_resumes_bit_for_bit(tmp_path, monkeypatch):
+@pytest.mark.parametrize("path_", ["assembled", "matrix-free", "matrix-free refreshing"])
+@pytest.mark.parametrize("k", [3, 4])
+def test_gmres_gamg_run_resumes_bit_for_bit(tmp_path, monkeypatch, path_, k):
     """GMRES + GAMG on every solve (direct_below=0): the preconditioner set up in increment 3
     (layer L1 placed) is reused in increment 4; the resumed run rebuilds that set-up from the
-    checkpointed values and reuses it, so its Krylov iterates are the uninterrupted ones."""
+    checkpointed values and reuses it, so its Krylov iterates are the uninterrupted ones. On
+    the matrix-free path the preconditioner's values lag (LinearSystem.lag_factor): the
+    resumed run also takes over the values it held and whether it was to refresh them
+    ("refreshing": lag_factor 0.5, every lagged solve asks for a refresh)."""
     pytest.importorskip("petsc4py")
-    ref, href, sref = run_dc(direct_below=0)
+    kw = dict(direct_below=0, matrix_free=path_ != "assembled",
+              lag_factor=0.5 if "refreshing" in path_ else 1.5)
+    ref, href, sref = run_dc(**kw)
+    assert sref.mode == path_.split()[0]
+    if sref.mode == "matrix-free":  # the lagging is exercised
+        assert sref.lagged > 0
+        assert (sref.value_updates > 0) == ("refreshing" in path_)
     path = tmp_path / "gamg.npz"
     with monkeypatch.context() as m:
-        stop_after(m, 3, "sigterm")
+        stop_after(m, k, "sigterm")
         with pytest.raises(SystemExit):
-            run_dc(path, direct_below=0)
+            run_dc(path, **kw)
     assert "ls.setup_data" in ckp.read_checkpoint(path).aux
-    st, hist, s = run_dc(path, resume=True, direct_below=0)
+    st, hist, s = run_dc(path, resume=True, **kw)
     assert_same(st, ref, hist, href)
 
 

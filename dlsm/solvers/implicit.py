@@ -225,9 +225,14 @@ class KOperator:
 # BoomerAMG: 71 iterations, 11 s; ILU(0): no convergence in 2000; MUMPS LU: 14 s. Right
 # preconditioning makes rtol a bound on the true residual. Reusing the aggregation for new
 # values on the same pattern: 1.1 s instead of 1.9 s per solve (DC increments).
+# pc_use_amat false: GAMG's finest-level smoother and residual use the preconditioner matrix,
+# not the Krylov operator (on the matrix-free path that is the Python KOperator: its ~5
+# products per V-cycle were most of a cycle's cost; measured on the 1.5 m dam, 14k unknowns:
+# PC apply 4.1 ms, 40 solves 3.2 s -> 2.1 s, GMRES iterations 311 -> 338; notch 1 mm matrix-free
+# 18 iterations either way, solve 11.6 -> 10.1 s; the assembled path: the same matrix)
 PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "right",
                  "pc_type": "gamg", "pc_gamg_threshold": 0.02,
-                 "pc_gamg_reuse_interpolation": "true"}
+                 "pc_gamg_reuse_interpolation": "true", "pc_use_amat": "false"}
 # Entries of K below this fraction of their row's largest are cancellation residue of the
 # two-hop sums (measured <= 5e-17 of the largest entry on the notch lattice, genuine couplings
 # >= 1e-6 of it): they are dropped, which removes 45 % of the pattern (structural zeros of the
@@ -321,15 +326,25 @@ class LinearSystem:
     on the one-hop spring matrix, whose pattern follows the active bonds (``sticky`` is
     ignored: breakage rebuilds it); no direct solve. ``mode`` says which path the last
     assembly took ("assembled" or "matrix-free").
+    lag_factor (matrix-free path): the preconditioner keeps the spring-matrix values it last
+    took (GAMG is not set up again for them: the operator is the exact K, so the answer is
+    the same to the Krylov tolerance) until a solve needs more than lag_factor times the
+    iterations of the first solve after they were taken; the next solve then takes the
+    current values. A new structure (particles placed, bonds broken) sets up afresh.
+    Measured on the 1.5 m dam (40 solves, 10 structures): GAMG's re-set-up for new values
+    (coarse operators, smoother estimates) was most of each solve's cost (~50 ms of a 7-9
+    iteration solve, 14k unknowns).
     keep_setup (checkpointed runs; :func:`quasi_static` sets it): keep a copy of the matrix
-    values the preconditioner was last set up with (one float per kept entry), so that
-    :meth:`checkpoint_state` / :meth:`restore_state` can rebuild, after a resume, the very GAMG
-    aggregation the interrupted run was reusing (see :meth:`restore_state`).
+    values the preconditioner was last set up with (one float per kept entry), and of the
+    values it holds (matrix-free: lagged), so that :meth:`checkpoint_state` /
+    :meth:`restore_state` can rebuild, after a resume, the very GAMG aggregation and values the
+    interrupted run was using (see :meth:`restore_state`).
     Call :meth:`close` when done (frees PETSc objects)."""
 
     direct_below: int = 1500
     sticky: bool = False
     rebuild_factor: float = 3.0
+    lag_factor: float = 1.5
     matrix_free: bool | None = None
     matrix_free_above_bytes: float = MATRIX_FREE_ABOVE_BYTES
     spring_shear: float = SPRING_SHEAR
@@ -338,12 +353,17 @@ class LinearSystem:
     pattern: Pattern | None = None
     patterns: int = 0  # two-hop patterns built
     preconditioners: int = 0  # PETSc operators set up from scratch
+    value_updates: int = 0  # preconditioner value refreshes on a kept set-up
+    lagged: int = 0  # matrix-free solves on lagged preconditioner values
     _vals: np.ndarray | None = None
     _csr: tuple | None = None
     _mask: np.ndarray | None = None
     _new_structure: bool = True
     _setup_its: int = 0
     _rebuild: bool = False
+    _values_its: int = 0  # iterations of the first solve with the values M holds
+    _refresh: bool = False  # the next (matrix-free) solve hands M the current values
+    _held_data: np.ndarray | None = None  # keep_setup: the values M holds
     _petsc: dict = field(default_factory=dict)
     keep_setup: bool = False
     _setup_data: np.ndarray | None = None
@@ -357,7 +377,8 @@ class LinearSystem:
         PETSc preconditioner is live and keep_setup is on, the values it was set up with.
         name -> ndarray or JSON value (:func:`dlsm.checkpoint.save_checkpoint` aux)."""
         out: dict = {"ls.mode": self.mode, "ls.setup_its": int(self._setup_its),
-                     "ls.rebuild": bool(self._rebuild), "ls.live": bool(self._petsc)}
+                     "ls.rebuild": bool(self._rebuild), "ls.live": bool(self._petsc),
+                     "ls.values_its": int(self._values_its), "ls.refresh": bool(self._refresh)}
         if self._mask is not None:
             out["ls.mask"] = self._mask
             out["ls.key"] = self.pattern.key
@@ -365,6 +386,8 @@ class LinearSystem:
             out["ls.indptr"], out["ls.indices"] = self._csr[0], self._csr[1]
         if self._petsc and self._setup_data is not None:
             out["ls.setup_data"] = self._setup_data
+            if self._held_data is not None:
+                out["ls.held_data"] = self._held_data
         return out
 
     def restore_state(self, d: dict) -> None:
@@ -373,7 +396,9 @@ class LinearSystem:
         preconditioner whose set-up values were kept, first sets GAMG up with those values and
         then hands it the current ones as the interrupted run did (pc_gamg_reuse_interpolation:
         the aggregation and interpolation of the old set-up, coarse operators and smoothers of
-        the new values), so the Krylov solve is the same computation."""
+        the new values; on the matrix-free path the values it held, lagged, unless the
+        interrupted run would have refreshed them), so the Krylov solve is the same
+        computation."""
         if "ls.mode" not in d:
             return
         self.close()
@@ -381,6 +406,10 @@ class LinearSystem:
         self.mode = self.mode or str(d["ls.mode"])
         self._setup_its = int(d["ls.setup_its"])
         self._rebuild = bool(d["ls.rebuild"])
+        self._values_its = int(d.get("ls.values_its", 0))
+        self._refresh = bool(d.get("ls.refresh", False))
+        hd = d.get("ls.held_data")
+        self._held_data = np.array(hd) if hd is not None else None
         self._mask = np.array(d["ls.mask"]) if "ls.mask" in d else None
         self._restored_key = np.array(d["ls.key"]) if "ls.key" in d else None
         self._csr = ((np.array(d["ls.indptr"]), np.array(d["ls.indices"]), None)
@@ -433,6 +462,9 @@ class LinearSystem:
         over the active bonds, compacted as the assembled path's K, and the KOperator."""
         key = _pattern_key(st, False)
         if self.pattern is None or not np.array_equal(self.pattern.key, key):
+            # after restore_state: the checkpointed mask belongs to this pattern if the keys agree
+            keep = (self.pattern is None and self._restored_key is not None
+                    and np.array_equal(self._restored_key, key))
             ptr, cols = kernels.spring_stiffness_pattern(st.nbr_ptr, st.nbr_idx, st.cgeo)
             idt = _index_dtype()
             sptr = np.empty(3 * st.n_particles + 1, dtype=idt)
@@ -440,9 +472,11 @@ class LinearSystem:
             kernels.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
             self.pattern = Pattern(ptr, cols, sptr, sidx, key)
             self._vals = np.empty(sidx.size)
-            self._mask = None
-            self._csr = None  # a new structure
+            if not keep:
+                self._mask = None
+                self._csr = None  # a new structure
             self.patterns += 1
+        self._restored_key = None
         pat = self.pattern
         unit = _unit(st)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
@@ -483,9 +517,11 @@ class LinearSystem:
         indptr, indices, data = self._csr
         return sp.csr_matrix((data, indices, indptr), shape=(n, n))
 
-    def solve(self, st, b: np.ndarray, rtol: float) -> tuple[np.ndarray, int]:
-        """x with A x = b for the last assembled A; returns (x, iterations). Raises
-        RuntimeError if GMRES does not converge."""
+    def solve(self, st, b: np.ndarray, rtol: float,
+              x0: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+        """x with A x = b for the last assembled A; returns (x, iterations). ``x0``: GMRES's
+        initial guess (zero if None; PETSc's test stays |r| < rtol |b|, so a good guess saves
+        iterations). Raises RuntimeError if GMRES does not converge."""
         n = self.pattern.n_dofs
         mf = self.mode == "matrix-free"
         if n <= self.direct_below and not mf:
@@ -502,9 +538,13 @@ class LinearSystem:
                                   and not self._rebuild) else None
         self._replay = None
         rows = part.csr(indptr, indices)
+        # matrix-free: the preconditioner's values lag (lag_factor) unless refreshed
+        take = not mf or self._refresh
         if not fresh:  # same pattern: new values, keep the aggregation
-            ps["M"].setValuesCSR(*rows, part.values(indptr, data))
-            ps["M"].assemble()
+            if take:
+                self._take_values(ps["M"], rows, part.values(indptr, data), data)
+            else:
+                self.lagged += 1
         else:
             self.close()
             self._rebuild = False
@@ -512,6 +552,7 @@ class LinearSystem:
             setup = data if replay is None else replay
             if self.keep_setup and replay is None:
                 self._setup_data = data.copy()
+                self._held_data = None
             # a copy (createAIJ): PETSc's set-up on a matrix wrapping our arrays
             # (createAIJWithArrays) was measured 30x slower
             M = PETSc.Mat().createAIJ(size=(part.sizes, part.sizes), bsize=3,
@@ -547,12 +588,16 @@ class LinearSystem:
         else:
             ksp.setOperators(M)
         ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
-        if replay is not None:  # the old set-up, then the current values (as uninterrupted)
+        if replay is not None:  # the old set-up, then the values the uninterrupted run held
             ksp.setUp()
-            M.setValuesCSR(*rows, part.values(indptr, data))
-            M.assemble()
+            held = data if take else self._held_data
+            if held is not None:
+                self._take_values(M, rows, part.values(indptr, held), held)
             fresh = False
         rhs.array[:] = b[part.lo:part.hi]
+        ksp.setInitialGuessNonzero(x0 is not None)
+        if x0 is not None:
+            x.array[:] = x0[part.lo:part.hi]
         ksp.solve(rhs, x)
         reason = ksp.getConvergedReason()
         its = ksp.getIterationNumber()
@@ -563,7 +608,20 @@ class LinearSystem:
             self._setup_its = max(1, its)
         elif self.sticky and its > self.rebuild_factor * self._setup_its:
             self._rebuild = True  # the aggregation no longer fits the (cracked) matrix
+        if fresh or take:
+            self._values_its, self._refresh = max(1, its), False
+        elif mf and its > self.lag_factor * self._values_its:
+            self._refresh = True  # the lagged values no longer fit: the next solve takes new
         return part.gather(x.array_r), its
+
+    def _take_values(self, M, rows, local: np.ndarray, data: np.ndarray) -> None:
+        """Hand the preconditioner matrix new values (same structure; GAMG keeps its
+        aggregation and sets up its coarse operators for them at the next solve)."""
+        M.setValuesCSR(*rows, local)
+        M.assemble()
+        self.value_updates += 1
+        if self.keep_setup and self.mode == "matrix-free":  # (assembled: the current K's)
+            self._held_data = data.copy()
 
     def close(self) -> None:
         """Free the PETSc objects (the next solve sets them up again)."""
@@ -624,7 +682,8 @@ class ImplicitStep:
 
 def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 1e-9,
                      system: LinearSystem | None = None,
-                     stats: ImplicitStats | None = None) -> ImplicitStep:
+                     stats: ImplicitStats | None = None,
+                     guess: np.ndarray | None = None) -> ImplicitStep:
     """Bring a state to equilibrium with one tangent solve, the implicit twin of relaxing it.
 
     Solves K du = r, r the unbalanced force (external plus bond forces, N) on the free dofs of the
@@ -634,7 +693,9 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
     and, for Duncan-Chang, E_t, nu_t, k_n, k_s per particle. For a linear-elastic state starting
     from rest one step is the exact static answer; for Duncan-Chang, repeating it is an
     equilibrium iteration with the tangent stiffness. ``system``: reuse its pattern and
-    preconditioner set-up (one is made and closed here if None); ``stats``: timings added.
+    preconditioner set-up (one is made and closed here if None); ``stats``: timings added;
+    ``guess``: (N, 3) an estimate of du (its free dofs start GMRES; e.g. the trapezoidal
+    predictor's du for the corrector).
     """
     t0 = time.perf_counter()
     own = system is None
@@ -655,7 +716,10 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
             r += internal_force(st, du)
         r[fixed] = 0.0
         t1 = time.perf_counter()
-        x, its = system.solve(st, r.reshape(-1), rtol)
+        x0 = None
+        if guess is not None:
+            x0 = np.where(fixed, 0.0, guess).reshape(-1)
+        x, its = system.solve(st, r.reshape(-1), rtol, x0)
         t2 = time.perf_counter()
         x = x.reshape(-1, 3)
         du[~fixed] = x[~fixed]
@@ -792,17 +856,20 @@ FORCE_FLOOR = 1e-6
 
 
 def _trapezoidal_predictor(st, du0: np.ndarray, rtol: float, system: LinearSystem,
-                           stats: ImplicitStats | None) -> None:
+                           stats: ImplicitStats | None) -> np.ndarray:
     """Heun's predictor for a DC increment: solve with the start tangent, read the tangent
     at the predicted end, restore the start and leave k_n, k_s at the mean of the two (the
-    caller's solve then takes the increment with it)."""
+    caller's solve then takes the increment with it). Returns the predicted du (N, 3), the
+    corrector's initial guess."""
     saved = {name: getattr(st, name).copy() for name in _INCREMENT_FIELDS}
     equilibrium_step(st, du0, rtol, system, stats)
+    du_pred = st.u - saved["u"]
     kn1, ks1 = st.kn_p.copy(), st.ks_p.copy()
     for name, val in saved.items():
         getattr(st, name)[...] = val
     st.kn_p[:] = 0.5 * (saved["kn_p"] + kn1)
     st.ks_p[:] = 0.5 * (saved["ks_p"] + ks1)
+    return du_pred
 
 
 def force_sum(st) -> float:
@@ -864,12 +931,15 @@ def _equilibrate(st, run: _Run, du0: np.ndarray | None, predict: bool) -> tuple[
     Returns (solves, ratio, converged)."""
     s = run.settings
     solves = 0
+    guess = None
     if predict and st.is_dc and s.scheme == "trapezoidal":
-        _trapezoidal_predictor(st, du0, max(s.rtol, s.predictor_rtol), run.system, run.stats)
+        guess = _trapezoidal_predictor(st, du0, max(s.rtol, s.predictor_rtol), run.system,
+                                       run.stats)
         solves += 1
     first, ratio, ok = True, np.inf, False
     while solves < s.max_iterations:
-        res = equilibrium_step(st, du0 if first else None, s.rtol, run.system, run.stats)
+        res = equilibrium_step(st, du0 if first else None, s.rtol, run.system, run.stats,
+                               guess if first else None)
         first = False
         solves += 1
         ratio = res.ratio
