@@ -24,7 +24,9 @@ not assembled: GMRES applies it through the engine's own force kernels (the tota
 displacement field with the current spring constants is linear in it, so K v = -f_int(v)
 exactly, Duncan-Chang included with the current tangent k_n, k_s), and GAMG preconditions with
 the one-hop two-particle spring matrix (:func:`dlsm.kernels.spring_stiffness_values`: the
-normal springs plus the shear springs' affine share, symmetric, ~19 blocks per particle).
+normal springs plus the shear springs' affine share, symmetric, ~19 blocks per particle), which
+its smoothers apply too (PETSC_OPTIONS), and whose values lag between solves of one structure
+(LinearSystem.lag_factor).
 Sign convention: tension positive; ``f_int`` is the force the bonds exert on the particles.
 """
 
@@ -806,6 +808,9 @@ class ImplicitSettings:
     on the 1.5 m dam (40 solves): rtol 1e-9 for both, 501 GMRES iterations, 7.6 s; rtol 1e-7
     and predictor 1e-3, 307 iterations, 5.8 s, the peak settlement 1e-6 apart (the default
     predictor 1e-4: tests/test_implicit_mpi.py saw 1.4e-4 of q move between partitions at 1e-3).
+    The corrector's GMRES starts from the predictor's du. With the smoother on the spring
+    matrix and lagged preconditioner values (LinearSystem) the 1.5 m dam takes 2.0 s (338
+    iterations; explicit relaxation 27 s at the same peak settlement to 0.2 %).
 
     scheme (Duncan-Chang only; a linear-elastic increment is one exact solve): "euler" takes
     each increment with the tangent at its start (first order in the increment); "trapezoidal"
