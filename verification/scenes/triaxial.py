@@ -114,6 +114,12 @@ TOLERANCES = {
                                "differs from the material point by its increments (mid-increment "
                                "tangent, second order): a cross-check of the reference itself"),
 }
+# where the size study ran both solvers (quick, full): how far the implicit answer lies beyond
+# the explicit run's own convergence tolerance (metric: the excess, so the limit is 0)
+AGREEMENT = Tolerance(0.0, "implicit and explicit solve the same cube: their q_rms_rel and their "
+                      "q curves (RMS over q_f) may differ by at most the explicit run's own "
+                      "convergence tolerance (its last particle-size step plus its increment "
+                      "spread, both measured in this run)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -375,6 +381,8 @@ def _size_study(ctx: RunContext, lv: Level, params: DCParams, settings: DCSettin
     return {"dlsm_observed_order": orders[ctx.solver], "dlsm_observed_order_by_solver": orders,
             "fem_observed_order": observed_order(fh, fe), "size_study_sigma3_kpa": s3,
             "implicit_vs_explicit_q_rms_rel_diff": agree["q_rms_rel_rel_diff"],
+            "implicit_vs_explicit_beyond_tolerance": max(
+                0.0, abs(qi - qe) - own_tol, diff["q_curve_rms_diff_rel"] - own_tol),
             "implicit_vs_explicit": agree}
 
 
@@ -489,4 +497,6 @@ def run(ctx: RunContext) -> SceneResult:
         methods={"dlsm": MethodStats(wall_s=dl_wall, particles=st_last.n_particles, bonds=st_last.n_bonds,
                                      steps=steps),
                  "fem": MethodStats(wall_s=fem_wall, dofs=fem_dofs)},
-        tolerances=TOLERANCES, files=files, notes=notes, convergence=conv)
+        tolerances={**TOLERANCES, **({"implicit_vs_explicit_beyond_tolerance": AGREEMENT}
+                                     if "implicit_vs_explicit_beyond_tolerance" in metrics else {})},
+        files=files, notes=notes, convergence=conv)
