@@ -110,16 +110,28 @@ def _log(msg: str) -> None:
     sys.stderr.flush()
 
 
-def _rows(lat, name: str, along: int) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Rows of a line's particle set: coordinate along the line (m) and the particles per row."""
+def _rows(lat, name: str, along: int, below_y: float | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Rows of a line's particle set: coordinate along the line (m) and the particles per row.
+    ``below_y``: keep only the particles with y <= below_y (a line on a layer interface: see
+    LINES)."""
     idx = lat.sets[name]
     h = lat.spacing
+    if below_y is not None:
+        idx = idx[lat.x0[idx, 1] <= below_y + 1e-9 * h]
     key = np.round(lat.x0[idx, along] / h - 0.5).astype(np.int64)
     groups = [idx[key == k] for k in np.unique(key)]
     return np.array([lat.x0[g, along].mean() for g in groups]), groups
 
 
 LINES = {"vertical_1": (1, 1), "vertical_2": (1, 1), "horizontal_1": (0, 0)}  # name: (along, component)
+# horizontal_1 lies at half height, H/2 = 22.5 m: the interface of layers 5 and 6, where the
+# displacement since placement has two values (layer 6 counts from its own placement). Where
+# the line falls on a cell face (h = 1.5, 0.75, 0.5 m: 22.5/h whole) its particle set holds the
+# rows on both sides, and their mean mixed the two; the line samples the row below (layer 5,
+# which holds the interface, as the FEM's interface nodes are placed with layer 5). Measured
+# (implicit, against the 1.5 m FEM): horizontal_profile_rms_rel with both rows 4.6 / 0.58 /
+# 6.8 / 6.5 % at h = 1.5 / 1.0 (one row on the line) / 0.75 / 0.5 m.
+ON_INTERFACE = ("horizontal_1",)
 
 
 def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints = no_checkpoints,
@@ -155,7 +167,8 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
         raise InputError(f"unknown solver {solver!r} (explicit or implicit)")
     prof = {}
     for name, (along, comp) in LINES.items():
-        s, groups = _rows(lat, name, along)
+        y_line = float(scene.lines[name][0, 1]) if name in ON_INTERFACE else None
+        s, groups = _rows(lat, name, along, y_line)
         prof[name] = {"s": s, "xy": np.array([lat.x0[g, :2].mean(axis=0) for g in groups]),
                       "u": np.array([st.u[g, comp].mean() for g in groups])}
     return {"size_m": h, "profiles": prof, "particles": lat.n_particles, "bonds": lat.n_bonds,
