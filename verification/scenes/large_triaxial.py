@@ -64,7 +64,11 @@ LEVELS = {
     # relaxation tol 1e-6 changed nothing, implicit gave 3.0 % and 1.26 %): the platen increment
     # outran the lattice's wave transit and sent the particles along another DC stress path. The
     # ramp now grows with n (explicit.ramp_for): n = 16 at 300-1000 steps is 2.5 % off.
-    "quick": Level(large=((10.0, 1.0), (20.0, 2.0)), n_small=10, n_shear=24),
+    # The shear increments are the scene's, not the level's (levels differ in the cubes): with 24
+    # the explicit DC update's first-order increment error (stiff) cancelled part of the n = 10
+    # lattice's softness, so the same 10 m cube of 1 m particles gave 3.39 % at 24 and 3.53 % at 60
+    # (about 0.1 % from the fine-increment limit, c/N with c from those two).
+    "quick": Level(large=((10.0, 1.0), (20.0, 2.0)), n_small=10, n_shear=60),
     "full": Level(large=((10.0, 1.0), (20.0, 1.0), (40.0, 1.0)), n_small=20, n_shear=60),
 }
 
