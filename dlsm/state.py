@@ -276,12 +276,19 @@ class State:
         is not active set to ctab's last row (zeros), the per-particle kernels' arguments (they
         skip that row instead of reading bond_state). Kept current by :meth:`refresh_geometry`,
         which every change of bond_state calls (as it must for cgeo and ainv)."""
+        return self._entry_codes(refill=False)
+
+    def _entry_codes(self, refill: bool) -> tuple[np.ndarray, np.ndarray]:
+        """(live ccode, ctab), made if there is none for the current codes, refilled from
+        bond_state if ``refill`` (in place: callers may hold the array)."""
         _, _, ctab, ccode = self.geometry_codes()
         live = self.__dict__.get("_live_codes")
         if live is None or live.shape != ccode.shape or live.dtype != ccode.dtype:
             live = np.empty_like(ccode)
-            kernels.csr_live_codes(self.nbr_bond, self.bond_state, ccode, ctab.shape[0] - 1, live)
             self.__dict__["_live_codes"] = live
+            refill = True
+        if refill:
+            kernels.csr_live_codes(self.nbr_bond, self.bond_state, ccode, ctab.shape[0] - 1, live)
         return live, ctab
 
     def refresh_geometry(self) -> None:
@@ -290,10 +297,8 @@ class State:
         kernels.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
                              self.bond_state, self.cgeo)
         kernels.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
-        live = self.__dict__.get("_live_codes")
-        if live is not None:
-            _, _, ctab, ccode = self.geometry_codes()
-            kernels.csr_live_codes(self.nbr_bond, self.bond_state, ccode, ctab.shape[0] - 1, live)
+        if "_live_codes" in self.__dict__:
+            self._entry_codes(refill=True)
 
 
 def bulk_alpha3d(lattice: Lattice) -> float:
