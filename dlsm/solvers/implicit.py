@@ -437,19 +437,8 @@ class LinearSystem:
         if self.mode == "matrix-free":
             self._assemble_springs(st, fixed)
             return
-        key = _pattern_key(st, self.sticky)
-        if self.pattern is None or not np.array_equal(self.pattern.key, key):
-            # after restore_state: the checkpointed mask belongs to this pattern if the keys agree
-            keep = (self.pattern is None and self._restored_key is not None
-                    and np.array_equal(self._restored_key, key))
-            self.pattern = stiffness_pattern(st, _index_dtype(), placed=self.sticky)
-            self._vals = np.empty(self.pattern.sidx.size)
-            if not keep:
-                self._mask = None
-                self._csr = None  # a new structure
-            self.patterns += 1
-        self._restored_key = None
-        pat = self.pattern
+        pat = self._use_pattern(_pattern_key(st, self.sticky),
+                                lambda: stiffness_pattern(st, _index_dtype(), placed=self.sticky))
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
         unit = _unit(st)
 
@@ -463,23 +452,16 @@ class LinearSystem:
         """The matrix-free path: the one-hop spring matrix (kernels.spring_stiffness_values)
         over the active bonds, compacted as the assembled path's K, and the KOperator."""
         key = _pattern_key(st, False)
-        if self.pattern is None or not np.array_equal(self.pattern.key, key):
-            # after restore_state: the checkpointed mask belongs to this pattern if the keys agree
-            keep = (self.pattern is None and self._restored_key is not None
-                    and np.array_equal(self._restored_key, key))
+
+        def build() -> Pattern:
             ptr, cols = kernels.spring_stiffness_pattern(st.nbr_ptr, st.nbr_idx, st.cgeo)
             idt = _index_dtype()
             sptr = np.empty(3 * st.n_particles + 1, dtype=idt)
             sidx = np.empty(9 * int(ptr[-1]), dtype=idt)
             kernels.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
-            self.pattern = Pattern(ptr, cols, sptr, sidx, key)
-            self._vals = np.empty(sidx.size)
-            if not keep:
-                self._mask = None
-                self._csr = None  # a new structure
-            self.patterns += 1
-        self._restored_key = None
-        pat = self.pattern
+            return Pattern(ptr, cols, sptr, sidx, key)
+
+        pat = self._use_pattern(key, build)
         unit = _unit(st)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
 
@@ -492,6 +474,22 @@ class LinearSystem:
         self.operator = KOperator(st, fx, unit) if (
             self.operator is None or self.operator.st is not st) else self.operator
         self.operator.fixed, self.operator.unit = fx, unit
+
+    def _use_pattern(self, key: np.ndarray, build) -> Pattern:
+        """The pattern for ``key``: the current one while its key is the same, else ``build()``;
+        a new pattern drops the kept-entries mask and the compacted structure, unless it is the
+        one the mask of a restored checkpoint belongs to (restore_state, the same key)."""
+        if self.pattern is None or not np.array_equal(self.pattern.key, key):
+            keep = (self.pattern is None and self._restored_key is not None
+                    and np.array_equal(self._restored_key, key))
+            self.pattern = build()
+            self._vals = np.empty(self.pattern.sidx.size)
+            if not keep:
+                self._mask = None
+                self._csr = None  # a new structure
+            self.patterns += 1
+        self._restored_key = None
+        return self.pattern
 
     def _compact(self, st, pat: Pattern, values, ks: np.ndarray) -> None:
         """Fill the values (``values(kn, ks, out)``, the state's k_n and ``ks``) and compact them
