@@ -43,7 +43,8 @@ import numpy as np
 def _notch_case(h: float):
     from dlsm.geometry.scenes import notch_plate
     from dlsm.lattice import build_lattice
-    from dlsm.state import ElasticMaterial, EngineSettings, new_state
+    from dlsm.state import EngineSettings, new_state
+    from dlsm.material.models import ElasticMaterial
     from verification.scenes.notch import E_PA, NU, RHO, _conditions
 
     lat = build_lattice(notch_plate(), h)
@@ -64,7 +65,8 @@ def _cube_case(n: int):
     from dlsm import measure
     from dlsm.conditions import Conditions
     from dlsm.lattice import cubic_box_lattice
-    from dlsm.state import ElasticMaterial, EngineSettings, new_state
+    from dlsm.state import EngineSettings, new_state
+    from dlsm.material.models import ElasticMaterial
 
     lat = cubic_box_lattice((n, n, n), 0.02 / n)
 
@@ -141,7 +143,8 @@ def _notch_child(h: float, path: str, out: str) -> None:
     from dlsm.lattice import build_lattice
     from dlsm.solvers import explicit as ex
     from dlsm.solvers import implicit as im
-    from dlsm.state import ElasticMaterial, EngineSettings, new_state
+    from dlsm.state import EngineSettings, new_state
+    from dlsm.material.models import ElasticMaterial
     from verification.scenes.notch import E_PA, NU, RHO, _conditions
 
     for mf in (False, True):  # numba (cached) and PETSc start-up, not timed

@@ -49,7 +49,8 @@ def bench_state(particles: int):
     from dlsm.lattice import cubic_box_lattice
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.solvers import explicit as ex
-    from dlsm.state import NU_DC_MAX, DCMaterial, EngineSettings, new_state
+    from dlsm.state import NU_DC_MAX, EngineSettings, new_state
+    from dlsm.material.models import DCMaterial
 
     if particles < 8:
         raise InputError(f"--particles must be >= 8 (got {particles})")

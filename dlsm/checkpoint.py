@@ -61,7 +61,7 @@ class Checkpoint:
 
 # -- material, settings, history as JSON ------------------------------------------------------
 def material_to_dict(material) -> dict:
-    from dlsm.state import DCMaterial, ElasticMaterial
+    from dlsm.material.models import DCMaterial, ElasticMaterial
 
     if isinstance(material, ElasticMaterial):
         return {"type": "elastic", "E_pa": float(material.E_pa), "nu": float(material.nu)}
@@ -73,7 +73,7 @@ def material_to_dict(material) -> dict:
 
 def material_from_dict(d: dict):
     from dlsm.material.duncan_chang import DCParams, DCSettings
-    from dlsm.state import DCMaterial, ElasticMaterial
+    from dlsm.material.models import DCMaterial, ElasticMaterial
 
     if d["type"] == "elastic":
         return ElasticMaterial(d["E_pa"], d["nu"])

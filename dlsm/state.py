@@ -15,43 +15,14 @@ import numpy as np
 from dlsm import kernels
 from dlsm.errors import InputError
 from dlsm.lattice import Lattice, surface_stress_operators
-from dlsm.material.duncan_chang import DCParams, DCSettings, N_PACKED, pack
+from dlsm.material.duncan_chang import N_PACKED, pack
+from dlsm.material.models import DCMaterial, ElasticMaterial, Material
 
 
 # distinct bond-geometry rows a table holds (uint8 codes); more: every bond its own row
 GEOMETRY_TABLE_MAX_ROWS = 127
 
 
-@dataclass(frozen=True)
-class ElasticMaterial:
-    """Linear elastic: constant Young's modulus E_pa (Pa) and Poisson ratio nu.
-
-    The lattice (simple cubic, 18 neighbours) is stable only for nu below its measured limit
-    (:data:`dlsm.state.NU_STABLE_MAX`); 0.5 > nu makes k_n finite, and k_s < 0 for nu > 0.25
-    is intended (SPEC.md)."""
-
-    E_pa: float
-    nu: float
-
-    def __post_init__(self) -> None:
-        if not (self.E_pa > 0 and np.isfinite(self.E_pa)):
-            raise InputError(f"elastic material: E_pa must be > 0, got {self.E_pa}")
-        if not (-1.0 < self.nu < 0.5):
-            raise InputError(
-                f"elastic material: nu must lie in (-1, 0.5) (k_n = 3E/(alpha(1-2nu)) diverges at "
-                f"0.5), got {self.nu}")
-
-
-@dataclass(frozen=True)
-class DCMaterial:
-    """Duncan-Chang non-linear elastic material (Eqs. 2-10): tangent E_t, nu_t per particle from
-    its fabric stress, updated every ``EngineSettings.dc_interval`` steps."""
-
-    params: DCParams
-    settings: DCSettings = DCSettings()
-
-
-Material = ElasticMaterial | DCMaterial
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,8 @@ def compile_kernels() -> float:
     from dlsm.lattice import cubic_box_lattice
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.solvers import explicit, implicit
-    from dlsm.state import NU_DC_MAX, DCMaterial, ElasticMaterial, EngineSettings, new_state
+    from dlsm.state import NU_DC_MAX, EngineSettings, new_state
+    from dlsm.material.models import DCMaterial, ElasticMaterial
 
     t0 = time.perf_counter()
     lat = cubic_box_lattice((4, 4, 4), 1.0e-3)

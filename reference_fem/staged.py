@@ -25,24 +25,13 @@ from petsc4py import PETSc
 import dolfinx.fem
 
 from dlsm.geometry.mesh import SceneMesh
+from dlsm.material.models import DCMaterial, Material
 from reference_fem import compat
 from reference_fem.elastic import ElasticModel, Fixed, SolverSettings
 from reference_fem.mesh import FEMMesh, to_fem_mesh
 from reference_fem.sampling import eval_function, line_points
 
 G_M_S2 = 9.81
-
-
-@dataclass(frozen=True)
-class LinearMaterial:
-    E_pa: float
-    nu: float
-
-
-@dataclass(frozen=True)
-class DCMaterial:
-    params: object  # dlsm.material.duncan_chang.DCParams
-    settings: object = None  # DCSettings (default DCSettings())
 
 
 @dataclass
@@ -85,7 +74,7 @@ def _placed_blocks(model: ElasticModel, active: np.ndarray):
 def solve_staged(
     scene: SceneMesh,
     stages: list[list[str]],
-    material,
+    material: Material,
     rho_kg_m3: float,
     fixed: list,
     degree: int = 1,
@@ -112,13 +101,11 @@ def solve_staged(
     stage_tags = [[fm.tag(r, 3) for r in st] for st in stages]
     is_dc = isinstance(material, DCMaterial)
     if is_dc:
-        from dlsm.material.duncan_chang import DCSettings
-
         from reference_fem.duncan_chang import DCIncrementalModel, hooke
 
         if degree != 1:
             raise InputError("staged Duncan-Chang runs on P1 (degree 1): one stress state per cell")
-        dc = DCIncrementalModel(fm, material.params, material.settings or DCSettings(), solver, inactive_factor)
+        dc = DCIncrementalModel(fm, material.params, material.settings, solver, inactive_factor)
         model = dc.model
         dc.tangent_shift_kpa[:] = initial_pressure_kpa
     else:

@@ -28,7 +28,8 @@ SCENE = textwrap.dedent('''
     from dlsm.lattice import cubic_box_lattice
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.solvers import explicit as ex
-    from dlsm.state import NU_DC_MAX, DCMaterial, EngineSettings, new_state
+    from dlsm.state import NU_DC_MAX, EngineSettings, new_state
+    from dlsm.material.models import DCMaterial
 
     def build(n=5):
         lat = cubic_box_lattice((n, n, n), 1.0e-3)

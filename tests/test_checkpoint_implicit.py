@@ -17,7 +17,8 @@ from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit as ex
 from dlsm.solvers import implicit as im
-from dlsm.state import DCMaterial, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import DCMaterial, ElasticMaterial
 
 from test_implicit_fracture import pulls, weak_section_bar  # noqa: E402
 

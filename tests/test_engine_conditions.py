@@ -10,7 +10,8 @@ from dlsm.conditions import Conditions
 from dlsm.errors import InputError
 from dlsm.lattice import cubic_box_lattice
 from dlsm.solvers import explicit as ex
-from dlsm.state import ElasticMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import ElasticMaterial
 
 RHO = 2000.0
 G = 9.81

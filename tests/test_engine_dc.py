@@ -10,7 +10,8 @@ from dlsm.lattice import cubic_box_lattice
 from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import TABLE1, DCSettings, principal_material_kpa, tangent_moduli
 from dlsm.solvers import explicit as ex
-from dlsm.state import DCMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import DCMaterial
 
 # The lattice with neighbour-to-neighbour stiffness contrast is stable only below the uniform
 # limit (0.44): see test_engine_stability. These tests keep nu below 0.35, where small cubes with

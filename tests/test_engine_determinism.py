@@ -9,7 +9,8 @@ from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit as ex
-from dlsm.state import DCMaterial, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import DCMaterial, ElasticMaterial
 
 
 def run(threads: int, material):

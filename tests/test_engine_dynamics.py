@@ -7,7 +7,8 @@ from dlsm import kernels
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.solvers import explicit as ex
-from dlsm.state import ElasticMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import ElasticMaterial
 
 E = 1.0e9
 RHO = 2000.0

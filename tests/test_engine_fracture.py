@@ -6,7 +6,8 @@ from dlsm import kernels
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.solvers import explicit as ex
-from dlsm.state import ElasticMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import ElasticMaterial
 
 
 def pulled_pair(un_star: float, fracture: bool = True):

@@ -5,7 +5,8 @@ import pytest
 
 from dlsm.lattice import cubic_box_lattice
 from dlsm.solvers import explicit as ex
-from dlsm.state import ElasticMaterial, EngineSettings, bulk_alpha3d, new_state
+from dlsm.state import EngineSettings, bulk_alpha3d, new_state
+from dlsm.material.models import ElasticMaterial
 
 E = 2.0e9
 EPS = np.array([[1.0e-4, 2.0e-5, -3.0e-5], [2.0e-5, -5.0e-5, 1.0e-5], [-3.0e-5, 1.0e-5, 7.0e-5]])

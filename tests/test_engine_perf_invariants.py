@@ -13,7 +13,8 @@ from dlsm import kernels
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit as ex
-from dlsm.state import DCMaterial, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import DCMaterial, ElasticMaterial
 
 
 def rough_state(material, fracture=False, shape=(6, 5, 4)):

@@ -14,7 +14,8 @@ import pytest
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import DCSettings
 from dlsm.solvers import explicit as ex
-from dlsm.state import NU_DC_MAX, NU_DYNAMIC_MAX, NU_STABLE_MAX, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import NU_DC_MAX, NU_DYNAMIC_MAX, NU_STABLE_MAX, EngineSettings, new_state
+from dlsm.material.models import ElasticMaterial
 
 
 def spectrum(nu: float, n: int = 6):
@@ -71,7 +72,7 @@ def dc_cube_runs(nu_cap: float) -> bool:
     from dlsm import measure
     from dlsm.conditions import Conditions
     from dlsm.material.duncan_chang import TABLE1
-    from dlsm.state import DCMaterial
+    from dlsm.material.models import DCMaterial
 
     lat = cubic_box_lattice((6, 6, 6), 1.0e-3)
     st = new_state(lat, DCMaterial(TABLE1["I"], DCSettings(nu_cap=nu_cap, nu_star=nu_cap)), 2000.0,

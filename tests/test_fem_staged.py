@@ -9,7 +9,8 @@ pytest.importorskip("dolfinx")
 
 from reference_fem.elastic import Fixed, SolverSettings  # noqa: E402
 from reference_fem.mesh import structured_box  # noqa: E402
-from reference_fem.staged import LinearMaterial, oedometer_settlement_m, solve_staged  # noqa: E402
+from dlsm.material.models import ElasticMaterial  # noqa: E402
+from reference_fem.staged import oedometer_settlement_m, solve_staged  # noqa: E402
 
 H, E, NU, RHO = 10.0, 50e6, 0.3, 2000.0
 M = E * (1 - NU) / ((1 + NU) * (1 - 2 * NU))
@@ -38,7 +39,7 @@ def test_layered_column_staged_settlement(n_stages):
         stages = [[f"layer_{i}" for i in range(1, 11)]]
     else:
         stages = [[f"layer_{i}"] for i in range(1, 11)]
-    res = solve_staged(s, stages, LinearMaterial(E, NU), RHO, FIXED, degree=2, n_line=41,
+    res = solve_staged(s, stages, ElasticMaterial(E, NU), RHO, FIXED, degree=2, n_line=41,
                        solver=SolverSettings(method="lu"))
     rec = res.lines["axis"]
     z = rec["points"][:, 2]  # 41 points = the P2 nodes on the axis (0.25 m apart)

@@ -14,7 +14,8 @@ from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import (FLAG_NU_CAP, FLAG_SIGMA3_FLOOR, TABLE1, DCSettings,
                                         principal_material_kpa, tangent_moduli)
 from dlsm.solvers import explicit as ex
-from dlsm.state import NU_DC_MAX, NU_STABLE_MAX, DCMaterial, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import NU_DC_MAX, NU_STABLE_MAX, EngineSettings, new_state
+from dlsm.material.models import DCMaterial, ElasticMaterial
 
 E = 1.0e7  # Pa
 P = 1.0e4  # Pa

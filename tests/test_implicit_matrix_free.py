@@ -11,7 +11,8 @@ from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit as ex
 from dlsm.solvers import implicit as im
-from dlsm.state import DCMaterial, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import DCMaterial, ElasticMaterial
 
 pytest.importorskip("petsc4py")
 

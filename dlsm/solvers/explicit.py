@@ -24,7 +24,8 @@ import numpy as np
 from dlsm import kernels
 from dlsm.conditions import Conditions, activate
 from dlsm.errors import InputError
-from dlsm.state import NU_STABLE_MAX, ElasticMaterial, State
+from dlsm.state import NU_STABLE_MAX, State
+from dlsm.material.models import ElasticMaterial
 
 
 # --------------------------------------------------------------------------------------------

@@ -40,7 +40,8 @@ from dlsm.geometry.scenes import dam_seismic
 from dlsm.lattice import build_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit as ex
-from dlsm.state import DCMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import DCMaterial
 from verification.plots import line_plot
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 

@@ -47,7 +47,8 @@ from dlsm.geometry.scenes import dam_settlement
 from dlsm.lattice import build_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit, implicit
-from dlsm.state import NU_DC_MAX, DCMaterial, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import NU_DC_MAX, EngineSettings, new_state
+from dlsm.material.models import DCMaterial, ElasticMaterial
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 
@@ -179,12 +180,11 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
 def fem_run(mesh_m: float, elastic: bool, degree: int = 1) -> dict:
     """The staged FEM on a one-element-thick slice (P1; P2 for the elastic twin only)."""
     from reference_fem.elastic import Fixed
-    from reference_fem.staged import DCMaterial as FemDC
-    from reference_fem.staged import LinearMaterial, solve_staged
+    from reference_fem.staged import solve_staged
 
     t0 = time.perf_counter()
     scene = dam_settlement(mesh_size_m=mesh_m, thickness_m=mesh_m)
-    mat = LinearMaterial(E_LE_PA, NU_LE) if elastic else FemDC(MATERIAL, DC_SETTINGS)
+    mat = ElasticMaterial(E_LE_PA, NU_LE) if elastic else DCMaterial(MATERIAL, DC_SETTINGS)
     fixed = [Fixed("foundation"), Fixed("back", (2,)), Fixed("front", (2,))]
     res = solve_staged(scene, [[f"layer_{k}"] for k in range(1, N_LAYERS + 1)], mat, RHO, fixed,
                        degree=degree, n_sub=1 if elastic else FEM_N_SUB, initial_pressure_kpa=0.0,

@@ -37,7 +37,8 @@ import numpy as np
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notch_plate
 from dlsm.lattice import build_lattice
-from dlsm.state import ElasticMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import ElasticMaterial
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from verification.statics import solve_linear

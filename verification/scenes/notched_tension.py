@@ -48,7 +48,8 @@ from dlsm.material.duncan_chang import PA_KPA, TABLE1, DCSettings
 from dlsm.errors import InputError
 from dlsm.solvers import explicit as ex
 from dlsm.solvers import implicit as im
-from dlsm.state import DCMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import DCMaterial
 from verification.plots import line_plot
 from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
 

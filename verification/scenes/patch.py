@@ -15,7 +15,8 @@ from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
 from dlsm.lattice import cubic_box_lattice
-from dlsm.state import NU_STABLE_MAX, ElasticMaterial, EngineSettings, new_state
+from dlsm.state import NU_STABLE_MAX, EngineSettings, new_state
+from dlsm.material.models import ElasticMaterial
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from verification.statics import solve_linear

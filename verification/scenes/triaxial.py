@@ -54,7 +54,8 @@ from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import DCParams, DCSettings, failure_q_kpa, pack
 from dlsm.material.triaxial_data import TriaxialTest, read_triaxial_csv
 from dlsm.solvers import explicit, implicit
-from dlsm.state import DCMaterial, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
+from dlsm.material.models import DCMaterial
 from verification.plots import speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 
