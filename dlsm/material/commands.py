@@ -14,7 +14,7 @@ from dlsm.errors import InputError
 from dlsm.material.calibration import FitResult, cap_report, fit_dc
 from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import DCParams, DCSettings
-from dlsm.material.triaxial_data import read_triaxial_csv
+from dlsm.material.triaxial_data import Q_ZERO, STRAIN_JITTER, parse_column_map, read_triaxial_csv
 
 
 def add_fit_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,6 +24,17 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--strain-unit", choices=("fraction", "percent"), default="fraction",
                    help="unit of eps_axial and eps_vol in the file (default fraction)")
+    p.add_argument("--columns", action="append", metavar="NAME=HEADER,...",
+                   help="read other headers: e.g. eps_axial=\"Axial strain (%%)\",q_kpa=q (NAME one of "
+                        "test_id, sigma3_kpa, eps_axial, q_kpa, eps_vol; other columns of the file are then "
+                        "ignored; may be repeated)")
+    p.add_argument("--strain-jitter", type=float, default=STRAIN_JITTER, metavar="TOL",
+                   help=f"axial-strain back-steps up to TOL (fraction) are dropped as logger jitter, "
+                        f"larger ones refused as unloading (default {STRAIN_JITTER:g}; 0: every reading must increase)")
+    p.add_argument("--q-zero", choices=Q_ZERO, default="keep",
+                   help="keep: q as measured, a seating load at the first reading is taken up by the fit's "
+                        "start offset (default); first: subtract each test's first q reading (a load cell "
+                        "not zeroed before shearing)")
     p.add_argument("--no-refine", action="store_true", help="keep the closed-form estimate (no least-squares refinement)")
 
 
@@ -43,9 +54,29 @@ def _table(res: FitResult, caps: list[dict]) -> str:
     return "\n".join(out)
 
 
+def _column_map(options: list[str] | None) -> dict[str, str] | None:
+    """The --columns occurrences merged into one mapping (None when the option is absent)."""
+    if not options:
+        return None
+    out: dict[str, str] = {}
+    for text in options:
+        for name, header in parse_column_map(text).items():
+            if out.get(name, header) != header:
+                raise InputError(f"--columns: {name} is mapped twice ({out[name]!r} and {header!r})")
+            out[name] = header
+    return out
+
+
 def run_fit(args: argparse.Namespace) -> int:
-    tests = read_triaxial_csv(args.data, strain_unit=args.strain_unit)
-    res = fit_dc(tests, refine=not args.no_refine, source=str(args.data))
+    tests = read_triaxial_csv(args.data, strain_unit=args.strain_unit, columns=_column_map(args.columns),
+                              strain_jitter=args.strain_jitter, q_zero=args.q_zero,
+                              warn=lambda m: print(f"dlsm fit: warning: {m}", file=sys.stderr))
+    try:
+        res = fit_dc(tests, refine=not args.no_refine, source=str(args.data))
+    except InputError as exc:  # parameters out of range (DCParams) name no file: these data gave them
+        if exc.path is not None:
+            raise
+        raise InputError(f"the fit gives unusable parameters: {exc}", path=str(args.data)) from None
     caps = [cap_report(res.params, t.sigma3_kpa) for t in res.tests]
     if args.output:
         try:
@@ -89,8 +120,28 @@ def load_params(path: str) -> DCParams:
         raise InputError("expected a JSON object with c_kpa, phi_deg, K, n, Rf, G, F, D", path=path)
     try:
         return DCParams.from_dict(d)
-    except (KeyError, ValueError, TypeError) as exc:
+    except InputError as exc:  # a value outside its physical range (DCParams says which)
+        raise InputError(str(exc), path=path) from None
+    except (KeyError, ValueError, TypeError, OverflowError) as exc:
         raise InputError(str(exc).strip("'\""), path=path) from None
+
+
+def _check_evaluable(params: DCParams, sigma3_kpa: float, settings: DCSettings, path: str) -> None:
+    """E_i and q_f at this confinement must be finite and positive: each parameter may lie in its
+    range while their combination overflows (K = 1e5 with n = 300) or underflows to zero."""
+    s3 = max(sigma3_kpa, settings.sigma3_floor_kpa)
+    try:
+        ei = params.K * params.pa_kpa * (s3 / params.pa_kpa) ** params.n
+    except OverflowError:
+        ei = math.inf
+    phi = math.radians(params.phi_deg)
+    qf = (2 * params.c_kpa * math.cos(phi) + 2 * s3 * math.sin(phi)) / (1 - math.sin(phi))
+    if not (math.isfinite(ei) and ei > 0):
+        raise InputError(f"E_i = K p_a (sigma3/p_a)^n is {ei:g} kPa at sigma3 = {sigma3_kpa:g} kPa: "
+                         "K, n and pa_kpa give no usable modulus there", path=path)
+    if not (math.isfinite(qf) and qf > 0):
+        raise InputError(f"q_f = {qf:g} kPa at sigma3 = {sigma3_kpa:g} kPa: c_kpa and phi_deg give no "
+                         "usable strength there", path=path)
 
 
 def run_predict(args: argparse.Namespace) -> int:
@@ -102,7 +153,14 @@ def run_predict(args: argparse.Namespace) -> int:
     if args.steps < 1:
         raise InputError("--steps must be >= 1")
     settings = DCSettings(modified=args.model == "modified")
-    c = predict_curves(params, args.sigma3, eps_max=args.eps_max, n_steps=args.steps, settings=settings)
+    _check_evaluable(params, args.sigma3, settings, args.params)
+    try:
+        c = predict_curves(params, args.sigma3, eps_max=args.eps_max, n_steps=args.steps, settings=settings)
+    except (ZeroDivisionError, FloatingPointError, OverflowError):
+        c = None
+    if c is None or not all(np.all(np.isfinite(a)) for a in (c.q_kpa, c.eps_vol)):
+        raise InputError(f"the parameters give no finite curves at sigma3 = {args.sigma3:g} kPa "
+                         "(a modulus or Poisson ratio overflows)", path=args.params)
     lines = ["eps_axial,q_kpa,eps_vol"] + [f"{e:.8e},{q:.8e},{v:.8e}" for e, q, v in zip(c.eps_axial, c.q_kpa, c.eps_vol)]
     text = "\n".join(lines) + "\n"
     if np.bitwise_or.reduce(c.flags) & 4:
