@@ -60,12 +60,15 @@ def state_arrays(path: Path) -> dict[str, np.ndarray]:
 
 def comparable(summary: dict) -> dict:
     """A summary without what a resumed run cannot repeat: wall times (and the notes that
-    carry them)."""
+    carry them) and the run's finishing time (a wall-clock minute: two runs straddling a
+    minute differ there)."""
     conv = [{k: v for k, v in row.items() if k != "wall_s"} for row in summary["convergence"]]
     methods = {m: {k: v for k, v in s.items() if k != "wall_s"} for m, s in summary["methods"].items()}
+    assert re.fullmatch(r"\d{4}-\d\d-\d\d \d\d:\d\d", summary["run"]["finished"])
+    run = {k: v for k, v in summary["run"].items() if k != "finished"}
     return {"metrics": summary["metrics"], "tolerances": summary["tolerances"],
             "passed": summary["passed"], "convergence": conv, "methods": methods,
-            "run": summary["run"], "files": summary["files"]}
+            "run": run, "files": summary["files"]}
 
 
 def test_killed_terminated_and_resumed_run_is_bit_for_bit_the_uninterrupted_one(tmp_path):
