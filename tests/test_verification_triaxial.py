@@ -12,11 +12,31 @@ from verification.runner import run_scene
 HEADER = ["sigma3_kpa", "eps_axial", "q_kpa", "eps_vol"]
 
 
+_RUNS: dict = {}
+
+
+def _run(name, tmp_path_factory):
+    """The scene's test-level run, once per session (shared by the fixtures below)."""
+    if name not in _RUNS:
+        results = tmp_path_factory.mktemp("results")
+        res = run_scene(name, "test", data=None, options={}, solver="explicit", results=results)
+        _RUNS[name] = (res, results / name / "test")
+    return _RUNS[name]
+
+
 @pytest.fixture(scope="module", params=["triaxial", "large-triaxial"])
 def scene_run(request, tmp_path_factory):
-    results = tmp_path_factory.mktemp("results")
-    res = run_scene(request.param, "test", data=None, options={}, solver="explicit", results=results)
-    return res, results / request.param / "test"
+    return _run(request.param, tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def triaxial_run(tmp_path_factory):
+    return _run("triaxial", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def large_run(tmp_path_factory):
+    return _run("large-triaxial", tmp_path_factory)
 
 
 def _read_curves(path):
@@ -51,10 +71,8 @@ def test_curves_file_has_the_contract_header_and_finite_loading_curves(scene_run
         assert (out / name).stat().st_size > 0
 
 
-def test_every_pressure_within_tolerance_and_fem_tighter(scene_run):
-    res, _ = scene_run
-    if res.scene != "triaxial":
-        pytest.skip("per-pressure metrics belong to the triaxial scene")
+def test_every_pressure_within_tolerance_and_fem_tighter(triaxial_run):
+    res, _ = triaxial_run  # per-pressure metrics: the triaxial scene's (one sigma3 in large-triaxial)
     per = res.metrics["per_sigma3"]
     assert len(per) >= 2
     for p in per.values():
@@ -63,6 +81,15 @@ def test_every_pressure_within_tolerance_and_fem_tighter(scene_run):
         # the FEM cube is homogeneous: it differs from the material point only by its
         # second-order increments, well below the lattice's boundary-layer error
         assert p["fem_q_rms_rel"] < p["q_rms_rel"]
+
+
+def test_large_cubes_closer_to_the_material_point_with_more_particles_across(large_run):
+    """large-triaxial's cubes one by one (its metric q_rms_rel is their maximum): the error falls
+    with the particles across, n, as the boundary layer's softening (~0.45/n) does."""
+    res, _ = large_run
+    per = sorted(res.metrics["per_size"].values(), key=lambda p: p["n"])
+    assert len({p["n"] for p in per}) >= 2
+    assert all(b["q_rms_rel"] < a["q_rms_rel"] for a, b in zip(per, per[1:]) if b["n"] > a["n"])
 
 
 
