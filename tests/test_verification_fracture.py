@@ -71,8 +71,9 @@ def test_dam_seismic_passes_its_physics_checks(dam):
     assert 0.0 < m["gravity_crest_settlement_m"] < 0.01 * 45.0
     # the response grows with lambda: crest displacement strictly increases 0.2 -> 0.5
     assert m["crest_displacement_m_0.5"] > m["crest_displacement_m_0.2"]
-    # breakage, where it happens, does not decrease; the summary's numbers are finite
-    assert m["broken_bonds_0.8"] >= m["broken_bonds_0.5"] >= m["broken_bonds_0.2"]
+    # nothing breaks before the last lambda (the one loading path stands for separate runs)
+    assert m["broken_before_last_lambda"] == 0 == m["broken_bonds_0.5"]
+    # the summary's numbers are finite
     summary = json.loads((out / "summary.json").read_text())
     for k, v in summary["metrics"].items():
         if isinstance(v, float):

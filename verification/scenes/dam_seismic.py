@@ -76,8 +76,11 @@ TOLERANCES = {
     "displacement_decrease": Tolerance(0.0, "crest displacement grows with lambda (a stiffer "
                                        "response to a larger load is impossible): the largest "
                                        "decrease between successive lambdas must be 0"),
-    "breakage_decrease": Tolerance(0.0, "broken bonds never heal: their count cannot fall as "
-                                   "lambda grows"),
+    "broken_before_last_lambda": Tolerance(0.0, "breakage makes the response path dependent: the "
+                                           "one monotonic path stands for the paper's separate "
+                                           "run at each lambda only while nothing has broken "
+                                           "before the last (module docstring): gravity, 0.2 g "
+                                           "and 0.5 g must leave every bond below u_n*"),
 }
 
 
@@ -252,13 +255,12 @@ def run(ctx: RunContext) -> SceneResult:
     done = [r for r in rows if not r["skipped"]]
     seis = [r for r in done if r["label"] != "gravity"]
     disp = [r["crest_disp_m"] for r in seis]
-    brk = [r["broken"] for r in seis]
     metrics = {
         "gravity_broken_fraction": done[0]["broken_fraction"],
         "gravity_crest_settlement_m": -done[0]["crest_u_m"][1],
         "unconverged_stages_below_0.8": sum(1 for r in done if r["lambda"] < 0.8 and not r["converged"]),
         "displacement_decrease": float(max([0.0] + [a - b for a, b in zip(disp[:-1], disp[1:])])),
-        "breakage_decrease": float(max([0] + [a - b for a, b in zip(brk[:-1], brk[1:])])),
+        "broken_before_last_lambda": max(r["broken"] for r in done if r["lambda"] < LAMBDAS[-1]),
     }
     for r in seis:
         k = f"{r['lambda']:g}"
