@@ -10,9 +10,14 @@ Choices (real curves have a start offset, a peak with softening, dilation, scatt
   ``[-0.1, 0.25] * eps1_peak``, kept only when it lowers the residual sum of squares of q by more
   than the fraction 10/N (N points; an F-test at p ~ 0.002: one extra parameter fitted to noise
   lowers it by about 1/N), because a free offset trades against the initial slope and costs
-  accuracy in E_i (hence K, n) on curves that start at the origin; ``fit_offset=False`` fixes ``eps0 = 0``. The offset is taken as a purely
-  axial seating strain: the model curves of a test are ``q(eps1 - eps0)`` and
-  ``eps0 + eps_vol(eps1 - eps0)``. For curves that start at the origin the fitted offset is ~0.
+  accuracy in E_i (hence K, n) on curves that start at the origin; ``fit_offset=False`` fixes ``eps0 = 0``.
+  ``eps0 > 0`` (bedding: q = 0 while the platens close) is taken as a purely axial strain: the
+  model curves of a test are ``q(eps1 - eps0)`` and ``eps0 + eps_vol(eps1 - eps0)``. ``eps0 < 0``
+  (a seating load: q > 0 at the first reading, the specimen already on its curve when the
+  strains were zeroed) gives ``q(eps1 - eps0)`` and ``eps_vol(eps1 - eps0) - eps_vol(-eps0)``,
+  both strains counted from the zero reading; the closed-form Poisson line adds the seating's
+  lateral strain, computed from its own f_j, D_j (a few fixed-point passes). For curves that
+  start at the origin the fitted offset is ~0.
 * **Hyperbola** (Eq. 1): non-linear least squares of q (scipy ``least_squares``), started from the
   linearised fit ``eps/q = a + b eps``. ``E_i = 1/a`` (Eq. 6).
 * **K, n** (Eq. 7): straight line of ``lg(E_i/p_a)`` against ``lg(sigma3/p_a)``.
@@ -55,6 +60,7 @@ OFFSET_BOUNDS = (-0.1, 0.25)  # eps0 / eps1_peak
 OFFSET_F_TEST = 10.0  # an offset must cut the q residual sum of squares by more than this/N (F-test, p ~ 0.002)
 PEAK_WEIGHT = 1.0  # weight of the peak-strength residuals against one whole curve in the q refinement
 POISSON_MIN_LEVEL = 0.2  # q/q_peak below which points do not enter the Poisson line
+POISSON_SEATING_ITER = 8  # passes of the seated Poisson line; each scales the error by ~|eps0|/eps1 (offset bound: <= 0.1)
 
 
 @dataclass
@@ -110,7 +116,10 @@ def _q_hyp(eps: np.ndarray, a: float, b: float, eps0: float) -> np.ndarray:
 def _ev_model(eps: np.ndarray, f: float, D: float, eps0: float) -> np.ndarray:
     x = np.maximum(eps - eps0, 0.0)
     den = np.maximum(1.0 - D * x, 1e-9)
-    return eps - 2.0 * f * x / den  # eps_vol = eps1 + 2 eps3, lateral strain from the elastic part x only
+    ev = eps - 2.0 * f * x / den  # eps_vol = eps1 + 2 eps3, lateral strain from the elastic part x only
+    if eps0 < 0.0:  # seated before the strain zero: the data's eps_vol is zero there too
+        ev = ev + 2.0 * f * (-eps0) / max(1.0 + D * eps0, 1e-9)
+    return ev
 
 
 def peak_index(q: np.ndarray) -> int:
@@ -219,6 +228,11 @@ def fit_dc(
             m = x1 > 0
         lat = 0.5 * (x1[m] - ev[m])  # -eps3
         Dj, fj = _line(lat, lat / x1[m]) if m.sum() >= 2 else (0.0, float(np.mean(lat / x1[m])))
+        if e0 < 0.0 and m.sum() >= 2:  # seated: add the seating's lateral strain, which the data do not see
+            lat0 = lat
+            for _ in range(POISSON_SEATING_ITER):  # a fixed point: the seating strain depends on f_j, D_j
+                lat = lat0 + fj * (-e0) / max(1.0 + Dj * e0, 1e-9)
+                Dj, fj = _line(lat, lat / x1[m])
         per.append(TestFit(t.test_id, t.sigma3_kpa, n_used, a, b, e0, 1.0 / a, q_peak, fj, Dj))
 
     s3 = np.array([p.sigma3_kpa for p in per])
