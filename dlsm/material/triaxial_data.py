@@ -315,9 +315,10 @@ def _make_test(p: str, rows: list, strain_unit: str, strain_jitter: float = STRA
     keep, back = _monotone(ea, strain_jitter)
     if back is not None:
         top = float(np.max(ea[:back]))
-        raise _fail(p, int(lines[back]), f"eps_axial of test {tid!r} does not increase ({ea[back]:g} after "
-                    f"{top:g}): a back-step of {top - ea[back]:.3g} is unloading, not jitter "
-                    f"(back-steps up to {strain_jitter:g} are dropped; unloading is not supported)")
+        why = (f"a back-step of {top - ea[back]:.3g} is unloading, not jitter (back-steps up to "
+               f"{strain_jitter:g} are dropped; unloading is not supported)" if strain_jitter > 0 else
+               "the jitter tolerance is 0: every reading must increase")
+        raise _fail(p, int(lines[back]), f"eps_axial of test {tid!r} does not increase ({ea[back]:g} after {top:g}): {why}")
     dropped = lines[~keep]
     if not keep.all():
         lines, s3, ea, q, ev = lines[keep], s3[keep], ea[keep], q[keep], ev[keep]
