@@ -1,7 +1,8 @@
-"""Property-based bad-input tests (hypothesis): the triaxial CSV reader, the Duncan-Chang
-tangent functions and the ``dlsm`` command line either give a clean answer or a one-line
-InputError / exit code 2, never another exception."""
+"""Property-based bad-input tests (hypothesis): the triaxial CSV reader (with its options), the
+Duncan-Chang tangent functions, the parameters file of ``dlsm predict`` and the ``dlsm`` command
+line either give a clean answer or a one-line InputError / exit code 2, never another exception."""
 
+import json
 import math
 
 import numpy as np
@@ -12,7 +13,7 @@ from hypothesis import strategies as hs
 from dlsm import cli
 from dlsm.errors import InputError
 from dlsm.material.duncan_chang import TABLE1, DCSettings, dc_tangent, pack, tangent_moduli
-from dlsm.material.triaxial_data import COLUMNS, read_triaxial_csv
+from dlsm.material.triaxial_data import COLUMNS, parse_column_map, read_triaxial_csv
 
 FAST = settings(max_examples=150, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
@@ -65,6 +66,66 @@ def test_triaxial_csv_reader_returns_tests_or_raises_input_error(tmp_path, text,
             assert np.all(np.isfinite(a))
 
 
+# lab headers the --columns fuzz maps the project's names to (one with a comma, one with a quote)
+LAB_NAMES = dict(zip(COLUMNS, ["Test", "Cell (kPa)", "Axial strain, %", "q (kPa)", 'Vol "strain"']))
+
+
+@hs.composite
+def lab_csv_and_columns(draw):
+    """A file in a lab layout (renamed, quoted or missing headers, an extra column) with the
+    --columns text for it: right, partly wrong, or junk."""
+    names = dict(LAB_NAMES)
+    header_names = [names[c] for c in COLUMNS] + ["Time (s)"]
+    header_names = draw(hs.permutations(header_names))
+    if draw(hs.integers(0, 3)) == 0:
+        header_names = header_names[: draw(hs.integers(0, len(header_names)))]
+    header = ",".join('"' + h.replace('"', '""') + '"' if ("," in h or '"' in h) else h for h in header_names)
+    if draw(hs.integers(0, 2)) == 0:
+        body = draw(csv_text()).splitlines()[1:]  # junk rows
+    else:  # three good tests, in the header's column order, with back-steps of every size
+        body = []
+        for tid, s3 in (("A", 100), ("B", 300), ("C", 900)):
+            eps = np.linspace(0.0, 0.05, draw(hs.integers(6, 10)))
+            for k, e in enumerate(eps):
+                vals = {"Test": tid, "Cell (kPa)": s3, "Axial strain, %": e, "q (kPa)": e / (1e-5 + 5e-4 * e),
+                        'Vol "strain"': 0.2 * e, "Time (s)": k}
+                body.append(",".join(str(vals[h]) for h in header_names))
+                if k and draw(hs.integers(0, 5)) == 0:  # mostly jitter, now and then unloading
+                    vals["Axial strain, %"] = e - draw(hs.sampled_from([0.0, 1e-6, 4e-6, 9e-6] * 3 + [2e-5, 1e-3]))
+                    body.append(",".join(str(vals[h]) for h in header_names))
+    sep = draw(hs.sampled_from(["\n", "\r\n"]))
+    text = sep.join([header] + body)
+    mapping = ",".join(f'{c}="{names[c]}"' if ('"' not in names[c]) else f"{c}={names[c]}" for c in COLUMNS)
+    columns = draw(hs.one_of(hs.just(mapping), hs.just(mapping), hs.text(max_size=40),
+                             hs.lists(hs.tuples(hs.sampled_from(list(COLUMNS) + ["x"]), hs.text(max_size=8)),
+                                      max_size=6).map(lambda kv: ",".join(f"{k}={v}" for k, v in kv))))
+    return text, columns
+
+
+@FAST
+@given(case=lab_csv_and_columns(), unit=hs.sampled_from(["fraction", "percent"]),
+       jitter=hs.one_of(hs.sampled_from([0.0, 1e-5, 1e-3, -1.0, 2e-3]), hs.floats(allow_nan=True)),
+       q_zero=hs.sampled_from(["keep", "first", "median"]))
+def test_triaxial_csv_reader_options_return_tests_or_raise_input_error(tmp_path, case, unit, jitter, q_zero):
+    text, columns = case
+    path = tmp_path / "lab.csv"
+    path.write_text(text, encoding="utf-8", errors="surrogatepass")
+    said: list[str] = []
+    try:
+        tests = read_triaxial_csv(path, strain_unit=unit, columns=parse_column_map(columns),
+                                  strain_jitter=jitter, q_zero=q_zero, warn=said.append)
+    except InputError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert tests and all("\n" not in w for w in said) and len(said) <= len(tests)
+    for t in tests:
+        assert t.sigma3_kpa > 0 and np.all(np.diff(t.eps_axial) > 0)  # jitter dropped, never kept
+        for a in (t.eps_axial, t.q_kpa, t.eps_vol):
+            assert np.all(np.isfinite(a))
+        if q_zero == "first":
+            assert t.q_kpa[0] == 0.0
+
+
 @FAST
 @given(data=hs.binary(max_size=300))
 def test_triaxial_csv_reader_on_random_bytes(tmp_path, data):
@@ -79,6 +140,55 @@ def test_triaxial_csv_reader_on_unreadable_paths(tmp_path):
         read_triaxial_csv(tmp_path / "missing.csv")
     with pytest.raises(InputError, match="cannot read"):
         read_triaxial_csv(tmp_path)  # a folder
+
+
+# -- the parameters file of dlsm predict ------------------------------------------------------
+JSON_SCALAR = hs.one_of(hs.none(), hs.booleans(), hs.integers(-10**400, 10**400),
+                        hs.floats(allow_nan=True, allow_infinity=True), hs.text(max_size=10),
+                        hs.sampled_from(["1e3", "nan", "-inf", "0x10", ""]))
+JSON_VALUE = hs.recursive(JSON_SCALAR, lambda inner: hs.one_of(hs.lists(inner, max_size=3),
+                                                               hs.dictionaries(hs.text(max_size=5), inner, max_size=3)),
+                          max_leaves=8)
+# values near and beyond each range limit (K, n, phi, Rf, pa) and plain wrong ones
+EDGE = hs.one_of(JSON_VALUE, hs.sampled_from([-1.0, 0.0, 1e-300, 0.999999, 1.0, 1.0000001, 3.0, 89.999, 90.0,
+                                              1e6, 1.0000001e6, 1e308, -1e308, 101325.0]))
+
+
+@hs.composite
+def params_json(draw):
+    """A parameters file: arbitrary JSON, or the Table 1 parameters with some values replaced,
+    some keys dropped or added."""
+    kind = draw(hs.integers(0, 3))
+    if kind == 0:
+        return json.dumps(draw(JSON_VALUE))
+    if kind == 1:
+        return draw(hs.text(max_size=60))
+    d = TABLE1[draw(hs.sampled_from(sorted(TABLE1)))].to_dict()
+    for k in draw(hs.lists(hs.sampled_from(sorted(d)), max_size=4)):
+        d[k] = draw(EDGE)
+    for k in draw(hs.lists(hs.sampled_from(sorted(d)), max_size=2 if kind == 2 else 0)):
+        d.pop(k, None)
+    d.update(draw(hs.dictionaries(hs.text(max_size=5), JSON_VALUE, max_size=2)))
+    return json.dumps(d)
+
+
+@FAST
+@given(text=params_json(), sigma3=hs.sampled_from(["300", "10", "1e-3", "1e5", "1e250"]),
+       model=hs.sampled_from(["original", "modified"]))
+def test_predict_params_file_gives_curves_or_one_line_error(tmp_path, capsys, text, sigma3, model):
+    path = tmp_path / "params.json"
+    path.write_text(text, encoding="utf-8", errors="surrogatepass")
+    capsys.readouterr()
+    rc = cli.main(["predict", str(path), "--sigma3", sigma3, "--model", model, "--steps", "4", "--eps-max", "0.05"])
+    out, err = capsys.readouterr()
+    assert rc in (0, 2) and "Traceback" not in err, (text, err)
+    if rc == 2:
+        assert err.count("\n") == 1 and f"{path}" in err, err  # one line, naming the file
+        return
+    rows = out.splitlines()
+    assert rows[0] == "eps_axial,q_kpa,eps_vol" and len(rows) == 6
+    data = np.array([[float(v) for v in r.split(",")] for r in rows[1:]])
+    assert np.all(np.isfinite(data)) and np.all(data[:, 1] >= 0)  # drained compression: q >= 0
 
 
 # -- Duncan-Chang tangent -------------------------------------------------------------------

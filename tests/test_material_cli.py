@@ -12,6 +12,9 @@ from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import TABLE1, DCParams, DCSettings
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "triaxial_rockfill_synthetic.csv"
+DATA = Path(__file__).resolve().parent / "data"
+LAB_EXPORT_COLUMNS = ('test_id=Test,sigma3_kpa=Eff. cell pressure (kPa),eps_axial=Axial strain (%),'
+                      'q_kpa=Deviator stress (kPa),eps_vol=Volumetric strain (%)')
 
 
 def run_dlsm(argv, monkeypatch) -> int:
@@ -74,3 +77,60 @@ def test_predict_bad_input(content, args, msg, monkeypatch, capsys, tmp_path):
     assert run_dlsm(["predict", str(pj)] + args, monkeypatch) == 2
     err = capsys.readouterr().err
     assert msg in err and "Traceback" not in err and err.count("\n") == 1
+
+
+# -- parameter ranges (DCParams) --------------------------------------------------------------
+@pytest.mark.parametrize("change,msg", [
+    ({"K": -500.0}, "K must lie in (0, 1e6]"),
+    ({"K": 0}, "K must lie in (0, 1e6]"),
+    ({"K": 1e7}, "K must lie in (0, 1e6]"),
+    ({"n": 300.0}, "n must lie in [-2, 3]"),
+    ({"c_kpa": 2e6}, "c_kpa must lie in [0, 1e6]"),
+    ({"phi_deg": 90.0}, "phi_deg must lie in [0, 90)"),
+    ({"phi_deg": -3.0}, "phi_deg must lie in [0, 90)"),
+    ({"c_kpa": -1.0}, "c_kpa must lie in [0, 1e6]"),
+    ({"c_kpa": 0.0, "phi_deg": 0.0}, "c_kpa and phi_deg are both 0"),
+    ({"Rf": 1.2}, "Rf must lie in (0, 1]"),
+    ({"Rf": 0.0}, "Rf must lie in (0, 1]"),
+    ({"pa_kpa": 101325.0}, "pa_kpa must lie in [1, 10000]"),
+    ({"n": "abc"}, "parameter n: 'abc' is not a number"),
+    ({"G": [0.3]}, "parameter G: [0.3] is not a number"),
+    ({"F": True}, "parameter F: True is not a number"),
+    ({"D": None}, "parameter D: None is not a number"),
+    ({"n": 1e400}, "parameter n must be a finite number"),  # JSON 1e400 reads as inf
+    # each value in range, but E_i or q_f not finite and positive at the confinement asked for
+    ({"K": 1e6, "n": 3.0, "sigma3": "1e150"}, "E_i = K p_a (sigma3/p_a)^n is inf kPa at sigma3 = 1e+150 kPa"),
+    ({"n": -2.0, "sigma3": "1e200"}, "E_i = K p_a (sigma3/p_a)^n is 0 kPa at sigma3 = 1e+200 kPa"),
+    ({"phi_deg": 89.0, "sigma3": "1e305"}, "q_f = inf kPa at sigma3 = 1e+305 kPa"),
+])
+def test_predict_refuses_parameters_out_of_range(change, msg, monkeypatch, capsys, tmp_path):
+    d = TABLE1["I"].to_dict()
+    d.update(change)
+    sigma3 = d.pop("sigma3", "300")
+    pj = tmp_path / "p.json"
+    pj.write_text(json.dumps(d).replace("Infinity", "1e400"))
+    assert run_dlsm(["predict", str(pj), "--sigma3", sigma3], monkeypatch) == 2
+    err = capsys.readouterr().err
+    assert f"{pj}: " in err and msg in err and "Traceback" not in err and err.count("\n") == 1, err
+
+
+def test_negative_n_and_d_are_accepted():
+    # what fits of real curves can give: E_i falling with sigma3 (n < 0), nu_t falling with strain (D < 0)
+    p = DCParams(10.0, 30.0, 300.0, -0.2, 0.9, 0.3, 0.05, -1.5)
+    assert p.n == -0.2 and p.D == -1.5
+
+
+@pytest.mark.parametrize("data,options", [
+    (EXAMPLE, []),
+    (DATA / "measured_karlsruhe_fine_sand.csv", []),
+    (DATA / "measured_karlsruhe_lab_export.csv", ["--strain-unit", "percent", "--columns", LAB_EXPORT_COLUMNS]),
+])
+def test_fit_parameters_of_every_bundled_file_are_in_range(data, options, monkeypatch, capsys, tmp_path):
+    """The ranges refuse nothing the fitter gives on the bundled data: the written file predicts."""
+    pj = tmp_path / "p.json"
+    assert run_dlsm(["fit", str(data), "-o", str(pj)] + options, monkeypatch) == 0
+    capsys.readouterr()
+    out = tmp_path / "c.csv"
+    assert run_dlsm(["predict", str(pj), "--sigma3", "200", "--steps", "20", "-o", str(out)], monkeypatch) == 0
+    q = np.loadtxt(out, delimiter=",", skiprows=1)[:, 1]
+    assert np.all(np.isfinite(q)) and q[-1] > 0 and np.all(np.diff(q) >= 0)

@@ -59,6 +59,42 @@ class DCParams:
     D: float
     pa_kpa: float = PA_KPA
 
+    def __post_init__(self) -> None:
+        """Refuse values outside the model's physical range (:class:`dlsm.errors.InputError`, one
+        line): what contradicts a definition, and magnitudes no soil has that make the model's
+        arithmetic overflow. n < 0, D < 0 and any finite G, F are kept: fits of real curves give
+        them (E_i falling with sigma3, nu_t falling with strain) and the simulation caps keep nu
+        usable; the fitter's refinement keeps n in the same [-2, 3]."""
+        from dlsm.errors import InputError
+
+        for k in PARAM_KEYS:
+            v = getattr(self, k)
+            try:
+                finite = math.isfinite(v) and not isinstance(v, bool)
+            except TypeError:
+                finite = False
+            if not finite:
+                raise InputError(f"parameter {k} must be a finite number, found {str(v)[:40]}")
+        if not 0 < self.K <= 1.0e6:
+            raise InputError(f"K must lie in (0, 1e6]: E_i = K p_a (sigma3/p_a)^n is the initial modulus, positive and, "
+                             f"at 1e6, already 100 GPa at p_a (stiffer than rock); found K = {self.K:g}")
+        if not -2 <= self.n <= 3:
+            raise InputError(f"n must lie in [-2, 3]: E_i grows as sigma3^n, soils give 0 to about 1.5, and n = 3 "
+                             f"already spans 1e9 over 10-10000 kPa; found n = {self.n:g}")
+        if not 1.0 <= self.pa_kpa <= 1.0e4:
+            raise InputError(f"pa_kpa must lie in [1, 10000]: it is the atmospheric pressure in kPa (101.4), "
+                             f"found {self.pa_kpa:g} (Pa or MPa?)")
+        if not 0 <= self.phi_deg < 90:
+            raise InputError(f"phi_deg must lie in [0, 90): q_f = (2 c cos(phi) + 2 sigma3 sin(phi))/(1 - sin(phi)) "
+                             f"grows with sigma3 only there and is infinite at 90, found {self.phi_deg:g}")
+        if not 0 <= self.c_kpa <= 1.0e6:
+            raise InputError(f"c_kpa must lie in [0, 1e6]: a cohesion is a strength (1e6 kPa is 1 GPa), found {self.c_kpa:g}")
+        if self.c_kpa == 0 and self.phi_deg == 0:
+            raise InputError("c_kpa and phi_deg are both 0: the failure deviator q_f is then 0 at every sigma3")
+        if not 0 < self.Rf <= 1:
+            raise InputError(f"Rf must lie in (0, 1]: R_f = q_f/q_ult, failure comes at or before the hyperbola's "
+                             f"asymptote, found {self.Rf:g}")
+
     def to_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in asdict(self).items()}
 
@@ -66,16 +102,25 @@ class DCParams:
     def from_dict(cls, d: dict[str, Any]) -> "DCParams":
         """Build from a mapping with the keys of :data:`PARAM_KEYS` (``pa_kpa`` optional).
 
-        Raises ``KeyError``/``ValueError`` on missing keys or non-numbers; callers reading user
-        files turn those into :class:`dlsm.errors.InputError`.
+        Raises ``KeyError``/``ValueError`` on missing keys or non-numbers (callers reading user
+        files turn those into :class:`dlsm.errors.InputError`), and the constructor's
+        ``InputError`` on values outside their physical range.
         """
         missing = [k for k in PARAM_KEYS[:-1] if k not in d]
         if missing:
             raise KeyError(f"missing parameter(s): {', '.join(missing)}")
-        vals = {k: float(d[k]) for k in PARAM_KEYS if k in d}
-        for k, v in vals.items():
-            if not math.isfinite(v):
-                raise ValueError(f"parameter {k} is not finite: {v}")
+        vals = {}
+        for k in PARAM_KEYS:
+            if k not in d:
+                continue
+            v = d[k]
+            shown = repr(v) if len(repr(v)) <= 40 else repr(v)[:37] + "..."
+            if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+                raise ValueError(f"parameter {k}: {shown} is not a number")
+            try:
+                vals[k] = float(v)
+            except (ValueError, OverflowError):
+                raise ValueError(f"parameter {k}: {shown} is not a number") from None
         return cls(**vals)
 
 
