@@ -243,6 +243,8 @@ TOKENS = hs.sampled_from([
     "--model", "original", "modified", "--steps", "--size", "--bonds", "--export", "--mesh-size",
     "--particles", "patch", "triaxial", "dam", "cube", "missing.csv", "missing.json", "out.png",
     "-1", "0", "nan", "inf", "-inf", "abc", "", "1e9", "1e300", "8", "--", "-", "--=", "-x",
+    "--columns", "q_kpa=q", "eps_axial=\"Axial strain, %\"", "x=y", "=", "--strain-jitter", "1e-5", "1e-2",
+    "--q-zero", "keep", "first",
 ])
 
 
