@@ -51,10 +51,44 @@ def test_no_breakage_check_unless_asked():
     assert st.fn[0] > 0
 
 
-def test_compression_never_breaks_and_a_bar_fails_in_tension():
+def breaks_seen_at_their_check(monkeypatch) -> dict:
+    """Steps every explicit.advance call one step at a time (the same steps: the stress is
+    computed where the call would have computed it) and records, for each step, u_n of every
+    bond the step checked, from the displacements the check saw (the step's start: the bond
+    pass runs before the particles move). Returns lists of (u_n, u_n*, round-off bound) for
+    the bonds that broke in their step and for those that stayed intact."""
+    real = ex.advance
+    seen = {"broke": [], "held": []}
+
+    def stepwise(st, n_steps, want_stress=True):
+        broken = 0
+        for k in range(n_steps):
+            u, before = st.u.copy(), st.bond_state.copy()
+            broken += real(st, 1, want_stress and k == n_steps - 1)
+            checked = before == kernels.BOND_ACTIVE
+            du = u[st.bond_j[checked]] - u[st.bond_i[checked]]
+            n = st.lattice.n0[checked]
+            un = np.einsum("ij,ij->i", n, du) - st.un_ref[checked]
+            # u_n as the kernel forms it (three products, a sum, minus un_ref, contractions
+            # allowed): a few ulps of the magnitudes summed, 8 eps of them bounds it
+            scale = (np.abs(n) * (np.abs(u[st.bond_j[checked]]) + np.abs(u[st.bond_i[checked]]))).sum(axis=1)
+            tol = 8 * np.finfo(float).eps * (scale + np.abs(st.un_ref[checked]))
+            broke = st.bond_state[checked] == kernels.BOND_BROKEN
+            for key, m in (("broke", broke), ("held", ~broke)):
+                seen[key].append((un[m], st.un_star[checked][m], tol[m]))
+        return broken
+
+    monkeypatch.setattr(ex, "advance", stepwise)
+    return seen
+
+
+def test_compression_never_breaks_and_a_bar_fails_in_tension(monkeypatch):
     # A bar pulled at one end: the bonds crossing the most stretched section break; the bar
     # then carries no load. A compressed bar under the same |u| keeps all its bonds.
+    seen = breaks_seen_at_their_check(monkeypatch)
     for sign in (+1.0, -1.0):
+        seen["broke"].clear()
+        seen["held"].clear()
         lat = cubic_box_lattice((6, 2, 2), 0.01)
         st = new_state(lat, ElasticMaterial(1.0e7, 0.2), 1000.0,
                        EngineSettings(chi=0.6, fracture=True, un_star_m=2e-4))
@@ -69,9 +103,14 @@ def test_compression_never_breaks_and_a_bar_fails_in_tension():
             assert st.n_broken() > 0
             # peak first, then a section has parted: the reaction falls to (near) zero
             assert abs(pull[-1]) < 1e-3 * np.max(np.abs(pull))
-            # the broken bonds all have a tensile normal deformation >= u_n*
-            b = st.bond_state == kernels.BOND_BROKEN
-            un = np.einsum("ij,ij->i", lat.n0[b], st.u[st.bond_j[b]] - st.u[st.bond_i[b]])
-            assert np.all(un > 0)
+            # Eq. 11 at the check of the step a bond broke in: u_n >= u_n* (after the break the
+            # parted pieces move apart: the end state's u_n is not the one it broke at); every
+            # broken bond was seen breaking, once
+            un, star, tol = (np.concatenate(a) for a in zip(*seen["broke"]))
+            assert un.size == st.n_broken()
+            assert np.all(un >= star - tol)
         else:
             assert st.n_broken() == 0
+        # and a bond that held at its check had u_n < u_n*: it breaks at the first check past it
+        un, star, tol = (np.concatenate(a) for a in zip(*seen["held"]))
+        assert un.size > 0 and np.all(un < star + tol)
