@@ -80,36 +80,49 @@ def bar(shape, contrast=1.0, mass_scaling=True, tol=1e-6):
     return lat, st, hist, stiff
 
 
-def slope(lat, st, sel):
-    """Mean axial strain of a particle selection: slope of the layer-mean u_x over x, without
-    the selection's first and last layers (ends and interface)."""
+def layer_strain(lat, st, first: int, last: int) -> float:
+    """Mean axial strain between particle layers ``first`` and ``last`` (0 at x0): the
+    difference of their layer-mean u_x over their distance."""
     x = lat.x0[:, 0]
-    xs = np.unique(x[sel])
-    m = [st.u[np.isclose(x, v), 0].mean() for v in xs]
-    return np.polyfit(xs[1:-1], m[1:-1], 1)[0]
+    xs = np.unique(x)
+    u = [st.u[np.isclose(x, xs[k]), 0].mean() for k in (first, last)]
+    return (u[1] - u[0]) / (xs[last] - xs[first])
 
 
 def test_stiffness_contrast_1000_between_two_halves_reaches_equilibrium():
-    lat, st, hist, stiff = bar((12, 3, 3), contrast=1000.0)
+    lat, st, hist, stiff = bar((24, 3, 3), contrast=1000.0)
     assert all(hist.converged)
     assert np.all(np.isfinite(st.u))
     # statics: the support carries the applied load; the unbalanced-force ratio (1e-6) bounds
     # the imbalance, the soft half's slow modes leave ~1e-4 of the load (measured 6e-5)
     assert hist.reaction["x0"][-1][0] == pytest.approx(-hist.applied["x1"][-1][0], rel=1e-3)
-    # same stress in both halves: strains in the ratio of the moduli. With 3 particles across
-    # both halves are softer than the continuum (boundary layer, measured x1.3), the stiff
-    # half's fit also sees the interface layer (measured ratio 850): within a factor 2 of 1000
-    ratio = slope(lat, st, ~stiff) / slope(lat, st, stiff)
-    assert 500 < ratio < 2000
+    # Same stress P in both halves, and each half is the other's lattice with every spring
+    # scaled by 1000 (Eqs. 12, 20 are linear in E): away from the ends and the interface (layers
+    # 0-11 soft, 12-23 stiff) the strains are in the ratio 1000, exactly. The ends and the
+    # interface add self-equilibrated disturbances, which decay like exp(-4.21 x / b) (Saint-
+    # Venant: the first Papkovich-Fadle root; b = 6 h with the rollers' mirror images): a
+    # factor 2 per layer. The soft strain is taken 3 or more layers from its ends, the stiff
+    # one 7 or more past the interface, where the disturbance (at the interface of the order
+    # of twice the stiff strain: the soft neighbours enter the stiff particles' least-squares
+    # strain) is down to 2 * 2^-7 = 1.6 %, and 2 layers before the loaded face.
+    ratio = layer_strain(lat, st, 3, 8) / layer_strain(lat, st, 19, 21)
+    assert ratio == pytest.approx(1000.0, rel=0.02)
 
 
 def test_three_particles_across_runs_and_is_softer_than_the_continuum():
     lat, st, hist, _ = bar((3, 3, 3))
     assert all(hist.converged)
     eps = measure.face_strains(lat, st.u)[0]
-    # the missing surface bonds soften a lattice ~0.45/n for large n; at n = 3 (every particle
-    # on the surface) measured 29 %: softer than the continuum, but the same order
-    assert 1.0 < eps / (-P / E) < 2.0
+    # Under a uniform strain the force across a section is carried by the bonds crossing it:
+    # per column one axial bond (k_n h) and four diagonals (k_n h (1 - nu)/2 + k_s h (1 + nu)/2
+    # each); with Eqs. 12, 20 (alpha = 15/h) at nu = 0.2 these are E h^2/3 and E h^2/6, E h^2 per
+    # column of the unbounded lattice. A 3 x 3 section keeps its 9 axial bonds but only 24 of
+    # its 36 diagonals (the others lead out of the body): E_app = (9/3 + 24/6)/9 E = 7/9 E, a
+    # strain 9/7 of the continuum's. The relaxed field is not uniform (corner, edge and centre
+    # columns contract differently), which moves E_app off that estimate by a fraction of the
+    # softening: at nu = 0.3 the estimate is 1 - 1/(2n), the cubes of test_engine_uniaxial
+    # soften by 0.45/n, 10 % less. So 9/7 within 10 % of its 2/7.
+    assert eps / (-P / E) == pytest.approx(9 / 7, abs=0.1 * 2 / 7)
 
 
 def test_mass_scaling_on_and_off_give_the_same_static_answer():
