@@ -38,6 +38,7 @@ import argparse
 import time
 
 import numpy as np
+from dlsm.solvers.run import Increment
 
 
 def _notch_case(h: float):
@@ -45,13 +46,13 @@ def _notch_case(h: float):
     from dlsm.lattice import build_lattice
     from dlsm.state import EngineSettings, new_state
     from dlsm.material.models import ElasticMaterial
-    from verification.scenes.notch import E_PA, NU, RHO, _conditions
+    from verification.scenes.notch import E_PA, NU, RHO, notch_conditions
 
     lat = build_lattice(notch_plate(), h)
 
     def make():
         st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings())
-        return st, _conditions(lat)
+        return st, notch_conditions(lat)
 
     def metric(st) -> float:  # sigma_xx of the monitoring line's row nearest the notch root
         idx = lat.sets["monitor"]
@@ -93,7 +94,7 @@ def _run(case, tol: float, with_explicit: bool) -> dict:
     st, cond = make()
     stats = im.ImplicitStats()
     t0 = time.perf_counter()
-    im.quasi_static(st, cond, [ex.Increment(label="load")], im.ImplicitSettings(tol=tol),
+    im.quasi_static(st, cond, [Increment(label="load")], im.ImplicitSettings(tol=tol),
                     measure_sets=sets, progress=False, stats=stats)
     t_im = time.perf_counter() - t0
     row = {"case": name, "particles": st.n_particles, "dofs": stats.dofs,
@@ -103,7 +104,7 @@ def _run(case, tol: float, with_explicit: bool) -> dict:
     if with_explicit:
         st2, cond2 = make()
         t0 = time.perf_counter()
-        hist = ex.quasi_static(st2, cond2, [ex.Increment(label="load")],
+        hist = ex.quasi_static(st2, cond2, [Increment(label="load")],
                                ex.QuasiStaticSettings(tol=tol, max_steps=400_000),
                                measure_sets=sets, progress=False)
         row.update(explicit_s=time.perf_counter() - t0, explicit_steps=sum(hist.steps),
@@ -141,26 +142,26 @@ def _notch_child(h: float, path: str, out: str) -> None:
 
     from dlsm.geometry.scenes import notch_plate
     from dlsm.lattice import build_lattice
-    from dlsm.solvers import explicit as ex
     from dlsm.solvers import implicit as im
     from dlsm.state import EngineSettings, new_state
     from dlsm.material.models import ElasticMaterial
-    from verification.scenes.notch import E_PA, NU, RHO, _conditions
+    from verification.scenes.notch import E_PA, NU, RHO, notch_conditions
 
     for mf in (False, True):  # numba (cached) and PETSc start-up, not timed
         _, make, _, _, _, _ = _cube_case(6)
         st, cond = make()
-        im.quasi_static(st, cond, [ex.Increment(label="warm-up")], progress=False,
-                        system=im.LinearSystem(matrix_free=mf, direct_below=0))
+        im.quasi_static(st, cond, [Increment(label="warm-up")], progress=False,
+                        system=im.LinearSystem(im.LinearSystemSettings(matrix_free=mf, direct_below=0)))
     t0 = time.perf_counter()
     lat = build_lattice(notch_plate(), h)
     st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings())
-    cond = _conditions(lat)
+    cond = notch_conditions(lat)
     t1 = time.perf_counter()
     est = im.assembled_bytes(st)
-    system = im.LinearSystem(matrix_free={"auto": None, "assembled": False, "matrix-free": True}[path])
+    system = im.LinearSystem(im.LinearSystemSettings(
+        matrix_free={"auto": None, "assembled": False, "matrix-free": True}[path]))
     stats = im.ImplicitStats()
-    hist = im.quasi_static(st, cond, [ex.Increment(label="load")], im.ImplicitSettings(tol=1e-5),
+    hist = im.quasi_static(st, cond, [Increment(label="load")], im.ImplicitSettings(tol=1e-5),
                            progress=False, stats=stats, system=system)
     t2 = time.perf_counter()
     mode = system.mode

@@ -17,6 +17,8 @@ import time
 
 import numba
 import numpy as np
+from dlsm import operations as ops
+from dlsm.kernels import step
 
 
 CLOCK = time.perf_counter
@@ -33,7 +35,6 @@ def _median(fn, repeat: int) -> float:
 
 
 def kernel_times(particles: int, repeat: int) -> list[tuple[str, float]]:
-    from dlsm import kernels
     from dlsm.bench import bench_state
     from dlsm.solvers import explicit as ex
 
@@ -56,22 +57,22 @@ def kernel_times(particles: int, repeat: int) -> list[tuple[str, float]]:
     def t(name, fn):
         rows.append((name, _median(fn, repeat)))
 
-    with ex.threads_for(st):
+    with ops.threads_for(st):
         bcode, btab = st.bond_geometry()
         ccode, ctab = st.entry_geometry()
-        t("local_strain", lambda: kernels.local_strain(
+        t("local_strain", lambda: step.local_strain(
             st.nbr_ptr, st.nbr_idx, ccode, ctab, f, st.ainv,
             st.strain))
-        t("surface_stress_update", lambda: kernels.surface_stress_update(
+        t("surface_stress_update", lambda: step.surface_stress_update(
             st.surface_idx, st.surface_normal, st.surface_shear, st.active, st.kn_p, st.ks_p,
             st.strain, sc, inc, st.surface_stress))
-        t("bond_forces", lambda: kernels.bond_forces(
+        t("bond_forces", lambda: step.bond_forces(
             st.bond_i, st.bond_j, bcode, btab, st.bond_state, f, st.strain, st.kn_p, st.ks_p,
             st.bforce, sc, inc, s.fracture, st.u, st.un_ref, st.un_star, st.just_broken))
         for name, stress, dc in (("particle_update (force+integrate)", False, False),
                                  ("particle_update (+stress)", True, False),
                                  ("particle_update (+stress+DC)", True, True)):
-            t(name, lambda stress=stress, dc=dc: kernels.particle_update(
+            t(name, lambda stress=stress, dc=dc: step.particle_update(
                 st.nbr_ptr, st.nbr_bond, ccode, ctab, st.bforce, st.fext,
                 st.volume, st.active, st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v,
                 st.u, st.force, st.stress, st.surface_stress, stress, dc, True, st.packed, alpha,

@@ -18,9 +18,8 @@ import time
 
 import numba
 import numpy as np
-
-from dlsm import kernels
 from dlsm.errors import InputError
+from dlsm.kernels import diagnostics
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
@@ -97,8 +96,8 @@ def bench(particles: int, steps: int = 5) -> dict:
     bi, bj, n0 = st.bond_i, st.bond_j, lat.n0
 
     def spring_step():
-        kernels.spring_bond_forces(bi, bj, n0, k, u, fn)
-        kernels.spring_particle_update(nbr_ptr, nbr_idx, nbr_bond, n0, fn, m, 0.1, v, u)
+        diagnostics.spring_bond_forces(bi, bj, n0, k, u, fn)
+        diagnostics.spring_particle_update(nbr_ptr, nbr_idx, nbr_bond, n0, fn, m, 0.1, v, u)
 
     t_sp = _median_time(spring_step, steps)
     B = lat.n_bonds

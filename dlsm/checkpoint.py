@@ -10,7 +10,8 @@ A checkpoint holds
   material and the engine settings, so :func:`load_checkpoint` rebuilds a complete State
   without the scene;
 - the :class:`dlsm.conditions.Conditions` (restraints, prescribed velocities, loads, load
-  factors, displacement controls) and the quasi-static :class:`History` so far;
+  factors, displacement controls) and the quasi-static run's history so far (as the exact
+  JSON of :meth:`dlsm.solvers.run.History.checkpoint_dict`);
 - ``increment_index``: the number of finished increments, and ``partial``: where the
   unfinished one stopped (None at a stage boundary), plus ``meta`` (which run wrote it);
 - ``aux``: what a solver carries besides the state (the implicit driver's linear-system state:
@@ -18,7 +19,7 @@ A checkpoint holds
   :meth:`dlsm.solvers.implicit.LinearSystem.checkpoint_state`), ndarray values stored raw,
   the rest as JSON.
 
-Written atomically (:func:`dlsm.io._atomic`: temporary file in the same folder, fsync, then
+Written atomically (:func:`dlsm.io.atomic_write`: temporary file in the same folder, fsync, then
 ``os.replace``), so a kill at any moment leaves the previous checkpoint or the new one, never a
 half-written file. Units as in the State (SI, tension positive).
 """
@@ -35,8 +36,11 @@ import numpy as np
 
 from dlsm.conditions import Conditions, Load
 from dlsm.errors import InputError
-from dlsm.io import _atomic
+from dlsm.io import atomic_write
 from dlsm.lattice import Lattice
+from dlsm.material.duncan_chang import DCParams, DCSettings
+from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.state import EngineSettings, State
 
 FORMAT = "dlsm-checkpoint-1"
 
@@ -52,17 +56,15 @@ class Checkpoint:
 
     state: object
     conditions: Conditions
-    history: object
+    history: dict | None  # History.checkpoint_dict() of the run, None for a dynamic run
     increment_index: int
     partial: dict | None = None
     meta: dict = field(default_factory=dict)
     aux: dict = field(default_factory=dict)
 
 
-# -- material, settings, history as JSON ------------------------------------------------------
+# -- material as JSON ------------------------------------------------------
 def material_to_dict(material) -> dict:
-    from dlsm.material.models import DCMaterial, ElasticMaterial
-
     if isinstance(material, ElasticMaterial):
         return {"type": "elastic", "E_pa": float(material.E_pa), "nu": float(material.nu)}
     if isinstance(material, DCMaterial):
@@ -72,39 +74,9 @@ def material_to_dict(material) -> dict:
 
 
 def material_from_dict(d: dict):
-    from dlsm.material.duncan_chang import DCParams, DCSettings
-    from dlsm.material.models import DCMaterial, ElasticMaterial
-
     if d["type"] == "elastic":
         return ElasticMaterial(d["E_pa"], d["nu"])
     return DCMaterial(DCParams(**d["params"]), DCSettings(**d["settings"]))
-
-
-def history_to_dict(h) -> dict:
-    return {
-        "label": list(h.label), "steps": [int(s) for s in h.steps],
-        "ratio": [float(r) for r in h.ratio], "converged": [bool(c) for c in h.converged],
-        "factors": [{k: float(v) for k, v in f.items()} for f in h.factors],
-        "broken": [int(b) for b in h.broken],
-        "mean_u": {k: [np.asarray(x, float).tolist() for x in v] for k, v in h.mean_u.items()},
-        "reaction": {k: [np.asarray(x, float).tolist() for x in v] for k, v in h.reaction.items()},
-        "applied": {k: [np.asarray(x, float).tolist() for x in v] for k, v in h.applied.items()},
-        "mass_scaling": [[float(a), float(b)] for a, b in h.mass_scaling],
-        "dt": [float(x) for x in h.dt],
-    }
-
-
-def history_from_dict(d: dict):
-    """JSON floats are written with repr (shortest round trip), so the values come back exact."""
-    from dlsm.solvers.explicit import History
-
-    arr = {k: {n: [np.array(x, dtype=float) for x in v] for n, v in d[k].items()}
-           for k in ("mean_u", "reaction", "applied")}
-    return History(label=list(d["label"]), steps=list(d["steps"]), ratio=list(d["ratio"]),
-                   converged=list(d["converged"]), factors=[dict(f) for f in d["factors"]],
-                   broken=list(d["broken"]), mean_u=arr["mean_u"], reaction=arr["reaction"],
-                   applied=arr["applied"],
-                   mass_scaling=[tuple(x) for x in d["mass_scaling"]], dt=list(d["dt"]))
 
 
 def _state_array_names(state) -> list[str]:
@@ -113,12 +85,12 @@ def _state_array_names(state) -> list[str]:
 
 
 # -- writing ----------------------------------------------------------------------------------
-def save_checkpoint(path: str | Path, state, conditions: Conditions, history,
+def save_checkpoint(path: str | Path, state, conditions: Conditions, history: dict | None,
                     increment_index: int, partial: dict | None = None,
                     meta: dict | None = None, aux: dict | None = None) -> Path:
     """Write a checkpoint of ``state`` (a :class:`dlsm.state.State`), ``conditions``, the
-    ``history`` (a :class:`dlsm.solvers.explicit.History`) and ``increment_index`` (finished
-    increments) to ``path`` (.npz), atomically. ``partial``: JSON-able description of where an
+    ``history`` (:meth:`dlsm.solvers.run.History.checkpoint_dict`, exact JSON) and
+    ``increment_index`` (finished increments) to ``path`` (.npz), atomically. ``partial``: JSON-able description of where an
     unfinished increment stopped; ``meta``: JSON-able facts about the run that wrote it;
     ``aux``: a solver's own state, name -> ndarray (stored raw, bit-exact) or JSON-able value.
     ``history`` may be None (a dynamic run)."""
@@ -171,7 +143,7 @@ def save_checkpoint(path: str | Path, state, conditions: Conditions, history,
         "conditions": {"loads": [[k, bool(conditions.loads[k].per_mass)] for k in load_names],
                        "factors": {k: float(v) for k, v in conditions.factors.items()},
                        "controls": [[k, int(conditions.controls[k][1])] for k in control_names]},
-        "history": history_to_dict(history) if history is not None else None,
+        "history": history,
         "aux_arrays": aux_arrays,
         "aux_json": {k: v for k, v in aux.items() if not isinstance(v, np.ndarray)},
     }
@@ -183,7 +155,7 @@ def save_checkpoint(path: str | Path, state, conditions: Conditions, history,
             fh.flush()
             os.fsync(fh.fileno())
 
-    return _atomic(Path(path), write)
+    return atomic_write(Path(path), write)
 
 
 # -- reading ----------------------------------------------------------------------------------
@@ -231,8 +203,6 @@ def _conditions(header: dict, a: dict[str, np.ndarray], lattice: Lattice) -> Con
 
 def read_checkpoint(path: str | Path) -> Checkpoint:
     """Everything in a checkpoint, with a complete new State (its own lattice)."""
-    from dlsm.state import EngineSettings, State
-
     header, a = _read(path)
     lat = _lattice(header, a)
     kw = {k[len("state."):]: v for k, v in a.items() if k.startswith("state.")}
@@ -244,23 +214,12 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
         extra[k] = a[f"extra.{i}"]
     st = State(lattice=lat, material=material_from_dict(header["material"]),
                settings=EngineSettings(**header["settings"]), extra=extra, **kw)
-    hist = history_from_dict(header["history"]) if header["history"] is not None else None
+    hist = header["history"]
     aux = dict(header.get("aux_json", {}))
     for i, k in enumerate(header.get("aux_arrays", [])):
         aux[k] = a[f"aux.{i}"]
     return Checkpoint(st, _conditions(header, a, lat), hist, int(header["increment_index"]),
                       header["partial"], header["meta"], aux)
-
-
-def read_for_run(path: str | Path, run_id: str) -> Checkpoint:
-    """:func:`read_checkpoint`, refused (InputError, one line) unless it was written by the run
-    ``run_id`` fingerprints (a quasi-static driver's increments, settings, measured sets and
-    solver): a checkpoint resumes only the run that wrote it."""
-    ck = read_checkpoint(path)
-    if ck.meta.get("run") != run_id:
-        raise InputError(f"{path}: checkpoint written by another quasi-static run (other solver, "
-                         "increments, settings or measured sets); remove it or use another path")
-    return ck
 
 
 def load_checkpoint(path: str | Path):

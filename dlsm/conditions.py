@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dlsm import kernels
+from dlsm.bonds import BOND_ACTIVE, BOND_INACTIVE
 from dlsm.errors import InputError
 from dlsm.lattice import Lattice
 
@@ -185,9 +185,9 @@ def activate(state, idx: np.ndarray) -> int:
     state.u[new] = 0.0
     state.v[new] = 0.0
     bi, bj = state.bond_i, state.bond_j
-    wake = (state.bond_state == kernels.BOND_INACTIVE) & state.active[bi] & state.active[bj]
+    wake = (state.bond_state == BOND_INACTIVE) & state.active[bi] & state.active[bj]
     b = np.nonzero(wake)[0]
-    state.bond_state[b] = kernels.BOND_ACTIVE
+    state.bond_state[b] = BOND_ACTIVE
     state.fn[b] = 0.0
     state.fs[b] = 0.0
     n0 = state.lattice.n0[b]

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dlsm import kernels
+from dlsm.bonds import BOND_BROKEN
+from dlsm.operations import principal_stresses_kpa
 
 
 def _umask() -> int:
@@ -25,7 +26,7 @@ def _umask() -> int:
     return mask
 
 
-def _atomic(path: Path, write) -> Path:
+def atomic_write(path: Path, write) -> Path:
     """Write ``path`` through ``write(tmp)`` on a temporary file in the same folder, then
     rename it over ``path``: a reader, or a run killed at any moment, sees the old file or the
     new one, never half of one (the temporary file is removed on any exception)."""
@@ -50,11 +51,9 @@ def write_snapshot(path: str | Path, state) -> Path:
 
     lat = state.lattice
     N = state.n_particles
-    s1 = np.zeros(N)
-    s3 = np.zeros(N)
-    kernels.principal_stresses_kpa(state.stress, s1, s3)
+    s1, s3 = principal_stresses_kpa(state)
     cells = [("vertex", np.arange(N, dtype=np.int64).reshape(-1, 1))]
-    broken = np.nonzero(state.bond_state == kernels.BOND_BROKEN)[0]
+    broken = np.nonzero(state.bond_state == BOND_BROKEN)[0]
     n_vertex = N
     if broken.size:
         cells.append(("line", np.stack([state.bond_i[broken], state.bond_j[broken]], 1)))
@@ -66,16 +65,16 @@ def write_snapshot(path: str | Path, state) -> Path:
     cell_data = {"broken_bond": [np.zeros(n_vertex, dtype=np.int8)]
                  + ([np.ones(broken.size, dtype=np.int8)] if broken.size else [])}
     mesh = meshio.Mesh(lat.x0 + state.u, cells, point_data=point_data, cell_data=cell_data)
-    return _atomic(Path(path), lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
+    return atomic_write(Path(path), lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
 
 
-def _jsonable(obj):
+def jsonable(obj):
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist())
     if isinstance(obj, (np.floating, float)):
         f = float(obj)
         return f if np.isfinite(f) else str(f)
@@ -106,12 +105,12 @@ def run_summary(state, history=None, extra: dict | None = None) -> dict:
         out["history"] = history.to_dict()
     if extra:
         out.update(extra)
-    return _jsonable(out)
+    return jsonable(out)
 
 
 def write_summary(path: str | Path, summary: dict) -> Path:
     """The summary as indented JSON, atomically."""
-    text = json.dumps(_jsonable(summary), indent=2, sort_keys=True)
+    text = json.dumps(jsonable(summary), indent=2, sort_keys=True)
 
     def w(tmp):
         with open(tmp, "w", encoding="utf-8") as fh:
@@ -119,4 +118,4 @@ def write_summary(path: str | Path, summary: dict) -> Path:
             fh.flush()
             os.fsync(fh.fileno())  # on disk before the rename: a crash leaves old or new
 
-    return _atomic(Path(path), w)
+    return atomic_write(Path(path), w)

@@ -12,11 +12,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dlsm import kernels
+from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN, BOND_INACTIVE
+from dlsm.kernels import step
 from dlsm.errors import InputError
 from dlsm.lattice import Lattice, surface_stress_operators
 from dlsm.material.duncan_chang import N_PACKED, pack
 from dlsm.material.models import DCMaterial, ElasticMaterial, Material
+from dlsm.operations import update_stress_and_tangent
 
 
 # distinct bond-geometry rows a table holds (uint8 codes); more: every bond its own row
@@ -203,7 +205,7 @@ class State:
                          np.stack([s[:, 5], s[:, 4], s[:, 2]], -1)], -2)
 
     def n_broken(self) -> int:
-        return int(np.count_nonzero(self.bond_state == kernels.BOND_BROKEN))
+        return int(np.count_nonzero(self.bond_state == BOND_BROKEN))
 
     def geometry_codes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(btab (T,4), bcode (B,), ctab (2T+1,4), ccode (2B,)): the bond geometry as a table of
@@ -222,7 +224,7 @@ class State:
         max_rows = GEOMETRY_TABLE_MAX_ROWS
         tab_bits = np.zeros((max_rows, 4), dtype=np.uint64)
         bcode = np.zeros(bgeo.shape[0], dtype=np.uint8)
-        t_n = kernels.geometry_table(bgeo.view(np.uint64), max_rows, tab_bits, bcode)
+        t_n = step.geometry_table(bgeo.view(np.uint64), max_rows, tab_bits, bcode)
         if t_n >= 0:
             btab = tab_bits[:t_n].copy().view(np.float64)
             ccode = np.zeros(self.nbr_idx.shape[0], dtype=np.uint8)
@@ -232,7 +234,7 @@ class State:
             bcode = np.arange(t_n, dtype=np.int64)
             ccode = np.zeros(self.nbr_idx.shape[0], dtype=np.int64)
         ctab = np.ascontiguousarray(np.concatenate([btab, -btab, np.zeros((1, 4))]))
-        kernels.csr_codes(self.nbr_ptr, self.nbr_idx, self.nbr_bond, bcode, t_n, ccode)
+        step.csr_codes(self.nbr_ptr, self.nbr_idx, self.nbr_bond, bcode, t_n, ccode)
         codes = (btab, bcode, ctab, ccode)
         self.__dict__["_geometry_codes"] = (key, codes)
         return codes
@@ -259,15 +261,15 @@ class State:
             self.__dict__["_live_codes"] = live
             refill = True
         if refill:
-            kernels.csr_live_codes(self.nbr_bond, self.bond_state, ccode, ctab.shape[0] - 1, live)
+            step.csr_live_codes(self.nbr_bond, self.bond_state, ccode, ctab.shape[0] - 1, live)
         return live, ctab
 
     def refresh_geometry(self) -> None:
         """After breakage/activation: every particle's inverse least-squares matrix, cgeo and
         the live entry codes (updated in place)."""
-        kernels.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
+        step.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
                              self.bond_state, self.cgeo)
-        kernels.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
+        step.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
         if "_live_codes" in self.__dict__:
             self._entry_codes(refill=True)
 
@@ -307,7 +309,7 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
     bi = np.ascontiguousarray(lattice.bond_i, dtype=idx_t)
     bj = np.ascontiguousarray(lattice.bond_j, dtype=idx_t)
     act = np.ones(N, dtype=np.bool_) if active is None else np.asarray(active, dtype=np.bool_).copy()
-    bstate = np.where(act[bi] & act[bj], kernels.BOND_ACTIVE, kernels.BOND_INACTIVE).astype(np.int8)
+    bstate = np.where(act[bi] & act[bj], BOND_ACTIVE, BOND_INACTIVE).astype(np.int8)
     alpha = bulk_alpha3d(lattice) if settings.alpha_mode == "bulk" else float(lattice.alpha3d)
     mass = density_kg_m3 * np.asarray(lattice.volume, dtype=float)
     E = np.zeros(N)
@@ -358,14 +360,5 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
     )
     st.refresh_geometry()
     if isinstance(material, DCMaterial):
-        update_dc(st)
+        update_stress_and_tangent(st, dc=True)
     return st
-
-
-def update_dc(st: State) -> None:
-    """Stress (Eq. 24) from the current bond forces, then E_t, nu_t, k_n, k_s per particle."""
-    kernels.particle_update(
-        st.nbr_ptr, st.nbr_bond, *st.entry_geometry(), st.bforce, st.fext, st.volume,
-        st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, st.force,
-        st.stress, st.surface_stress, True, st.is_dc, False, st.packed, st.alpha3d, st.E_t, st.nu_t,
-        st.kn_p, st.ks_p, st.dc_flags)

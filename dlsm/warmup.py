@@ -14,6 +14,7 @@ import time
 import warnings
 
 import numpy as np
+from dlsm.solvers.run import Increment
 
 
 def compile_kernels() -> float:
@@ -39,7 +40,7 @@ def compile_kernels() -> float:
 
     elastic = ElasticMaterial(1.0e8, 0.2)
     dc = DCMaterial(TABLE1["II"], DCSettings(nu_cap=NU_DC_MAX))
-    one = [explicit.Increment(label="warm-up")]
+    one = [Increment(label="warm-up")]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for mat, extra in ((elastic, {}), (dc, {}), (elastic, {"fracture": True, "un_star_m": 1e-9})):
@@ -49,7 +50,7 @@ def compile_kernels() -> float:
         for mat in (elastic, dc):
             for direct_below in (10**9, 0):  # the LU path and the GMRES + GAMG path
                 st, cond = cube(mat)
-                system = implicit.LinearSystem(direct_below=direct_below)
+                system = implicit.LinearSystem(implicit.LinearSystemSettings(direct_below=direct_below))
                 try:
                     implicit.quasi_static(st, cond, one, implicit.ImplicitSettings(tol=1e-3),
                                           system=system, progress=False)

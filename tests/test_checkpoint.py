@@ -17,6 +17,7 @@ import pytest
 from dlsm import checkpoint as ckp
 from dlsm.errors import InputError
 from dlsm.solvers import explicit as ex
+from dlsm.solvers.run import History
 
 # A small Duncan-Chang cube: isotropic loading, then displacement-controlled axial increments
 # (stiffnesses change every step, mass scaling and dt are re-evaluated every chunk: everything
@@ -28,6 +29,7 @@ SCENE = textwrap.dedent('''
     from dlsm.lattice import cubic_box_lattice
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.solvers import explicit as ex
+    from dlsm.solvers.run import Increment
     from dlsm.state import NU_DC_MAX, EngineSettings, new_state
     from dlsm.material.models import DCMaterial
 
@@ -43,8 +45,8 @@ SCENE = textwrap.dedent('''
         c.displacement_control("axial", "z1", 2)
         return st, c
 
-    INCS = [ex.Increment(factors=dict(x=p, y=p, z=p), label=f"iso {p:g}") for p in (50e3, 100e3)]
-    INCS += [ex.Increment(factors=dict(z=0.0), displacements_m={"axial": -e * 5e-3},
+    INCS = [Increment(factors=dict(x=p, y=p, z=p), label=f"iso {p:g}") for p in (50e3, 100e3)]
+    INCS += [Increment(factors=dict(z=0.0), displacements_m={"axial": -e * 5e-3},
                           label=f"axial {e:g}") for e in (0.001, 0.002, 0.003)]
     QS = ex.QuasiStaticSettings(tol=1e-5, max_steps=3000)
 ''')
@@ -202,7 +204,8 @@ def test_subprocess_killed_by_signal_resumes_bit_for_bit(tmp_path, reference, si
 
 def test_load_checkpoint_rebuilds_every_array(tmp_path, reference):
     ref_st, ref_c, ref_h, _ = reference
-    path = ckp.save_checkpoint(tmp_path / "x.npz", ref_st, ref_c, ref_h, len(INCS))
+    path = ckp.save_checkpoint(tmp_path / "x.npz", ref_st, ref_c, ref_h.checkpoint_dict(),
+                               len(INCS))
     st, c, h, k = ckp.load_checkpoint(path)
     assert k == len(INCS)
     for name, val in ((f.name, getattr(ref_st, f.name)) for f in dataclasses.fields(ref_st)):
@@ -218,7 +221,7 @@ def test_load_checkpoint_rebuilds_every_array(tmp_path, reference):
                for s in ref_st.lattice.set_area)
     assert c.factors == ref_c.factors and sorted(c.loads) == sorted(ref_c.loads)
     assert np.array_equal(c.fixed, ref_c.fixed) and set(c.controls) == set(ref_c.controls)
-    assert h.to_dict() == ref_h.to_dict()
+    assert History.from_checkpoint_dict(h).to_dict() == ref_h.to_dict()
     # the rebuilt state steps on exactly as the original does
     ex.advance(st, 10)
     twin = ckp.read_checkpoint(path).state

@@ -21,6 +21,7 @@ from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
 
 from test_implicit_fracture import pulls, weak_section_bar  # noqa: E402
+from dlsm.solvers.run import History, Increment
 
 STATE_FIELDS = ("u", "v", "force", "fext", "bforce", "stress", "surface_stress", "E_t", "nu_t",
                 "kn_p", "ks_p", "dc_flags", "active", "bond_state", "un_ref", "cgeo", "ainv")
@@ -40,7 +41,7 @@ def dc_column():
     for layer in range(4):
         cond.body_acceleration((0.0, 0.0, -9.81), f"w{layer}", f"L{layer}")
         cond.factors[f"w{layer}"] = 0.0
-    incs = [ex.Increment(factors={f"w{layer}": j / 2}, activate=[f"L{layer}"] if j == 1 else [],
+    incs = [Increment(factors={f"w{layer}": j / 2}, activate=[f"L{layer}"] if j == 1 else [],
                          label=f"L{layer} {j}/2") for layer in range(4) for j in (1, 2)]
     return st, cond, incs
 
@@ -49,7 +50,7 @@ def assert_same(a, b, ha, hb):
     """Bit for bit: every evolving state array and the whole history."""
     for name in STATE_FIELDS:
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    assert ckp.history_to_dict(ha) == ckp.history_to_dict(hb)
+    assert ha.checkpoint_dict() == hb.checkpoint_dict()
 
 
 def stop_after(monkeypatch, k: int, how: str):
@@ -57,24 +58,25 @@ def stop_after(monkeypatch, k: int, how: str):
     the end of increment k (the driver writes its checkpoint and raises SystemExit(143));
     ``crash`` raises in increment k + 1 before its checkpoint (kill -9: the file of increment k
     stays)."""
-    orig = ex.record
+    orig = History.append
 
-    def record(st, hist, sets):
-        orig(st, hist, sets)
+    def append(hist, *args, **kwargs):
+        orig(hist, *args, **kwargs)
         n = len(hist.label)
         if how == "sigterm" and n == k:
             os.kill(os.getpid(), signal.SIGTERM)
         if how == "crash" and n == k + 1:
             raise RuntimeError("simulated kill")
 
-    monkeypatch.setattr(ex, "record", record)
+    monkeypatch.setattr(History, "append", append)
     return (SystemExit, RuntimeError)[how == "crash"]
 
 
 def run_dc(path=None, resume=False, direct_below=6000, matrix_free=None, lag_factor=1.5):
     st, cond, incs = dc_column()
-    system = im.LinearSystem(direct_below=direct_below, matrix_free=matrix_free,
-                             lag_factor=lag_factor)
+    system = im.LinearSystem(im.LinearSystemSettings(direct_below=direct_below,
+                                                     matrix_free=matrix_free,
+                                                     lag_factor=lag_factor))
     try:
         hist = im.quasi_static(st, cond, incs, im.ImplicitSettings(tol=1e-7), progress=False,
                                system=system, checkpoint_path=path, resume=resume)

@@ -5,13 +5,14 @@ import json
 import numpy as np
 import pytest
 
-from dlsm import io, kernels, measure
+from dlsm import io, measure
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
 from dlsm.lattice import cubic_box_lattice
 from dlsm.solvers import explicit as ex
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
+from dlsm.solvers.run import Increment
 
 RHO = 2000.0
 G = 9.81
@@ -42,14 +43,14 @@ def test_pressure_forces_sum_to_p_times_area_pointing_inward():
 def test_staged_construction_counts_displacement_from_placement_and_balances_weight():
     lat, st, c = column()
     qs = ex.QuasiStaticSettings(tol=1e-5, max_steps=20000)
-    h1 = ex.quasi_static(st, c, [ex.Increment(activate=["layer_1"], label="layer 1")], qs,
+    h1 = ex.quasi_static(st, c, [Increment(activate=["layer_1"], label="layer 1")], qs,
                          measure_sets=["z0"], progress=False)
     w1 = RHO * lat.volume[lat.sets["layer_1"]].sum() * G
     # support reaction = weight of what is built, to the relaxation tolerance (1e-5 of the forces)
     assert h1.reaction["z0"][-1][2] == pytest.approx(w1, rel=1e-3)
     assert np.all(st.u[lat.sets["layer_2"]] == 0) and not st.active[lat.sets["layer_2"]].any()
     u_top_1 = st.u[lat.sets["layer_1"], 2].min()
-    h2 = ex.quasi_static(st, c, [ex.Increment(activate=["layer_2"], label="layer 2")], qs,
+    h2 = ex.quasi_static(st, c, [Increment(activate=["layer_2"], label="layer 2")], qs,
                          measure_sets=["z0"], progress=False)
     w = RHO * lat.volume.sum() * G
     assert h2.reaction["z0"][-1][2] == pytest.approx(w, rel=1e-3)
@@ -60,7 +61,7 @@ def test_staged_construction_counts_displacement_from_placement_and_balances_wei
     assert st.u[lat.sets["layer_1"], 2].min() < u_top_1
     top = lat.sets["z1"]
     built_at_once = new_state(lat, ElasticMaterial(5e7, 0.25), RHO, EngineSettings())
-    ex.quasi_static(built_at_once, c, [ex.Increment()], qs, progress=False)
+    ex.quasi_static(built_at_once, c, [Increment()], qs, progress=False)
     assert st.u[top, 2].mean() > built_at_once.u[top, 2].mean()  # less settlement (negative u)
     # linear elasticity: layer 1's final displacements do not depend on the staging (its own
     # weight plus layer 2's, both counted from its placement); relaxation tolerance 1e-5
@@ -75,7 +76,7 @@ def test_pseudo_static_acceleration_gives_lambda_times_weight_base_shear():
     c.fix("z0")
     c.gravity(G)
     c.pseudo_static(0.2, axis=0)
-    hist = ex.quasi_static(st, c, [ex.Increment()], ex.QuasiStaticSettings(tol=1e-5),
+    hist = ex.quasi_static(st, c, [Increment()], ex.QuasiStaticSettings(tol=1e-5),
                            measure_sets=["z0"], progress=False)
     w = RHO * lat.volume.sum() * G
     assert hist.reaction["z0"][-1] == pytest.approx([-0.2 * w, 0.0, w], rel=1e-3, abs=1e-6 * w)
@@ -88,7 +89,7 @@ def test_step_cap_is_reported_not_silent(capsys):
     c = Conditions(lat)
     c.fix("z0")
     c.gravity(G)
-    hist = ex.quasi_static(st, c, [ex.Increment()], ex.QuasiStaticSettings(tol=1e-12, max_steps=100),
+    hist = ex.quasi_static(st, c, [Increment()], ex.QuasiStaticSettings(tol=1e-12, max_steps=100),
                            progress=False)
     assert hist.converged == [False]
     assert "step cap" in capsys.readouterr().err
@@ -101,7 +102,7 @@ def test_bad_names_raise_input_error():
         c.fix("nope")
     st = new_state(lat, ElasticMaterial(1e6, 0.2), 1.0)
     with pytest.raises(InputError, match="no load named"):
-        ex.quasi_static(st, c, [ex.Increment(factors={"ghost": 1.0})], progress=False)
+        ex.quasi_static(st, c, [Increment(factors={"ghost": 1.0})], progress=False)
     with pytest.raises(InputError):
         ElasticMaterial(1e6, 0.5)
 
@@ -114,7 +115,7 @@ def test_snapshot_and_summary_round_trip(tmp_path):
     c = Conditions(lat)
     c.fix("x0")
     c.displacement_control("pull", "x1", 0)
-    hist = ex.quasi_static(st, c, [ex.Increment(displacements_m={"pull": 1e-6})],
+    hist = ex.quasi_static(st, c, [Increment(displacements_m={"pull": 1e-6})],
                            ex.QuasiStaticSettings(max_steps=200), measure_sets=["x1"], progress=False)
     assert st.n_broken() > 0
     path = io.write_snapshot(tmp_path / "snap.vtu", st)

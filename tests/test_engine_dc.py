@@ -12,6 +12,8 @@ from dlsm.material.duncan_chang import TABLE1, DCSettings, principal_material_kp
 from dlsm.solvers import explicit as ex
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial
+from dlsm.solvers.run import Increment
+from dlsm.kernels import diagnostics
 
 # The lattice with neighbour-to-neighbour stiffness contrast is stable only below the uniform
 # limit (0.44): see test_engine_stability. These tests keep nu below 0.35, where small cubes with
@@ -32,8 +34,8 @@ def cube(n, material):
 
 def test_particle_tangent_matches_the_material_model():
     lat, st, c = cube(6, "I")
-    incs = [ex.Increment(factors=dict(x=p, y=p, z=p)) for p in (50e3, 100e3, 200e3)]
-    incs += [ex.Increment(factors=dict(z=p)) for p in (300e3, 400e3, 500e3)]
+    incs = [Increment(factors=dict(x=p, y=p, z=p)) for p in (50e3, 100e3, 200e3)]
+    incs += [Increment(factors=dict(z=p)) for p in (300e3, 400e3, 500e3)]
     hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-4, max_steps=5000),
                            progress=False)
     assert all(hist.converged)
@@ -50,7 +52,7 @@ def test_drained_triaxial_follows_the_material_point_curve():
     n = 8
     sigma3 = 300.0
     lat, st, c = cube(n, "II")
-    incs = [ex.Increment(factors=dict(x=p, y=p, z=p)) for p in (100e3, 200e3, 300e3)]
+    incs = [Increment(factors=dict(x=p, y=p, z=p)) for p in (100e3, 200e3, 300e3)]
     qs = ex.QuasiStaticSettings(tol=1e-5, max_steps=8000)
     ex.quasi_static(st, c, incs, qs, progress=False)
     # shear: axial face z1 under displacement control, lateral pressure kept
@@ -58,7 +60,7 @@ def test_drained_triaxial_follows_the_material_point_curve():
     Lz = measure.effective_length(lat, 2)
     z0 = st.u[lat.sets["z1"], 2].mean() - st.u[lat.sets["z0"], 2].mean()
     eps = np.linspace(0.0004, 0.004, 10)
-    incs = [ex.Increment(factors=dict(z=0.0), displacements_m={"axial": z0 - e * Lz}) for e in eps]
+    incs = [Increment(factors=dict(z=0.0), displacements_m={"axial": z0 - e * Lz}) for e in eps]
     hist = ex.quasi_static(st, c, incs, qs, measure_sets=["z1"], progress=False)
     assert all(hist.converged)
     sigma_a = -np.array(hist.reaction["z1"])[:, 2] / measure.face_area(lat, "z1") / 1e3  # kPa
@@ -74,7 +76,6 @@ def test_drained_triaxial_follows_the_material_point_curve():
 
 
 def test_closed_form_principal_stresses_match_the_contract_conversion():
-    from dlsm import kernels
 
     rng = np.random.default_rng(3)
     s = rng.normal(scale=3e5, size=(2000, 6))
@@ -83,7 +84,7 @@ def test_closed_form_principal_stresses_match_the_contract_conversion():
     s[200:300, 3:] *= 1e-6
     s[300:310] = np.array([-1e5, -1e5, -1e5, 0, 0, 0])  # hydrostatic
     a, b = np.zeros(len(s)), np.zeros(len(s))
-    kernels.principal_stresses_kpa(s, a, b)
+    diagnostics.principal_stresses_kpa(s, a, b)
     full = np.stack([np.stack([s[:, 0], s[:, 3], s[:, 5]], -1), np.stack([s[:, 3], s[:, 1], s[:, 4]], -1),
                      np.stack([s[:, 5], s[:, 4], s[:, 2]], -1)], -2)
     ra, rb = principal_material_kpa(full)

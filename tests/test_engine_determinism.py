@@ -11,6 +11,7 @@ from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit as ex
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.solvers.run import Increment
 
 
 def run(threads: int, material):
@@ -23,8 +24,8 @@ def run(threads: int, material):
         c.fix("x0")
         c.pressure("y1", 1.0, name="p")
         c.displacement_control("pull", "x1", 0)
-        incs = [ex.Increment(factors={"p": 100e3}), ex.Increment(displacements_m={"pull": 3e-6}),
-                ex.Increment(displacements_m={"pull": 6e-6})]
+        incs = [Increment(factors={"p": 100e3}), Increment(displacements_m={"pull": 3e-6}),
+                Increment(displacements_m={"pull": 6e-6})]
         ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-4, max_steps=400),
                         measure_sets=["x0"], progress=False)
         return st

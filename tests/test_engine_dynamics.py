@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
-
-from dlsm import kernels
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.solvers import explicit as ex
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
+from dlsm.kernels import diagnostics
 
 E = 1.0e9
 RHO = 2000.0
@@ -27,10 +26,10 @@ def vibrate(nu: float, transits: float, n: int = 8):
     c_p = np.sqrt(E * (1 - nu) / ((1 + nu) * (1 - 2 * nu)) / RHO)
     n_steps = int(transits * (L / c_p) / st.dt)
     energy = []
-    p0 = kernels.momentum(st.mass, st.v)
+    p0 = diagnostics.momentum(st.mass, st.v)
     ex.dynamic(st, Conditions(lat), n_steps, every=10, callback=lambda s: energy.append(ex.total_energy(s)),
                progress=False)
-    return np.array(energy), p0, kernels.momentum(st.mass, st.v), st
+    return np.array(energy), p0, diagnostics.momentum(st.mass, st.v), st
 
 
 def test_energy_conserved_over_ten_transits_for_central_springs():

@@ -1,13 +1,13 @@
 """Bond breakage (Eq. 11): a bond breaks at exactly u_n*, normal and shear together, for good."""
 
 import numpy as np
-
-from dlsm import kernels
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.solvers import explicit as ex
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
+from dlsm.solvers.run import Increment
+from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 
 
 def pulled_pair(un_star: float, fracture: bool = True):
@@ -29,16 +29,16 @@ def test_bond_breaks_at_exactly_un_star_and_never_heals():
     st.v_presc[1, 0] = 0.125
     ex.advance(st, 8)  # the force update of step k sees u_n = 0.125 (k - 1)
     assert st.u[1, 0] == 1.0
-    assert st.bond_state[0] == kernels.BOND_ACTIVE
+    assert st.bond_state[0] == BOND_ACTIVE
     assert st.fn[0] == kn * 0.875  # Eq. 11 accumulated while u_n < u_n*
     ex.advance(st, 1)  # this check sees u_n = 1.0 = u_n*: breaks
-    assert st.bond_state[0] == kernels.BOND_BROKEN
+    assert st.bond_state[0] == BOND_BROKEN
     assert st.fn[0] == 0.0 and np.all(st.fs[0] == 0.0)
     assert np.all(st.force[1] == 0.0)
     st.v_presc[1, 0] = -0.25  # push back well below u_n*: it stays broken, no force
     ex.advance(st, 10)
     assert st.u[1, 0] < 0
-    assert st.bond_state[0] == kernels.BOND_BROKEN
+    assert st.bond_state[0] == BOND_BROKEN
     assert st.fn[0] == 0.0 and np.all(st.force == 0.0)
     assert st.n_broken() == 1
 
@@ -47,7 +47,7 @@ def test_no_breakage_check_unless_asked():
     st = pulled_pair(1.0, fracture=False)
     st.v_presc[1, 0] = 0.125
     ex.advance(st, 20)
-    assert st.bond_state[0] == kernels.BOND_ACTIVE
+    assert st.bond_state[0] == BOND_ACTIVE
     assert st.fn[0] > 0
 
 
@@ -65,7 +65,7 @@ def breaks_seen_at_their_check(monkeypatch) -> dict:
         for k in range(n_steps):
             u, before = st.u.copy(), st.bond_state.copy()
             broken += real(st, 1, want_stress and k == n_steps - 1)
-            checked = before == kernels.BOND_ACTIVE
+            checked = before == BOND_ACTIVE
             du = u[st.bond_j[checked]] - u[st.bond_i[checked]]
             n = st.lattice.n0[checked]
             un = np.einsum("ij,ij->i", n, du) - st.un_ref[checked]
@@ -73,7 +73,7 @@ def breaks_seen_at_their_check(monkeypatch) -> dict:
             # allowed): a few ulps of the magnitudes summed, 8 eps of them bounds it
             scale = (np.abs(n) * (np.abs(u[st.bond_j[checked]]) + np.abs(u[st.bond_i[checked]]))).sum(axis=1)
             tol = 8 * np.finfo(float).eps * (scale + np.abs(st.un_ref[checked]))
-            broke = st.bond_state[checked] == kernels.BOND_BROKEN
+            broke = st.bond_state[checked] == BOND_BROKEN
             for key, m in (("broke", broke), ("held", ~broke)):
                 seen[key].append((un[m], st.un_star[checked][m], tol[m]))
         return broken
@@ -95,7 +95,7 @@ def test_compression_never_breaks_and_a_bar_fails_in_tension(monkeypatch):
         c = Conditions(lat)
         c.fix("x0")
         c.displacement_control("pull", "x1", 0)
-        incs = [ex.Increment(displacements_m={"pull": sign * k * 2e-4}) for k in range(1, 6)]
+        incs = [Increment(displacements_m={"pull": sign * k * 2e-4}) for k in range(1, 6)]
         hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-4, max_steps=3000),
                                measure_sets=["x1"], progress=False)
         pull = np.array(hist.reaction["x1"])[:, 0]

@@ -9,12 +9,13 @@ check's one-pass kernel (kernels.min_mass_stiffness_ratio) against the per-parti
 import numpy as np
 import pytest
 
-from dlsm import kernels
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit as ex
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.operations import particle_stiffness
+from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 
 
 def rough_state(material, fracture=False, shape=(6, 5, 4)):
@@ -28,12 +29,12 @@ def rough_state(material, fracture=False, shape=(6, 5, 4)):
     rng = np.random.default_rng(3)
     st.kn_p *= rng.uniform(0.5, 2.0, st.n_particles)
     st.ks_p *= rng.uniform(0.5, 2.0, st.n_particles)
-    live = np.flatnonzero(st.bond_state == kernels.BOND_ACTIVE)
-    st.bond_state[rng.choice(live, 40, replace=False)] = kernels.BOND_BROKEN
+    live = np.flatnonzero(st.bond_state == BOND_ACTIVE)
+    st.bond_state[rng.choice(live, 40, replace=False)] = BOND_BROKEN
     st.refresh_geometry()
     st.v[active] = rng.normal(scale=1e-3, size=(int(active.sum()), 3))
     st.u[active] = rng.normal(scale=1e-7, size=(int(active.sum()), 3))
-    live = st.bond_state == kernels.BOND_ACTIVE
+    live = st.bond_state == BOND_ACTIVE
     st.bforce[live] = rng.normal(scale=1.0, size=(int(live.sum()), 4))
     st.fext[:] = rng.normal(scale=0.1, size=st.fext.shape)
     st.dof_fixed[:7] = True
@@ -80,13 +81,13 @@ def test_geometry_table_of_a_regular_lattice_and_of_a_general_one():
     btab, bcode, ctab, ccode = st.geometry_codes()
     assert btab.shape == (9, 4) and bcode.dtype == np.uint8  # the 9 stencil directions
     assert np.array_equal(btab[bcode].view(np.uint64), st.bgeo.view(np.uint64))
-    live = np.repeat(st.bond_state[st.nbr_bond] == kernels.BOND_ACTIVE, 4).reshape(-1, 4)
+    live = np.repeat(st.bond_state[st.nbr_bond] == BOND_ACTIVE, 4).reshape(-1, 4)
     assert np.array_equal(np.where(live, ctab[ccode], 0.0), st.cgeo)
     # the live codes the gathers use: cgeo itself (dead entries on the zero row), also after
     # more bonds break (refresh_geometry updates them in place)
     lc, _ = st.entry_geometry()
     assert np.array_equal(ctab[lc], st.cgeo)
-    st.bond_state[np.flatnonzero(st.bond_state == kernels.BOND_ACTIVE)[::7]] = kernels.BOND_BROKEN
+    st.bond_state[np.flatnonzero(st.bond_state == BOND_ACTIVE)[::7]] = BOND_BROKEN
     st.refresh_geometry()
     assert st.entry_geometry()[0] is lc and np.array_equal(ctab[lc], st.cgeo)
     # a geometry with more distinct rows than a table holds: every bond its own row
@@ -102,7 +103,7 @@ def test_geometry_table_of_a_regular_lattice_and_of_a_general_one():
 
 def test_critical_step_equals_the_per_particle_formula():
     st = rough_state(DCMaterial(TABLE1["II"], DCSettings(nu_cap=0.25)))
-    K = ex.particle_stiffness(st)
+    K = particle_stiffness(st)
     ok = st.active & (K > 0)
     assert ex.critical_dt(st) == np.min(np.sqrt(st.m_inert[ok] / K[ok]))
     moving = ok & ~np.all(st.dof_fixed, axis=1)

@@ -16,12 +16,15 @@ from dlsm.material.duncan_chang import DCSettings
 from dlsm.solvers import explicit as ex
 from dlsm.state import NU_DC_MAX, NU_DYNAMIC_MAX, NU_STABLE_MAX, EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
+from dlsm.solvers.run import Increment
+from dlsm.operations import dense_stiffness
+from dlsm.operations import internal_force
 
 
 def spectrum(nu: float, n: int = 6):
     lat = cubic_box_lattice((n, n, n), 1.0)
     st = new_state(lat, ElasticMaterial(1.0, nu), 1.0, EngineSettings(form="total"))
-    lam = np.linalg.eigvals(ex.stiffness_matrix(st)) / st.kn_p[0]
+    lam = np.linalg.eigvals(dense_stiffness(st)) / st.kn_p[0]
     rigid = np.argsort(np.abs(lam))[:6]  # 3 translations + 3 rotations give zero force
     assert np.max(np.abs(lam[rigid])) < 1e-8
     return np.delete(lam, rigid)
@@ -30,11 +33,11 @@ def spectrum(nu: float, n: int = 6):
 def test_stiffness_is_not_symmetric_but_force_is_rotation_free():
     lat = cubic_box_lattice((4, 4, 4), 1.0)
     st = new_state(lat, ElasticMaterial(1.0, 0.3), 1.0, EngineSettings(form="total"))
-    K = ex.stiffness_matrix(st)
+    K = dense_stiffness(st)
     asym = np.max(np.abs(K - K.T)) / np.max(np.abs(K))
     assert 1e-3 < asym < 0.05  # SPEC.md: ~2 % at nu = 0.3 (we see 0.9 % on the largest entry)
     w = np.cross(np.array([0.3, -0.2, 0.5]), lat.x0)  # infinitesimal rotation: no bond strain
-    assert np.max(np.abs(ex.internal_force(st, w))) < 1e-12 * st.kn_p[0]
+    assert np.max(np.abs(internal_force(st, w))) < 1e-12 * st.kn_p[0]
 
 
 @pytest.mark.parametrize("nu", [0.0, 0.3, NU_STABLE_MAX - 0.01, NU_STABLE_MAX])
@@ -82,8 +85,8 @@ def dc_cube_runs(nu_cap: float) -> bool:
         c.roller(measure.face_pair(a)[0], a)
     for name in "xyz":
         c.pressure(f"{name}1", 1.0, name=name)
-    incs = [ex.Increment(factors=dict(x=p, y=p, z=p)) for p in (50e3, 100e3, 200e3)]
-    incs += [ex.Increment(factors=dict(z=p)) for p in (300e3, 400e3, 500e3, 600e3)]
+    incs = [Increment(factors=dict(x=p, y=p, z=p)) for p in (50e3, 100e3, 200e3)]
+    incs += [Increment(factors=dict(z=p)) for p in (300e3, 400e3, 500e3, 600e3)]
     try:
         hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-4, max_steps=5000),
                                progress=False)

@@ -9,6 +9,7 @@ from dlsm.lattice import cubic_box_lattice
 from dlsm.solvers import explicit as ex
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
+from dlsm.solvers.run import Increment
 
 E = 30.0e9
 NU = 0.3
@@ -26,7 +27,7 @@ def apparent(n: int, axis: int, form: str = "incremental"):
     far = measure.face_pair(axis)[1]
     c.pressure(far, P)
     near = measure.face_pair(axis)[0]
-    hist = ex.quasi_static(st, c, [ex.Increment()], ex.QuasiStaticSettings(tol=1e-5),
+    hist = ex.quasi_static(st, c, [Increment()], ex.QuasiStaticSettings(tol=1e-5),
                            measure_sets=[near], progress=False)
     assert all(hist.converged)
     eps = measure.face_strains(lat, st.u)

@@ -6,7 +6,7 @@ sigma3 floor, and the NaN/inf guard."""
 import numpy as np
 import pytest
 
-from dlsm import kernels, measure
+from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
 from dlsm.io import run_summary
@@ -16,6 +16,8 @@ from dlsm.material.duncan_chang import (FLAG_NU_CAP, FLAG_SIGMA3_FLOOR, TABLE1, 
 from dlsm.solvers import explicit as ex
 from dlsm.state import NU_DC_MAX, NU_STABLE_MAX, EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.solvers.run import Increment
+from dlsm.bonds import BOND_BROKEN
 
 E = 1.0e7  # Pa
 P = 1.0e4  # Pa
@@ -74,7 +76,7 @@ def bar(shape, contrast=1.0, mass_scaling=True, tol=1e-6):
     for a in range(3):
         c.roller(measure.face_pair(a)[0], a)
     c.pressure("x1", P)
-    hist = ex.quasi_static(st, c, [ex.Increment()],
+    hist = ex.quasi_static(st, c, [Increment()],
                            ex.QuasiStaticSettings(tol=tol, max_steps=100_000, mass_scaling=mass_scaling),
                            measure_sets=["x0", "x1"], progress=False)
     return lat, st, hist, stiff
@@ -155,10 +157,10 @@ def test_cascade_of_bond_breakage_cuts_the_whole_section_without_nan():
     c.fix("x0")
     c.fix("x1")  # held in y, z too: the part beyond the cut stays put once it is free
     c.displacement_control("pull", "x1", 0)
-    incs = [ex.Increment(displacements_m={"pull": k * 0.5 * us}) for k in range(1, 12)]
+    incs = [Increment(displacements_m={"pull": k * 0.5 * us}) for k in range(1, 12)]
     hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-4, max_steps=5000),
                            measure_sets=["x1"], progress=False)
-    broken = st.bond_state == kernels.BOND_BROKEN
+    broken = st.bond_state == BOND_BROKEN
     assert np.array_equal(broken, cross)  # all of the section, nothing else
     assert max(hist.broken) > 1  # more than one bond broke within one increment: a cascade
     for name in ("u", "v", "force", "stress", "bforce"):
@@ -175,7 +177,7 @@ def test_elastic_nu_above_the_lattice_limit_is_refused(nu):
     c = Conditions(lat)
     c.fix("x0")
     with pytest.raises(InputError, match=f"nu = {nu} exceeds the lattice's stability limit {NU_STABLE_MAX}"):
-        ex.quasi_static(st, c, [ex.Increment()], progress=False)
+        ex.quasi_static(st, c, [Increment()], progress=False)
     with pytest.raises(InputError, match="stability limit"):
         ex.dynamic(st, c, 10, progress=False)
 
@@ -187,7 +189,7 @@ def test_elastic_nu_at_the_limit_runs():
     for a in range(3):
         c.roller(measure.face_pair(a)[0], a)
     c.pressure("z1", P)
-    hist = ex.quasi_static(st, c, [ex.Increment()], ex.QuasiStaticSettings(tol=1e-5, max_steps=50_000),
+    hist = ex.quasi_static(st, c, [Increment()], ex.QuasiStaticSettings(tol=1e-5, max_steps=50_000),
                            progress=False)
     assert all(hist.converged) and np.all(np.isfinite(st.u))
 
@@ -208,8 +210,8 @@ def test_dc_fitted_nu_above_one_half_is_capped_and_reported():
     # rockfill I of Table 1 at 300 kPa: Eq. 4 gives nu_t >= 0.5 (checked with the material
     # model itself); the cap engages, the run stays stable, the summary counts the capped
     lat, st, c = dc_cube("I")
-    incs = [ex.Increment(factors=dict(x=p, y=p, z=p)) for p in (100e3, 300e3)]
-    incs += [ex.Increment(factors=dict(z=p)) for p in (600e3, 900e3)]
+    incs = [Increment(factors=dict(x=p, y=p, z=p)) for p in (100e3, 300e3)]
+    incs += [Increment(factors=dict(z=p)) for p in (600e3, 900e3)]
     hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-5, max_steps=20000), progress=False)
     assert all(hist.converged)
     s1, s3 = principal_material_kpa(st.stress_tensor())
@@ -224,7 +226,7 @@ def test_dc_with_zero_and_tensile_sigma3_engages_the_floor_without_nan():
     lat, st, c = dc_cube("I")
     assert np.all(st.dc_flags & FLAG_SIGMA3_FLOOR)  # at rest sigma3 = 0: floored from the start
     # axial compression with a lateral pull: sigma3 < 0 (tension) in the cube
-    incs = [ex.Increment(factors=dict(x=-0.05 * p, y=0.0, z=p)) for p in (20e3, 50e3)]
+    incs = [Increment(factors=dict(x=-0.05 * p, y=0.0, z=p)) for p in (20e3, 50e3)]
     hist = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=1e-5, max_steps=20000), progress=False)
     assert all(hist.converged)
     _, s3 = principal_material_kpa(st.stress_tensor())
@@ -255,8 +257,8 @@ def test_non_finite_state_stops_the_run_naming_step_increment_particle(quantity,
             getattr(s, array)[17, 1] = np.nan if array == "v" else np.inf
         return out
 
-    incs = [ex.Increment(factors=dict(x=1e5, y=1e5, z=1e5), label="confine"),
-            ex.Increment(displacements_m={"axial": -1e-6}, label="layer 3")]
+    incs = [Increment(factors=dict(x=1e5, y=1e5, z=1e5), label="confine"),
+            Increment(displacements_m={"axial": -1e-6}, label="layer 3")]
     ex.advance = poisoned
     try:
         with pytest.raises(FloatingPointError) as exc:

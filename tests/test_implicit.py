@@ -5,7 +5,7 @@ answers (elastic, Duncan-Chang, staged placement)."""
 import numpy as np
 import pytest
 
-from dlsm import kernels, measure
+from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
@@ -13,6 +13,10 @@ from dlsm.solvers import explicit as ex
 from dlsm.solvers import implicit as im
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.solvers.run import Increment
+from dlsm.operations import dense_stiffness
+from dlsm.operations import internal_force
+from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 
 E_PA, NU = 30.0e9, 0.3
 
@@ -26,8 +30,8 @@ def _rough_state(seed=0):
     rng = np.random.default_rng(seed)
     st.kn_p *= rng.uniform(0.3, 3.0, st.n_particles)
     st.ks_p *= rng.uniform(0.3, 3.0, st.n_particles)
-    live = np.flatnonzero(st.bond_state == kernels.BOND_ACTIVE)
-    st.bond_state[rng.choice(live, 60, replace=False)] = kernels.BOND_BROKEN
+    live = np.flatnonzero(st.bond_state == BOND_ACTIVE)
+    st.bond_state[rng.choice(live, 60, replace=False)] = BOND_BROKEN
     st.refresh_geometry()
     return st
 
@@ -39,11 +43,11 @@ def test_stiffness_is_the_jacobian_of_the_explicit_force():
     rng = np.random.default_rng(1)
     for _ in range(3):
         u = rng.normal(scale=1e-6, size=(st.n_particles, 3))
-        f = ex.internal_force(st, u)
+        f = internal_force(st, u)
         # f_int is linear in u: K u = -f_int(u) up to the round-off of sums of ~100 terms
         assert np.max(np.abs(K @ u.ravel() + f.ravel())) <= 1e-12 * np.max(np.abs(f))
     # and column by column: the explicit engine's own dense probing of unit displacements
-    Kd = ex.stiffness_matrix(st)
+    Kd = dense_stiffness(st)
     assert np.max(np.abs(K.toarray() - Kd)) <= 1e-12 * np.max(np.abs(Kd))
 
 
@@ -117,7 +121,7 @@ def _relaxation_check(make, increments, tol=1e-5):
 
 
 def test_elastic_cube_same_static_answer():
-    _relaxation_check(_patch_cube, lambda: [ex.Increment(label="load")])
+    _relaxation_check(_patch_cube, lambda: [Increment(label="load")])
 
 
 def _layered_column(staged=True):
@@ -136,8 +140,8 @@ def _layered_column(staged=True):
 
 
 def test_staged_column_same_static_answer():
-    incs = lambda: ([ex.Increment(factors={"gravity": 1.0}, label="L0")]  # noqa: E731
-                    + [ex.Increment(activate=[f"L{k}"], label=f"L{k}") for k in (1, 2)])
+    incs = lambda: ([Increment(factors={"gravity": 1.0}, label="L0")]  # noqa: E731
+                    + [Increment(activate=[f"L{k}"], label=f"L{k}") for k in (1, 2)])
     _relaxation_check(_layered_column, incs)
     # staged is not monolithic: later layers do not load the earlier ones' displacements
     st, cond = _layered_column()
@@ -145,7 +149,7 @@ def test_staged_column_same_static_answer():
     top = st.lattice.sets["L2"]
     assert np.all(st.u[top, 2] < 0)
     st1, cond1 = _layered_column(staged=False)
-    im.quasi_static(st1, cond1, [ex.Increment(factors={"gravity": 1.0})], progress=False)
+    im.quasi_static(st1, cond1, [Increment(factors={"gravity": 1.0})], progress=False)
     # the top settles less when placed last (its u counts from placement): a 1-D bar of three
     # layers t under self-weight w settles 4.5 w t^2/EA at the top when built at once, and
     # 2.5 w t^2/EA (the last layer's weight on the column below it, plus its own) when the
@@ -174,7 +178,7 @@ def _dc_increments(m):
     legs = [(p, p, p) for p in (50e3, 100e3, 200e3)] + [(200e3, 200e3, p) for p in (300e3, 400e3)]
     out, prev = [], np.zeros(3)
     for q in map(np.array, legs):
-        out += [ex.Increment(factors=dict(zip("xyz", prev + (q - prev) * s / m))) for s in range(1, m + 1)]
+        out += [Increment(factors=dict(zip("xyz", prev + (q - prev) * s / m))) for s in range(1, m + 1)]
         prev = q
     return lambda: out
 
@@ -213,7 +217,7 @@ def test_gmres_path_matches_the_direct_solve():
         s = st if direct_below else _patch_cube(8)[0]
         if not direct_below:
             cond.apply(s)
-        system = im.LinearSystem(direct_below=direct_below)
+        system = im.LinearSystem(im.LinearSystemSettings(direct_below=direct_below))
         step = im.equilibrium_step(s, None, 1e-9, system)
         system.close()
         out.append((s.u.copy(), step))

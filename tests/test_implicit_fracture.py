@@ -4,8 +4,6 @@ does not settle halves the increment and the run still ends separated."""
 
 import numpy as np
 import pytest
-
-from dlsm import kernels
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
@@ -13,6 +11,8 @@ from dlsm.solvers import explicit as ex
 from dlsm.solvers import implicit as im
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.solvers.run import Increment
+from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 
 E = 1.0e7  # Pa
 H = 0.01  # m
@@ -40,7 +40,7 @@ def weak_section_bar(scatter: bool):
 
 
 def pulls(n: int) -> list:
-    return [ex.Increment(displacements_m={"pull": k * 0.5 * US}) for k in range(1, n + 1)]
+    return [Increment(displacements_m={"pull": k * 0.5 * US}) for k in range(1, n + 1)]
 
 
 def run_implicit(st, c, incs, settings=im.ImplicitSettings(tol=1e-8)):
@@ -68,10 +68,10 @@ def test_implicit_breaks_the_explicit_crack_and_the_peak_agrees():
     h = ex.quasi_static(st, c, incs, ex.QuasiStaticSettings(tol=EX_TOL, max_steps=5000),
                         measure_sets=["x1"], progress=False)
     f_ex = np.array(h.reaction["x1"])[:, 0]
-    broken_ex = st.bond_state == kernels.BOND_BROKEN
+    broken_ex = st.bond_state == BOND_BROKEN
     lat, st, c, cross = weak_section_bar(scatter=True)
     f_im, den, _, stats = run_implicit(st, c, incs)
-    broken_im = st.bond_state == kernels.BOND_BROKEN
+    broken_im = st.bond_state == BOND_BROKEN
     # the same crack: exactly the weak section, in both solvers
     assert np.array_equal(broken_ex, cross)
     assert np.array_equal(broken_im, cross)
@@ -95,24 +95,24 @@ def test_a_bond_breaks_only_at_un_star_and_never_heals(monkeypatch):
 
     def checked(state, idx):
         un = im.bond_normal_deformation(state)
-        assert np.all(state.bond_state[idx] == kernels.BOND_ACTIVE)  # broken once only
+        assert np.all(state.bond_state[idx] == BOND_ACTIVE)  # broken once only
         assert np.all(un[idx] >= state.un_star[idx])  # Eq. 11: never below u_n*
         seen.append(np.asarray(idx).copy())
         real(state, idx)
 
-    monkeypatch.setattr(im, "break_bonds", checked)
-    incs = pulls(13) + [ex.Increment(displacements_m={"pull": -2 * US})]  # then push back
+    monkeypatch.setattr(im.driver, "break_bonds", checked)  # what the cascade calls
+    incs = pulls(13) + [Increment(displacements_m={"pull": -2 * US})]  # then push back
     _, _, states, _ = run_implicit(st, c, incs)
     assert sum(s.size for s in seen) == cross.sum()
     prev = np.zeros(st.n_bonds, dtype=bool)
     for bs in states:
-        b = bs == kernels.BOND_BROKEN
+        b = bs == BOND_BROKEN
         assert np.all(b[prev])  # never heals, compression included
         prev = b
     un = im.bond_normal_deformation(st)
-    act = st.bond_state == kernels.BOND_ACTIVE
+    act = st.bond_state == BOND_ACTIVE
     assert np.all(un[act] < st.un_star[act])  # settled: no active bond over u_n*
-    assert np.all(st.bforce[st.bond_state == kernels.BOND_BROKEN] == 0.0)
+    assert np.all(st.bforce[st.bond_state == BOND_BROKEN] == 0.0)
 
 
 def test_single_bond_breaks_at_exactly_un_star():
@@ -123,12 +123,12 @@ def test_single_bond_breaks_at_exactly_un_star():
     c.fix_particles([1], (1, 2))
     c.displacement_control("pull", "x1", 0)
     kn = st.bond_stiffness()[0][0]
-    for u, state in ((0.5, kernels.BOND_ACTIVE), (0.875, kernels.BOND_ACTIVE),
-                     (1.0, kernels.BOND_BROKEN), (-0.5, kernels.BOND_BROKEN)):
-        im.quasi_static(st, c, [ex.Increment(displacements_m={"pull": u})], progress=False)
+    for u, state in ((0.5, BOND_ACTIVE), (0.875, BOND_ACTIVE),
+                     (1.0, BOND_BROKEN), (-0.5, BOND_BROKEN)):
+        im.quasi_static(st, c, [Increment(displacements_m={"pull": u})], progress=False)
         assert st.bond_state[0] == state, u
         # the force is k_n u while it holds (round-off of the accumulated increments), zero once broken
-        assert st.fn[0] == pytest.approx(kn * u if state == kernels.BOND_ACTIVE else 0.0, rel=1e-15, abs=0.0)
+        assert st.fn[0] == pytest.approx(kn * u if state == BOND_ACTIVE else 0.0, rel=1e-15, abs=0.0)
 
 
 def test_halving_engages_on_a_cascade_and_the_bar_separates():
@@ -140,7 +140,7 @@ def test_halving_engages_on_a_cascade_and_the_bar_separates():
     assert stats.halvings > 0
     assert max(stats.halvings_per_increment) <= settings.max_halvings
     assert stats.uncapped > 0  # at the smallest sub-increment the cascade ran to its end
-    broken = st.bond_state == kernels.BOND_BROKEN
+    broken = st.bond_state == BOND_BROKEN
     assert np.array_equal(broken, cross)  # the section, nothing else
     for name in ("u", "force", "stress", "bforce"):
         assert np.all(np.isfinite(getattr(st, name))), name
@@ -154,7 +154,7 @@ def test_batched_ties_give_the_same_crack():
     # breaks several per event and still cuts the same section
     lat, st, c, cross = weak_section_bar(scatter=True)
     _, _, _, stats = run_implicit(st, c, pulls(13), im.ImplicitSettings(tol=1e-8, break_band=0.5))
-    assert np.array_equal(st.bond_state == kernels.BOND_BROKEN, cross)
+    assert np.array_equal(st.bond_state == BOND_BROKEN, cross)
     assert stats.break_events < cross.sum()
 
 
@@ -166,7 +166,7 @@ def test_dc_displacement_increment_reaches_its_target():
     c = Conditions(lat)
     c.fix("x0")
     c.displacement_control("pull", "x1", 0)
-    h = im.quasi_static(st, c, [ex.Increment(displacements_m={"pull": 1e-5})], measure_sets=["x1"],
+    h = im.quasi_static(st, c, [Increment(displacements_m={"pull": 1e-5})], measure_sets=["x1"],
                         progress=False)
     idx = lat.sets["x1"]
     assert np.all(st.u[idx, 0] == pytest.approx(1e-5, rel=1e-12))

@@ -5,14 +5,16 @@ lattices with restrained dofs, an unplaced group and, for Duncan-Chang, non-unif
 import numpy as np
 import pytest
 
-from dlsm import kernels, measure
+from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
-from dlsm.solvers import explicit as ex
 from dlsm.solvers import implicit as im
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.solvers.run import Increment
+from dlsm.solvers.implicit.assembly import eliminated_unit, index_dtype
+from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 
 pytest.importorskip("petsc4py")
 
@@ -47,12 +49,12 @@ def test_operator_is_the_assembled_matrix():
         rng = np.random.default_rng(3)
         st.kn_p *= rng.uniform(0.5, 2.0, st.n_particles)  # tangent contrast, as DC leaves
         st.ks_p *= rng.uniform(0.5, 2.0, st.n_particles)
-        live = np.flatnonzero(st.bond_state == kernels.BOND_ACTIVE)
-        st.bond_state[rng.choice(live, 40, replace=False)] = kernels.BOND_BROKEN
+        live = np.flatnonzero(st.bond_state == BOND_ACTIVE)
+        st.bond_state[rng.choice(live, 40, replace=False)] = BOND_BROKEN
         st.refresh_geometry()
         fixed = im.solver_fixed(st)
         assert np.any(~st.active) and np.any(st.dof_fixed)
-        unit = im._unit(st)
+        unit = eliminated_unit(st)
         pat = im.stiffness_pattern(st)
         A = im.stiffness_values(st, pat, fixed, unit)
         import scipy.sparse as sp
@@ -68,7 +70,7 @@ def test_operator_is_the_assembled_matrix():
 
 def _solve(make, matrix_free, increments, settings):
     st, cond = make()
-    system = im.LinearSystem(matrix_free=matrix_free, direct_below=0)
+    system = im.LinearSystem(im.LinearSystemSettings(matrix_free=matrix_free, direct_below=0))
     stats = im.ImplicitStats()
     hist = im.quasi_static(st, cond, increments, settings, progress=False, stats=stats,
                            system=system)
@@ -84,9 +86,9 @@ def test_matrix_free_gives_the_assembled_answer(make):
     the residual, K's condition number ~1e3 on this box: ~1e-6 of the displacement), for DC
     along a load path of several tangent solves."""
     if make is _le:
-        incs = [ex.Increment(label="load")]
+        incs = [Increment(label="load")]
     else:  # DC: pressures scaled by factors, two increments (tangent updates in between)
-        incs = [ex.Increment(label="a"), ex.Increment(activate=[], label="b")]
+        incs = [Increment(label="a"), Increment(activate=[], label="b")]
     settings = im.ImplicitSettings(rtol=1e-10)
     st_a, mode_a, _ = _solve(make, False, incs, settings)
     st_m, mode_m, stats = _solve(make, True, incs, settings)
@@ -104,10 +106,10 @@ def test_path_chosen_by_estimated_memory():
     # the estimate from sampled rows is the full pattern's count (a uniform box: within the
     # surface rows' spread, 20 %), times the documented bytes per block
     pat = im.stiffness_pattern(st)
-    exact = pat.cols.size * 9 * (8 + np.dtype(im._index_dtype()).itemsize) * 2.1
+    exact = pat.cols.size * 9 * (8 + np.dtype(index_dtype()).itemsize) * 2.1
     assert 0.8 * exact < est < 1.2 * exact
     for above, mode in ((0.5 * est, "matrix-free"), (2.0 * est, "assembled")):
-        system = im.LinearSystem(matrix_free_above_bytes=above)
+        system = im.LinearSystem(im.LinearSystemSettings(matrix_free_above_bytes=above))
         system.assemble(st, im.solver_fixed(st))
         assert system.mode == mode
         system.close()

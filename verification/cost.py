@@ -14,13 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from dlsm.io import write_summary
+from verification.convergence import observed_order
 
 SIZES = {"test": (1_000, 8_000), "quick": (1_000, 10_000, 100_000, 1_000_000),
          "full": (1_000, 10_000, 100_000, 1_000_000)}
-
-
-def _exponent(n, t) -> float:
-    return float(np.polyfit(np.log(n), np.log(t), 1)[0]) if len(n) >= 2 else float("nan")
 
 
 def run_cost(level: str, results: Path) -> Path:
@@ -45,11 +42,11 @@ def run_cost(level: str, results: Path) -> Path:
             solve.setdefault(row["method"], []).append((row["particles"], row["wall_s"]))
     N = np.array([r["particles"] for r in rows], float)
     T = np.array([r["step_s"] for r in rows])
-    data = {"step": rows, "step_exponent": _exponent(N, T), "solve": {}, "threads": None}
+    data = {"step": rows, "step_exponent": observed_order(N, T), "solve": {}, "threads": None}
     series = [{"x": N, "y": T, "fmt": "o-", "label": f"DC-DLSM step (N^{data['step_exponent']:.2f})"}]
     for method, pts in solve.items():
         n_, t_ = np.array(pts, float).T
-        p = _exponent(n_, t_)
+        p = observed_order(n_, t_)
         data["solve"][method] = {"particles": n_.tolist(), "wall_s": t_.tolist(), "exponent": p}
         series.append({"x": n_, "y": t_, "fmt": "s--", "label": f"patch time to solution, {method} (N^{p:.2f})"})
     import numba

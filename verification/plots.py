@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from verification.convergence import observed_order  # noqa: E402
+
 
 def line_plot(path: Path, series: list[dict], xlabel: str, ylabel: str, title: str,
               logx: bool = False, logy: bool = False) -> Path:
@@ -45,8 +47,8 @@ def speed_accuracy(path: Path, rows: list[dict], title: str, size_key: str = "si
         e = np.array([max(abs(r["error"]), 1e-16) for r in rr])
         t = np.array([r["wall_s"] for r in rr])
         label = method
-        if len(rr) >= 2 and np.all(e > 0):
-            p = np.polyfit(np.log(h), np.log(e), 1)[0]
+        p = observed_order(h, e)
+        if np.isfinite(p):
             label += f" (order {p:.2f})"
         a1.loglog(h, e, "o-", label=label)
         a2.loglog(t, e, "o-", label=method)

@@ -54,7 +54,7 @@ from pathlib import Path
 
 from dlsm.errors import InputError
 from verification.registry import SCENES, available
-from dlsm.io import _jsonable, write_summary
+from dlsm.io import jsonable, write_summary
 from verification.scene import LEVELS, RunContext, SceneResult
 
 RESULTS = Path("results")
@@ -97,7 +97,7 @@ def run_record(level: str, data: Path | None, options: dict, solver: str) -> dic
     (absolute path), options. Stored in summary.json ("run") and checkpoints/run.json."""
     rec = {"level": level, "solver": solver, "data": str(Path(data).resolve()) if data else None,
            "options": dict(sorted(options.items()))}
-    return json.loads(json.dumps(_jsonable(rec)))
+    return json.loads(json.dumps(jsonable(rec)))
 
 
 def finished_summary(out_dir: Path, record: dict) -> dict | None:
@@ -172,7 +172,7 @@ def run_scene(name: str, level: str, *, data: Path | None, options: dict, solver
 
 class Stopped(KeyboardInterrupt):
     """SIGINT or SIGTERM stopped a run. ``reported``: a solve wrote its checkpoint and said so
-    (the solver calls the previous handler with frame None, see explicit._Interrupts)."""
+    (the solver calls the previous handler with frame None, see dlsm.solvers.run.Interrupts)."""
 
     def __init__(self, signum: int, reported: bool):
         super().__init__(signal.Signals(signum).name)

@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from dlsm.io import _jsonable
+from dlsm.io import jsonable
 
 LEVELS = ("test", "quick", "full")
 
@@ -147,7 +147,7 @@ class SceneResult:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types only (numpy scalars and arrays converted)."""
-        return _jsonable({
+        return jsonable({
             "scene": self.scene,
             "level": self.level,
             "passed": self.passed,

@@ -7,8 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from dlsm.conditions import Conditions
-from dlsm.errors import InputError
 from dlsm.solvers import explicit, implicit
+from dlsm.solvers.run import Increment
+from dlsm.solvers.solve import solve
 from dlsm.state import State
 
 
@@ -28,17 +29,10 @@ def solve_linear(st: State, cond: Conditions, solver: str, measure_sets: list[st
     (:func:`dlsm.solvers.explicit.quasi_static`, :func:`dlsm.solvers.implicit.quasi_static`;
     a scene passes ``**ctx.checkpoint(tag)``, with a tag of its own per solver). The implicit
     solver checkpoints after its one increment and ignores checkpoint_every_steps."""
-    sets = list(measure_sets)
-    if solver == "explicit":
-        hist = explicit.quasi_static(st, cond, [explicit.Increment(label="load")],
-                                     explicit.QuasiStaticSettings(tol=tol, max_steps=200_000),
-                                     measure_sets=sets, checkpoint_path=checkpoint_path,
-                                     checkpoint_every_steps=checkpoint_every_steps, resume=resume)
-    elif solver == "implicit":
-        hist = implicit.quasi_static(st, cond, [explicit.Increment(label="load")],
-                                     implicit.ImplicitSettings(tol=tol), measure_sets=sets,
-                                     checkpoint_path=checkpoint_path, resume=resume)
-    else:
-        raise InputError(f"unknown solver {solver!r} (explicit or implicit)")
+    hist = solve(st, cond, [Increment(label="load")], solver,
+                 explicit_settings=explicit.QuasiStaticSettings(tol=tol, max_steps=200_000),
+                 implicit_settings=implicit.ImplicitSettings(tol=tol),
+                 measure_sets=list(measure_sets), checkpoint_path=checkpoint_path,
+                 checkpoint_every_steps=checkpoint_every_steps, resume=resume)
     return StaticResult(steps=int(sum(hist.steps)), converged=all(hist.converged),
                         reaction={k: np.asarray(v[-1]) for k, v in hist.reaction.items()})

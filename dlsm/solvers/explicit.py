@@ -1,6 +1,7 @@
 """Explicit stepping (Eqs. 11-25): dynamics and the damped quasi-static driver.
 
-One step, with v the half-step velocity that moved the particles to their current u:
+One step (:func:`dlsm.operations.explicit_step`), with v the half-step velocity that moved the
+particles to their current u:
   1. local strain rate of every particle from v (least squares, Eqs. 18-19);
   2. bond forces F^t = F^{t-dt} + k v dt (Eqs. 11, 15-20), breakage check if fracture is on;
   3. per particle: force sum (+ external), fabric stress (Eq. 24), DC update (E_t, nu_t ->
@@ -10,65 +11,24 @@ The total form (linear elastic only) uses u in 1-2 and sets F = k u.
 
 from __future__ import annotations
 
-import os
-import signal
 import sys
-import threading
-import time as _time
-from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-import numba
 import numpy as np
 
-from dlsm import kernels
-from dlsm.conditions import Conditions, activate
+from dlsm import operations as ops
+from dlsm.conditions import Conditions
 from dlsm.errors import InputError
-from dlsm.state import NU_STABLE_MAX, State
 from dlsm.material.models import ElasticMaterial
+from dlsm.solvers.run import (History, Increment, Interrupts, Progress, RunCheckpoint,
+                              check_run_arguments, place_and_check, run_id)
+from dlsm.state import NU_STABLE_MAX, State
 
 
 # --------------------------------------------------------------------------------------------
-class Progress:
-    """A one-line progress bar on stderr, shown only once a run has taken ``after_s`` seconds."""
-
-    def __init__(self, total: int, label: str = "dlsm", after_s: float = 3.0, enabled: bool = True):
-        self.total = max(1, int(total))
-        self.label = label
-        self.t0 = _time.perf_counter()
-        self.after_s = after_s
-        self.enabled = enabled and sys.stderr is not None
-        self.shown = False
-        self._last = 0.0
-
-    def update(self, done: float, note: str = "") -> None:
-        """``done`` out of ``total`` units (may be fractional)."""
-        if not self.enabled:
-            return
-        now = _time.perf_counter()
-        if now - self.t0 < self.after_s or now - self._last < 0.5:
-            return
-        self._last = now
-        self.shown = True
-        frac = min(1.0, done / self.total)
-        bar = "#" * int(30 * frac)
-        elapsed = now - self.t0
-        sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% {elapsed:6.0f} s {note}   ")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
+# the time step and its guards: stability bound, nu limit, non-finite state
 # --------------------------------------------------------------------------------------------
-def particle_stiffness(st: State) -> np.ndarray:
-    """(N,) sum over each particle's active bonds of k_n + |k_s| (N/m)."""
-    out = np.zeros(st.n_particles)
-    kernels.particle_stiffness(st.nbr_ptr, st.nbr_bond, st.bond_state, st.bond_i, st.bond_j,
-                               st.kn_p, st.ks_p, out)
-    return out
+
 
 
 def critical_dt(st: State) -> float:
@@ -77,9 +37,7 @@ def critical_dt(st: State) -> float:
     undamped energy test)."""
     # one parallel pass, no temporaries: sqrt of the least m/K_i, which is min sqrt(m/K_i)
     # exactly (sqrt is monotonic and correctly rounded)
-    return float(np.sqrt(kernels.min_mass_stiffness_ratio(
-        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, st.kn_p, st.ks_p, st.m_inert,
-        st.active, st.dof_fixed, False)))
+    return float(np.sqrt(ops.min_mass_stiffness_ratio(st, moving_only=False)))
 
 
 def set_time_step(st: State) -> float:
@@ -90,19 +48,14 @@ def set_time_step(st: State) -> float:
     return st.dt
 
 
-# --------------------------------------------------------------------------------------------
-# guards: time step, stability limit of nu, non-finite state
-# --------------------------------------------------------------------------------------------
-DT_TOLERANCE = 1e-12  # round-off of dt_safety * critical_dt
+DT_TOLERANCE = 1e-12  # round-off of dt_safety * critical_dt  # round-off of dt_safety * critical_dt
 
 
 def moving_critical_dt(st: State) -> float:
     """min sqrt(m_inert / K_i) (s) over placed particles with bonds and at least one free
     (not restrained) component: particles held in every component do not integrate and cannot
     go unstable. >= :func:`critical_dt`, so a step from :func:`set_time_step` always passes."""
-    return float(np.sqrt(kernels.min_mass_stiffness_ratio(  # as critical_dt, moving only
-        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, st.kn_p, st.ks_p, st.m_inert,
-        st.active, st.dof_fixed, True)))
+    return float(np.sqrt(ops.min_mass_stiffness_ratio(st, moving_only=True)))
 
 
 def check_time_step(st: State) -> None:
@@ -170,7 +123,7 @@ def scale_masses(st: State) -> tuple[float, float]:
     """Mass scaling for quasi-static runs: m_inert_i = K_i (kg, with K_i in N/m) so that every
     particle has the same critical step (1 s of fictitious time); the static solution does not
     depend on the masses. Returns (min, max) of m_inert / m over particles with bonds."""
-    K = particle_stiffness(st)
+    K = ops.particle_stiffness(st)
     ok = K > 0
     st.m_inert[:] = st.mass
     st.m_inert[ok] = K[ok]
@@ -182,6 +135,8 @@ def scale_masses(st: State) -> tuple[float, float]:
     return float(np.min(ratio)), float(np.max(ratio))
 
 
+# --------------------------------------------------------------------------------------------
+# stepping
 # --------------------------------------------------------------------------------------------
 def keep_stable(st: State, mass_scaling: bool, broken: int) -> None:
     """After a chunk of steps: if stiffnesses may have changed (a DC state, or ``broken``
@@ -196,75 +151,21 @@ def keep_stable(st: State, mass_scaling: bool, broken: int) -> None:
 
 
 def advance(st: State, n_steps: int, want_stress: bool = True) -> int:
-    """Take n_steps explicit steps with dt = st.dt. Returns the number of bonds that broke.
+    """Take n_steps explicit steps with dt = st.dt (:func:`dlsm.operations.explicit_step`).
+    Returns the number of bonds that broke.
 
     The stress is recomputed on every DC step and on the last step (if want_stress).
     Refuses (FloatingPointError, one line) a dt above the critical step of the particles that
     move (see :func:`check_time_step`): a step past it grows without bound."""
     if n_steps > 0:
         check_time_step(st)
-    s = st.settings
-    inc = s.form == "incremental"
-    field_ = st.v if inc else st.u
-    scale = st.dt if inc else 1.0
-    alpha = float(st.alpha3d)
-    bgeo = st.bgeo
-    with threads_for(st):
-        return _steps(st, n_steps, want_stress, inc, field_, scale, alpha, bgeo)
-
-
-@contextmanager
-def threads_for(st: State):
-    """One numba thread for lattices below EngineSettings.parallel_min_particles (results are
-    identical for any thread count), the caller's setting otherwise; restored on exit."""
-    threads = numba.get_num_threads()
-    if st.n_particles < st.settings.parallel_min_particles:
-        numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(threads)
-
-
-def _steps(st: State, n_steps: int, want_stress: bool, inc: bool, field_, scale: float,
-           alpha: float, bgeo) -> int:
-    s = st.settings
-    broken_total = 0
-    # the geometry as small codes into a table (bit-identical values, 1/30 of the traffic)
-    bcode, btab = st.bond_geometry()
-    ccode, ctab = st.entry_geometry()  # live codes: refresh_geometry updates them in place
-    for k in range(n_steps):
-        kernels.local_strain(st.nbr_ptr, st.nbr_idx, ccode,
-                                   ctab, field_, st.ainv, st.strain)
-        kernels.surface_stress_update(st.surface_idx, st.surface_normal, st.surface_shear,
-                                      st.active, st.kn_p, st.ks_p, st.strain, scale, inc,
-                                      st.surface_stress)
-        nb = kernels.bond_forces(st.bond_i, st.bond_j, bcode, btab, st.bond_state, field_,
-                                       st.strain, st.kn_p, st.ks_p, st.bforce, scale, inc,
-                                       s.fracture, st.u, st.un_ref, st.un_star, st.just_broken)
-        if nb:
-            broken_total += nb
-            st.refresh_geometry()
-        do_dc = st.is_dc and (st.steps % s.dc_interval == 0)
-        do_stress = do_dc or (want_stress and k == n_steps - 1)
-        kernels.particle_update(
-            st.nbr_ptr, st.nbr_bond, ccode, ctab, st.bforce, st.fext, st.volume,
-            st.active, st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v, st.u, st.force,
-            st.stress, st.surface_stress, do_stress, do_dc, True, st.packed, alpha, st.E_t, st.nu_t, st.kn_p,
-            st.ks_p, st.dc_flags)
-        st.steps += 1
-        st.time += st.dt
-    return broken_total
-
-
-def unbalanced_ratio(st: State) -> float:
-    """See :func:`dlsm.kernels.unbalanced_ratio` (0 at static equilibrium)."""
-    return float(kernels.unbalanced_ratio(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext,
-                                          st.force, st.dof_fixed, st.active))
-
-
-def kinetic_energy(st: State) -> float:
-    return float(kernels.kinetic_energy(st.m_inert, st.v))
+    broken = 0
+    interval = st.settings.dc_interval
+    with ops.threads_for(st):
+        for k in range(n_steps):
+            do_dc = st.is_dc and (st.steps % interval == 0)
+            broken += ops.explicit_step(st, do_dc, want_stress and k == n_steps - 1)
+    return broken
 
 
 def total_energy(st: State) -> float:
@@ -273,15 +174,11 @@ def total_energy(st: State) -> float:
     keeps in st.extra["v_prev"]."""
     v_prev = st.extra.get("v_prev", st.v)
     vm = 0.5 * (v_prev + st.v)
-    return float(kernels.kinetic_energy(st.m_inert, vm)) + stored_energy(st)
+    return ops.kinetic_energy(st, vm) + ops.stored_energy(st)
 
 
-def stored_energy(st: State) -> float:
-    """Bond energy sum F_n^2/(2k_n) + |F_s|^2/(2k_s) (J), for constant stiffnesses."""
-    return float(kernels.bond_energy(st.bond_i, st.bond_j, st.bond_state, st.kn_p, st.ks_p,
-                                     st.bforce))
-
-
+# --------------------------------------------------------------------------------------------
+# the damped quasi-static driver
 # --------------------------------------------------------------------------------------------
 @dataclass
 class RelaxResult:
@@ -310,7 +207,7 @@ def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
         broken += advance(st, n)
         steps += n
         check_finite(st, where)
-        ratio = unbalanced_ratio(st)
+        ratio = ops.unbalanced_ratio(st)
         if not np.isfinite(ratio):
             raise FloatingPointError(f"step {st.steps}, {where}: unbalanced-force ratio is {ratio} "
                                      f"(dt = {st.dt:.3e} s); check nu (stability) and dt_safety")
@@ -323,21 +220,6 @@ def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
         if on_chunk is not None:
             on_chunk(RelaxResult(steps, ratio, False, broken))
     return RelaxResult(steps, ratio, False, broken)
-
-
-@dataclass
-class Increment:
-    """One quasi-static increment.
-
-    factors: load name -> load factor at the end of this increment (loads not named keep
-        their factor); displacements_m: control name -> target displacement (m) at the end;
-    activate: particle sets placed at the start (staged construction); label: for histories.
-    """
-
-    factors: dict[str, float] = field(default_factory=dict)
-    displacements_m: dict[str, float] = field(default_factory=dict)
-    activate: list[str] = field(default_factory=list)
-    label: str = ""
 
 
 @dataclass(frozen=True)
@@ -364,13 +246,9 @@ class QuasiStaticSettings:
     mass_scaling: bool = True
 
 
-# stages of a load ramp (a load factor change applied in this many equal parts)
 LOAD_RAMP_LEVELS = 20
-# ramp steps per particle across the loaded extent (ramp_for). Measured on the 16^3 cube (see
-# QuasiStaticSettings): 19 steps per particle gave q within 2.5 % but eps_vol 2.5e-3 off the
-# material point, 62 per particle 7e-4, 190 per particle 3.9e-4 (implicit 4.4e-4); on the
-# staged dam (1.5 m, 31 particles high) a 1000-step load ramp moved the peak settlement from
-# 1.6 % to 0.2 % below the implicit solver's at no extra steps (the relaxation it replaced).
+
+
 RAMP_STEPS_PER_PARTICLE = 40
 
 
@@ -382,133 +260,6 @@ def ramp_for(lattice, axis: int | None = None, minimum: int = 100) -> int:
     ext = x0.max(axis=0) - x0.min(axis=0)
     across = float(ext[axis] if axis is not None else np.max(ext)) / lattice.spacing + 1.0
     return max(int(minimum), int(np.ceil(RAMP_STEPS_PER_PARTICLE * across)))
-
-
-@dataclass
-class History:
-    """Per increment: label, steps, ratio, converged, load factors, and for every measured set
-    the mean displacement (m, 3) and the sum of support reactions -(net force) (N, 3) and of
-    applied external forces (N, 3)."""
-
-    label: list[str] = field(default_factory=list)
-    steps: list[int] = field(default_factory=list)
-    ratio: list[float] = field(default_factory=list)
-    converged: list[bool] = field(default_factory=list)
-    factors: list[dict] = field(default_factory=list)
-    broken: list[int] = field(default_factory=list)
-    mean_u: dict[str, list] = field(default_factory=dict)
-    reaction: dict[str, list] = field(default_factory=dict)
-    applied: dict[str, list] = field(default_factory=dict)
-    mass_scaling: list[tuple[float, float]] = field(default_factory=list)
-    dt: list[float] = field(default_factory=list)
-
-    def arrays(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """(mean displacement (n_inc, 3), reaction (n_inc, 3)) of a measured set."""
-        return np.array(self.mean_u[name]), np.array(self.reaction[name])
-
-    def to_dict(self) -> dict:
-        return {
-            "label": self.label, "steps": self.steps, "ratio": self.ratio,
-            "converged": self.converged, "factors": self.factors, "broken": self.broken,
-            "mean_u_m": {k: np.asarray(v).tolist() for k, v in self.mean_u.items()},
-            "reaction_n": {k: np.asarray(v).tolist() for k, v in self.reaction.items()},
-            "applied_n": {k: np.asarray(v).tolist() for k, v in self.applied.items()},
-            "mass_scaling_min_max": self.mass_scaling, "dt_s": self.dt,
-        }
-
-
-def record(st: State, hist: History, sets: list[str]) -> None:
-    for name in sets:
-        idx = st.lattice.sets[name]
-        hist.mean_u.setdefault(name, []).append(st.u[idx].mean(axis=0))
-        hist.reaction.setdefault(name, []).append(-st.force[idx].sum(axis=0))
-        hist.applied.setdefault(name, []).append(st.fext[idx].sum(axis=0))
-
-
-class _Interrupts:
-    """While a checkpointed run is going: SIGINT and SIGTERM only set a flag, acted on at the
-    next point where the state is complete (a chunk of relaxation or an increment done), where
-    the run writes a checkpoint, says so in one line on stderr and then stops: it calls the
-    previous handler if that was a function, as ``prev(signum, None)`` (a frame of None tells
-    it the checkpoint is written and reported; Python's default SIGINT handler raises
-    KeyboardInterrupt), and otherwise raises KeyboardInterrupt for SIGINT (a second Ctrl-C
-    before that point interrupts at once) and SystemExit(128 + 15) for SIGTERM. The previous
-    handlers are restored on exit; nothing is installed outside the main thread or when
-    disabled."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled and threading.current_thread() is threading.main_thread()
-        self.pending: int | None = None
-        self.prev: dict[int, object] = {}
-
-    def _handler(self, signum, frame) -> None:
-        if self.pending == signal.SIGINT and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.pending = signum
-
-    def __enter__(self) -> "_Interrupts":
-        if self.enabled:
-            for sig in self.SIGNALS:
-                prev = signal.getsignal(sig)
-                if prev is signal.SIG_IGN:
-                    continue
-                self.prev[sig] = prev
-                signal.signal(sig, self._handler)
-        return self
-
-    def restore(self) -> None:
-        for sig, prev in self.prev.items():
-            signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
-        self.prev = {}
-
-    def __exit__(self, *exc) -> None:
-        self.restore()
-
-    def stop(self, note: str) -> None:
-        """Act on a pending signal (the checkpoint is written): leave the run."""
-        signum = self.pending
-        if signum is None:
-            return
-        prev = self.prev.get(signum)
-        self.restore()
-        name = signal.Signals(signum).name
-        sys.stderr.write(f"dlsm: {name} received: {note}\n")
-        sys.stderr.flush()
-        if callable(prev):
-            prev(signum, None)
-        if signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        raise SystemExit(128 + signum)
-
-
-def _run_id(increments: list[Increment], settings: QuasiStaticSettings, sets: list[str]) -> str:
-    """A fingerprint of a quasi-static run's inputs: a checkpoint resumes only the run that
-    wrote it."""
-    import dataclasses
-    import json
-
-    incs = [[sorted((k, float(v)) for k, v in i.factors.items()),
-             sorted((k, float(v)) for k, v in i.displacements_m.items()), list(i.activate), i.label]
-            for i in increments]
-    return json.dumps([incs, dataclasses.asdict(settings), sets])
-
-
-def check_run_arguments(st: State, measure_sets, checkpoint_path, checkpoint_every_steps: int,
-                        resume: bool) -> list[str]:
-    """Refuse (InputError, one line) a quasi-static run's bad arguments, either driver's:
-    an unknown measured set, a negative checkpoint interval, resume without a path. Returns
-    the measured sets as a list."""
-    sets = list(measure_sets or [])
-    for name in sets:
-        if name not in st.lattice.sets:
-            raise InputError(f"quasi-static: no particle set {name!r} to measure")
-    if checkpoint_every_steps < 0:
-        raise InputError(f"quasi-static: checkpoint_every_steps must be >= 0, got {checkpoint_every_steps}")
-    if resume and checkpoint_path is None:
-        raise InputError("quasi-static: resume needs a checkpoint_path")
-    return sets
 
 
 def quasi_static(st: State, cond: Conditions, increments: list[Increment],
@@ -525,7 +276,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
 
     checkpoint_path: write a checkpoint (:mod:`dlsm.checkpoint`) after every increment and,
     if checkpoint_every_steps > 0, every that many relaxation steps (at the next multiple of
-    check_interval); SIGINT/SIGTERM then write one before the run stops (see _Interrupts).
+    check_interval); SIGINT/SIGTERM then write one before the run stops (see :class:`dlsm.solvers.run.Interrupts`).
     resume: continue from the checkpoint at checkpoint_path if there is one (finished
     increments are skipped, an unfinished one continues where it stopped): ``st`` and
     ``cond`` must be built as for the first run; they are overwritten in place and the result
@@ -535,25 +286,19 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
         raise InputError("quasi-static run needs local damping: engine settings chi > 0")
     check_material(st)
     sets = check_run_arguments(st, measure_sets, checkpoint_path, checkpoint_every_steps, resume)
-    run_id = _run_id(increments, settings, sets)
+    ckf = RunCheckpoint(checkpoint_path, run_id(increments, settings, sets))
     hist = History()
     start_k = 0
     partial = None
-    if resume and os.path.exists(checkpoint_path):
-        from dlsm import checkpoint as ckp
-
-        ck = ckp.read_for_run(checkpoint_path, run_id)
-        ckp.restore_into(st, cond, ck)
+    ck = ckf.resume(st, cond, resume)
+    if ck is not None:
         hist, start_k, partial = ck.history, ck.increment_index, ck.partial
 
     def save(k_done: int, part: dict | None) -> None:
-        if checkpoint_path is not None:
-            from dlsm.checkpoint import save_checkpoint
-
-            save_checkpoint(checkpoint_path, st, cond, hist, k_done, part, {"run": run_id})
+        ckf.save(st, cond, hist, k_done, part)
 
     bar = Progress(len(increments), "dlsm quasi-static", enabled=progress)
-    with _Interrupts(checkpoint_path is not None) as intr:
+    with Interrupts(checkpoint_path is not None) as intr:
         for k in range(start_k, len(increments)):
             incr = increments[k]
             where = f"increment {k + 1}" + (f" {incr.label!r}" if incr.label else "")
@@ -591,15 +336,9 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                         where=where, start=start, on_chunk=on_chunk)
             steps += res.steps
             broken += res.broken
-            hist.label.append(incr.label or f"increment {k + 1}")
-            hist.steps.append(steps)
-            hist.ratio.append(res.ratio)
-            hist.converged.append(res.converged)
-            hist.factors.append(dict(cond.factors))
-            hist.broken.append(broken)
-            hist.mass_scaling.append(ms)
-            hist.dt.append(st.dt)
-            record(st, hist, sets)
+            hist.append(st, cond, sets, label=incr.label or f"increment {k + 1}", steps=steps,
+                        ratio=res.ratio, converged=res.converged, broken=broken,
+                        mass_scaling=ms, dt=st.dt)
             if not res.converged:
                 bar.close()
                 sys.stderr.write(f"dlsm: warning: {hist.label[-1]} stopped at the step cap "
@@ -611,23 +350,6 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                 intr.stop(f"checkpoint after {where} written to {checkpoint_path}")
     bar.close()
     return hist
-
-
-def place_and_check(st: State, cond: Conditions, incr: Increment, k: int) -> None:
-    """An increment's placement (staged construction: the named sets become active, the DC
-    tangent of the new particles is evaluated) and the check that its loads and displacement
-    controls exist; shared by the explicit and implicit drivers."""
-    for s in incr.activate:
-        activate(st, cond.set(s))
-    if incr.activate and st.is_dc:
-        from dlsm.state import update_dc
-        update_dc(st)
-    for name in incr.factors:
-        if name not in cond.loads:
-            raise InputError(f"increment {k}: no load named {name!r} (have {sorted(cond.loads)})")
-    for name in incr.displacements_m:
-        if name not in cond.controls:
-            raise InputError(f"increment {k}: no displacement control {name!r}")
 
 
 def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
@@ -689,7 +411,7 @@ def dynamic(st: State, cond: Conditions, n_steps: int, every: int = 0,
     checkpoint_path: write a checkpoint (:mod:`dlsm.checkpoint`, history None) at the end and,
     if checkpoint_every_steps > 0, every that many steps (at the next chunk end: chunks are
     check_interval steps, or ``every`` if smaller); SIGINT/SIGTERM then write one at the next
-    chunk end and stop (see _Interrupts). resume: continue from the checkpoint at
+    chunk end and stop (see :class:`dlsm.solvers.run.Interrupts`). resume: continue from the checkpoint at
     checkpoint_path if there is one (``st`` and ``cond`` built as for the first run, restored
     in place), bit for bit the uninterrupted run; the callback runs only for the steps taken
     after the resume. A checkpoint of a call with another n_steps or ``every`` is refused."""
@@ -702,30 +424,21 @@ def dynamic(st: State, cond: Conditions, n_steps: int, every: int = 0,
     cond.apply(st)
     if st.dt <= 0:
         set_time_step(st)
-    run_id = f"dynamic n_steps={int(n_steps)} every={int(every)}"
+    ckf = RunCheckpoint(checkpoint_path, f"dynamic n_steps={int(n_steps)} every={int(every)}",
+                        refused=f"another run (not a dynamic run of {n_steps} steps, every {every})")
     done = 0
-    if resume and os.path.exists(checkpoint_path):
-        from dlsm import checkpoint as ckp
-
-        ck = ckp.read_checkpoint(checkpoint_path)
-        if ck.meta.get("run") != run_id:
-            raise InputError(f"{checkpoint_path}: checkpoint written by another run (not a "
-                             f"dynamic run of {n_steps} steps, every {every}); remove it or use "
-                             "another path")
-        ckp.restore_into(st, cond, ck)
+    ck = ckf.resume(st, cond, resume)
+    if ck is not None:
         done = int(ck.partial["done"])
 
     def save() -> None:
-        from dlsm.checkpoint import save_checkpoint
-
-        save_checkpoint(checkpoint_path, st, cond, None, int(done >= n_steps),
-                        {"done": done}, {"run": run_id})
+        ckf.save(st, cond, None, int(done >= n_steps), {"done": done})
 
     bar = Progress(n_steps, "dlsm dynamic", enabled=progress)
     ci = st.settings.check_interval
     chunk = min(ci, every) if every else ci
     last = done
-    with _Interrupts(checkpoint_path is not None) as intr:
+    with Interrupts(checkpoint_path is not None) as intr:
         while done < n_steps:
             n = min(chunk, n_steps - done)
             broken = advance(st, n - 1, want_stress=False) if n > 1 else 0
@@ -748,40 +461,3 @@ def dynamic(st: State, cond: Conditions, n_steps: int, every: int = 0,
                 intr.stop(f"checkpoint at step {st.steps} of the dynamic run written to "
                           f"{checkpoint_path}")
     bar.close()
-
-
-def internal_force(st: State, u: np.ndarray) -> np.ndarray:
-    """(N,3) bond force sum (N) for a displacement field u (m) in the total form with the
-    state's current stiffnesses: the linear operator F_int(u) = -K u of the elastic lattice.
-    Leaves the state untouched (works on copies)."""
-    lat = st.lattice
-    strain = np.zeros_like(st.strain)
-    bforce = np.zeros_like(st.bforce)
-    force = np.zeros_like(st.force)
-    stress = np.zeros_like(st.stress)
-    u = np.ascontiguousarray(u, dtype=float)
-    kernels.local_strain(st.nbr_ptr, st.nbr_idx, *st.entry_geometry(),
-                         u, st.ainv, strain)
-    kernels.bond_forces(st.bond_i, st.bond_j, *st.bond_geometry(), st.bond_state, u, strain, st.kn_p,
-                        st.ks_p, bforce, 1.0, False, False, u, st.un_ref, st.un_star,
-                        np.zeros_like(st.just_broken))
-    kernels.particle_update(
-        st.nbr_ptr, st.nbr_bond, *st.entry_geometry(), bforce, np.zeros_like(st.fext),
-        st.volume, st.active, st.dof_fixed, st.v_presc, st.m_inert, 0.0, 0.0, st.v, st.u, force,
-        stress, np.zeros_like(st.stress), False, False, False, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
-        st.ks_p, st.dc_flags)
-    return force
-
-
-def stiffness_matrix(st: State) -> np.ndarray:
-    """Dense (3N, 3N) linearised stiffness K = -dF_int/du (N/m) by probing unit displacements:
-    small lattices only (stability analysis). Not symmetric (the shear term, SPEC.md)."""
-    N = st.n_particles
-    K = np.zeros((3 * N, 3 * N))
-    e = np.zeros((N, 3))
-    with threads_for(st):
-        for k in range(3 * N):
-            e.flat[k] = 1.0
-            K[:, k] = -internal_force(st, e).ravel()
-            e.flat[k] = 0.0
-    return K

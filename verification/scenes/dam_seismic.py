@@ -33,8 +33,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from dlsm import kernels
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import dam_seismic
 from dlsm.lattice import build_lattice
@@ -44,6 +42,8 @@ from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial
 from verification.plots import line_plot
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
+from dlsm.solvers.run import Increment
+from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 
 NAME = "dam-seismic"
 DESCRIPTION = "bonded dam, gravity + pseudo-static 0.2/0.5/0.8 g, DC rockfill I: broken bonds, centre-line displacement"
@@ -85,7 +85,7 @@ TOLERANCES = {
 
 
 def _broken(st) -> np.ndarray:
-    return st.bond_state == kernels.BOND_BROKEN
+    return st.bond_state == BOND_BROKEN
 
 
 def _attached(st, foundation: np.ndarray) -> np.ndarray:
@@ -93,7 +93,7 @@ def _attached(st, foundation: np.ndarray) -> np.ndarray:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    live = st.bond_state == kernels.BOND_ACTIVE
+    live = st.bond_state == BOND_ACTIVE
     n = st.n_particles
     g = coo_matrix((np.ones(int(live.sum())), (st.bond_i[live], st.bond_j[live])), shape=(n, n))
     _, comp = connected_components(g, directed=False)
@@ -135,7 +135,7 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
     u_start = st.u[crest].copy()  # the stage's start (on resume: restored by the previous stage)
     broken_start = st.n_broken()
     while steps < budget:
-        inc = ex.Increment(factors=factors if j == 0 else {}, label=label)
+        inc = Increment(factors=factors if j == 0 else {}, label=label)
         n = min(CHUNK, budget - steps)
         kwj = {}
         if path is not None:
@@ -333,7 +333,7 @@ def run(ctx: RunContext) -> SceneResult:
     from dlsm.geometry.plot import plot_cracks
 
     last = done[-1]["label"] if done else "gravity"
-    if plot_cracks(lat, st.bond_state == kernels.BOND_BROKEN, st.u, str(ctx.out_dir / "cracks.png"),
+    if plot_cracks(lat, st.bond_state == BOND_BROKEN, st.u, str(ctx.out_dir / "cracks.png"),
                    f"dam-seismic after {last}"):
         files.append("cracks.png")
     return SceneResult(

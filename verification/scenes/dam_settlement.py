@@ -47,10 +47,13 @@ from dlsm.geometry.scenes import dam_settlement
 from dlsm.lattice import build_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit, implicit
+from dlsm.solvers.solve import solve
 from dlsm.state import NU_DC_MAX, EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
+from verification.convergence import observed_order
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
+from dlsm.solvers.run import Increment
 
 NAME = "dam-settlement"
 DESCRIPTION = ("staged 10-layer rockfill dam (DC rockfill III, self-weight): settlement and "
@@ -152,20 +155,13 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
         cond.factors[f"weight_{k}"] = 0.0
     n_sub = N_SUB[solver] if n_sub is None else n_sub
     sub_tag = "" if n_sub == N_SUB[solver] else f"_sub{n_sub}"
-    incs = [explicit.Increment(factors={f"weight_{k}": j / n_sub},
+    incs = [Increment(factors={f"weight_{k}": j / n_sub},
                                activate=[f"layer_{k}"] if j == 1 else [], label=f"layer {k} ({j}/{n_sub})")
             for k in range(1, N_LAYERS + 1) for j in range(1, n_sub + 1)]
-    if solver == "explicit":
-        qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000, ramp_steps=explicit.ramp_for(lat, axis=1))
-        hist = explicit.quasi_static(st, cond, incs, qs,
-                                     **ck(f"{'le' if elastic else 'dc'}_h{h:g}m{sub_tag}"))
-    elif solver == "implicit":
-        hist = implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=1e-5),
-                                     **ck(f"{'le' if elastic else 'dc'}_h{h:g}m_implicit"))
-    else:
-        from dlsm.errors import InputError
-
-        raise InputError(f"unknown solver {solver!r} (explicit or implicit)")
+    tag = f"{'le' if elastic else 'dc'}_h{h:g}m" + (sub_tag if solver == "explicit" else "_implicit")
+    qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000, ramp_steps=explicit.ramp_for(lat, axis=1))
+    hist = solve(st, cond, incs, solver, explicit_settings=qs,
+                 implicit_settings=implicit.ImplicitSettings(tol=1e-5), **ck(tag))
     prof = {}
     for name, (along, comp) in LINES.items():
         y_line = float(scene.lines[name][0, 1]) if name in ON_INTERFACE else None
@@ -199,15 +195,6 @@ def _row(method: str, size_m: float, wall_s: float, error: float, particles=None
     first row's keys)."""
     return {"method": method, "size_m": size_m, "particles": particles, "bonds": bonds, "dofs": dofs,
             "steps": steps, "wall_s": wall_s, "error": error}
-
-
-def observed_order(size_m, error) -> float:
-    """Least-squares slope of log(error) against log(size) (nan with < 2 positive errors)."""
-    h, e = np.asarray(size_m, float), np.asarray(error, float)
-    m = (e > 0) & np.isfinite(e)
-    if np.count_nonzero(m) < 2 or np.unique(h[m]).size < 2:
-        return float("nan")
-    return float(np.polyfit(np.log(h[m]), np.log(e[m]), 1)[0])
 
 
 def _fem_peak_m(fem: dict) -> float:

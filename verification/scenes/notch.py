@@ -78,7 +78,8 @@ AGREEMENT = Tolerance(0.01, "the explicit run's own relaxation error (unbalanced
 TOLERANCES = tolerances("quick")
 
 
-def _conditions(lat) -> Conditions:
+def notch_conditions(lat) -> Conditions:
+    """The plate's restraints and its traction on the right face (module docstring)."""
     cond = Conditions(lat)
     cond.roller("left", 0)
     cond.fix("pin_origin", (1, 2))  # the particles nearest the point restraints
@@ -92,7 +93,7 @@ def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints)
     t0 = time.perf_counter()
     lat = build_lattice(scene, h)
     st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings())
-    res = solve_linear(st, _conditions(lat), solver,
+    res = solve_linear(st, notch_conditions(lat), solver,
                        **ck(f"h{h * 1e3:.4g}mm" + ("" if solver == "explicit" else "_implicit")))
     idx = lat.sets["monitor"]
     y = lat.x0[idx, 1]

@@ -39,8 +39,6 @@ import sys
 import time
 
 import numpy as np
-
-from dlsm import kernels
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notched_tension
 from dlsm.lattice import build_lattice
@@ -48,10 +46,13 @@ from dlsm.material.duncan_chang import PA_KPA, TABLE1, DCSettings
 from dlsm.errors import InputError
 from dlsm.solvers import explicit as ex
 from dlsm.solvers import implicit as im
+from dlsm.solvers.solve import solve
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial
 from verification.plots import line_plot
 from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
+from dlsm.solvers.run import Increment
+from dlsm.bonds import BOND_BROKEN
 
 NAME = "notched-tension"
 DESCRIPTION = "notched specimen in tension, DC rockfill I, u_n* = 0.009 mm: force-displacement, peak, crack path"
@@ -118,7 +119,7 @@ def dc_tensile_strength_pa(h: float, un_star_m: float = UN_STAR_M,
 
 
 def _broken_midpoints(st) -> np.ndarray:
-    b = np.nonzero(st.bond_state == kernels.BOND_BROKEN)[0]
+    b = np.nonzero(st.bond_state == BOND_BROKEN)[0]
     x0 = st.lattice.x0
     return 0.5 * (x0[st.bond_i[b]] + x0[st.bond_j[b]])
 
@@ -170,14 +171,11 @@ def run(ctx: RunContext) -> SceneResult:
     system = im.LinearSystem(sticky=True) if solver == "implicit" else None
     for k in range(1, n_inc + 1):
         u = k * du
-        incr = [ex.Increment(displacements_m={"pull": u}, label=f"u={u:.3e}")]
-        if solver == "implicit":
-            hist = im.quasi_static(st, cond, incr, IMPLICIT, measure_sets=["right"],
-                                   progress=False, stats=stats, system=system,
-                                   **ctx.checkpoint(f"pull_{k}_implicit"))
-        else:
-            hist = ex.quasi_static(st, cond, incr, QS, measure_sets=["right"], progress=False,
-                                   **ctx.checkpoint(f"pull_{k}"))
+        incr = [Increment(displacements_m={"pull": u}, label=f"u={u:.3e}")]
+        tag = f"pull_{k}" + ("_implicit" if solver == "implicit" else "")
+        hist = solve(st, cond, incr, solver, explicit_settings=QS, implicit_settings=IMPLICIT,
+                     measure_sets=["right"], progress=False, stats=stats, system=system,
+                     **ctx.checkpoint(tag))
         steps += hist.steps[0]
         conv.append(bool(hist.converged[0]))
         u_hist.append(u)
@@ -248,7 +246,7 @@ def run(ctx: RunContext) -> SceneResult:
     files.append("crack.png")
     from dlsm.geometry.plot import plot_cracks
 
-    if plot_cracks(lat, st.bond_state == kernels.BOND_BROKEN, st.u, str(ctx.out_dir / "crack_3d.png"),
+    if plot_cracks(lat, st.bond_state == BOND_BROKEN, st.u, str(ctx.out_dir / "crack_3d.png"),
                    "notched tension (DC-DLSM)", view="isometric"):
         files.append("crack_3d.png")
     with open(ctx.out_dir / "broken_bonds.csv", "w") as fh:

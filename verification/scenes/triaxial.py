@@ -46,7 +46,6 @@ import numpy as np
 
 from dlsm import measure
 from dlsm.conditions import Conditions
-from dlsm.errors import InputError
 from dlsm.io import write_snapshot
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.calibration import fit_dc
@@ -54,10 +53,13 @@ from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import DCParams, DCSettings, failure_q_kpa, pack
 from dlsm.material.triaxial_data import TriaxialTest, read_triaxial_csv
 from dlsm.solvers import explicit, implicit
+from dlsm.solvers.solve import SOLVERS, solve
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial
+from verification.convergence import observed_order
 from verification.plots import speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
+from dlsm.solvers.run import Increment
 
 NAME = "triaxial"
 DESCRIPTION = "drained triaxial cube from triaxial data (fit_dc): DLSM vs material point, DC FEM, data"
@@ -99,7 +101,6 @@ SWEEP_N = {"test": (), "quick": (4, 6, 8), "full": (6, 10, 14)}
 # 4 all give the same 337-node mesh; the rows carry the effective node spacing,
 # side / (nodes^(1/3) - 1). side / 12 (5676 dofs) costs 50 s for the same error to 1e-13.
 SWEEP_FEM_DIV = {"test": (), "quick": (8,), "full": (8, 12)}
-SOLVERS = ("explicit", "implicit")
 
 TOLERANCES = {
     "q_rms_rel": Tolerance(0.05, "the issue's 5 % at every pressure: the lattice's boundary layer "
@@ -130,14 +131,11 @@ def shear_targets(eps_max: float, n: int, grading: float = 1.5) -> np.ndarray:
 
 
 def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str], checkpoint: dict | None = None):
-    if solver == "explicit":  # checkpoint: RunContext.checkpoint kwargs
-        qs = explicit.QuasiStaticSettings(tol=tol, max_steps=20000, ramp_steps=explicit.ramp_for(st.lattice))
-        return explicit.quasi_static(st, cond, incs, qs,
-                                     measure_sets=sets, progress=False, **(checkpoint or {}))
-    if solver == "implicit":
-        return implicit.quasi_static(st, cond, incs, implicit.ImplicitSettings(tol=tol, max_iterations=40),
-                                     measure_sets=sets, progress=False, **(checkpoint or {}))
-    raise InputError(f"--solver {solver!r}: explicit or implicit")
+    """The cube's increments by ``solver``; checkpoint: RunContext.checkpoint kwargs."""
+    qs = explicit.QuasiStaticSettings(tol=tol, max_steps=20000, ramp_steps=explicit.ramp_for(st.lattice))
+    return solve(st, cond, incs, solver, explicit_settings=qs,
+                 implicit_settings=implicit.ImplicitSettings(tol=tol, max_iterations=40),
+                 measure_sets=sets, progress=False, **(checkpoint or {}))
 
 
 def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: int, side_m: float,
@@ -159,7 +157,7 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
     p3 = sigma3_kpa * 1e3
     seat = SEAT_FRACTION * p3
     ps = seat * (p3 / seat) ** (np.arange(0, n_consol + 1) / n_consol)
-    incs = [explicit.Increment(factors=dict(x=p, y=p, z=p), label=f"consolidation {p / 1e3:.0f} kPa")
+    incs = [Increment(factors=dict(x=p, y=p, z=p), label=f"consolidation {p / 1e3:.0f} kPa")
             for p in ps]
     tag = f"sigma3_{sigma3_kpa:g}kpa_n{n}_side{side_m * 1e3:g}mm_shear{len(eps_targets)}"  # ck: checkpoint kwargs
     if solver != "explicit":  # its own tags: both solvers may run in one scene run
@@ -169,7 +167,7 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
     L = [measure.effective_length(lat, a) for a in range(3)]
     cond.displacement_control("axial", "z1", 2)
     uz0 = u0["z1"][2]
-    incs = [explicit.Increment(factors=dict(z=0.0), displacements_m={"axial": uz0 - e * L[2]},
+    incs = [Increment(factors=dict(z=0.0), displacements_m={"axial": uz0 - e * L[2]},
                                label=f"shear {100 * e:.2f} %") for e in eps_targets]
     h2 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_shear"))
     area = measure.face_area(lat, "z1")
@@ -282,16 +280,6 @@ def _row(method: str, size_m: float, particles, dofs, steps, increments: int, wa
     return {"method": method, "study": study, "size_m": size_m, "particles": particles, "bonds": bonds,
             "dofs": dofs, "steps": steps, "increments": increments, "wall_s": wall_s, "error": error,
             "sigma3_kpa": sigma3_kpa}
-
-
-def observed_order(size_m, error) -> float:
-    """Least-squares slope of log(error) against log(size): the observed order of convergence
-    (nan with fewer than two positive errors)."""
-    h, e = np.asarray(size_m, float), np.asarray(error, float)
-    m = (e > 0) & np.isfinite(e)
-    if np.count_nonzero(m) < 2 or np.unique(h[m]).size < 2:
-        return float("nan")
-    return float(np.polyfit(np.log(h[m]), np.log(e[m]), 1)[0])
 
 
 def curve_difference(params: DCParams, settings: DCSettings, sigma3_kpa: float, a: dict, b: dict) -> dict:

@@ -1,0 +1,25 @@
+"""The numba kernels of the DLSM engine, over flat arrays (struct of arrays, CSR lists).
+
+- :mod:`dlsm.kernels.step`: what one explicit step runs (Eqs. 11-25): the least-squares local
+  strain, bond forces and breakage, per-particle force sum, fabric stress, Duncan-Chang update
+  and integration, and the bond-geometry tables they read;
+- :mod:`dlsm.kernels.assembly`: the implicit solver's matrices (the lattice stiffness K over
+  its two-hop pattern, the one-hop spring matrix of the matrix-free preconditioner);
+- :mod:`dlsm.kernels.diagnostics`: the stability bound of the time step, the unbalanced-force
+  ratio, energies and momentum, principal stresses, and the central-spring benchmark baseline.
+
+Only :mod:`dlsm.operations` (the engine's named operations) and the implicit assembly call
+them. Conventions (mechanics, SI): tension positive, Pa, m, kg, s. Bonds are ``b = (i, j)``
+with ``i < j`` and unit vector ``n`` from i to j (initial geometry: small strain, like the FEM
+reference). ``u_n > 0`` is elongation, ``F_n > 0`` tension; the force a bond puts on its
+particle i is ``+(F_n n + F_s)`` and on j ``-(F_n n + F_s)``. Symmetric tensors are 6
+components ``xx, yy, zz, xy, yz, xz``. Bond states: :mod:`dlsm.bonds`.
+
+Determinism: every parallel loop writes only its own particle's or bond's entries; particle
+sums are gathered over the CSR neighbour list (no scatter, no atomics) and reductions over
+particles run serially or per fixed block, so results are bit-identical for any number of
+threads. Of ``fastmath`` only ``contract`` is on (a * b + c may become one fused multiply-add,
+decided at compile time, the same for every thread; no reassociation, NaN and inf kept).
+"""
+
+JIT = dict(cache=True, fastmath={"contract"})  # the options of every kernel

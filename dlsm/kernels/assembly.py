@@ -1,0 +1,298 @@
+"""The implicit solver's matrices, assembled directly in CSR (:mod:`dlsm.solvers.implicit`).
+
+The lattice stiffness K (f_int = -K u): its sparsity is particle to particle within two bond
+hops (the shear term couples a bond to its particles' least-squares clusters). Each row block
+is computed by its own particle from the CSR neighbour lists in a fixed order (no scatter):
+deterministic for any thread count. The matrix-free path's preconditioner matrix: the
+lattice's springs as two-particle springs on one bond hop (block CSR, 3x3 blocks, symmetric),
+a cheap stand-in for K. Conventions: :mod:`dlsm.kernels`.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba import prange
+
+from dlsm.kernels import JIT
+
+
+@numba.njit(**JIT)
+def two_hop(i, nbr_ptr, nbr_idx, cgeo):
+    """Sorted unique particles within two active-bond hops of particle i (i included)."""
+    m = 1
+    for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+        if cgeo[k, 3] == 0.0:
+            continue
+        j = nbr_idx[k]
+        m += 1 + (nbr_ptr[j + 1] - nbr_ptr[j])
+    cand = np.empty(m, dtype=np.int64)
+    cand[0] = i
+    m = 1
+    for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+        if cgeo[k, 3] == 0.0:
+            continue
+        j = nbr_idx[k]
+        cand[m] = j
+        m += 1
+        for k2 in range(nbr_ptr[j], nbr_ptr[j + 1]):
+            if cgeo[k2, 3] == 0.0:
+                continue
+            cand[m] = nbr_idx[k2]
+            m += 1
+    cand = np.sort(cand[:m])
+    u = 0
+    for t in range(m):
+        if t == 0 or cand[t] != cand[t - 1]:
+            cand[u] = cand[t]
+            u += 1
+    return cand[:u]
+
+
+@numba.njit(parallel=True, **JIT)
+def stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
+    """Block (3x3) CSR pattern of K over particles: (ptr (N+1,), cols (nnzb,)), row i holding
+    the sorted particles within two active-bond hops of i, i itself always included (so every
+    row has its diagonal block). Active bonds: cgeo[k, 3] != 0 (kernels.csr_geometry)."""
+    n = nbr_ptr.shape[0] - 1
+    cnt = np.zeros(n, dtype=np.int64)
+    for i in prange(n):
+        cnt[i] = two_hop(i, nbr_ptr, nbr_idx, cgeo).shape[0]
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        ptr[i + 1] = ptr[i] + cnt[i]
+    cols = np.empty(ptr[n], dtype=np.int64)
+    for i in prange(n):
+        row = two_hop(i, nbr_ptr, nbr_idx, cgeo)
+        for t in range(row.shape[0]):
+            cols[ptr[i] + t] = row[t]
+    return ptr, cols
+
+@numba.njit(parallel=True, **JIT)
+def stiffness_scalar_pattern(ptr, cols, sptr, sidx):
+    """Scalar CSR pattern (3N x 3N) of a block pattern: row 3i+a holds, for each block column
+    r of row i in order, the columns 3r, 3r+1, 3r+2. sptr (3N+1,), sidx (9 nnzb,) are filled
+    (any integer dtype, e.g. PETSc's)."""
+    n = ptr.shape[0] - 1
+    for i in prange(n):
+        cnt = ptr[i + 1] - ptr[i]
+        for a in range(3):
+            s = 9 * ptr[i] + 3 * a * cnt
+            sptr[3 * i + a] = s
+            for t in range(cnt):
+                r = cols[ptr[i] + t]
+                for c in range(3):
+                    sidx[s + 3 * t + c] = 3 * r + c
+    sptr[3 * n] = 9 * ptr[n]
+
+@numba.njit(inline="always", **JIT)
+def _block_pos(cols, lo, hi, r):
+    """Index of particle r in the sorted cols[lo:hi] (binary search; r is there)."""
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if cols[mid] < r:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+@numba.njit(inline="always", **JIT)
+def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
+    """Eliminate the restrained dofs from particle i's block row (cnt blocks from vals[base],
+    its diagonal block at position pi): a fixed row becomes unit times the identity, a fixed
+    column zero (the solve's K for the free dofs, prescribed values moved to the right side)."""
+    for a in range(3):
+        rs = base + 3 * a * cnt
+        if fixed[i, a]:
+            for t in range(3 * cnt):
+                vals[rs + t] = 0.0
+            vals[rs + 3 * pi + a] = unit
+            continue
+        for t in range(cnt):
+            r = cols[lo + t]
+            for b in range(3):
+                if fixed[r, b]:
+                    vals[rs + 3 * t + b] = 0.0
+
+@numba.njit(parallel=True, **JIT)
+def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, ptr, cols, fixed, unit, vals):
+    """Values of K (N/m) in the scalar CSR layout of stiffness_scalar_pattern: f_int = -K u is
+    the total-form force of bond_forces + particle_update (Eqs. 11-20) for displacements u.
+
+    Per bond of particle i (other end c, m = s n its unit vector seen from i, l0, k_n, k_s the
+    means of the two particles' constants, Eqs. 12, 20):
+      normal (Eq. 11):  f_i += k_n m m^T (u_c - u_i);
+      shear (Eqs. 17-19): f_i += (k_s l0 / 2) P (eps_i + eps_c) m, P = I - m m^T, where
+        eps_p m = sum_q M_pq (u_q - u_p), M_pq = ((w.m) I + w m^T) / 2, w = A_p^-1 d_pq over p's
+        active bonds (d_pq = x0_q - x0_p; ainv as kernels.ls_inverse, zero for a rank-deficient
+        cluster).
+    fixed (N,3) bool: restrained dofs are eliminated, their rows become ``unit`` on the
+    diagonal and zeros elsewhere, their columns zeros in the other rows (the caller moves the
+    prescribed values to the right-hand side). All False gives K itself."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        lo = ptr[i]
+        hi = ptr[i + 1]
+        cnt = hi - lo
+        base = 9 * lo
+        for t in range(9 * cnt):
+            vals[base + t] = 0.0
+        pi = _block_pos(cols, lo, hi, i) - lo
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            lam = cgeo[k, 3]
+            if lam == 0.0:
+                continue
+            c = np.int64(nbr_idx[k])
+            L = abs(lam)
+            m0 = cgeo[k, 0]
+            m1 = cgeo[k, 1]
+            m2 = cgeo[k, 2]
+            kn = 0.5 * (kn_p[i] + kn_p[c])
+            h = 0.25 * (ks_p[i] + ks_p[c]) * L  # k_s l0 / 2
+            pc = _block_pos(cols, lo, hi, c) - lo
+            for a in range(3):
+                ma = m0 if a == 0 else (m1 if a == 1 else m2)
+                for b in range(3):
+                    mb = m0 if b == 0 else (m1 if b == 1 else m2)
+                    v = kn * ma * mb
+                    vals[base + 3 * a * cnt + 3 * pi + b] += v
+                    vals[base + 3 * a * cnt + 3 * pc + b] -= v
+            for e in range(2):
+                p = np.int64(i) if e == 0 else c
+                b00 = ainv[p, 0]
+                b11 = ainv[p, 1]
+                b22 = ainv[p, 2]
+                b01 = ainv[p, 3]
+                b12 = ainv[p, 4]
+                b02 = ainv[p, 5]
+                pp = _block_pos(cols, lo, hi, p) - lo
+                for k2 in range(nbr_ptr[p], nbr_ptr[p + 1]):
+                    L2 = abs(cgeo[k2, 3])
+                    if L2 == 0.0:
+                        continue
+                    q = nbr_idx[k2]
+                    d0 = L2 * cgeo[k2, 0]
+                    d1 = L2 * cgeo[k2, 1]
+                    d2 = L2 * cgeo[k2, 2]
+                    w0 = b00 * d0 + b01 * d1 + b02 * d2
+                    w1 = b01 * d0 + b11 * d1 + b12 * d2
+                    w2 = b02 * d0 + b12 * d1 + b22 * d2
+                    wm = w0 * m0 + w1 * m1 + w2 * m2
+                    pq = _block_pos(cols, lo, hi, q) - lo
+                    # C = h P M_pq = (h/2) ((w.m) (I - 2 m m^T) + w m^T); K_iq -= C, K_ip += C
+                    for a in range(3):
+                        ma = m0 if a == 0 else (m1 if a == 1 else m2)
+                        wa = w0 if a == 0 else (w1 if a == 1 else w2)
+                        for b in range(3):
+                            mb = m0 if b == 0 else (m1 if b == 1 else m2)
+                            cab = wa * mb - 2.0 * wm * ma * mb
+                            if a == b:
+                                cab += wm
+                            cab *= 0.5 * h
+                            vals[base + 3 * a * cnt + 3 * pq + b] -= cab
+                            vals[base + 3 * a * cnt + 3 * pp + b] += cab
+        _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
+
+@numba.njit(parallel=True, **JIT)
+def csr_keep_mask(sptr, vals, drop, mask, counts):
+    """mask[t] |= |vals[t]| > drop * max |row r| for every entry t of CSR row r (the rest:
+    cancellation residue, see dlsm.solvers.implicit.DROP_BELOW); counts[r] = the row's kept
+    entries. Returns the number of entries newly kept."""
+    n = sptr.shape[0] - 1
+    added = 0
+    for r in prange(n):
+        mx = 0.0
+        for t in range(sptr[r], sptr[r + 1]):
+            mx = max(mx, abs(vals[t]))
+        thr = drop * mx
+        c = 0
+        a = 0
+        for t in range(sptr[r], sptr[r + 1]):
+            if not mask[t] and abs(vals[t]) > thr:
+                mask[t] = True
+                a += 1
+            if mask[t]:
+                c += 1
+        counts[r] = c
+        added += a
+    return added
+
+@numba.njit(parallel=True, **JIT)
+def csr_keep_fill(sptr, sidx, vals, mask, indptr, out_idx, out_vals):
+    """The kept entries (csr_keep_mask) of each row, in order, at indptr[r]."""
+    n = sptr.shape[0] - 1
+    for r in prange(n):
+        o = indptr[r]
+        for t in range(sptr[r], sptr[r + 1]):
+            if mask[t]:
+                out_idx[o] = sidx[t]
+                out_vals[o] = vals[t]
+                o += 1
+
+@numba.njit(parallel=True, **JIT)
+def spring_stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
+    """Block CSR pattern (ptr (N+1,), cols (nnzb,)): row i holds the sorted particles {i} and
+    its active-bond neighbours (cgeo[k, 3] != 0), the one-hop stencil."""
+    n = nbr_ptr.shape[0] - 1
+    cnt = np.zeros(n, dtype=np.int64)
+    for i in prange(n):
+        c = 1
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if cgeo[k, 3] != 0.0:
+                c += 1
+        cnt[i] = c
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        ptr[i + 1] = ptr[i] + cnt[i]
+    cols = np.empty(ptr[n], dtype=np.int64)
+    for i in prange(n):
+        lo = ptr[i]
+        t = lo
+        cols[t] = i
+        t += 1
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if cgeo[k, 3] != 0.0:
+                cols[t] = nbr_idx[k]
+                t += 1
+        cols[lo:ptr[i + 1]] = np.sort(cols[lo:ptr[i + 1]])
+    return ptr, cols
+
+@numba.njit(parallel=True, **JIT)
+def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, ptr, cols, fixed, unit,
+                            vals):
+    """Values (N/m, scalar CSR layout of stiffness_scalar_pattern over spring_stiffness_pattern)
+    of the symmetric two-particle spring matrix: per active bond (i, c), m its unit vector,
+    k_n, k_s the means of the two particles' constants (Eqs. 12, 20),
+        S = k_n m m^T + shear k_s (I - m m^T),   S_ii += S,  S_ic -= S
+    (shear = 0: the normal springs of Eq. 11 alone; shear = 1: the shear term of Eqs. 17-19
+    for an affine displacement, k_s P (u_c - u_i), as a two-particle spring). ``fixed``,
+    ``unit``: eliminated dofs as in stiffness_values."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        lo = ptr[i]
+        hi = ptr[i + 1]
+        cnt = hi - lo
+        base = 9 * lo
+        for t in range(9 * cnt):
+            vals[base + t] = 0.0
+        pi = _block_pos(cols, lo, hi, i) - lo
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if cgeo[k, 3] == 0.0:
+                continue
+            c = np.int64(nbr_idx[k])
+            m0 = cgeo[k, 0]
+            m1 = cgeo[k, 1]
+            m2 = cgeo[k, 2]
+            kn = 0.5 * (kn_p[i] + kn_p[c])
+            ks = 0.5 * (ks_p[i] + ks_p[c]) * shear
+            pc = _block_pos(cols, lo, hi, c) - lo
+            for a in range(3):
+                ma = m0 if a == 0 else (m1 if a == 1 else m2)
+                for b in range(3):
+                    mb = m0 if b == 0 else (m1 if b == 1 else m2)
+                    v = (kn - ks) * ma * mb
+                    if a == b:
+                        v += ks
+                    vals[base + 3 * a * cnt + 3 * pi + b] += v
+                    vals[base + 3 * a * cnt + 3 * pc + b] -= v
+        _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)

@@ -1,0 +1,464 @@
+"""The explicit step's kernels (Eqs. 11-25): geometry tables, local strain, bond forces,
+the per-particle update (force sum, fabric stress, Duncan-Chang update, integration) and the
+surface particles' stress share. Conventions: :mod:`dlsm.kernels`."""
+
+from __future__ import annotations
+
+import numba
+from numba import prange
+
+from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
+from dlsm.kernels import JIT
+from dlsm.material.duncan_chang import dc_tangent, spring_constants
+from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_kpa
+
+
+# --------------------------------------------------------------------------------------------
+# bond geometry: least-squares inverses, per-CSR-entry geometry, geometry tables
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **JIT)
+def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, ainv):
+    """ainv[i] (6 comps) = inverse of A_i = sum_j d_ij d_ij^T over particle i's ACTIVE bonds,
+    d_ij = x0_j - x0_i (m). A rank-deficient A (fewer than three independent bonds, e.g. after
+    fracture) gets ainv = 0: that particle contributes no local strain (documented choice)."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        a00 = 0.0
+        a11 = 0.0
+        a22 = 0.0
+        a01 = 0.0
+        a12 = 0.0
+        a02 = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            if bond_state[b] != BOND_ACTIVE:
+                continue
+            L = bgeo[b, 3]
+            d0 = L * bgeo[b, 0]
+            d1 = L * bgeo[b, 1]
+            d2 = L * bgeo[b, 2]
+            a00 += d0 * d0
+            a11 += d1 * d1
+            a22 += d2 * d2
+            a01 += d0 * d1
+            a12 += d1 * d2
+            a02 += d0 * d2
+        c00 = a11 * a22 - a12 * a12
+        c01 = a02 * a12 - a01 * a22
+        c02 = a01 * a12 - a02 * a11
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        tr = (a00 + a11 + a22) / 3.0
+        if tr <= 0.0 or det <= 1e-9 * tr * tr * tr:
+            for c in range(6):
+                ainv[i, c] = 0.0
+            continue
+        inv = 1.0 / det
+        ainv[i, 0] = c00 * inv
+        ainv[i, 1] = (a00 * a22 - a02 * a02) * inv
+        ainv[i, 2] = (a00 * a11 - a01 * a01) * inv
+        ainv[i, 3] = c01 * inv
+        ainv[i, 4] = (a02 * a01 - a00 * a12) * inv
+        ainv[i, 5] = c02 * inv
+
+@numba.njit(parallel=True, **JIT)
+def csr_geometry(nbr_ptr, nbr_idx, nbr_bond, bgeo, bond_state, cgeo):
+    """cgeo[k] = (s n, s l0) for CSR entry k of particle i (s = +1 where i is the bond's i end,
+    -1 where it is the j end), or zeros for a bond that is not active (unplaced or broken): the
+    gathers then stream through cgeo in CSR order instead of reading bond rows at random, and
+    skip dead bonds without reading their state. d_ij = x0_j - x0_i = |s l0| (s n)."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            b = nbr_bond[k]
+            if bond_state[b] != BOND_ACTIVE:
+                for c in range(4):
+                    cgeo[k, c] = 0.0
+                continue
+            sg = 1.0 if nbr_idx[k] > i else -1.0
+            for c in range(4):
+                cgeo[k, c] = sg * bgeo[b, c]
+
+@numba.njit(**JIT)
+def geometry_table(bgeo_bits, max_rows, btab_bits, bcode):
+    """Distinct rows of bgeo (compared bit for bit, as uint64 views) into btab_bits[:T] and
+    bcode[b] = the row of bond b; returns T, or -1 if there are more than max_rows."""
+    nb = bgeo_bits.shape[0]
+    t_n = 0
+    last = 0
+    for b in range(nb):
+        hit = -1
+        if t_n > 0 and (bgeo_bits[b, 0] == btab_bits[last, 0] and bgeo_bits[b, 1] == btab_bits[last, 1]
+                        and bgeo_bits[b, 2] == btab_bits[last, 2] and bgeo_bits[b, 3] == btab_bits[last, 3]):
+            hit = last
+        else:
+            for t in range(t_n):
+                if (bgeo_bits[b, 0] == btab_bits[t, 0] and bgeo_bits[b, 1] == btab_bits[t, 1]
+                        and bgeo_bits[b, 2] == btab_bits[t, 2] and bgeo_bits[b, 3] == btab_bits[t, 3]):
+                    hit = t
+                    break
+        if hit < 0:
+            if t_n == max_rows:
+                return -1
+            for c in range(4):
+                btab_bits[t_n, c] = bgeo_bits[b, c]
+            hit = t_n
+            t_n += 1
+        bcode[b] = hit
+        last = hit
+    return t_n
+
+@numba.njit(parallel=True, **JIT)
+def csr_codes(nbr_ptr, nbr_idx, nbr_bond, bcode, n_rows, ccode):
+    """ccode[k] = bcode[b] for CSR entry k of particle i at the bond's i end, bcode[b] + n_rows
+    at its j end: rows of the signed table (btab; -btab), i.e. cgeo's (s n, s l0)."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            c = bcode[nbr_bond[k]]
+            ccode[k] = c if nbr_idx[k] > i else c + n_rows
+
+@numba.njit(parallel=True, **JIT)
+def csr_live_codes(nbr_bond, bond_state, ccode, dead, out):
+    """out[k] = ccode[k] where entry k's bond is active, else ``dead`` (the geometry table's
+    last row, zeros): the per-particle gathers then skip dead entries without reading
+    bond_state."""
+    for k in prange(ccode.shape[0]):
+        out[k] = ccode[k] if bond_state[nbr_bond[k]] == BOND_ACTIVE else dead
+
+
+# --------------------------------------------------------------------------------------------
+# local strain (rate) by least squares, symmetric part (Eqs. 18-19)
+# --------------------------------------------------------------------------------------------
+@numba.njit(inline="always", **JIT)
+def _ls_store(i, s00, s01, s02, s10, s11, s12, s20, s21, s22, ainv, out):
+    """out[i] = sym(S A_i^-1), S = sum (f_j - f_i) d^T (Eqs. 18-19)."""
+    b00 = ainv[i, 0]
+    b11 = ainv[i, 1]
+    b22 = ainv[i, 2]
+    b01 = ainv[i, 3]
+    b12 = ainv[i, 4]
+    b02 = ainv[i, 5]
+    # G = S A^-1 (A^-1 symmetric)
+    g00 = s00 * b00 + s01 * b01 + s02 * b02
+    g11 = s10 * b01 + s11 * b11 + s12 * b12
+    g22 = s20 * b02 + s21 * b12 + s22 * b22
+    g01 = s00 * b01 + s01 * b11 + s02 * b12
+    g10 = s10 * b00 + s11 * b01 + s12 * b02
+    g12 = s10 * b02 + s11 * b12 + s12 * b22
+    g21 = s20 * b01 + s21 * b11 + s22 * b12
+    g02 = s00 * b02 + s01 * b12 + s02 * b22
+    g20 = s20 * b00 + s21 * b01 + s22 * b02
+    out[i, 0] = g00
+    out[i, 1] = g11
+    out[i, 2] = g22
+    out[i, 3] = 0.5 * (g01 + g10)
+    out[i, 4] = 0.5 * (g12 + g21)
+    out[i, 5] = 0.5 * (g02 + g20)
+
+@numba.njit(parallel=True, **JIT)
+def local_strain(nbr_ptr, nbr_idx, ccode, ctab, field, ainv, out):
+    """Least-squares local strain (rate), with the entry geometry ctab[ccode[k]] = (s n, s l0)
+    (State.entry_geometry: the live codes, where an entry whose bond is not active has the
+    table's last row, all zeros, and is skipped) (Eqs. 18-19):
+    out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
+
+    ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
+    (m -> strain; total form). Tension positive."""
+    n = nbr_ptr.shape[0] - 1
+    dead = ctab.shape[0] - 1
+    for i in prange(n):
+        s00 = 0.0
+        s01 = 0.0
+        s02 = 0.0
+        s10 = 0.0
+        s11 = 0.0
+        s12 = 0.0
+        s20 = 0.0
+        s21 = 0.0
+        s22 = 0.0
+        f0 = field[i, 0]
+        f1 = field[i, 1]
+        f2 = field[i, 2]
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            g = ccode[k]
+            if g == dead:
+                continue
+            L = abs(ctab[g, 3])
+            j = nbr_idx[k]
+            d0 = L * ctab[g, 0]
+            d1 = L * ctab[g, 1]
+            d2 = L * ctab[g, 2]
+            g0 = field[j, 0] - f0
+            g1 = field[j, 1] - f1
+            g2 = field[j, 2] - f2
+            s00 += g0 * d0
+            s01 += g0 * d1
+            s02 += g0 * d2
+            s10 += g1 * d0
+            s11 += g1 * d1
+            s12 += g1 * d2
+            s20 += g2 * d0
+            s21 += g2 * d1
+            s22 += g2 * d2
+        _ls_store(i, s00, s01, s02, s10, s11, s12, s20, s21, s22, ainv, out)
+
+
+# --------------------------------------------------------------------------------------------
+# bond forces (Eqs. 11, 14-20) and breakage
+# --------------------------------------------------------------------------------------------
+@numba.njit(inline="always", **JIT)
+def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bforce, scale, incremental):
+    """Bond b = (i, j) with geometry row geo[g] = (n, l0) (bgeo with g = b, or a geometry
+    table with g = the bond's code)."""
+    nx = geo[g, 0]
+    ny = geo[g, 1]
+    nz = geo[g, 2]
+    L = geo[g, 3]
+    # Eqs. 15-16: normal relative velocity (or displacement)
+    dn = (nx * (field[j, 0] - field[i, 0]) + ny * (field[j, 1] - field[i, 1])
+          + nz * (field[j, 2] - field[i, 2]))
+    # Eq. 19: bond strain = mean of the particles' local strains
+    e00 = 0.5 * (strain[i, 0] + strain[j, 0])
+    e11 = 0.5 * (strain[i, 1] + strain[j, 1])
+    e22 = 0.5 * (strain[i, 2] + strain[j, 2])
+    e01 = 0.5 * (strain[i, 3] + strain[j, 3])
+    e12 = 0.5 * (strain[i, 4] + strain[j, 4])
+    e02 = 0.5 * (strain[i, 5] + strain[j, 5])
+    # Eq. 18: w = eps_b . n l, shear part w - (w . n) n
+    w0 = (e00 * nx + e01 * ny + e02 * nz) * L
+    w1 = (e01 * nx + e11 * ny + e12 * nz) * L
+    w2 = (e02 * nx + e12 * ny + e22 * nz) * L
+    wn = w0 * nx + w1 * ny + w2 * nz
+    # Eqs. 12, 20: bond stiffness = mean of the two particles' values
+    kn = 0.5 * (kn_p[i] + kn_p[j]) * scale
+    ks = 0.5 * (ks_p[i] + ks_p[j]) * scale
+    if incremental:  # Eqs. 11, 17
+        bforce[b, 0] += kn * dn
+        bforce[b, 1] += ks * (w0 - wn * nx)
+        bforce[b, 2] += ks * (w1 - wn * ny)
+        bforce[b, 3] += ks * (w2 - wn * nz)
+    else:
+        bforce[b, 0] = kn * dn
+        bforce[b, 1] = ks * (w0 - wn * nx)
+        bforce[b, 2] = ks * (w1 - wn * ny)
+        bforce[b, 3] = ks * (w2 - wn * nz)
+
+@numba.njit(inline="always", **JIT)
+def _coded_bond(b, i, j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bforce, scale,
+                incremental, fracture, u, un_ref, un_star, just_broken):
+    """Bond b = (i, j)'s update as :func:`bond_forces` (Eqs. 11, 14-20; breakage check first if
+    fracture) with its geometry btab[bcode[b]] = (n, l0). Returns 1 if it broke, else 0."""
+    g = bcode[b]
+    if fracture:
+        un = (btab[g, 0] * (u[j, 0] - u[i, 0]) + btab[g, 1] * (u[j, 1] - u[i, 1])
+              + btab[g, 2] * (u[j, 2] - u[i, 2]) - un_ref[b])
+        if un >= un_star[b]:  # Eq. 11: the spring holds only while u_n < u_n*
+            bond_state[b] = BOND_BROKEN
+            just_broken[b] = 1
+            for c in range(4):
+                bforce[b, c] = 0.0
+            return 1
+    _bond_update(b, g, i, j, btab, field, strain, kn_p, ks_p, bforce, scale, incremental)
+    return 0
+
+@numba.njit(parallel=True, **JIT)
+def bond_forces(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bforce,
+                scale, incremental, fracture, u, un_ref, un_star, just_broken):
+    """Update the normal force F_n (N, tension positive) and shear force vector F_s (N) of every
+    active bond (bforce rows), with the bond geometry btab[bcode[b]] = (n, l0)
+    (State.geometry_codes). Returns the number of bonds that broke in this call.
+
+    incremental (Eqs. 11, 17): F_n += k_n (n . (v_j - v_i)) dt, F_s += k_s l (P_n eps_dot_b n) dt
+        with field = velocities, strain = local strain rates, scale = dt.
+    total: F_n = k_n n . (u_j - u_i), F_s = k_s l P_n eps_b n with field = displacements,
+        strain = local strains, scale = 1 (the linear-elastic check of the incremental form).
+    k_n, k_s of the bond: mean of its two particles' values (Eqs. 12, 20); eps_b = mean of the two
+    particles' local strains (Eq. 19); P_n = I - n n^T removes the normal part (Eq. 18).
+    fracture: before the update, a bond whose normal deformation u_n = n . (u_j - u_i) - un_ref
+    (Eq. 14, small-strain form, counted from the bond's placement) reaches un_star (m) breaks:
+    normal and shear spring together, forces set to zero, state BOND_BROKEN for good."""
+    nbroken = 0
+    for b in prange(bond_i.shape[0]):
+        if bond_state[b] != BOND_ACTIVE:
+            continue
+        nbroken += _coded_bond(b, bond_i[b], bond_j[b], bcode, btab, bond_state, field, strain,
+                               kn_p, ks_p, bforce, scale, incremental, fracture, u, un_ref,
+                               un_star, just_broken)
+    return nbroken
+
+
+# --------------------------------------------------------------------------------------------
+# per particle: force sum, fabric stress (Eq. 24), DC update (Eqs. 2-10, 12, 20), integration
+# (Eqs. 21-23)
+# --------------------------------------------------------------------------------------------
+@numba.njit(inline="always", **JIT)
+def _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u):
+    minv = dt / m_inert[i]
+    for c in range(3):
+        a = f0 if c == 0 else (f1 if c == 1 else f2)
+        if dof_fixed[i, c]:
+            vc = v_presc[i, c]
+        else:
+            vc = v[i, c]
+            if chi > 0.0 and vc != 0.0:  # Eq. 23, local non-viscous damping
+                a -= chi * abs(a) * (1.0 if vc > 0.0 else -1.0)
+            vc += a * minv  # Eq. 21
+        v[i, c] = vc
+        u[i, c] += vc * dt  # Eq. 22
+
+@numba.njit(inline="always", **JIT)
+def _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags):
+    """Particle i's DC update from its stress (Pa, tension +): compression-positive kPa
+    principal stresses, (E_t, nu_t) (Eqs. 2-5, 10), k_n, k_s (Eqs. 12, 20)."""
+    sig1, sig3 = principal_kpa(
+        stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
+        stress[i, 5])
+    e_kpa, nu, fl = dc_tangent(sig1, sig3, packed)
+    e_pa = e_kpa * 1000.0
+    kn, ks = spring_constants(e_pa, nu, alpha3d)
+    E_t[i] = e_pa
+    nu_t[i] = nu
+    kn_p[i] = kn
+    ks_p[i] = ks
+    dc_flags[i] = fl
+
+@numba.njit(inline="always", **JIT)
+def _coded_particle(i, nbr_ptr, nbr_bond, ccode, ctab, bforce, fext, volume, active,
+                    dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress, surface,
+                    do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
+                    dc_flags):
+    """Particle i's part of the particle update (force sum, Eq. 24 stress, DC update,
+    Eqs. 21-23) with the live entry geometry ctab[ccode[k]] = (s n, s l0); entries with the
+    table's last row (bonds that are not active) are skipped."""
+    dead = ctab.shape[0] - 1
+    f0 = fext[i, 0]
+    f1 = fext[i, 1]
+    f2 = fext[i, 2]
+    if do_stress:
+        s00 = 0.0
+        s11 = 0.0
+        s22 = 0.0
+        s01 = 0.0
+        s12 = 0.0
+        s02 = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            g = ccode[k]
+            if g == dead:
+                continue
+            b = nbr_bond[k]
+            nx = ctab[g, 0]
+            ny = ctab[g, 1]
+            nz = ctab[g, 2]
+            lam = ctab[g, 3]
+            F = bforce[b, 0]
+            if lam >= 0.0:
+                g0 = F * nx + bforce[b, 1]
+                g1 = F * ny + bforce[b, 2]
+                g2 = F * nz + bforce[b, 3]
+            else:
+                g0 = F * nx - bforce[b, 1]
+                g1 = F * ny - bforce[b, 2]
+                g2 = F * nz - bforce[b, 3]
+            f0 += g0
+            f1 += g1
+            f2 += g2
+            L = abs(lam)  # Eq. 24
+            g0 *= L
+            g1 *= L
+            g2 *= L
+            s00 += g0 * nx
+            s11 += g1 * ny
+            s22 += g2 * nz
+            s01 += g0 * ny + g1 * nx
+            s12 += g1 * nz + g2 * ny
+            s02 += g0 * nz + g2 * nx
+        force[i, 0] = f0
+        force[i, 1] = f1
+        force[i, 2] = f2
+        c = 0.5 / volume[i]
+        stress[i, 0] = c * s00 + surface[i, 0]
+        stress[i, 1] = c * s11 + surface[i, 1]
+        stress[i, 2] = c * s22 + surface[i, 2]
+        stress[i, 3] = 0.5 * c * s01 + surface[i, 3]
+        stress[i, 4] = 0.5 * c * s12 + surface[i, 4]
+        stress[i, 5] = 0.5 * c * s02 + surface[i, 5]
+        if active[i] and do_dc:
+            _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags)
+    else:
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            g = ccode[k]
+            if g == dead:
+                continue
+            b = nbr_bond[k]
+            F = bforce[b, 0]
+            if ctab[g, 3] >= 0.0:
+                f0 += F * ctab[g, 0] + bforce[b, 1]
+                f1 += F * ctab[g, 1] + bforce[b, 2]
+                f2 += F * ctab[g, 2] + bforce[b, 3]
+            else:
+                f0 += F * ctab[g, 0] - bforce[b, 1]
+                f1 += F * ctab[g, 1] - bforce[b, 2]
+                f2 += F * ctab[g, 2] - bforce[b, 3]
+        force[i, 0] = f0
+        force[i, 1] = f1
+        force[i, 2] = f2
+    if do_integrate and active[i]:
+        _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
+
+@numba.njit(parallel=True, **JIT)
+def particle_update(nbr_ptr, nbr_bond, ccode, ctab, bforce, fext, volume,
+                    active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
+                    surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
+                    kn_p, ks_p, dc_flags):
+    """Per particle, with the live entry geometry ctab[ccode[k]] = (s n, s l0)
+    (State.entry_geometry; bonds that are not active are skipped). For each particle i
+    (independent of the others, so race-free):
+
+    force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
+    do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
+        + surface[i], the share of the bonds a surface particle lacks (surface_stress_update)
+    do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
+        (:func:`principal_kpa`), (E_t, nu_t) = dc_tangent
+        (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
+        dc_flags[i] = that call's cap flags.
+    do_integrate: v += (F - chi |F| sgn(v)) dt / m (Eqs. 21, 23, per component; chi = 0 gives
+        Eq. 21), or v = v_presc on restrained components; u += v dt (Eq. 22). Inactive
+        particles (not placed yet) stay at rest."""
+    for i in prange(nbr_ptr.shape[0] - 1):
+        _coded_particle(i, nbr_ptr, nbr_bond, ccode, ctab, bforce, fext, volume,
+                        active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
+                        surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
+                        kn_p, ks_p, dc_flags)
+
+
+# --------------------------------------------------------------------------------------------
+# surface particles: the share of Eq. 24 of the bonds they lack
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **JIT)
+def surface_stress_update(sidx, s_normal, s_shear, active, kn_p, ks_p, strain, scale,
+                          incremental, surface):
+    """surface[i] (+)= (k_n,i A_i + k_s,i B_i) strain[i] scale for the surface particles sidx.
+
+    A particle on the solid's surface lacks some bonds of the lattice's stencil, so Eq. 24 over
+    its own bonds undercounts its stress (by ~10-25 % for in-plane components) and shows a
+    spurious normal stress. Each missing bond is given the force it would carry under the
+    particle's own least-squares strain, f = k_n l (n.eps n) n + k_s l (eps n - (n.eps n) n)
+    (Eqs. 12, 18, 20 with eps_bond = eps_i), and its Eq. 24 share l sym(f (x) n)/(2 V') is added:
+    A_i, B_i (6x6, Voigt xx yy zz xy yz xz, tensor shear components) are these shares per unit
+    k_n and k_s. Uniform strain then gives the bulk stress at every surface particle. Forces
+    are unchanged: this is the stress measurement only (and what the DC update reads).
+    incremental: strain = strain rate, scale = dt, accumulated; else strain = total strain."""
+    for a in prange(sidx.shape[0]):
+        i = sidx[a]
+        if not active[i]:
+            continue
+        kn = kn_p[i] * scale
+        ks = ks_p[i] * scale
+        for r in range(6):
+            acc = 0.0
+            for c in range(6):
+                acc += (kn * s_normal[a, r, c] + ks * s_shear[a, r, c]) * strain[i, c]
+            if incremental:
+                surface[i, r] += acc
+            else:
+                surface[i, r] = acc

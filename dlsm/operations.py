@@ -1,0 +1,219 @@
+"""The engine's named operations on a :class:`dlsm.state.State`: the only callers of the step
+kernels (:mod:`dlsm.kernels.step`), used by the explicit and the implicit solver alike.
+
+- :func:`explicit_step`: one step of Eqs. 11-25 (strain rate, bond forces with breakage,
+  force sum, fabric stress, DC update, integration);
+- :func:`add_increment`: the bond forces of a displacement increment (the implicit twin of a
+  step's force update, F += k du);
+- :func:`update_stress_and_tangent`: force sum, fabric stress (Eq. 24) and, for Duncan-Chang,
+  E_t, nu_t and the spring constants per particle, without motion;
+- :func:`internal_force`: the total-form force of a displacement field with the current
+  stiffnesses (the linear operator -K u the implicit solver's K is the Jacobian of);
+- :func:`unbalanced_ratio`, energies, and :func:`dense_stiffness` (small lattices).
+
+SI units, tension positive (see :mod:`dlsm.kernels`).
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+
+from dlsm.kernels import diagnostics, step
+
+if TYPE_CHECKING:
+    from dlsm.state import State
+
+
+@contextmanager
+def threads_for(st: State):
+    """One numba thread for lattices below EngineSettings.parallel_min_particles (results are
+    identical for any thread count), the caller's setting otherwise; restored on exit."""
+    threads = numba.get_num_threads()
+    if st.n_particles < st.settings.parallel_min_particles:
+        numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(threads)
+
+
+def _particles(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.ndarray,
+               stress: np.ndarray, surface: np.ndarray, *, do_stress: bool, do_dc: bool,
+               do_integrate: bool, chi: float = 0.0, dt: float = 0.0) -> None:
+    """The per-particle pass (kernels.step.particle_update) over the live entry geometry:
+    force = fext + bond forces; with do_stress the fabric stress (+ surface share), with do_dc
+    the DC update of E_t, nu_t, k_n, k_s, with do_integrate Eqs. 21-23 on st.v and st.u."""
+    ccode, ctab = st.entry_geometry()
+    step.particle_update(
+        st.nbr_ptr, st.nbr_bond, ccode, ctab, bforce, fext, st.volume, st.active, st.dof_fixed,
+        st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface, do_stress, do_dc,
+        do_integrate, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p, st.ks_p,
+        st.dc_flags)
+
+
+def _bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarray,
+               scale: float, incremental: bool, fracture: bool, just_broken: np.ndarray) -> int:
+    """Bond forces (kernels.step.bond_forces) from ``field`` and the local ``strain``;
+    returns the number of bonds that broke."""
+    bcode, btab = st.bond_geometry()
+    return step.bond_forces(st.bond_i, st.bond_j, bcode, btab, st.bond_state, field, strain,
+                            st.kn_p, st.ks_p, bforce, scale, incremental, fracture, st.u,
+                            st.un_ref, st.un_star, just_broken)
+
+
+def local_strain(st: State, field: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """out = the least-squares local strain of ``field`` (velocity: strain rate, 1/s;
+    displacement: strain) per particle over its active bonds (Eqs. 18-19), tension +."""
+    ccode, ctab = st.entry_geometry()
+    step.local_strain(st.nbr_ptr, st.nbr_idx, ccode, ctab, field, st.ainv, out)
+    return out
+
+
+def _surface_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
+                  surface: np.ndarray) -> None:
+    step.surface_stress_update(st.surface_idx, st.surface_normal, st.surface_shear, st.active,
+                               st.kn_p, st.ks_p, strain, scale, incremental, surface)
+
+
+def explicit_step(st: State, do_dc: bool, do_stress: bool) -> int:
+    """One explicit step with dt = st.dt: local strain rate (or strain, total form), bond forces
+    F += k v dt (Eqs. 11, 15-20) with breakage if fracture is on, then per particle the force
+    sum, stress (if do_stress or do_dc), DC update (if do_dc) and v, u (Eqs. 21-23). Returns the
+    number of bonds that broke (their particles' geometry is refreshed at once)."""
+    inc = st.settings.form == "incremental"
+    field = st.v if inc else st.u
+    scale = st.dt if inc else 1.0
+    local_strain(st, field, st.strain)
+    _surface_pass(st, st.strain, scale, inc, st.surface_stress)
+    broken = _bond_pass(st, field, st.strain, st.bforce, scale, inc, st.settings.fracture,
+                        st.just_broken)
+    if broken:
+        st.refresh_geometry()
+    _particles(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress,
+               do_stress=do_stress or do_dc, do_dc=do_dc, do_integrate=True,
+               chi=st.settings.chi, dt=st.dt)
+    st.steps += 1
+    st.time += st.dt
+    return broken
+
+
+def add_increment(st: State, du: np.ndarray) -> None:
+    """Move the particles by ``du`` (N, 3), m, and add the bond forces it makes with the current
+    tangent stiffnesses, F += k du (Eqs. 11, 17; no breakage check), and its surface stress
+    share; the force sum and stress are left to :func:`update_stress_and_tangent`."""
+    st.u += du
+    strain = local_strain(st, du, np.zeros_like(st.strain))
+    _surface_pass(st, strain, 1.0, True, st.surface_stress)
+    _bond_pass(st, du, strain, st.bforce, 1.0, True, False, st.just_broken)
+
+
+def update_stress_and_tangent(st: State, dc: bool) -> None:
+    """force = f_ext + bond forces and the fabric stress (Eq. 24) of the current bond forces;
+    with ``dc`` also E_t, nu_t, k_n, k_s per placed particle (Eqs. 2-10, 12, 20). No motion."""
+    _particles(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress,
+               do_stress=True, do_dc=dc, do_integrate=False)
+
+
+@dataclass
+class ForceWork:
+    """Scratch arrays of :func:`internal_force` (reused between calls of one lattice)."""
+
+    strain: np.ndarray
+    bforce: np.ndarray
+    force: np.ndarray
+    fext: np.ndarray
+    stress: np.ndarray
+    surface: np.ndarray
+    just_broken: np.ndarray
+
+    @classmethod
+    def for_state(cls, st: State) -> "ForceWork":
+        N = st.n_particles
+        return cls(strain=np.zeros_like(st.strain), bforce=np.zeros_like(st.bforce),
+                   force=np.zeros((N, 3)), fext=np.zeros((N, 3)), stress=np.zeros_like(st.stress),
+                   surface=np.zeros_like(st.stress), just_broken=np.zeros_like(st.just_broken))
+
+
+def internal_force(st: State, u: np.ndarray, work: ForceWork | None = None) -> np.ndarray:
+    """(N, 3) bond force sum (N) of a displacement field u (m) in the total form with the
+    state's current stiffnesses: F_int(u) = -K u, linear in u (Eqs. 11, 17-20). The state is
+    untouched; the result lives in ``work.force`` (a new ForceWork if None)."""
+    w = ForceWork.for_state(st) if work is None else work
+    u = np.ascontiguousarray(u, dtype=float)
+    local_strain(st, u, w.strain)
+    w.bforce[:] = 0.0  # bonds that are not active keep zero force
+    _bond_pass(st, u, w.strain, w.bforce, 1.0, False, False, w.just_broken)
+    _particles(st, w.bforce, w.fext, w.force, w.stress, w.surface, do_stress=False,
+               do_dc=False, do_integrate=False)
+    return w.force
+
+
+def dense_stiffness(st: State) -> np.ndarray:
+    """Dense (3N, 3N) linearised stiffness K = -dF_int/du (N/m) by probing unit displacements:
+    small lattices only (stability analysis). Not symmetric (the shear term)."""
+    N = st.n_particles
+    K = np.zeros((3 * N, 3 * N))
+    e = np.zeros((N, 3))
+    work = ForceWork.for_state(st)
+    with threads_for(st):
+        for k in range(3 * N):
+            e.flat[k] = 1.0
+            K[:, k] = -internal_force(st, e, work).ravel()
+            e.flat[k] = 0.0
+    return K
+
+
+# --------------------------------------------------------------------------------------------
+# diagnostics
+# --------------------------------------------------------------------------------------------
+def particle_stiffness(st: State) -> np.ndarray:
+    """(N,) sum over each particle's active bonds of k_n + |k_s| (N/m): the stiffness bound
+    of the critical step (and the inertial mass of a mass-scaled run)."""
+    out = np.zeros(st.n_particles)
+    diagnostics.particle_stiffness(st.nbr_ptr, st.nbr_bond, st.bond_state, st.bond_i,
+                                   st.bond_j, st.kn_p, st.ks_p, out)
+    return out
+
+
+def min_mass_stiffness_ratio(st: State, moving_only: bool) -> float:
+    """min over placed particles with bonds (and, if moving_only, a free component) of
+    m_inert / K_i (s^2), K_i as :func:`particle_stiffness`; inf if there is none."""
+    return float(diagnostics.min_mass_stiffness_ratio(
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, st.kn_p, st.ks_p, st.m_inert,
+        st.active, st.dof_fixed, moving_only))
+
+
+def unbalanced_ratio(st: State) -> float:
+    """sum over free DOFs of |net force| / sum over placed particles of (|f_b|_1 of their bonds
+    + |f_ext|_1): 0 at static equilibrium, O(1) far from it (kernels.diagnostics)."""
+    return float(diagnostics.unbalanced_ratio(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext,
+                                              st.force, st.dof_fixed, st.active))
+
+
+def kinetic_energy(st: State, v: np.ndarray | None = None) -> float:
+    """sum 1/2 m_inert |v|^2 (J) of ``v`` (default st.v)."""
+    return float(diagnostics.kinetic_energy(st.m_inert, st.v if v is None else v))
+
+
+def stored_energy(st: State) -> float:
+    """Bond energy sum F_n^2/(2k_n) + |F_s|^2/(2k_s) (J), for constant stiffnesses."""
+    return float(diagnostics.bond_energy(st.bond_i, st.bond_j, st.bond_state, st.kn_p,
+                                         st.ks_p, st.bforce))
+
+
+def momentum(st: State) -> np.ndarray:
+    """sum m_inert v (kg m/s)."""
+    return diagnostics.momentum(st.m_inert, st.v)
+
+
+def principal_stresses_kpa(st: State) -> tuple[np.ndarray, np.ndarray]:
+    """(sigma1, sigma3) per particle, compression-positive kPa, of the fabric stress."""
+    s1 = np.empty(st.n_particles)
+    s3 = np.empty(st.n_particles)
+    diagnostics.principal_stresses_kpa(st.stress, s1, s3)
+    return s1, s3

@@ -1,0 +1,393 @@
+"""The implicit solver's linear system: K du = r with the restrained dofs eliminated, solved by
+GMRES + GAMG through petsc4py (or a sparse LU for small systems), its pattern, compacted
+structure and preconditioner kept between solves; the matrix-free path; MPI row partition.
+
+The Krylov method is GMRES (K is not symmetric), right-preconditioned (rtol bounds the true
+residual), with PETSc's smoothed-aggregation AMG and the lattice's six rigid-body modes as
+near-null space; GAMG's smoother uses the preconditioner matrix (pc_use_amat false: on the
+matrix-free path the Krylov operator is a Python product). The measured choices of these
+options and thresholds: docs/measurements.md, implicit solver.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from dlsm.kernels import assembly as kassembly
+from dlsm.solvers.implicit.assembly import (DROP_BELOW, FRACTURE_MATRIX_FREE_ABOVE_BYTES,
+                                            MATRIX_FREE_ABOVE_BYTES, SPRING_SHEAR, KOperator,
+                                            Pattern, assembled_bytes, eliminated_unit,
+                                            generic_mask, index_dtype, pattern_key,
+                                            rigid_body_modes, spring_pattern, stiffness_pattern)
+
+PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "right",
+                 "pc_type": "gamg", "pc_gamg_threshold": 0.02,
+                 "pc_gamg_reuse_interpolation": "true", "pc_use_amat": "false"}
+
+
+class Partition:
+    """Rows of the eliminated system owned by this MPI rank (PETSc.COMM_WORLD): whole
+    particles, an even split, rank r holding rows [lo, hi). Under ``mpirun`` every rank keeps
+    the whole lattice state (replicated, updated identically from the gathered solution);
+    only the Krylov solve and its preconditioner are distributed. One rank: all rows."""
+
+    def __init__(self, n: int, comm):
+        self.comm = comm
+        size, rank = comm.getSize(), comm.getRank()
+        parts = n // 3
+        bounds = [3 * (parts * r // size) for r in range(size + 1)]
+        self.lo, self.hi = bounds[rank], bounds[rank + 1]
+        self.sizes = (self.hi - self.lo, n)
+        self.counts = np.diff(bounds)
+        self.size = size
+
+    def csr(self, indptr: np.ndarray, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The owned rows' (offsets from 0, global column indices)."""
+        if self.size == 1:
+            return indptr, indices
+        a, b = indptr[self.lo], indptr[self.hi]
+        return indptr[self.lo:self.hi + 1] - a, indices[a:b]
+
+    def values(self, indptr: np.ndarray, data: np.ndarray) -> np.ndarray:
+        return data if self.size == 1 else data[indptr[self.lo]:indptr[self.hi]]
+
+    def gather(self, local: np.ndarray) -> np.ndarray:
+        """The whole vector from every rank's owned part (a copy)."""
+        if self.size == 1:
+            return np.array(local)
+        out = np.empty(int(self.counts.sum()))
+        self.comm.tompi4py().Allgatherv(np.ascontiguousarray(local), [out, self.counts])
+        return out
+
+
+@dataclass(frozen=True)
+class LinearSystemSettings:
+    """How a :class:`LinearSystem` solves (fixed for a run).
+
+    direct_below: unknowns below which a sparse LU (scipy) solves instead of GMRES + GAMG (the
+        two-hop stencil fills a 3D lattice's LU fast: docs/measurements.md, implicit solver).
+    rebuild_factor (fracture runs, sticky): the aggregation is set up again when a solve needs
+        more than this times the Krylov iterations of the first solve after the last set-up (a
+        crack the old aggregates straddle).
+    lag_factor (matrix-free path): the preconditioner keeps the spring-matrix values it last
+        took (GAMG is not set up again for them: the operator is the exact K, so the answer is
+        the same to the Krylov tolerance) until a solve needs more than lag_factor times the
+        iterations of the first solve after they were taken; the next solve then takes the
+        current values.
+    matrix_free: True/False forces the path, None chooses it by size: matrix-free when
+        :func:`assembled_bytes` exceeds ``matrix_free_above_bytes`` (sticky runs: at least
+        FRACTURE_MATRIX_FREE_ABOVE_BYTES).
+    spring_shear: the shear share of the matrix-free path's spring matrix (assembly.SPRING_SHEAR).
+    """
+
+    direct_below: int = 1500
+    rebuild_factor: float = 3.0
+    lag_factor: float = 1.5
+    matrix_free: bool | None = None
+    matrix_free_above_bytes: float = MATRIX_FREE_ABOVE_BYTES
+    spring_shear: float = SPRING_SHEAR
+
+
+class LinearSystem:
+    """K du = r on all 3N dofs, solver-fixed dofs eliminated (rows: a diagonal entry; columns
+    dropped), kept between solves: the two-hop pattern is rebuilt only when the active bonds
+    change, and the PETSc matrix, KSP and GAMG aggregation are reused for new values while the
+    kept entries (see DROP_BELOW) stay the same.
+
+    sticky (fracture runs): the pattern covers the placed bonds, broken ones included with zero
+    values, and an entry once kept stays in the compacted structure (union of the kept sets), so
+    a broken bond changes values only: the PETSc matrix and the GAMG aggregation are reused
+    across breakage events (set up again per LinearSystemSettings.rebuild_factor).
+    Matrix-free path (LinearSystemSettings.matrix_free): the Krylov operator is
+    :class:`KOperator` (exact K, never assembled), the preconditioner GAMG on the one-hop
+    spring matrix, whose pattern follows the active bonds (``sticky`` is ignored: breakage
+    rebuilds it), with lagged values; no direct solve. ``mode`` says which path the last
+    assembly took ("assembled" or "matrix-free").
+    keep_setup (checkpointed runs; the driver sets it): keep a copy of the matrix values the
+    preconditioner was last set up with (one float per kept entry), and of the values it holds
+    (matrix-free: lagged), so that :meth:`checkpoint_state` / :meth:`restore_state` can rebuild,
+    after a resume, the very GAMG aggregation and values the interrupted run was using.
+    Counters: patterns (patterns built), preconditioners (PETSc set-ups from scratch),
+    value_updates (preconditioner value refreshes on a kept set-up), lagged (matrix-free solves
+    on lagged values). Call :meth:`close` when done (frees PETSc objects)."""
+
+    def __init__(self, settings: LinearSystemSettings = LinearSystemSettings(), sticky: bool = False,
+                 keep_setup: bool = False):
+        self.settings = settings
+        self.sticky = sticky
+        self.keep_setup = keep_setup
+        self.mode = ""
+        self.operator: KOperator | None = None
+        self.pattern: Pattern | None = None
+        self.patterns = 0
+        self.preconditioners = 0
+        self.value_updates = 0
+        self.lagged = 0
+        self._vals: np.ndarray | None = None
+        self._csr: tuple | None = None
+        self._mask: np.ndarray | None = None
+        self._new_structure = True
+        self._setup_its = 0  # iterations of the first solve after the last set-up
+        self._rebuild = False
+        self._values_its = 0  # iterations of the first solve with the values M holds
+        self._refresh = False  # the next (matrix-free) solve hands M the current values
+        self._held_data: np.ndarray | None = None  # keep_setup: the values M holds
+        self._petsc: dict = {}
+        self._setup_data: np.ndarray | None = None
+        self._replay: np.ndarray | None = None
+        self._restored_key: np.ndarray | None = None
+
+    def checkpoint_state(self) -> dict:
+        """What a resumed run needs to solve bit for bit as this system would: the path
+        (mode), the sticky mask (kept entries, history dependent), the last compacted
+        structure, the preconditioner's set-up iteration count and rebuild flag, and, if a
+        PETSc preconditioner is live and keep_setup is on, the values it was set up with.
+        name -> ndarray or JSON value (:func:`dlsm.checkpoint.save_checkpoint` aux)."""
+        out: dict = {"ls.mode": self.mode, "ls.setup_its": int(self._setup_its),
+                     "ls.rebuild": bool(self._rebuild), "ls.live": bool(self._petsc),
+                     "ls.values_its": int(self._values_its), "ls.refresh": bool(self._refresh)}
+        if self._mask is not None:
+            out["ls.mask"] = self._mask
+            out["ls.key"] = self.pattern.key
+        if self._csr is not None:
+            out["ls.indptr"], out["ls.indices"] = self._csr[0], self._csr[1]
+        if self._petsc and self._setup_data is not None:
+            out["ls.setup_data"] = self._setup_data
+            if self._held_data is not None:
+                out["ls.held_data"] = self._held_data
+        return out
+
+    def restore_state(self, d: dict) -> None:
+        """Take over a :meth:`checkpoint_state` (the pattern is rebuilt from the state, which
+        determines it). The next solve on the PETSc path, if the checkpointed system had a live
+        preconditioner whose set-up values were kept, first sets GAMG up with those values and
+        then hands it the current ones as the interrupted run did (pc_gamg_reuse_interpolation:
+        the aggregation and interpolation of the old set-up, coarse operators and smoothers of
+        the new values; on the matrix-free path the values it held, lagged, unless the
+        interrupted run would have refreshed them), so the Krylov solve is the same
+        computation."""
+        if "ls.mode" not in d:
+            return
+        self.close()
+        self.pattern = None
+        self.mode = self.mode or str(d["ls.mode"])
+        self._setup_its = int(d["ls.setup_its"])
+        self._rebuild = bool(d["ls.rebuild"])
+        self._values_its = int(d.get("ls.values_its", 0))
+        self._refresh = bool(d.get("ls.refresh", False))
+        hd = d.get("ls.held_data")
+        self._held_data = np.array(hd) if hd is not None else None
+        self._mask = np.array(d["ls.mask"]) if "ls.mask" in d else None
+        self._restored_key = np.array(d["ls.key"]) if "ls.key" in d else None
+        self._csr = ((np.array(d["ls.indptr"]), np.array(d["ls.indices"]), None)
+                     if "ls.indptr" in d else None)
+        self._new_structure = self._csr is None
+        sd = d.get("ls.setup_data")
+        self._replay = np.array(sd) if sd is not None else None
+        self._setup_data = self._replay
+        if d["ls.live"] and self._replay is None:
+            self._rebuild = True  # no set-up values kept: a fresh set-up (to Krylov tolerance)
+
+    def assemble(self, st, fixed: np.ndarray) -> None:
+        """Build (or refill) the eliminated matrix for the state's bonds and stiffnesses (the
+        matrix-free path: the preconditioner matrix, and the operator)."""
+        if not self.mode:
+            mf = self.settings.matrix_free
+            if mf is None:
+                above = self.settings.matrix_free_above_bytes
+                if self.sticky:
+                    above = max(above, FRACTURE_MATRIX_FREE_ABOVE_BYTES)
+                mf = assembled_bytes(st) > above
+            self.mode = "matrix-free" if mf else "assembled"
+        if self.mode == "matrix-free":
+            self._assemble_springs(st, fixed)
+            return
+        pat = self._use_pattern(pattern_key(st, self.sticky),
+                                lambda: stiffness_pattern(st, index_dtype(), placed=self.sticky))
+        fx = np.ascontiguousarray(fixed, dtype=np.bool_)
+        unit = eliminated_unit(st)
+
+        def values(kn, ks, out):
+            kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, kn, ks, pat.ptr,
+                                     pat.cols, fx, unit, out)
+
+        self._compact(st, pat, values, st.ks_p)
+
+    def _assemble_springs(self, st, fixed: np.ndarray) -> None:
+        """The matrix-free path: the one-hop spring matrix (kernels.spring_stiffness_values)
+        over the active bonds, compacted as the assembled path's K, and the KOperator."""
+        pat = self._use_pattern(pattern_key(st, False), lambda: spring_pattern(st))
+        unit = eliminated_unit(st)
+        fx = np.ascontiguousarray(fixed, dtype=np.bool_)
+        shear = float(self.settings.spring_shear)
+
+        def values(kn, ks, out):
+            kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, kn, ks, shear,
+                                              pat.ptr, pat.cols, fx, unit, out)
+
+        self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
+        self.operator = KOperator(st, fx, unit) if (
+            self.operator is None or self.operator.st is not st) else self.operator
+        self.operator.fixed, self.operator.unit = fx, unit
+
+    def _use_pattern(self, key: np.ndarray, build) -> Pattern:
+        """The pattern for ``key``: the current one while its key is the same, else ``build()``;
+        a new pattern drops the kept-entries mask and the compacted structure, unless it is the
+        one the mask of a restored checkpoint belongs to (restore_state, the same key)."""
+        if self.pattern is None or not np.array_equal(self.pattern.key, key):
+            keep = (self.pattern is None and self._restored_key is not None
+                    and np.array_equal(self._restored_key, key))
+            self.pattern = build()
+            self._vals = np.empty(self.pattern.sidx.size)
+            if not keep:
+                self._mask = None
+                self._csr = None  # a new structure
+            self.patterns += 1
+        self._restored_key = None
+        return self.pattern
+
+    def _compact(self, st, pat: Pattern, values, ks: np.ndarray) -> None:
+        """Fill the values (``values(kn, ks, out)``, the state's k_n and ``ks``) and compact them
+        into self._csr with the DROP_BELOW rule, keeping every entry kept before: the generic
+        mask (seeded once per pattern, see _generic_mask) and, in sticky fracture runs, the
+        entries of broken bonds; a new structure when the pattern is new or the kept set grew."""
+        if self._mask is None:
+            self._mask = generic_mask(st, pat, values)
+        vals = self._vals
+        values(st.kn_p, ks, vals)
+        counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
+        added = kassembly.csr_keep_mask(pat.sptr, vals, DROP_BELOW, self._mask, counts)
+        self._new_structure = self._csr is None or added > 0
+        indptr = np.zeros(pat.n_dofs + 1, dtype=pat.sptr.dtype)
+        np.cumsum(counts, out=indptr[1:])
+        indices = np.empty(int(indptr[-1]), dtype=pat.sidx.dtype)
+        data = np.empty(int(indptr[-1]))
+        kassembly.csr_keep_fill(pat.sptr, pat.sidx, vals, self._mask, indptr, indices, data)
+        self._csr = (indptr, indices, data)
+
+    def matrix(self) -> sp.csr_matrix:
+        """The last assembled (eliminated, compacted) matrix: K, or on the matrix-free path
+        the preconditioner's spring matrix."""
+        n = self.pattern.n_dofs
+        indptr, indices, data = self._csr
+        return sp.csr_matrix((data, indices, indptr), shape=(n, n))
+
+    def solve(self, st, b: np.ndarray, rtol: float,
+              x0: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+        """x with A x = b for the last assembled A; returns (x, iterations). ``x0``: GMRES's
+        initial guess (zero if None; PETSc's test stays |r| < rtol |b|, so a good guess saves
+        iterations). Raises RuntimeError if GMRES does not converge."""
+        n = self.pattern.n_dofs
+        mf = self.mode == "matrix-free"
+        if n <= self.settings.direct_below and not mf:
+            return spla.spsolve(self.matrix().tocsc(), b), 1
+        from petsc4py import PETSc
+
+        comm = PETSc.COMM_WORLD
+        part = Partition(n, comm)
+        indptr, indices, data = self._csr
+        ps = self._petsc
+        fresh = not ps or self._new_structure or self._rebuild
+        # after restore_state: set up with the interrupted run's set-up values, then reuse
+        replay = self._replay if (fresh and not ps and not self._new_structure
+                                  and not self._rebuild) else None
+        self._replay = None
+        rows = part.csr(indptr, indices)
+        # matrix-free: the preconditioner's values lag (lag_factor) unless refreshed
+        take = not mf or self._refresh
+        if not fresh:  # same pattern: new values, keep the aggregation
+            if take:
+                self._take_values(ps["M"], rows, part.values(indptr, data), data)
+            else:
+                self.lagged += 1
+        else:
+            self.close()
+            self._rebuild = False
+            self.preconditioners += 1
+            setup = data if replay is None else replay
+            if self.keep_setup and replay is None:
+                self._setup_data = data.copy()
+                self._held_data = None
+            # a copy (createAIJ): PETSc's set-up on a matrix wrapping our arrays
+            # (createAIJWithArrays) was measured 30x slower
+            M = PETSc.Mat().createAIJ(size=(part.sizes, part.sizes), bsize=3,
+                                      csr=(*rows, part.values(indptr, setup)), comm=comm)
+            vecs = []
+            for v in rigid_body_modes(st.lattice.x0).T:
+                pv = M.createVecRight()
+                pv.array[:] = v[part.lo:part.hi]
+                vecs.append(pv)
+            null = PETSc.NullSpace().create(vectors=vecs, comm=comm)
+            M.setNearNullSpace(null)
+            ksp = PETSc.KSP().create(comm=comm)
+            prefix = f"dlsm_implicit_{id(self)}_"
+            opts = PETSc.Options()
+            for key, val in PETSC_OPTIONS.items():
+                opts[prefix + key] = val
+            ksp.setOptionsPrefix(prefix)
+            ksp.setFromOptions()
+            for key in PETSC_OPTIONS:
+                opts.delValue(prefix + key)
+            ps.update(M=M, ksp=ksp, null=null, vecs=vecs, rhs=M.createVecLeft(),
+                      x=M.createVecRight())
+            if mf:  # GMRES on the exact K, GAMG on the spring matrix
+                A = PETSc.Mat().createPython((part.sizes, part.sizes), context=self.operator,
+                                             comm=comm)
+                A.setUp()
+                ps["A"] = A
+        M, ksp, rhs, x = ps["M"], ps["ksp"], ps["rhs"], ps["x"]
+        if mf:
+            self.operator.partition = part
+            ps["A"].setPythonContext(self.operator)
+            ksp.setOperators(ps["A"], M)
+        else:
+            ksp.setOperators(M)
+        ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
+        if replay is not None:  # the old set-up, then the values the uninterrupted run held
+            ksp.setUp()
+            held = data if take else self._held_data
+            if held is not None:
+                self._take_values(M, rows, part.values(indptr, held), held)
+            fresh = False
+        rhs.array[:] = b[part.lo:part.hi]
+        ksp.setInitialGuessNonzero(x0 is not None)
+        if x0 is not None:
+            x.array[:] = x0[part.lo:part.hi]
+        ksp.solve(rhs, x)
+        reason = ksp.getConvergedReason()
+        its = ksp.getIterationNumber()
+        if reason <= 0:
+            raise RuntimeError(f"GMRES+GAMG did not converge on {n} unknowns "
+                               f"(reason {reason}, {its} iterations)")
+        if fresh:
+            self._setup_its = max(1, its)
+        elif self.sticky and its > self.settings.rebuild_factor * self._setup_its:
+            self._rebuild = True  # the aggregation no longer fits the (cracked) matrix
+        if fresh or take:
+            self._values_its, self._refresh = max(1, its), False
+        elif mf and its > self.settings.lag_factor * self._values_its:
+            self._refresh = True  # the lagged values no longer fit: the next solve takes new
+        return part.gather(x.array_r), its
+
+    def _take_values(self, M, rows, local: np.ndarray, data: np.ndarray) -> None:
+        """Hand the preconditioner matrix new values (same structure; GAMG keeps its
+        aggregation and sets up its coarse operators for them at the next solve)."""
+        M.setValuesCSR(*rows, local)
+        M.assemble()
+        self.value_updates += 1
+        if self.keep_setup and self.mode == "matrix-free":  # (assembled: the current K's)
+            self._held_data = data.copy()
+
+    def close(self) -> None:
+        """Free the PETSc objects (the next solve sets them up again)."""
+        for key in ("ksp", "A", "M", "null", "rhs", "x"):
+            obj = self._petsc.get(key)
+            if obj is not None:
+                obj.destroy()
+        for v in self._petsc.get("vecs", []):
+            v.destroy()
+        self._petsc.clear()
