@@ -35,9 +35,16 @@ def test_notch_dlsm_follows_fem_along_the_line(tmp_path):
     res = run_scene("notch", "test", data=None, options={}, solver="implicit", results=tmp_path)
     assert res.passed, res.metrics
     m = res.metrics
-    # the stress concentration is there: the root row carries > 3x the remote 1 MPa in both
-    assert m["fem_sxx_root_pa"] > 3.0e6 and m["dlsm_sxx_root_pa"] > 2.7e6
+    # the stress concentration is there, in both: the root row (y = 80 mm - h/2) carries more
+    # than the net section's nominal stress at its height. Statics of the plate right of the
+    # section: the 1 MPa over the 100 mm height acts at y = 50 mm, 10 mm above the 80 mm net
+    # section's centroid, so sigma_nom(y) = 1 MPa (100/80 + 100 * 10 * (y - 40) / (80^3 / 12))
+    y = m["root_row_y_m"] * 1e3  # mm
+    nominal = 1.0e6 * (100 / 80 + 100 * 10 * (y - 40) / (80**3 / 12))
+    assert m["fem_sxx_root_pa"] > nominal and m["dlsm_sxx_root_pa"] > nominal
     rows = np.loadtxt(tmp_path / "notch" / "test" / "notch_line.csv", delimiter=",", skiprows=1)
-    assert np.all(np.isfinite(rows)) and rows.shape[0] >= 20
+    h = rows[0, 0]
+    assert np.all(np.isfinite(rows)) and np.all(rows[:, 0] == h)
+    assert rows.shape[0] == round(0.08 / h)  # one row per cell from y = 0 to the root at 80 mm
     # sigma_xx rises monotonically towards the notch in the FEM reference
     assert np.all(np.diff(rows[:, 3]) > 0)

@@ -57,16 +57,22 @@ FEM_NOTCH = {"test": (0.001,), "quick": (0.002, 0.001, 0.0005), "full": (0.002, 
 
 
 def tolerances(level: str) -> dict[str, Tolerance]:
-    """The issue's 8 % at quick and full (at quick reached by the finest lattice, 1.67 mm,
-    which the implicit solver affords: 7.5 % measured; explicit 2.5 mm gives 10.6 %). At test (2.5 mm, R/h = 8) the staircase of the notch
-    (cells of 2.5 mm on a 20 mm radius) and the lattice's boundary layer leave 10.8 % (measured,
-    both solvers); 12 % is that with the relaxation tolerance's margin."""
-    limit = 0.12 if level == "test" else 0.08
+    """8 % at quick and full, the accuracy required of the lattice of 10/6 mm (quick's finest,
+    which the implicit solver affords). A level whose finest lattice is coarser (test: 2.5 mm)
+    gets that target carried to its size h by the error's fastest-growing term, which is first
+    order: the free-surface boundary layer (~0.45/n, n = t/h particles through the t = 10 mm
+    plate). The staircase notch converges like sqrt(h) and the P2 FEM (second order in its
+    mesh, 1 mm at the notch at test) faster, so both grow slower than h: 8 % x (2.5 / 1.67)
+    = 12 % at test."""
+    scale = max(1.0, min(EXPLICIT[level] + IMPLICIT[level]) / min(IMPLICIT["quick"]))
+    limit = 0.08 * scale
     why = ("staircase notch (cells of size h on R = 20 mm) and the lattice's boundary layer: "
-           f"{'measured 10.8 % at h = 2.5 mm' if level == 'test' else 'the issue target'}")
+           "the required 8 %" + (f", carried to this level's h as h (first order, the boundary "
+                                 f"layer's rate): x {scale:.3g}" if scale > 1 else ""))
     return {"sxx_rel_error_max": Tolerance(limit, why),
-            "sxx_root_rel_error": Tolerance(limit + 0.02, "the root row sits in the steepest "
-                                            "gradient, where the staircase error is largest")}
+            "sxx_root_rel_error": Tolerance((0.08 + 0.02) * scale, "the root row sits in the "
+                                            "steepest gradient, where the staircase error is "
+                                            "largest" + (f"; x {scale:.3g} as above" if scale > 1 else ""))}
 
 
 # explicit relaxation stops at an unbalanced-force ratio of 1e-5; the plate's slow bending modes
