@@ -5,12 +5,21 @@ from __future__ import annotations
 import csv
 import math
 
+import numpy as np
 import pytest
 
 pytest.importorskip("dolfinx")
 
 from verification.runner import run_scene  # noqa: E402
+from dlsm.geometry.scenes import dam_settlement  # noqa: E402
 from verification.scenes import dam_settlement as scene  # noqa: E402
+
+
+def _rows_xy(out, tag: str) -> np.ndarray:
+    """(x, y) of the DLSM rows on the vertical lines, as the run sampled the FEM there."""
+    with open(out / f"dam_{tag}_profiles.csv") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["line"] != "horizontal_1"]
+    return np.array([[float(r["x_m"]), float(r["y_m"])] for r in rows])
 
 
 def test_dam_settlement_test_level(tmp_path):
@@ -19,12 +28,40 @@ def test_dam_settlement_test_level(tmp_path):
     for name, ok in res.checks.items():
         assert ok, f"{name} = {res.metrics.get(name)} > {scene.TOLERANCES[name].limit}"
     assert res.passed and res.metrics["dlsm_converged"]
-    # the linear-elastic twin isolates the lattice: its peak settlement is closer to the FEM's
-    # than the DC run's (DC amplifies stress errors through E_t ~ (1 - S)^2)
-    assert res.metrics["le_settlement_max_rel_error"] < res.metrics["settlement_max_rel_error"] + 0.02
-    # a 45 m rockfill dam settles by decimetres, not millimetres or metres (rho g H / E_t)
-    assert 0.05 < res.metrics["fem_settlement_max_m"] < 2.0
+    m = res.metrics
     out = tmp_path / "dam-settlement" / "test"
+    # The FEM references' own discretisation error at the test mesh (3 m): P1 displacements
+    # converge at second order, so from the 4.5 m mesh at the same points (Richardson) the
+    # 3 m peak is off by |w_3 - w_4.5| / ((4.5/3)^2 - 1)
+    mesh, coarse = scene.FEM_MESH["test"][-1], 4.5
+    fem_err = {}
+    for tag, elastic, w in (("le", True, m["le_fem_settlement_max_m"]), ("dc", False, m["fem_settlement_max_m"])):
+        w_coarse = float(np.max(-scene.fem_at(scene.fem_run(coarse, elastic), _rows_xy(out, tag), 1)))
+        fem_err[tag] = abs(w - w_coarse) / ((coarse / mesh) ** 2 - 1) / w
+    # The linear-elastic twin isolates the lattice. Its foundation row (fixed) sits at y = h/2,
+    # so the lattice's column is h/2 shorter than the FEM's: the staged settlement profile
+    # ~ z (H - z) becomes ~ (z - h/2) (H - z), h/H less at mid-height, the peak. With the FEM's
+    # own error that bounds the twin's peak error (the lattice's softening at the slopes
+    # only offsets it).
+    h, H = scene.PARTICLES["test"][-1], dam_settlement(mesh_size_m=coarse).meta["height_m"]
+    assert m["le_settlement_max_rel_error"] <= h / H + fem_err["le"]
+    # DC amplifies the same lattice stress errors through its tangent (E_t = E_i (1 - S)^2
+    # turns a stress error d into 2 d S / (1 - S) in E_t), which the twin's constant modulus
+    # does not: the DC run lies farther from its FEM than the twin
+    assert m["le_settlement_max_rel_error"] < m["settlement_max_rel_error"]
+    # the DC reference is fine enough to judge the lattice: its own error is below the one
+    # it measures
+    assert fem_err["dc"] < m["settlement_max_rel_error"]
+    # the DC dam is at most as stiff as its initial modulus at the largest confinement the
+    # dam can hold, sigma3 <= rho g H, with the largest Poisson ratio allowed (the cap): its
+    # constrained modulus M = E (1 - nu) / ((1 + nu)(1 - 2 nu)) is at most M_max, and its peak
+    # settlement at least the twin's (E_LE, NU_LE) in the ratio of the moduli
+    p = scene.MATERIAL
+    E_max = p.K * p.pa_kpa * 1e3 * (scene.RHO * scene.G * H / 1e3 / p.pa_kpa) ** p.n
+    nu = scene.DC_SETTINGS.nu_cap
+    M_max = E_max * (1 - nu) / ((1 + nu) * (1 - 2 * nu))
+    M_le = scene.E_LE_PA * (1 - scene.NU_LE) / ((1 + scene.NU_LE) * (1 - 2 * scene.NU_LE))
+    assert m["fem_settlement_max_m"] >= m["le_fem_settlement_max_m"] * M_le / M_max
     assert (out / "summary.json").is_file()
     for tag in ("dc", "le"):
         with open(out / f"dam_{tag}_profiles.csv") as fh:
