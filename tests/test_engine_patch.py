@@ -52,7 +52,10 @@ def test_global_alpha_stiffens_the_interior_by_the_alpha_ratio():
     st.u[:] = lat.x0 @ EPS.T
     ex.advance(st, 1)
     ratio = bulk_alpha3d(lat) / lat.alpha3d
-    assert ratio > 1.2  # 7^3: missing surface bonds make Eq. 13's global sum 1/3 smaller
+    # n^3 cube: 3 n^2 (n - 1) face bonds (l0 = h) and 6 n (n - 1)^2 edge diagonals (l0^2 = 2 h^2)
+    # over n^3 h^3, against 15/h in the bulk: the ratio is 15 n^3 / (3 n^2 (n - 1) + 12 n (n - 1)^2)
+    n = 7
+    assert ratio == pytest.approx(15 * n**3 / (3 * n**2 * (n - 1) + 12 * n * (n - 1) ** 2), rel=1e-12)
     S = st.stress_tensor()[interior(lat)]
     sig = continuum_stress(0.3)
     assert np.max(np.abs(S - ratio * sig)) <= 1e-10 * np.max(np.abs(sig))
