@@ -11,8 +11,10 @@ The weak form solved for a displacement (or displacement increment) du:
 where sigma0 is a per-cell stress already carried (zero for a plain linear solve; the current
 stress for an incremental step, which makes the right-hand side the out-of-balance force).
 
-Solvers: CG + GAMG with the six rigid-body modes as near-nullspace (rtol 1e-10 by default), or
-MUMPS LU for small problems (``method="auto"`` picks LU below ``direct_below_dofs``).
+Solvers (on the rows without a Dirichlet condition): CG + GAMG with the six rigid-body modes,
+restricted to those rows, as near-nullspace (rtol 1e-10 by default), or a MUMPS Cholesky
+factorisation for small problems (``method="lu"``; ``"auto"`` picks it below
+``direct_below_dofs``).
 """
 
 from __future__ import annotations
@@ -67,7 +69,8 @@ class Traction:
 
 @dataclass(frozen=True)
 class SolverSettings:
-    """method: "auto" | "cg" (CG + GAMG, rigid-body near-nullspace) | "lu" (MUMPS)."""
+    """method: "auto" | "cg" (CG + GAMG, rigid-body near-nullspace) | "lu" (direct: MUMPS
+    Cholesky of the symmetric positive definite reduced system)."""
 
     method: str = "auto"
     rtol: float = 1e-10
@@ -127,8 +130,13 @@ class ElasticModel:
         self.cells = cells
         self.timings = Timings()
         self._tractions: list[tuple[Traction, object, object]] = []
+        self._extra_rhs: list = []
         self._ksp = None
         self._forms = None
+        self._A = None
+        self._As = None
+        self._free = None
+        self._free_is = None
         self._near_null = None
         # cell volumes (owned cells), m^3
         q = ufl.TestFunction(self.Q0)
@@ -179,6 +187,18 @@ class ElasticModel:
             t.value[:] = np.asarray(traction_pa, float)
         if pressure_pa is not None:
             p.value = PETSc.ScalarType(pressure_pa)
+
+    def add_rhs(self, linear_form) -> None:
+        """Add a UFL linear form in the test function of :meth:`test_function` to the right-hand
+        side (e.g. a non-uniform traction int t(x).v ds)."""
+        self._extra_rhs.append(linear_form)
+        self._forms = None
+
+    def test_function(self):
+        """The test function every form of this model is built on."""
+        if getattr(self, "_v", None) is None:
+            self._v = ufl.TestFunction(self.V)
+        return self._v
 
     def set_body_force(self, b_n_per_m3) -> None:
         """Body force density (N/m^3), e.g. (0, 0, -rho g)."""
@@ -231,14 +251,22 @@ class ElasticModel:
     # -- forms
     def _build_forms(self):
         du = ufl.TrialFunction(self.V)
-        v = ufl.TestFunction(self.V)
+        v = self.test_function()
         a = ufl.inner(self.stress(du), self.strain(v)) * self.dx
         L = ufl.inner(self.body_weight * self.body, v) * self.dx - ufl.inner(self.sigma0, self.strain(v)) * self.dx
         n = ufl.FacetNormal(self.msh)
         for tr, t, p in self._tractions:
             tag = self.fm.tag(tr.group, 2)
             L = L + ufl.inner(t - p * n, v) * self.ds(tag)
+        for extra in self._extra_rhs:
+            L = L + extra
         self._forms = (dolfinx.fem.form(a), dolfinx.fem.form(L))
+        if self._A is not None:  # the matrices belong to the previous bilinear form
+            self._A.destroy()
+            self._A = None
+            if self._As is not None:
+                self._As.destroy()
+                self._As = None
 
     # -- solving
     def _near_nullspace(self):
@@ -268,14 +296,15 @@ class ElasticModel:
         im = self.V.dofmap.index_map
         return im.size_global * self.V.dofmap.index_map_bs
 
-    def _make_ksp(self, A):
+    def _make_ksp(self):
         ksp = PETSc.KSP().create(self.msh.comm)
         method = self.settings.method
         if method == "auto":
             method = "lu" if self.num_dofs() < self.settings.direct_below_dofs else "cg"
         if method == "lu":
+            # the reduced K is symmetric positive definite: Cholesky (LL^T), about half an LU's work
             ksp.setType("preonly")
-            ksp.getPC().setType("lu")
+            ksp.getPC().setType("cholesky")
             ksp.getPC().setFactorSolverType("mumps")
         elif method == "cg":
             ksp.setType("cg")
@@ -295,32 +324,97 @@ class ElasticModel:
             ksp.setTolerances(rtol=self.settings.rtol, atol=self.settings.atol, max_it=self.settings.max_it)
         else:
             raise ValueError(f"unknown solver method {method!r}")
-        ksp.setOperators(A)
         self.method_used = method
         return ksp
 
+    def _free_set(self, bcs: list, A):
+        """(IS of the global rows without a Dirichlet condition, changed?) for this rank's rows.
+        The system is solved on these rows only: the constrained rows (a third of them in a
+        plane slice) would otherwise stay in the factor's structure through their zeroed
+        couplings and, measured on the P2 dam, make the factorisation 3-4x slower."""
+        rstart, rend = A.getOwnershipRange()
+        n_own = rend - rstart
+        mask = np.ones(n_own, bool)
+        for bc in bcs:
+            dofs, first_ghost = bc.dof_indices()
+            d = np.asarray(dofs)[: int(first_ghost)]
+            mask[d[d < n_own]] = False
+        free = np.nonzero(mask)[0].astype(np.int32)
+        same = self._free is not None and np.array_equal(self._free, free)
+        # every rank must take the same branch: the submatrix and solver calls are collective
+        same = bool(self.msh.comm.allreduce(same, op=_MPI_LAND()))
+        if same:
+            return self._free_is, False
+        if self._free_is is not None:
+            self._free_is.destroy()
+        self._free = free
+        self._free_is = PETSc.IS().createGeneral((free + rstart).astype(PETSc.IntType), comm=self.msh.comm)
+        return self._free_is, True
+
+    def _reduced_near_nullspace(self, iset):
+        """The rigid-body modes restricted to the free rows, orthonormalised (modes that vanish
+        there, e.g. out-of-plane ones in a slice, dropped)."""
+        self._near_nullspace()
+        vecs = []
+        for v in self._near_null_vecs:
+            sub = v.getSubVector(iset)
+            w = sub.copy()
+            v.restoreSubVector(iset, sub)
+            for q in vecs:
+                w.axpy(-w.dot(q), q)
+            nrm = w.norm()
+            if nrm > 1e-8:
+                w.scale(1.0 / nrm)
+                vecs.append(w)
+        return PETSc.NullSpace().create(vectors=vecs, comm=self.msh.comm)
+
     def solve(self, bcs: list):
-        """Assemble K (current E, nu) and the right-hand side, solve; returns the displacement
-        (increment) as a Function in V."""
+        """Assemble K (current E, nu) and the right-hand side, solve on the rows without a
+        Dirichlet condition (the others take their prescribed values); returns the
+        displacement (increment) as a Function in V."""
         if self._forms is None:
             self._build_forms()
         a, L = self._forms
         t0 = time.perf_counter()
-        A = dolfinx.fem.petsc.assemble_matrix(a, bcs=bcs)
+        # one matrix per form, refilled each solve; its free-row block is extracted into one
+        # reused submatrix, so the factor keeps its ordering and symbolic analysis while the
+        # Dirichlet rows stay the same (only the numeric factorisation is redone)
+        if self._A is None:
+            self._A = dolfinx.fem.petsc.create_matrix(a)
+        A = self._A
+        A.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(A, a, bcs=bcs)
         A.assemble()
         b = dolfinx.fem.petsc.assemble_vector(L)
         dolfinx.fem.petsc.apply_lifting(b, [a], [bcs])
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         dolfinx.fem.petsc.set_bc(b, bcs)
-        A.setNearNullSpace(self._near_nullspace())
-        t1 = time.perf_counter()
-        if self._ksp is None:
-            self._ksp = self._make_ksp(A)
+        iset, changed = self._free_set(bcs, A)
+        if changed or self._As is None:
+            if self._As is not None:
+                self._As.destroy()
+            self._As = A.createSubMatrix(iset, iset)
         else:
-            self._ksp.setOperators(A)
+            A.createSubMatrix(iset, iset, submat=self._As)
+        As = self._As
+        As.setOption(PETSc.Mat.Option.SPD, True)
+        t1 = time.perf_counter()
+        if self._ksp is not None and changed:  # new free rows, new sizes: a fresh solver
+            self._ksp.destroy()
+            self._ksp = None
+        if self._ksp is None:
+            self._ksp = self._make_ksp()
+        if changed and self.method_used == "cg":
+            As.setNearNullSpace(self._reduced_near_nullspace(iset))
+        self._ksp.setOperators(As)
         u = dolfinx.fem.Function(self.V)
         x = compat.petsc_vec(u)
-        self._ksp.solve(b, x)
+        b.copy(x)  # prescribed values on the Dirichlet rows (set_bc put them into b)
+        bs = b.getSubVector(iset)
+        xs = x.getSubVector(iset)
+        self._ksp.solve(bs, xs)
+        x.restoreSubVector(iset, xs)
+        b.restoreSubVector(iset, bs)
         reason = self._ksp.getConvergedReason()
         if reason < 0:
             raise RuntimeError(f"linear solver did not converge (PETSc reason {reason})")
@@ -330,7 +424,6 @@ class ElasticModel:
         self.timings.solve_s += t2 - t1
         self.timings.iterations += self._ksp.getIterationNumber()
         self.timings.solves += 1
-        A.destroy()
         b.destroy()
         return u
 
@@ -388,6 +481,12 @@ def _MPI_SUM():
     from mpi4py import MPI
 
     return MPI.SUM
+
+
+def _MPI_LAND():
+    from mpi4py import MPI
+
+    return MPI.LAND
 
 
 def _sub_dofs(V, c: int, blocks: np.ndarray) -> np.ndarray:
