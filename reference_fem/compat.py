@@ -46,6 +46,39 @@ def dg0_space(msh, shape: tuple[int, ...] = ()):
     return function_space(msh, "DG", 0, shape)
 
 
+def quadrature_rule(msh, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """Reference points (nq, tdim) and weights (nq,) of basix's default rule of ``degree`` on the
+    mesh's cell: the rule of a quadrature element and of a dx with matching metadata (same call
+    in basix 0.5 and 0.9)."""
+    import basix
+
+    cell = getattr(basix.CellType, msh.topology.cell_type.name)
+    pts, wts = basix.make_quadrature(cell, degree)
+    return np.asarray(pts, dtype=np.float64), np.asarray(wts, dtype=np.float64)
+
+
+def quadrature_space(msh, degree: int, shape: tuple[int, ...] = ()):
+    """Space of values at the points of the default rule of ``degree`` (scalar, or blocked with
+    ``shape``: block size prod(shape), one block per point). 0.5.2: ufl's Quadrature
+    FiniteElement/TensorElement; 0.9: basix.ufl.quadrature_element."""
+    if NEW_API:
+        import basix.ufl
+
+        el = basix.ufl.quadrature_element(msh.topology.cell_type.name, value_shape=tuple(shape),
+                                          scheme="default", degree=degree)
+        return dolfinx.fem.functionspace(msh, el)
+    import ufl
+
+    cell = msh.ufl_cell()
+    if shape == ():
+        el = ufl.FiniteElement("Quadrature", cell, degree, quad_scheme="default")
+    elif len(shape) == 1:
+        el = ufl.VectorElement("Quadrature", cell, degree, dim=shape[0], quad_scheme="default")
+    else:
+        el = ufl.TensorElement("Quadrature", cell, degree, shape=tuple(shape), quad_scheme="default")
+    return dolfinx.fem.FunctionSpace(msh, el)
+
+
 # ------------------------------------------------------------------------------ dofmaps, vectors
 def dofmap_list(V) -> np.ndarray:
     """Cell -> dof-block table as a (num_cells_local, dofs_per_cell) int32 array."""

@@ -8,8 +8,9 @@ Choices (written down as the issue asks):
   measured in the field: a gauge installed when the fill reaches it).
 - A new layer is placed stress-free on the undeformed geometry (small strain).
 - Linear elastic: each stage solves K du = (weight of the new cells) (superposition, exact;
-  P1 or P2). Duncan-Chang: P1, per-cell stress state, the new layer's weight ramped in
-  ``n_sub`` mid-increment steps with equilibrium correction (reference_fem.duncan_chang); the
+  P1 or P2). Duncan-Chang: P1 or P2, stress state at quadrature points (one per cell for P1,
+  four for P2), the new layer's weight ramped in ``n_sub`` mid-increment steps with equilibrium
+  correction (reference_fem.duncan_chang); the
   tangent is evaluated at the stress plus ``initial_pressure_kpa`` of isotropic compression
   (the paper's 100 kPa "initial pressure" for stability), the equilibrium uses the stress itself.
 - Gravity along -up_axis (z; y for a plane slice with plane_axis 2), rho in kg/m^3, g = 9.81.
@@ -37,7 +38,9 @@ G_M_S2 = 9.81
 @dataclass
 class StagedResult:
     """lines: name -> {"points" (n,3), "s_m" (n,), "u_m" (n_stages, n, 3) displacement since
-    placement after each stage (NaN where not yet placed)}; cell_stress_pa: final, owned cells."""
+    placement after each stage (NaN where not yet placed)}; cell_stress_pa: final, owned cells
+    (Pa, tension positive; for Duncan-Chang the volume average of the point stresses, which are in
+    extra["point_stress_pa"] with their coordinates extra["point_x_m"]); wall_s: the whole solve."""
 
     stages: list[list[str]]
     lines: dict[str, dict[str, np.ndarray]]
@@ -48,6 +51,7 @@ class StagedResult:
     fm: FEMMesh | None = None
     u: object = None
     extra: dict = field(default_factory=dict)
+    wall_s: float = 0.0
 
 
 def _cell_region(fm: FEMMesh) -> np.ndarray:
@@ -90,22 +94,22 @@ def solve_staged(
     """Build ``scene`` stage by stage (``stages[k]`` = region names placed at stage k) under
     self-weight; ``fixed`` = Dirichlet conditions (foundation, side rollers). Returns the
     displacement since placement along the scene's lines after each stage. Gravity acts along
-    -``up_axis``: default 1 (y) for a plane slice whose plane_axis is 2 (the dam), else 2 (z)."""
+    -``up_axis``: default 1 (y) for a plane slice whose plane_axis is 2 (the dam), else 2 (z).
+    ``degree``: displacement degree, 1 or 2, for either material (P2 for nu near 0.5: P1 locks)."""
+    import time
+
     from mpi4py import MPI
 
-    from dlsm.errors import InputError
-
+    t0 = time.perf_counter()
     comm = MPI.COMM_WORLD if comm is None else comm
     fm = to_fem_mesh(scene, comm)
     region = _cell_region(fm)
     stage_tags = [[fm.tag(r, 3) for r in st] for st in stages]
     is_dc = isinstance(material, DCMaterial)
     if is_dc:
-        from reference_fem.duncan_chang import DCIncrementalModel, hooke
+        from reference_fem.duncan_chang import DCIncrementalModel
 
-        if degree != 1:
-            raise InputError("staged Duncan-Chang runs on P1 (degree 1): one stress state per cell")
-        dc = DCIncrementalModel(fm, material.params, material.settings, solver, inactive_factor)
+        dc = DCIncrementalModel(fm, material.params, material.settings, solver, inactive_factor, degree)
         model = dc.model
         dc.tangent_shift_kpa[:] = initial_pressure_kpa
     else:
@@ -136,7 +140,7 @@ def solve_staged(
                 w = np.where(new, k / n_sub, active.astype(float))
                 model.set_body_weight(w)
                 dc.increment(bcs)
-            sigma = dc.sigma
+            sigma = dc.cell_stress()
         else:
             E = np.where(active, material.E_pa, inactive_factor * material.E_pa)
             model.set_material(E, material.nu)
@@ -154,8 +158,12 @@ def solve_staged(
             rec["u_m"].append(u)
     for rec in lines.values():
         rec["u_m"] = np.array(rec["u_m"])
+    extra = {"degree": degree}
+    if is_dc:
+        extra.update(point_stress_pa=dc.sigma, point_x_m=model.point_coordinates())
     return StagedResult(stages, lines, sigma, model.cell_midpoints(), model.num_dofs(),
-                        int(comm.allreduce(dc.flags, op=MPI.BOR)) if is_dc else 0, fm, u_total)
+                        int(comm.allreduce(dc.flags, op=MPI.BOR)) if is_dc else 0, fm, u_total, extra,
+                        time.perf_counter() - t0)
 
 
 def oedometer_settlement_m(z_m: np.ndarray, height_m: float, n_layers: int, unit_weight_n_m3: float,
