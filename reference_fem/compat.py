@@ -79,6 +79,30 @@ def quadrature_space(msh, degree: int, shape: tuple[int, ...] = ()):
     return dolfinx.fem.FunctionSpace(msh, el)
 
 
+def mixed_space(msh, parts: list[tuple[str, int, tuple[int, ...]]]):
+    """Mixed space of (family, degree, shape) parts, e.g. Taylor-Hood
+    [("Lagrange", 2, (3,)), ("Lagrange", 1, ())]. 0.5.2: ufl.MixedElement of ufl elements;
+    0.9: basix.ufl.mixed_element of basix.ufl.element."""
+    if NEW_API:
+        import basix.ufl
+
+        cell = msh.topology.cell_type.name
+        els = [basix.ufl.element(f, cell, d, shape=tuple(sh) if sh else None) for f, d, sh in parts]
+        return dolfinx.fem.functionspace(msh, basix.ufl.mixed_element(els))
+    import ufl
+
+    cell = msh.ufl_cell()
+    els = []
+    for f, d, sh in parts:
+        if not sh:
+            els.append(ufl.FiniteElement(f, cell, d))
+        elif len(sh) == 1:
+            els.append(ufl.VectorElement(f, cell, d, dim=sh[0]))
+        else:
+            els.append(ufl.TensorElement(f, cell, d, shape=tuple(sh)))
+    return dolfinx.fem.FunctionSpace(msh, ufl.MixedElement(els))
+
+
 # ------------------------------------------------------------------------------ dofmaps, vectors
 def dofmap_list(V) -> np.ndarray:
     """Cell -> dof-block table as a (num_cells_local, dofs_per_cell) int32 array."""
