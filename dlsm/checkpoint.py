@@ -42,7 +42,7 @@ from dlsm.material.duncan_chang import DCParams, DCSettings
 from dlsm.material.models import DCMaterial, ElasticMaterial
 from dlsm.state import EngineSettings, State
 
-FORMAT = "dlsm-checkpoint-1"
+FORMAT = "dlsm-checkpoint-2"  # 2: the volumetric term (kv_p, pvol, vscale)
 
 # State scalars kept as 0-d arrays (exact binary values)
 _STATE_SCALARS = ("alpha3d", "time", "steps", "dt", "mass_scaling")

@@ -43,17 +43,19 @@ def threads_for(st: State):
 
 
 def _particles(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.ndarray,
-               stress: np.ndarray, surface: np.ndarray, *, do_stress: bool, do_dc: bool,
-               do_integrate: bool, chi: float = 0.0, dt: float = 0.0) -> None:
+               stress: np.ndarray, surface: np.ndarray, pvol: np.ndarray, vscale: np.ndarray, *,
+               do_stress: bool, do_dc: bool, do_integrate: bool, chi: float = 0.0,
+               dt: float = 0.0) -> None:
     """The per-particle pass (kernels.step.particle_update) over the live entry geometry:
-    force = fext + bond forces; with do_stress the fabric stress (+ surface share), with do_dc
-    the DC update of E_t, nu_t, k_n, k_s, with do_integrate Eqs. 21-23 on st.v and st.u."""
+    force = fext + bond forces (+ the volumetric energy's force from ``pvol``); with do_stress
+    the fabric stress (+ surface share, + pvol), with do_dc the DC update of E_t, nu_t, k_n,
+    k_s, K_v, with do_integrate Eqs. 21-23 on st.v and st.u."""
     ccode, ctab = st.entry_geometry()
     step.particle_update(
-        st.nbr_ptr, st.nbr_bond, ccode, ctab, bforce, fext, st.volume, st.active, st.dof_fixed,
-        st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface, do_stress, do_dc,
-        do_integrate, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p, st.ks_p,
-        st.dc_flags)
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, bforce, fext, st.volume, st.active,
+        st.dof_fixed, st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface,
+        do_stress, do_dc, do_integrate, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
+        st.ks_p, st.dc_flags, st.volumetric, st.ainv, pvol, st.kv_p, st.vweight, st.vcorr, vscale)
 
 
 def _bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarray,
@@ -80,6 +82,13 @@ def _surface_pass(st: State, strain: np.ndarray, scale: float, incremental: bool
                                st.kn_p, st.ks_p, strain, scale, incremental, surface)
 
 
+def _volumetric_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
+                     pvol: np.ndarray) -> None:
+    """P (+)= K_v eps_v of the strain (the volumetric model only)."""
+    if st.volumetric:
+        step.volumetric_stress(strain, st.kv_p, st.active, scale, incremental, pvol)
+
+
 def explicit_step(st: State, do_dc: bool, do_stress: bool) -> int:
     """One explicit step with dt = st.dt: local strain rate (or strain, total form), bond forces
     F += k v dt (Eqs. 11, 15-20) with breakage if fracture is on, then per particle the force
@@ -90,12 +99,13 @@ def explicit_step(st: State, do_dc: bool, do_stress: bool) -> int:
     scale = st.dt if inc else 1.0
     local_strain(st, field, st.strain)
     _surface_pass(st, st.strain, scale, inc, st.surface_stress)
+    _volumetric_pass(st, st.strain, scale, inc, st.pvol)  # Eq. 11's increment, for P
     broken = _bond_pass(st, field, st.strain, st.bforce, scale, inc, st.settings.fracture,
                         st.just_broken)
     if broken:
         st.refresh_geometry()
-    _particles(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress,
-               do_stress=do_stress or do_dc, do_dc=do_dc, do_integrate=True,
+    _particles(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
+               st.vscale, do_stress=do_stress or do_dc, do_dc=do_dc, do_integrate=True,
                chi=st.settings.chi, dt=st.dt)
     st.steps += 1
     st.time += st.dt
@@ -109,14 +119,15 @@ def add_increment(st: State, du: np.ndarray) -> None:
     st.u += du
     strain = local_strain(st, du, np.zeros_like(st.strain))
     _surface_pass(st, strain, 1.0, True, st.surface_stress)
+    _volumetric_pass(st, strain, 1.0, True, st.pvol)
     _bond_pass(st, du, strain, st.bforce, 1.0, True, False, st.just_broken)
 
 
 def update_stress_and_tangent(st: State, dc: bool) -> None:
     """force = f_ext + bond forces and the fabric stress (Eq. 24) of the current bond forces;
     with ``dc`` also E_t, nu_t, k_n, k_s per placed particle (Eqs. 2-10, 12, 20). No motion."""
-    _particles(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress,
-               do_stress=True, do_dc=dc, do_integrate=False)
+    _particles(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
+               st.vscale, do_stress=True, do_dc=dc, do_integrate=False)
 
 
 @dataclass
@@ -129,6 +140,8 @@ class ForceWork:
     fext: np.ndarray
     stress: np.ndarray
     surface: np.ndarray
+    pvol: np.ndarray
+    vscale: np.ndarray
     just_broken: np.ndarray
 
     @classmethod
@@ -136,7 +149,8 @@ class ForceWork:
         N = st.n_particles
         return cls(strain=np.zeros_like(st.strain), bforce=np.zeros_like(st.bforce),
                    force=np.zeros((N, 3)), fext=np.zeros((N, 3)), stress=np.zeros_like(st.stress),
-                   surface=np.zeros_like(st.stress), just_broken=np.zeros_like(st.just_broken))
+                   surface=np.zeros_like(st.stress), pvol=np.zeros(N), vscale=np.zeros(N),
+                   just_broken=np.zeros_like(st.just_broken))
 
 
 def internal_force(st: State, u: np.ndarray, work: ForceWork | None = None) -> np.ndarray:
@@ -148,8 +162,9 @@ def internal_force(st: State, u: np.ndarray, work: ForceWork | None = None) -> n
     local_strain(st, u, w.strain)
     w.bforce[:] = 0.0  # bonds that are not active keep zero force
     _bond_pass(st, u, w.strain, w.bforce, 1.0, False, False, w.just_broken)
-    _particles(st, w.bforce, w.fext, w.force, w.stress, w.surface, do_stress=False,
-               do_dc=False, do_integrate=False)
+    _volumetric_pass(st, w.strain, 1.0, False, w.pvol)
+    _particles(st, w.bforce, w.fext, w.force, w.stress, w.surface, w.pvol, w.vscale,
+               do_stress=False, do_dc=False, do_integrate=False)
     return w.force
 
 
@@ -171,12 +186,26 @@ def dense_stiffness(st: State) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # diagnostics
 # --------------------------------------------------------------------------------------------
+def volumetric_stiffness(st: State) -> np.ndarray:
+    """(N,) the volumetric energy's share of each particle's stiffness bound (N/m, Gershgorin:
+    kernels.diagnostics.volumetric_stiffness); zeros for a state without the term."""
+    out = np.zeros(st.n_particles)
+    if st.volumetric:
+        ccode, ctab = st.entry_geometry()
+        diagnostics.volumetric_stiffness(st.nbr_ptr, st.nbr_idx, ccode, ctab, st.ainv,
+                                         st.vweight, st.kv_p, st.vcorr, np.empty(st.n_particles),
+                                         out)
+    return out
+
+
 def particle_stiffness(st: State) -> np.ndarray:
-    """(N,) sum over each particle's active bonds of k_n + |k_s| (N/m): the stiffness bound
-    of the critical step (and the inertial mass of a mass-scaled run)."""
+    """(N,) sum over each particle's active bonds of k_n + |k_s| plus its volumetric share
+    (N/m): the stiffness bound of the critical step (and the inertial mass of a mass-scaled
+    run)."""
     out = np.zeros(st.n_particles)
     diagnostics.particle_stiffness(st.nbr_ptr, st.nbr_bond, st.bond_state, st.bond_i,
-                                   st.bond_j, st.kn_p, st.ks_p, out)
+                                   st.bond_j, st.kn_p, st.ks_p, volumetric_stiffness(st),
+                                   st.volumetric, out)
     return out
 
 
@@ -184,15 +213,17 @@ def min_mass_stiffness_ratio(st: State, moving_only: bool) -> float:
     """min over placed particles with bonds (and, if moving_only, a free component) of
     m_inert / K_i (s^2), K_i as :func:`particle_stiffness`; inf if there is none."""
     return float(diagnostics.min_mass_stiffness_ratio(
-        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, st.kn_p, st.ks_p, st.m_inert,
-        st.active, st.dof_fixed, moving_only))
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, st.kn_p, st.ks_p,
+        volumetric_stiffness(st), st.volumetric, st.m_inert, st.active, st.dof_fixed,
+        moving_only))
 
 
 def unbalanced_ratio(st: State) -> float:
     """sum over free DOFs of |net force| / sum over placed particles of (|f_b|_1 of their bonds
     + |f_ext|_1): 0 at static equilibrium, O(1) far from it (kernels.diagnostics)."""
     return float(diagnostics.unbalanced_ratio(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext,
-                                              st.force, st.dof_fixed, st.active))
+                                              st.force, st.dof_fixed, st.active, st.vscale,
+                                              st.volumetric))
 
 
 def kinetic_energy(st: State, v: np.ndarray | None = None) -> float:
@@ -201,9 +232,13 @@ def kinetic_energy(st: State, v: np.ndarray | None = None) -> float:
 
 
 def stored_energy(st: State) -> float:
-    """Bond energy sum F_n^2/(2k_n) + |F_s|^2/(2k_s) (J), for constant stiffnesses."""
-    return float(diagnostics.bond_energy(st.bond_i, st.bond_j, st.bond_state, st.kn_p,
-                                         st.ks_p, st.bforce))
+    """Bond energy sum F_n^2/(2k_n) + |F_s|^2/(2k_s) plus the volumetric energy
+    sum V' P^2/(2 K_v) (J), for constant stiffnesses."""
+    e = float(diagnostics.bond_energy(st.bond_i, st.bond_j, st.bond_state, st.kn_p, st.ks_p,
+                                      st.bforce))
+    if st.volumetric:
+        e += float(diagnostics.volumetric_energy(st.vweight, st.kv_p, st.pvol, st.active))
+    return e
 
 
 def momentum(st: State) -> np.ndarray:

@@ -2,12 +2,13 @@
 
 SI units, mechanics convention (tension positive) throughout; the Duncan-Chang material works in
 compression-positive kPa and the switch happens in one place
-(:func:`dlsm.kernels.principal_kpa`, the contract's conversion, called by
-:func:`dlsm.kernels.particle_update`).
+(:func:`dlsm.material.duncan_chang.principal_material_kpa_sym`, called by the DC update of
+:func:`dlsm.kernels.step.particle_update`).
 """
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +20,7 @@ from dlsm.lattice import Lattice, surface_stress_operators
 from dlsm.material.duncan_chang import N_PACKED, pack
 from dlsm.material.models import DCMaterial, ElasticMaterial, Material
 from dlsm.operations import update_stress_and_tangent
+from dlsm.springs import NU_PAIR_MAX, particle_constants
 
 
 # distinct bond-geometry rows a table holds (uint8 codes); more: every bond its own row
@@ -50,6 +52,12 @@ class EngineSettings:
     parallel_min_particles: lattices smaller than this step on one numba thread (the results
         are bit-identical for any thread count; small kernels only pay the threads' barrier,
         which is ruinous on a busy machine).
+    shear_model: how a particle's nu above 1/4 reaches the lattice (dlsm.springs).
+        "volumetric" (default): pair springs at nu_b = min(nu, 1/4) (k_s >= 0) plus the
+        per-particle volumetric energy 1/2 K_v V' eps_v^2; stable for 0 <= nu < 0.5 under any
+        stiffness contrast and with broken bonds, the paper's lattice where nu <= 1/4. "paper":
+        Eqs. 12 and 20 at any nu (k_s < 0 above 1/4), stable only with mild contrast and
+        below NU_STABLE_MAX: kept to reproduce the paper and see where it breaks.
     """
 
     form: str = "incremental"
@@ -61,6 +69,7 @@ class EngineSettings:
     check_interval: int = 50
     alpha_mode: str = "bulk"
     parallel_min_particles: int = 20000
+    shear_model: str = "volumetric"
 
     def __post_init__(self) -> None:
         if self.form not in ("incremental", "total"):
@@ -73,30 +82,18 @@ class EngineSettings:
             raise InputError("engine settings: dc_interval and check_interval must be >= 1")
         if self.alpha_mode not in ("bulk", "global"):
             raise InputError(f"engine settings: alpha_mode must be 'bulk' or 'global', got {self.alpha_mode!r}")
+        if self.shear_model not in ("volumetric", "paper"):
+            raise InputError(f"engine settings: shear_model must be 'volumetric' or 'paper', got {self.shear_model!r}")
         if self.fracture and not (self.un_star_m is not None and self.un_star_m > 0):
             raise InputError(f"engine settings: fracture needs un_star_m > 0, got {self.un_star_m}")
 
 
-# The largest Poisson ratio for which the default lattice (simple cubic, 18 neighbours) is stable;
-# measured (eigenvalues of the linearised, non-symmetric stiffness of free 6^3 and 8^3 lattices:
-# smallest non-rigid real part > 0 up to nu = 0.445, < 0 from 0.45) and guarded by
-# tests/test_engine_stability.py. Undamped dynamics is stricter: complex eigenvalue pairs
-# (slow flutter growth) appear from nu ~ 0.355, see NU_DYNAMIC_MAX.
-# Both limits are for uniform stiffness. Neighbour-to-neighbour stiffness contrast (the DC model's
-# E_t varies from particle to particle) lowers them: random contrast 4 keeps 0.42 stable, contrast
-# 10 only up to 0.40, contrast 100 only up to 0.30 (5^3 lattice, eigenvalues). Small DC cubes with
-# nu capped at 0.42 were seen to go unstable; with 0.35 they run cleanly (tests/test_engine_dc.py).
+# The paper's lattice (shear_model "paper", k_s < 0 above nu = 1/4) with uniform stiffness:
+# statically stable up to NU_STABLE_MAX, undamped dynamics free of flutter up to NU_DYNAMIC_MAX
+# (eigenvalues of the linearised stiffness; neighbour stiffness contrast and broken bonds lower
+# both). Measured: docs/measurements.md, lattice stability. The volumetric model needs neither.
 NU_STABLE_MAX = 0.44
-NU_DYNAMIC_MAX = 0.35
-# The nu cap for Duncan-Chang runs. A load-controlled 6^3 rockfill-I cube below failure runs with
-# caps up to 0.38 (0.40 diverges), but displacement-controlled cubes taken to failure diverge for
-# caps 0.30-0.38 (6^3 and 10^3): particles on the loaded edges lose their lateral stress, fail
-# first and leave a stiffness contrast above 100 to their neighbours, and with k_s < 0 (nu > 0.25,
-# Eq. 20) the lattice is then unstable; so does fracture, where a particle that loses bonds keeps
-# negative shear springs. At nu <= 0.25 no spring is negative and the lattice is stable for any
-# contrast. So DC and fracture runs cap nu at 0.25 (verification scenes triaxial, notched-tension,
-# dam-seismic measured this).
-NU_DC_MAX = 0.25
+NU_DYNAMIC_MAX = 0.33
 
 
 @dataclass
@@ -110,17 +107,22 @@ class State:
     strain (N,6) local strain rate (1/s, incremental) or strain (total), tension +;
     stress (N,6) fabric stress (Eq. 24), Pa, tension +; E_t (N,) Pa, nu_t (N,); kn_p, ks_p (N,)
     particle spring constants (Eqs. 12, 20; a bond takes the mean of its two particles'), N/m;
-    dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
+    kv_p (N,) volumetric modulus K_v, Pa, pvol (N,) volumetric stress P = K_v eps_v (incremental),
+    Pa, tension +, vscale (N,) the volumetric force terms' 1-norm sum, N, vweight (N,) the
+    volume share the volumetric energy counts, m^3 (kernels.step.volumetric_weights), vcorr
+    (N,3) the surface particles' consistent-traction force per unit P, m^2
+    (kernels.step.volumetric_correction); the volumetric arrays only act where
+    :attr:`volumetric`; dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
     ainv (N,6) inverse least-squares matrix; dof_fixed (N,3) bool, v_presc (N,3) m/s.
-    cgeo (2B,4): per CSR entry (s n, s l0), zero for dead bonds (kernels.csr_geometry).
+    cgeo (2B,4): per CSR entry (s n, s l0), zero for dead bonds (kernels.step.csr_geometry).
     Bonds (B): bgeo (B,4) = (n_x, n_y, n_z, l0) initial unit vector and length (m);
     bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
     the views fn (B,) and fs (B,3); bond_state (B,)
-    int8 (kernels.BOND_*); un_ref (B,) normal deformation at placement, m; un_star (B,) m.
+    int8 (dlsm.bonds); un_ref (B,) normal deformation at placement, m; un_star (B,) m.
     surface_idx (S,) the particles that lack stencil bonds (on the solid's surface);
     surface_normal, surface_shear (S,6,6) their missing bonds' Eq. 24 share per unit k_n, k_s;
     surface_stress (N,6) Pa, that share under the particle's own strain, included in stress
-    (kernels.surface_stress_update; zero inside the solid).
+    (kernels.step.surface_stress_update; zero inside the solid).
     alpha3d: the alpha_3D the springs use (1/m, see EngineSettings.alpha_mode);
     time (s), steps (int), dt (s); mass_scaling: largest m_inert / m of the last scaling.
     """
@@ -142,6 +144,11 @@ class State:
     nu_t: np.ndarray
     kn_p: np.ndarray
     ks_p: np.ndarray
+    kv_p: np.ndarray
+    pvol: np.ndarray
+    vscale: np.ndarray
+    vweight: np.ndarray
+    vcorr: np.ndarray
     dc_flags: np.ndarray
     active: np.ndarray
     ainv: np.ndarray
@@ -183,6 +190,14 @@ class State:
     @property
     def is_dc(self) -> bool:
         return isinstance(self.material, DCMaterial)
+
+    @property
+    def volumetric(self) -> bool:
+        """Whether the volumetric term can carry stiffness: shear_model "volumetric" and a
+        material whose nu can exceed 1/4 (elastic nu, or the DC cap)."""
+        m = self.material
+        top = m.nu if isinstance(m, ElasticMaterial) else m.settings.nu_cap
+        return self.settings.shear_model == "volumetric" and top > NU_PAIR_MAX
 
     @property
     def n_particles(self) -> int:
@@ -265,11 +280,14 @@ class State:
         return live, ctab
 
     def refresh_geometry(self) -> None:
-        """After breakage/activation: every particle's inverse least-squares matrix, cgeo and
-        the live entry codes (updated in place)."""
+        """After breakage/activation: every particle's inverse least-squares matrix, cgeo, the
+        volumetric weights and the live entry codes (updated in place)."""
         step.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
                              self.bond_state, self.cgeo)
         step.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
+        step.volumetric_weights(self.nbr_ptr, self.cgeo, self.volume, self.vweight)
+        step.volumetric_correction(self.nbr_ptr, self.nbr_idx, self.cgeo, self.ainv,
+                                   self.vweight, self.lattice.spacing ** 2, self.vcorr)
         if "_live_codes" in self.__dict__:
             self._entry_codes(refill=True)
 
@@ -283,12 +301,6 @@ def bulk_alpha3d(lattice: Lattice) -> float:
     deg = np.diff(lattice.nbr_ptr)
     full = deg == deg.max()
     return float(np.mean(s[full] / (2.0 * lattice.volume[full])))
-
-
-def _elastic_constants(E: float, nu: float, alpha: float) -> tuple[float, float]:
-    kn = 3.0 * E / (alpha * (1.0 - 2.0 * nu))  # Eq. 12
-    ks = 3.0 * (1.0 - 4.0 * nu) * E / (alpha * (1.0 + nu) * (1.0 - 2.0 * nu))  # Eq. 20
-    return kn, ks
 
 
 def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
@@ -315,30 +327,28 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
     E = np.zeros(N)
     nu = np.zeros(N)
     if isinstance(material, ElasticMaterial):
-        if settings.fracture and material.nu > NU_DC_MAX:
-            import sys
-
-            sys.stderr.write(f"dlsm: warning: fracture with nu {material.nu} > {NU_DC_MAX}: "
-                             "particles that lose bonds keep negative shear springs and the run "
-                             "can diverge at the first break (measured); nu <= 0.25 is safe\n")
+        top_nu = material.nu
         E[:] = material.E_pa
         nu[:] = material.nu
-        kn, ks = _elastic_constants(material.E_pa, material.nu, alpha)
+        kn, ks, kv = particle_constants(material.E_pa, material.nu, alpha,
+                                        settings.shear_model == "volumetric")
         kn_p = np.full(N, kn)
         ks_p = np.full(N, ks)
+        kv_p = np.full(N, kv)
         packed = np.zeros(N_PACKED)
     elif isinstance(material, DCMaterial):
-        if material.settings.nu_cap > NU_DC_MAX:
-            import sys
-
-            sys.stderr.write(f"dlsm: warning: DC nu_cap {material.settings.nu_cap} > {NU_DC_MAX}: "
-                             "runs taken to failure or with fracture can diverge (negative shear "
-                             "springs with stiffness contrast); DCSettings(nu_cap=0.25) is safe\n")
+        top_nu = material.settings.nu_cap
         packed = pack(material.params, material.settings)
         kn_p = np.zeros(N)
         ks_p = np.zeros(N)
+        kv_p = np.zeros(N)
     else:
         raise InputError(f"state: unknown material {material!r}")
+    if settings.shear_model == "paper" and top_nu > NU_PAIR_MAX and (
+            settings.fracture or isinstance(material, DCMaterial)):
+        sys.stderr.write(f"dlsm: warning: shear_model 'paper' with nu up to {top_nu} > "
+                         f"{NU_PAIR_MAX}: negative shear springs (Eq. 20) make the lattice "
+                         "unstable under stiffness contrast or with broken bonds\n")
     s_idx, s_normal, s_shear = surface_stress_operators(lattice)
     un_star = np.full(B, np.inf if settings.un_star_m is None else float(settings.un_star_m))
     st = State(
@@ -346,6 +356,8 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         u=np.zeros((N, 3)), v=np.zeros((N, 3)), force=np.zeros((N, 3)), fext=np.zeros((N, 3)),
         mass=mass, m_inert=mass.copy(), volume=np.ascontiguousarray(lattice.volume, dtype=float),
         strain=np.zeros((N, 6)), stress=np.zeros((N, 6)), E_t=E, nu_t=nu, kn_p=kn_p, ks_p=ks_p,
+        kv_p=kv_p, pvol=np.zeros(N), vscale=np.zeros(N), vweight=np.zeros(N),
+        vcorr=np.zeros((N, 3)),
         dc_flags=np.zeros(N, dtype=np.int32), active=act, ainv=np.zeros((N, 6)),
         dof_fixed=np.zeros((N, 3), dtype=np.bool_), v_presc=np.zeros((N, 3)),
         bgeo=np.ascontiguousarray(np.column_stack([lattice.n0, lattice.l0]), dtype=float),

@@ -48,7 +48,9 @@ def test_global_alpha_stiffens_the_interior_by_the_alpha_ratio():
     # Eq. 13 as printed (sum over the finite model) is smaller than the bulk value, so the
     # interior stress is exactly alpha_bulk / alpha_global times the continuum stress.
     lat = cubic_box_lattice((7, 7, 7), 0.05)
-    st = new_state(lat, ElasticMaterial(E, 0.3), 2500.0, EngineSettings(form="total", alpha_mode="global"))
+    # the paper's lattice throughout (the springs carry all of nu = 0.3)
+    st = new_state(lat, ElasticMaterial(E, 0.3), 2500.0,
+                   EngineSettings(form="total", alpha_mode="global", shear_model="paper"))
     st.u[:] = lat.x0 @ EPS.T
     ex.advance(st, 1)
     ratio = bulk_alpha3d(lat) / lat.alpha3d

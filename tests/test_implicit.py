@@ -63,15 +63,19 @@ def test_eliminated_rows_and_columns():
     assert not np.any(A[np.ix_(~f, f)]) and not np.any(A[np.ix_(f, ~f)])
 
 
-def test_stiffness_is_not_symmetric():
+def test_stiffness_is_not_symmetric_where_shear_springs_act():
     lat = cubic_box_lattice((6, 6, 6), 2.0e-3)
+    # nu = 0.2: k_s > 0, the shear term acts on the bond-averaged strain (Eqs. 18-19), not on the
+    # two particles' displacements: K is not symmetric (~2 %, docs/measurements.md); a symmetric
+    # K would give round-off, ~1e-16. CG would be wrong, hence GMRES.
+    st = new_state(lat, ElasticMaterial(E_PA, 0.2), 2450.0, EngineSettings())
+    K = im.stiffness_matrix(st).toarray()
+    assert np.linalg.norm(K - K.T) / np.linalg.norm(K) > 0.005
+    # nu = 0.3 in the volumetric model: k_s = 0, normal springs plus the volumetric energy,
+    # both derived from an energy: K is symmetric to round-off
     st = new_state(lat, ElasticMaterial(E_PA, NU), 2450.0, EngineSettings())
     K = im.stiffness_matrix(st).toarray()
-    asym = np.linalg.norm(K - K.T) / np.linalg.norm(K)
-    # measured 0.0193 (1.9 %) at nu = 0.3 on this uniform 6^3 cube (1.45 % at 10^3, 1.54 % on the
-    # 2.5 mm notch lattice; SPEC.md: ~2 %); a symmetric K would give round-off, ~1e-16. CG
-    # would be wrong, hence GMRES.
-    assert asym > 0.005
+    assert np.linalg.norm(K - K.T) / np.linalg.norm(K) < 1e-13
     # the asymmetry is the shear term's: with k_s = 0 (nu = 0.25, Eq. 20) K is symmetric
     st25 = new_state(lat, ElasticMaterial(E_PA, 0.25), 2450.0, EngineSettings())
     K25 = im.stiffness_matrix(st25).toarray()

@@ -97,6 +97,131 @@ def _block_pos(cols, lo, hi, r):
     return lo
 
 @numba.njit(inline="always", **JIT)
+def _find_block(cols, lo, hi, r):
+    """Index of particle r in the sorted cols[lo:hi] counted from lo, or -1 if it is absent."""
+    a = lo
+    b = hi
+    while a < b:
+        mid = (a + b) // 2
+        if cols[mid] < r:
+            a = mid + 1
+        else:
+            b = mid
+    return a - lo if a < hi and cols[a] == r else -1
+
+
+@numba.njit(inline="always", **JIT)
+def _sym_mul(a, p, x0, x1, x2):
+    """(A_p x) for the symmetric 3x3 A stored as a[p] = (xx, yy, zz, xy, yz, xz)."""
+    return (a[p, 0] * x0 + a[p, 3] * x1 + a[p, 5] * x2,
+            a[p, 3] * x0 + a[p, 1] * x1 + a[p, 4] * x2,
+            a[p, 5] * x0 + a[p, 4] * x1 + a[p, 2] * x2)
+
+
+@numba.njit(inline="always", **JIT)
+def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base, vals,
+                     one_hop):
+    """Add particle i's block row of the volumetric energy's stiffness
+    K_v = sum_p c_p b_p b_p^T (c_p = K_v,p V_p; b_p = d eps_v,p / du: w_pq = A_p^-1 d_pq at p's
+    neighbours q, -sum_q w_pq at p) to vals: row i gets c_p b_pi b_pq^T for the centres p in
+    {i} and i's neighbours. one_hop (a preconditioner's one-hop pattern): a block (i, q) the
+    pattern lacks is dropped and c_p |b_pi| |b_pq| added to i's diagonal (each dropped pair
+    [|D| I, -D; -D^T, |D| I] is positive semi-definite, so the result stays >= K_v)."""
+    cnt = hi - lo
+    pi = _find_block(cols, lo, hi, i)
+    # centre index t = -1: i itself; else i's CSR entry t
+    for t in range(nbr_ptr[i] - 1, nbr_ptr[i + 1]):
+        if t < nbr_ptr[i]:
+            p = np.int64(i)
+        else:
+            if cgeo[t, 3] == 0.0:
+                continue
+            p = np.int64(nbr_idx[t])
+        cp = kv_p[p] * volume[p]
+        if cp == 0.0:
+            continue
+        c0 = 0.0
+        c1 = 0.0
+        c2 = 0.0
+        for k2 in range(nbr_ptr[p], nbr_ptr[p + 1]):
+            L2 = abs(cgeo[k2, 3])
+            if L2 == 0.0:
+                continue
+            c0 += L2 * cgeo[k2, 0]
+            c1 += L2 * cgeo[k2, 1]
+            c2 += L2 * cgeo[k2, 2]
+        bpp0, bpp1, bpp2 = _sym_mul(ainv, p, -c0, -c1, -c2)  # b_pp = -A_p^-1 sum_q d_pq
+        if p == i:
+            bi0, bi1, bi2 = bpp0, bpp1, bpp2
+        else:  # b_pi = A_p^-1 d_pi, d_pi = -d_ip (i's entry t)
+            L = abs(cgeo[t, 3])
+            bi0, bi1, bi2 = _sym_mul(ainv, p, -L * cgeo[t, 0], -L * cgeo[t, 1], -L * cgeo[t, 2])
+        nbi = np.sqrt(bi0 * bi0 + bi1 * bi1 + bi2 * bi2)
+        pp = _find_block(cols, lo, hi, p)
+        for k2 in range(nbr_ptr[p] - 1, nbr_ptr[p + 1]):
+            if k2 < nbr_ptr[p]:  # q = p
+                q = p
+                w0, w1, w2 = bpp0, bpp1, bpp2
+                pq = pp
+            else:
+                L2 = abs(cgeo[k2, 3])
+                if L2 == 0.0:
+                    continue
+                q = np.int64(nbr_idx[k2])
+                w0, w1, w2 = _sym_mul(ainv, p, L2 * cgeo[k2, 0], L2 * cgeo[k2, 1], L2 * cgeo[k2, 2])
+                pq = _find_block(cols, lo, hi, q)
+            if pq < 0:  # one_hop only: dropped, compensated on the diagonal
+                comp = cp * nbi * np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+                for a in range(3):
+                    vals[base + 3 * a * cnt + 3 * pi + a] += comp
+                continue
+            for a in range(3):
+                ba = bi0 if a == 0 else (bi1 if a == 1 else bi2)
+                for b in range(3):
+                    wb = w0 if b == 0 else (w1 if b == 1 else w2)
+                    vals[base + 3 * a * cnt + 3 * pq + b] += cp * ba * wb
+
+
+@numba.njit(inline="always", **JIT)
+def _correction_row(i, nbr_ptr, nbr_idx, cgeo, ainv, kv_p, vcorr, cols, lo, hi, base, vals):
+    """Row i of the consistent-traction term's stiffness: K_iq -= K_v,i vcorr_i b_iq^T."""
+    s = kv_p[i]
+    v0 = vcorr[i, 0]
+    v1 = vcorr[i, 1]
+    v2 = vcorr[i, 2]
+    if s == 0.0 or (v0 == 0.0 and v1 == 0.0 and v2 == 0.0):
+        return
+    cnt = hi - lo
+    c0 = 0.0
+    c1 = 0.0
+    c2 = 0.0
+    for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+        L = abs(cgeo[k, 3])
+        if L == 0.0:
+            continue
+        d0 = L * cgeo[k, 0]
+        d1 = L * cgeo[k, 1]
+        d2 = L * cgeo[k, 2]
+        c0 += d0
+        c1 += d1
+        c2 += d2
+        w0, w1, w2 = _sym_mul(ainv, i, d0, d1, d2)
+        pq = _find_block(cols, lo, hi, np.int64(nbr_idx[k]))
+        for a in range(3):
+            va = v0 if a == 0 else (v1 if a == 1 else v2)
+            for b in range(3):
+                wb = w0 if b == 0 else (w1 if b == 1 else w2)
+                vals[base + 3 * a * cnt + 3 * pq + b] -= s * va * wb
+    w0, w1, w2 = _sym_mul(ainv, i, -c0, -c1, -c2)
+    pi = _find_block(cols, lo, hi, i)
+    for a in range(3):
+        va = v0 if a == 0 else (v1 if a == 1 else v2)
+        for b in range(3):
+            wb = w0 if b == 0 else (w1 if b == 1 else w2)
+            vals[base + 3 * a * cnt + 3 * pi + b] -= s * va * wb
+
+
+@numba.njit(inline="always", **JIT)
 def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
     """Eliminate the restrained dofs from particle i's block row (cnt blocks from vals[base],
     its diagonal block at position pi): a fixed row becomes unit times the identity, a fixed
@@ -115,7 +240,8 @@ def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
                     vals[rs + 3 * t + b] = 0.0
 
 @numba.njit(parallel=True, **JIT)
-def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, ptr, cols, fixed, unit, vals):
+def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, vcorr,
+                     volumetric, ptr, cols, fixed, unit, vals):
     """Values of K (N/m) in the scalar CSR layout of stiffness_scalar_pattern: f_int = -K u is
     the total-form force of bond_forces + particle_update (Eqs. 11-20) for displacements u.
 
@@ -125,7 +251,10 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, ptr, cols, fixed,
       shear (Eqs. 17-19): f_i += (k_s l0 / 2) P (eps_i + eps_c) m, P = I - m m^T, where
         eps_p m = sum_q M_pq (u_q - u_p), M_pq = ((w.m) I + w m^T) / 2, w = A_p^-1 d_pq over p's
         active bonds (d_pq = x0_q - x0_p; ainv as kernels.ls_inverse, zero for a rank-deficient
-        cluster).
+        cluster);
+      volumetric: the volumetric energy's stiffness (_volumetric_rows), symmetric, and the
+        surface particles' consistent traction P_i vcorr_i, P_i = K_v,i eps_v,i:
+        K_iq -= K_v,i vcorr_i b_iq^T (not symmetric).
     fixed (N,3) bool: restrained dofs are eliminated, their rows become ``unit`` on the
     diagonal and zeros elsewhere, their columns zeros in the other rows (the caller moves the
     prescribed values to the right-hand side). All False gives K itself."""
@@ -191,6 +320,11 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, ptr, cols, fixed,
                             cab *= 0.5 * h
                             vals[base + 3 * a * cnt + 3 * pq + b] -= cab
                             vals[base + 3 * a * cnt + 3 * pp + b] += cab
+        if volumetric:
+            _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base,
+                             vals, False)
+            _correction_row(i, nbr_ptr, nbr_idx, cgeo, ainv, kv_p, vcorr, cols, lo, hi, base,
+                            vals)
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
 
 @numba.njit(parallel=True, **JIT)
@@ -258,15 +392,17 @@ def spring_stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
     return ptr, cols
 
 @numba.njit(parallel=True, **JIT)
-def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, ptr, cols, fixed, unit,
-                            vals):
+def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, ainv, volume, kv_p,
+                            volumetric, ptr, cols, fixed, unit, vals):
     """Values (N/m, scalar CSR layout of stiffness_scalar_pattern over spring_stiffness_pattern)
     of the symmetric two-particle spring matrix: per active bond (i, c), m its unit vector,
     k_n, k_s the means of the two particles' constants (Eqs. 12, 20),
         S = k_n m m^T + shear k_s (I - m m^T),   S_ii += S,  S_ic -= S
     (shear = 0: the normal springs of Eq. 11 alone; shear = 1: the shear term of Eqs. 17-19
-    for an affine displacement, k_s P (u_c - u_i), as a two-particle spring). ``fixed``,
-    ``unit``: eliminated dofs as in stiffness_values."""
+    for an affine displacement, k_s P (u_c - u_i), as a two-particle spring); volumetric: the
+    volumetric energy's stiffness on the one-hop pattern, its dropped two-hop blocks
+    compensated on the diagonal (_volumetric_rows). ``fixed``, ``unit``: eliminated dofs as in
+    stiffness_values."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
         lo = ptr[i]
@@ -295,4 +431,7 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, ptr, cols
                         v += ks
                     vals[base + 3 * a * cnt + 3 * pi + b] += v
                     vals[base + 3 * a * cnt + 3 * pc + b] -= v
+        if volumetric:
+            _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base,
+                             vals, True)
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)

@@ -15,10 +15,76 @@ from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_k
 
 
 @numba.njit(parallel=True, **JIT)
-def particle_stiffness(nbr_ptr, nbr_bond, bond_state, bond_i, bond_j, kn_p, ks_p, out):
-    """out[i] = sum over i's active bonds of (k_n + |k_s|) (N/m): the stiffness bound that sets the
-    critical time step sqrt(m_i / out[i]). Each particle sums its own bonds in CSR order (no
-    reduction across particles: parallel and deterministic)."""
+def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, vcorr, work, out):
+    """out[k] = a bound of row k's absolute sum in the volumetric energy's stiffness
+    sum_p K_v,p V_p b_p b_p^T (b_p = d eps_v,p / du: w_pq = A_p^-1 d_pq at p's neighbours q,
+    -sum_q w_pq at p itself), N/m: sum over the centres p that reach k of
+    K_v,p V_p |b_pk|_inf |b_p|_1 (Gershgorin), plus the consistent-traction term's row,
+    K_v,k |vcorr_k|_inf |b_k|_1. work (N,) scratch: K_v,p V_p |b_p|_1. Two
+    parallel passes, each particle writing its own entry: deterministic."""
+    n = nbr_ptr.shape[0] - 1
+    dead = ctab.shape[0] - 1
+    for p in prange(n):
+        s = 0.0
+        c0 = 0.0
+        c1 = 0.0
+        c2 = 0.0
+        for k in range(nbr_ptr[p], nbr_ptr[p + 1]):
+            g = ccode[k]
+            if g == dead:
+                continue
+            L = abs(ctab[g, 3])
+            d0 = L * ctab[g, 0]
+            d1 = L * ctab[g, 1]
+            d2 = L * ctab[g, 2]
+            c0 += d0
+            c1 += d1
+            c2 += d2
+            w0 = ainv[p, 0] * d0 + ainv[p, 3] * d1 + ainv[p, 5] * d2
+            w1 = ainv[p, 3] * d0 + ainv[p, 1] * d1 + ainv[p, 4] * d2
+            w2 = ainv[p, 5] * d0 + ainv[p, 4] * d1 + ainv[p, 2] * d2
+            s += abs(w0) + abs(w1) + abs(w2)
+        w0 = ainv[p, 0] * c0 + ainv[p, 3] * c1 + ainv[p, 5] * c2
+        w1 = ainv[p, 3] * c0 + ainv[p, 1] * c1 + ainv[p, 4] * c2
+        w2 = ainv[p, 5] * c0 + ainv[p, 4] * c1 + ainv[p, 2] * c2
+        work[p] = kv_p[p] * volume[p] * (s + abs(w0) + abs(w1) + abs(w2))
+    for i in prange(n):
+        c0 = 0.0
+        c1 = 0.0
+        c2 = 0.0
+        r = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            g = ccode[k]
+            if g == dead:
+                continue
+            L = abs(ctab[g, 3])
+            d0 = L * ctab[g, 0]
+            d1 = L * ctab[g, 1]
+            d2 = L * ctab[g, 2]
+            c0 += d0
+            c1 += d1
+            c2 += d2
+            p = nbr_idx[k]
+            w0 = ainv[p, 0] * d0 + ainv[p, 3] * d1 + ainv[p, 5] * d2
+            w1 = ainv[p, 3] * d0 + ainv[p, 1] * d1 + ainv[p, 4] * d2
+            w2 = ainv[p, 5] * d0 + ainv[p, 4] * d1 + ainv[p, 2] * d2
+            r += work[p] * max(abs(w0), max(abs(w1), abs(w2)))
+        w0 = ainv[i, 0] * c0 + ainv[i, 3] * c1 + ainv[i, 5] * c2
+        w1 = ainv[i, 3] * c0 + ainv[i, 1] * c1 + ainv[i, 4] * c2
+        w2 = ainv[i, 5] * c0 + ainv[i, 4] * c1 + ainv[i, 2] * c2
+        vc = max(abs(vcorr[i, 0]), max(abs(vcorr[i, 1]), abs(vcorr[i, 2])))
+        out[i] = r + work[i] * max(abs(w0), max(abs(w1), abs(w2)))
+        if volume[i] > 0.0:
+            out[i] += vc * work[i] / volume[i]
+
+
+@numba.njit(parallel=True, **JIT)
+def particle_stiffness(nbr_ptr, nbr_bond, bond_state, bond_i, bond_j, kn_p, ks_p, extra,
+                       with_extra, out):
+    """out[i] = sum over i's active bonds of (k_n + |k_s|) (N/m) [+ extra[i] if with_extra, the
+    volumetric term's bound]: the stiffness bound that sets the critical time step
+    sqrt(m_i / out[i]). Each particle sums its own bonds in CSR order (no reduction across
+    particles: parallel and deterministic)."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
         s = 0.0
@@ -29,11 +95,13 @@ def particle_stiffness(nbr_ptr, nbr_bond, bond_state, bond_i, bond_j, kn_p, ks_p
             p = bond_i[b]
             q = bond_j[b]
             s += 0.5 * (kn_p[p] + kn_p[q]) + abs(0.5 * (ks_p[p] + ks_p[q]))
+        if with_extra:
+            s += extra[i]
         out[i] = s
 
 @numba.njit(parallel=True, **JIT)
-def min_mass_stiffness_ratio(nbr_ptr, nbr_idx, nbr_bond, bond_state, kn_p, ks_p, m_inert,
-                             active, dof_fixed, moving_only):
+def min_mass_stiffness_ratio(nbr_ptr, nbr_idx, nbr_bond, bond_state, kn_p, ks_p, extra,
+                             with_extra, m_inert, active, dof_fixed, moving_only):
     """min over placed particles with K_i > 0 (and, if moving_only, at least one free
     component) of m_inert_i / K_i (kg m/N = s^2), K_i as :func:`particle_stiffness` (same
     sums in the same order); inf if there is none. The critical step is its square root.
@@ -56,6 +124,8 @@ def min_mass_stiffness_ratio(nbr_ptr, nbr_idx, nbr_bond, bond_state, kn_p, ks_p,
                     continue
                 j = nbr_idx[k]
                 s += 0.5 * (kn_p[i] + kn_p[j]) + abs(0.5 * (ks_p[i] + ks_p[j]))
+            if with_extra:
+                s += extra[i]
             if s > 0.0:
                 x = m_inert[i] / s
                 if x < r:
@@ -68,9 +138,11 @@ def min_mass_stiffness_ratio(nbr_ptr, nbr_idx, nbr_bond, bond_state, kn_p, ks_p,
     return r
 
 @numba.njit(**JIT)
-def unbalanced_ratio(nbr_ptr, nbr_bond, bforce, fext, force, dof_fixed, active):
+def unbalanced_ratio(nbr_ptr, nbr_bond, bforce, fext, force, dof_fixed, active, vscale,
+                     volumetric):
     """sum over free DOFs of |net force| / sum over active particles of (sum_bonds |f_b|_1 +
-    |fext|_1): 0 at static equilibrium, O(1) far from it. Serial, deterministic."""
+    |fext|_1 [+ vscale, the volumetric force terms' 1-norm sum]): 0 at static equilibrium,
+    O(1) far from it. Serial, deterministic."""
     num = 0.0
     den = 0.0
     n = nbr_ptr.shape[0] - 1
@@ -84,6 +156,8 @@ def unbalanced_ratio(nbr_ptr, nbr_bond, bforce, fext, force, dof_fixed, active):
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
             b = nbr_bond[k]
             den += abs(bforce[b, 0]) + abs(bforce[b, 1]) + abs(bforce[b, 2]) + abs(bforce[b, 3])
+        if volumetric:
+            den += vscale[i]
     if den == 0.0:
         return 0.0 if num == 0.0 else np.inf
     return num / den
@@ -111,6 +185,17 @@ def bond_energy(bond_i, bond_j, bond_state, kn_p, ks_p, bforce):
         e += 0.5 * bforce[b, 0] * bforce[b, 0] / kn
         if ks != 0.0:
             e += 0.5 * (bforce[b, 1] ** 2 + bforce[b, 2] ** 2 + bforce[b, 3] ** 2) / ks
+    return e
+
+
+@numba.njit(**JIT)
+def volumetric_energy(volume, kv_p, pvol, active):
+    """sum over placed particles with K_v > 0 of V' P^2 / (2 K_v) (J), the volumetric energy
+    1/2 K_v V' eps_v^2 for constant K_v."""
+    e = 0.0
+    for i in range(volume.shape[0]):
+        if active[i] and kv_p[i] > 0.0:
+            e += 0.5 * volume[i] * pvol[i] * pvol[i] / kv_p[i]
     return e
 
 @numba.njit(**JIT)

@@ -9,8 +9,9 @@ from numba import prange
 
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 from dlsm.kernels import JIT
-from dlsm.material.duncan_chang import dc_tangent, spring_constants
+from dlsm.material.duncan_chang import dc_tangent
 from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_kpa
+from dlsm.springs import particle_constants
 
 
 # --------------------------------------------------------------------------------------------
@@ -307,128 +308,188 @@ def _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u):
         u[i, c] += vc * dt  # Eq. 22
 
 @numba.njit(inline="always", **JIT)
-def _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags):
+def _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, kv_p, dc_flags, volumetric):
     """Particle i's DC update from its stress (Pa, tension +): compression-positive kPa
-    principal stresses, (E_t, nu_t) (Eqs. 2-5, 10), k_n, k_s (Eqs. 12, 20)."""
+    principal stresses, (E_t, nu_t) (Eqs. 2-5, 10), k_n, k_s (Eqs. 12, 20) and the volumetric
+    modulus K_v (dlsm.springs.particle_constants)."""
     sig1, sig3 = principal_kpa(
         stress[i, 0], stress[i, 1], stress[i, 2], stress[i, 3], stress[i, 4],
         stress[i, 5])
     e_kpa, nu, fl = dc_tangent(sig1, sig3, packed)
     e_pa = e_kpa * 1000.0
-    kn, ks = spring_constants(e_pa, nu, alpha3d)
+    kn, ks, kv = particle_constants(e_pa, nu, alpha3d, volumetric)
     E_t[i] = e_pa
     nu_t[i] = nu
     kn_p[i] = kn
     ks_p[i] = ks
+    kv_p[i] = kv
     dc_flags[i] = fl
 
 @numba.njit(inline="always", **JIT)
-def _coded_particle(i, nbr_ptr, nbr_bond, ccode, ctab, bforce, fext, volume, active,
-                    dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress, surface,
-                    do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t, kn_p, ks_p,
-                    dc_flags):
-    """Particle i's part of the particle update (force sum, Eq. 24 stress, DC update,
-    Eqs. 21-23) with the live entry geometry ctab[ccode[k]] = (s n, s l0); entries with the
-    table's last row (bonds that are not active) are skipped."""
+def _sym_mul(a, i, x0, x1, x2):
+    """(A x) for the symmetric 3x3 A stored as a[i] = (xx, yy, zz, xy, yz, xz)."""
+    return (a[i, 0] * x0 + a[i, 3] * x1 + a[i, 5] * x2,
+            a[i, 3] * x0 + a[i, 1] * x1 + a[i, 4] * x2,
+            a[i, 5] * x0 + a[i, 4] * x1 + a[i, 2] * x2)
+
+
+@numba.njit(inline="always", **JIT)
+def _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, vweight, pvol):
+    """The force on particle i of the volumetric energy sum_p 1/2 K_v,p V_p eps_v,p^2 (V_p the
+    weight of volumetric_weights), with
+    P_p = K_v,p eps_v,p (pvol, Pa, tension +) and eps_v,p = sum_q w_pq . (u_q - u_p),
+    w_pq = A_p^-1 d_pq: f_i = -dW/du_i = sum over i's neighbours p of V_p P_p A_p^-1 d_ip
+    + V_i P_i A_i^-1 sum_q d_iq (the second term vanishes inside the solid). Also returns the
+    sum of the terms' 1-norms (N), the volumetric share of the unbalanced-force ratio's scale."""
     dead = ctab.shape[0] - 1
-    f0 = fext[i, 0]
-    f1 = fext[i, 1]
-    f2 = fext[i, 2]
-    if do_stress:
-        s00 = 0.0
-        s11 = 0.0
-        s22 = 0.0
-        s01 = 0.0
-        s12 = 0.0
-        s02 = 0.0
-        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            g = ccode[k]
-            if g == dead:
-                continue
-            b = nbr_bond[k]
-            nx = ctab[g, 0]
-            ny = ctab[g, 1]
-            nz = ctab[g, 2]
-            lam = ctab[g, 3]
-            F = bforce[b, 0]
-            if lam >= 0.0:
-                g0 = F * nx + bforce[b, 1]
-                g1 = F * ny + bforce[b, 2]
-                g2 = F * nz + bforce[b, 3]
-            else:
-                g0 = F * nx - bforce[b, 1]
-                g1 = F * ny - bforce[b, 2]
-                g2 = F * nz - bforce[b, 3]
-            f0 += g0
-            f1 += g1
-            f2 += g2
-            L = abs(lam)  # Eq. 24
-            g0 *= L
-            g1 *= L
-            g2 *= L
-            s00 += g0 * nx
-            s11 += g1 * ny
-            s22 += g2 * nz
-            s01 += g0 * ny + g1 * nx
-            s12 += g1 * nz + g2 * ny
-            s02 += g0 * nz + g2 * nx
-        force[i, 0] = f0
-        force[i, 1] = f1
-        force[i, 2] = f2
-        c = 0.5 / volume[i]
-        stress[i, 0] = c * s00 + surface[i, 0]
-        stress[i, 1] = c * s11 + surface[i, 1]
-        stress[i, 2] = c * s22 + surface[i, 2]
-        stress[i, 3] = 0.5 * c * s01 + surface[i, 3]
-        stress[i, 4] = 0.5 * c * s12 + surface[i, 4]
-        stress[i, 5] = 0.5 * c * s02 + surface[i, 5]
-        if active[i] and do_dc:
-            _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, dc_flags)
-    else:
-        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            g = ccode[k]
-            if g == dead:
-                continue
-            b = nbr_bond[k]
-            F = bforce[b, 0]
-            if ctab[g, 3] >= 0.0:
-                f0 += F * ctab[g, 0] + bforce[b, 1]
-                f1 += F * ctab[g, 1] + bforce[b, 2]
-                f2 += F * ctab[g, 2] + bforce[b, 3]
-            else:
-                f0 += F * ctab[g, 0] - bforce[b, 1]
-                f1 += F * ctab[g, 1] - bforce[b, 2]
-                f2 += F * ctab[g, 2] - bforce[b, 3]
-        force[i, 0] = f0
-        force[i, 1] = f1
-        force[i, 2] = f2
-    if do_integrate and active[i]:
-        _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
+    f0 = 0.0
+    f1 = 0.0
+    f2 = 0.0
+    c0 = 0.0
+    c1 = 0.0
+    c2 = 0.0
+    m = 0.0
+    for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+        g = ccode[k]
+        if g == dead:
+            continue
+        L = abs(ctab[g, 3])
+        d0 = L * ctab[g, 0]
+        d1 = L * ctab[g, 1]
+        d2 = L * ctab[g, 2]
+        c0 += d0
+        c1 += d1
+        c2 += d2
+        p = nbr_idx[k]
+        sp = vweight[p] * pvol[p]
+        a0, a1, a2 = _sym_mul(ainv, p, d0, d1, d2)
+        f0 += sp * a0
+        f1 += sp * a1
+        f2 += sp * a2
+        m += abs(sp) * (abs(a0) + abs(a1) + abs(a2))
+    si = vweight[i] * pvol[i]
+    a0, a1, a2 = _sym_mul(ainv, i, c0, c1, c2)
+    m += abs(si) * (abs(a0) + abs(a1) + abs(a2))
+    return f0 + si * a0, f1 + si * a1, f2 + si * a2, m
+
 
 @numba.njit(parallel=True, **JIT)
-def particle_update(nbr_ptr, nbr_bond, ccode, ctab, bforce, fext, volume,
+def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volume,
                     active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
                     surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
-                    kn_p, ks_p, dc_flags):
+                    kn_p, ks_p, dc_flags, volumetric, ainv, pvol, kv_p, vweight, vcorr, vscale):
     """Per particle, with the live entry geometry ctab[ccode[k]] = (s n, s l0)
     (State.entry_geometry; bonds that are not active are skipped). For each particle i
     (independent of the others, so race-free):
 
     force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
+        [+ the volumetric energy's force (volumetric: _volumetric_force, from pvol, ainv and
+        the weights vweight, + pvol[i] vcorr[i] on the surface: kernels volumetric_correction;
+        vscale[i] the 1-norm sum of its terms)]
     do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
         + surface[i], the share of the bonds a surface particle lacks (surface_stress_update)
+        [+ pvol[i] I, the volumetric stress]
     do_dc: (sigma1, sigma3) = compression-positive kPa principal stresses
-        (:func:`principal_kpa`), (E_t, nu_t) = dc_tangent
-        (Eqs. 2-5, 10), kn_p, ks_p = spring_constants(E_t, nu_t, alpha3d) (Eqs. 12, 20);
-        dc_flags[i] = that call's cap flags.
+        (:func:`principal_kpa`), (E_t, nu_t) = dc_tangent (Eqs. 2-5, 10), kn_p, ks_p, kv_p =
+        particle_constants(E_t, nu_t, alpha3d, volumetric) (Eqs. 12, 20 and the volumetric
+        split); dc_flags[i] = that call's cap flags.
     do_integrate: v += (F - chi |F| sgn(v)) dt / m (Eqs. 21, 23, per component; chi = 0 gives
         Eq. 21), or v = v_presc on restrained components; u += v dt (Eq. 22). Inactive
         particles (not placed yet) stay at rest."""
+    dead = ctab.shape[0] - 1
     for i in prange(nbr_ptr.shape[0] - 1):
-        _coded_particle(i, nbr_ptr, nbr_bond, ccode, ctab, bforce, fext, volume,
-                        active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
-                        surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
-                        kn_p, ks_p, dc_flags)
+        f0 = fext[i, 0]
+        f1 = fext[i, 1]
+        f2 = fext[i, 2]
+        if do_stress:
+            s00 = 0.0
+            s11 = 0.0
+            s22 = 0.0
+            s01 = 0.0
+            s12 = 0.0
+            s02 = 0.0
+            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+                g = ccode[k]
+                if g == dead:
+                    continue
+                b = nbr_bond[k]
+                nx = ctab[g, 0]
+                ny = ctab[g, 1]
+                nz = ctab[g, 2]
+                lam = ctab[g, 3]
+                F = bforce[b, 0]
+                if lam >= 0.0:
+                    g0 = F * nx + bforce[b, 1]
+                    g1 = F * ny + bforce[b, 2]
+                    g2 = F * nz + bforce[b, 3]
+                else:
+                    g0 = F * nx - bforce[b, 1]
+                    g1 = F * ny - bforce[b, 2]
+                    g2 = F * nz - bforce[b, 3]
+                f0 += g0
+                f1 += g1
+                f2 += g2
+                L = abs(lam)  # Eq. 24
+                g0 *= L
+                g1 *= L
+                g2 *= L
+                s00 += g0 * nx
+                s11 += g1 * ny
+                s22 += g2 * nz
+                s01 += g0 * ny + g1 * nx
+                s12 += g1 * nz + g2 * ny
+                s02 += g0 * nz + g2 * nx
+            pv = 0.0
+            if volumetric:
+                v0, v1, v2, vs = _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, vweight,
+                                                   pvol)
+                pv = pvol[i]  # the surface's consistent traction (volumetric_correction)
+                f0 += v0 + pv * vcorr[i, 0]
+                f1 += v1 + pv * vcorr[i, 1]
+                f2 += v2 + pv * vcorr[i, 2]
+                vscale[i] = vs + abs(pv) * (abs(vcorr[i, 0]) + abs(vcorr[i, 1]) + abs(vcorr[i, 2]))
+                pv = pvol[i]
+            force[i, 0] = f0
+            force[i, 1] = f1
+            force[i, 2] = f2
+            c = 0.5 / volume[i]
+            stress[i, 0] = c * s00 + surface[i, 0] + pv
+            stress[i, 1] = c * s11 + surface[i, 1] + pv
+            stress[i, 2] = c * s22 + surface[i, 2] + pv
+            stress[i, 3] = 0.5 * c * s01 + surface[i, 3]
+            stress[i, 4] = 0.5 * c * s12 + surface[i, 4]
+            stress[i, 5] = 0.5 * c * s02 + surface[i, 5]
+            if active[i] and do_dc:
+                _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, kv_p, dc_flags,
+                           volumetric)
+        else:
+            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+                g = ccode[k]
+                if g == dead:
+                    continue
+                b = nbr_bond[k]
+                F = bforce[b, 0]
+                if ctab[g, 3] >= 0.0:
+                    f0 += F * ctab[g, 0] + bforce[b, 1]
+                    f1 += F * ctab[g, 1] + bforce[b, 2]
+                    f2 += F * ctab[g, 2] + bforce[b, 3]
+                else:
+                    f0 += F * ctab[g, 0] - bforce[b, 1]
+                    f1 += F * ctab[g, 1] - bforce[b, 2]
+                    f2 += F * ctab[g, 2] - bforce[b, 3]
+            if volumetric:
+                v0, v1, v2, vs = _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, vweight,
+                                                   pvol)
+                pv = pvol[i]  # the surface's consistent traction (volumetric_correction)
+                f0 += v0 + pv * vcorr[i, 0]
+                f1 += v1 + pv * vcorr[i, 1]
+                f2 += v2 + pv * vcorr[i, 2]
+                vscale[i] = vs + abs(pv) * (abs(vcorr[i, 0]) + abs(vcorr[i, 1]) + abs(vcorr[i, 2]))
+            force[i, 0] = f0
+            force[i, 1] = f1
+            force[i, 2] = f2
+        if do_integrate and active[i]:
+            _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
 
 
 # --------------------------------------------------------------------------------------------
@@ -462,3 +523,115 @@ def surface_stress_update(sidx, s_normal, s_shear, active, kn_p, ks_p, strain, s
                 surface[i, r] += acc
             else:
                 surface[i, r] = acc
+
+
+# --------------------------------------------------------------------------------------------
+# the volumetric energy's stress (pair springs at nu_b = min(nu, 1/4) plus K_v: dlsm.springs)
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **JIT)
+def volumetric_stress(strain, kv_p, active, scale, incremental, pvol):
+    """pvol[i] (+)= K_v,i tr(strain[i]) scale: the volumetric stress P = K_v eps_v (Pa, tension
+    +) of each placed particle from its least-squares strain (rate) over its active bonds.
+    incremental: strain = strain rate, scale = dt, accumulated (the tangent K_v of each step);
+    else strain = total strain, scale = 1."""
+    for i in prange(strain.shape[0]):
+        if not active[i]:
+            continue
+        dp = kv_p[i] * ((strain[i, 0] + strain[i, 1] + strain[i, 2]) * scale)
+        if incremental:
+            pvol[i] += dp
+        else:
+            pvol[i] = dp
+
+
+@numba.njit(parallel=True, **JIT)
+def volumetric_weights(nbr_ptr, cgeo, volume, out):
+    """out[i] = V'_i prod_a (h_a+ + h_a-) / 2, h_a+- = 1 where particle i has an active face
+    bond along +-e_a (cgeo: unit vectors of the simple-cubic stencil are exact): the share of
+    its volume the volumetric energy counts. A face particle counts half along its normal, an
+    edge a quarter, a corner an eighth, as the pair lattice does between the outer particle
+    layers (the distance Eqs. 28-30 measure strains over): a uniform pressure then meets the
+    traction of its face particles exactly."""
+    for i in prange(nbr_ptr.shape[0] - 1):
+        px = 0.0
+        mx = 0.0
+        py = 0.0
+        my = 0.0
+        pz = 0.0
+        mz = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if cgeo[k, 3] == 0.0:
+                continue
+            if cgeo[k, 0] == 1.0:
+                px = 0.5
+            elif cgeo[k, 0] == -1.0:
+                mx = 0.5
+            elif cgeo[k, 1] == 1.0:
+                py = 0.5
+            elif cgeo[k, 1] == -1.0:
+                my = 0.5
+            elif cgeo[k, 2] == 1.0:
+                pz = 0.5
+            elif cgeo[k, 2] == -1.0:
+                mz = 0.5
+        out[i] = volume[i] * ((px + mx) * (py + my) * (pz + mz))
+
+
+@numba.njit(parallel=True, **JIT)
+def volumetric_correction(nbr_ptr, nbr_idx, cgeo, ainv, vweight, area, out):
+    """out[k] = g_k - a_k: the force per unit P that makes a uniform volumetric stress P an
+    exact equilibrium with the traction P a_k on particle k's exposed faces. g_k = -(the
+    volumetric force on k at P = 1 everywhere, _volumetric_force); a_k = ``area`` times the sum
+    of the outward unit normals of the faces where k has no active face bond. Zero inside the
+    solid; on its surface the force term P_k out[k] is added to the volumetric force."""
+    for k in prange(nbr_ptr.shape[0] - 1):
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        c0 = 0.0
+        c1 = 0.0
+        c2 = 0.0
+        px = 0.0
+        mx = 0.0
+        py = 0.0
+        my = 0.0
+        pz = 0.0
+        mz = 0.0
+        for e in range(nbr_ptr[k], nbr_ptr[k + 1]):
+            L = abs(cgeo[e, 3])
+            if L == 0.0:
+                continue
+            n0 = cgeo[e, 0]
+            n1 = cgeo[e, 1]
+            n2 = cgeo[e, 2]
+            if n0 == 1.0:
+                px = 1.0
+            elif n0 == -1.0:
+                mx = 1.0
+            elif n1 == 1.0:
+                py = 1.0
+            elif n1 == -1.0:
+                my = 1.0
+            elif n2 == 1.0:
+                pz = 1.0
+            elif n2 == -1.0:
+                mz = 1.0
+            d0 = L * n0
+            d1 = L * n1
+            d2 = L * n2
+            c0 += d0
+            c1 += d1
+            c2 += d2
+            p = nbr_idx[e]
+            a0, a1, a2 = _sym_mul(ainv, p, d0, d1, d2)
+            f0 += vweight[p] * a0
+            f1 += vweight[p] * a1
+            f2 += vweight[p] * a2
+        a0, a1, a2 = _sym_mul(ainv, k, c0, c1, c2)
+        f0 += vweight[k] * a0
+        f1 += vweight[k] * a1
+        f2 += vweight[k] * a2
+        # exposed faces: outward normal +e_a where the +e_a face bond is missing
+        out[k, 0] = -f0 - area * ((1.0 - px) - (1.0 - mx))
+        out[k, 1] = -f1 - area * ((1.0 - py) - (1.0 - my))
+        out[k, 2] = -f2 - area * ((1.0 - pz) - (1.0 - mz))

@@ -144,11 +144,9 @@ class DCSettings:
         sensible fraction of its value at p_a (0.1**n, about 0.66 for n = 0.18) for particles
         that unload to zero or tension. (The paper's dam uses a 100 kPa *initial pressure*,
         which is a load, not this floor.)
-    nu_cap: largest nu returned (0.38 by default, below the lattice's uniform-stiffness limit
-        0.44). DLSM runs taken to failure, or with fracture, need 0.25 (k_s >= 0, Eq. 20;
-        dlsm.state.NU_DC_MAX, measured): dlsm.state.new_state warns above it, and the
-        verification scenes pass DCSettings(nu_cap=0.25) to the DLSM, the FEM and the material
-        point alike, so that all solve one material.
+    nu_cap: largest nu returned (0.49: k_n of Eq. 12 and the bulk modulus diverge at 0.5;
+        Table 1's rockfill I and II give nu_t > 0.5 at 300 kPa). One setting for the material
+        point, the FEM and the DLSM (whose volumetric model carries any nu < 0.5, dlsm.springs).
     nu_min: smallest nu returned (0: negative values from extrapolated G - F lg(sigma3/p_a)
         at high confinement are not physical for these soils).
     stress_level_max: cap on S = R_f q / q_f; 0.99 lies above R_f of all Table 1 materials, so
@@ -160,17 +158,24 @@ class DCSettings:
     gamma: float = 18.0
     nu_star: float = 0.42
     sigma3_floor_kpa: float = 0.1 * PA_KPA
-    nu_cap: float = 0.38
+    nu_cap: float = 0.49
     nu_min: float = 0.0
     stress_level_max: float = 0.99
 
     def __post_init__(self) -> None:
+        from dlsm.errors import InputError
+
         if not (0.0 < self.stress_level_max < 1.0):
-            raise ValueError("stress_level_max must lie in (0, 1)")
+            raise InputError(f"DC settings: stress_level_max must lie in (0, 1) (E_t = E_i (1 - S)^2 "
+                             f"vanishes at S = 1), got {self.stress_level_max}")
         if not (self.nu_min < self.nu_cap < 0.5):
-            raise ValueError("need nu_min < nu_cap < 0.5")
+            raise InputError(f"DC settings: need nu_min < nu_cap < 0.5 (the bulk modulus "
+                             f"E / (3 (1 - 2 nu)) diverges at 0.5), got {self.nu_min}, {self.nu_cap}")
+        if not (0.0 <= self.nu_star < 0.5):
+            raise InputError(f"DC settings: nu_star (Eq. 10) must lie in [0, 0.5), got {self.nu_star}")
         if not self.sigma3_floor_kpa > 0.0:
-            raise ValueError("sigma3_floor_kpa must be > 0")
+            raise InputError(f"DC settings: sigma3_floor_kpa must be > 0 (E_i = K p_a "
+                             f"(sigma3/p_a)^n), got {self.sigma3_floor_kpa}")
 
 
 # Slots of the packed parameter vector (float64) handed to numba kernels.
@@ -370,28 +375,6 @@ def principal_material_kpa_sym(sxx: float, syy: float, szz: float, sxy: float, s
     hi = tr + 2.0 * p * cp
     lo = tr - p * (cp + math.sqrt(3.0) * sp)
     return -lo / 1000.0, -hi / 1000.0
-
-
-# Per-bond arrays are packed four to a row so that one bond is one 32-byte line in memory:
-# bgeo (B, 4) = (n_x, n_y, n_z, l0) (initial unit vector i -> j, initial length, m) and
-# bforce (B, 4) = (F_n, F_s,x, F_s,y, F_s,z) (N; F_n tension positive).
-
-# --------------------------------------------------------------------------------------------
-# geometry: inverse of each particle's least-squares matrix (Eq. 19's local strain)
-# --------------------------------------------------------------------------------------------
-
-
-@numba.njit(cache=True)
-def spring_constants(E: float, nu: float, alpha3d: float) -> tuple[float, float]:
-    """Normal and shear spring constants of one particle (Eqs. 12, 20; the bond takes the mean of
-    its two particles' values). E in Pa and alpha3d = sum(l0**2)/V in 1/m give k in N/m.
-
-    k_n = 3 E / (alpha (1 - 2 nu)), k_s = 3 (1 - 4 nu) E / (alpha (1 + nu)(1 - 2 nu));
-    k_s < 0 for nu > 0.25 is intended (SPEC.md). Requires -1 < nu < 0.5.
-    """
-    kn = 3.0 * E / (alpha3d * (1.0 - 2.0 * nu))
-    ks = 3.0 * (1.0 - 4.0 * nu) * E / (alpha3d * (1.0 + nu) * (1.0 - 2.0 * nu))
-    return kn, ks
 
 
 def hyperbola_q_kpa(eps_axial: ArrayLike, sigma3_kpa: float, params: DCParams) -> np.ndarray:

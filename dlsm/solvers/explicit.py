@@ -73,16 +73,18 @@ def check_time_step(st: State) -> None:
 
 
 def check_material(st: State) -> None:
-    """Refuse (InputError) a linear elastic nu above the lattice's measured stability limit
-    :data:`dlsm.state.NU_STABLE_MAX`: from nu = 0.45 the 18-neighbour simple-cubic lattice has
-    growing modes (negative real eigenvalues of its stiffness) and any run diverges. We refuse
-    rather than cap: capping would silently run a different material."""
+    """Refuse (InputError) a linear elastic nu above the paper lattice's measured stability
+    limit :data:`dlsm.state.NU_STABLE_MAX` when the state runs shear_model "paper": from
+    nu = 0.45 its 18-neighbour simple-cubic lattice has growing modes (negative real eigenvalues
+    of its stiffness) and any run diverges. We refuse rather than cap: capping would silently
+    run a different material. The volumetric model is stable for any nu < 0.5."""
     m = st.material
-    if isinstance(m, ElasticMaterial) and m.nu > NU_STABLE_MAX:
+    if (st.settings.shear_model == "paper" and isinstance(m, ElasticMaterial)
+            and m.nu > NU_STABLE_MAX):
         raise InputError(
-            f"elastic material: nu = {m.nu} exceeds the lattice's stability limit "
-            f"{NU_STABLE_MAX} (NU_STABLE_MAX, measured: unstable modes from 0.45); use nu <= "
-            f"{NU_STABLE_MAX}")
+            f"elastic material: nu = {m.nu} exceeds the paper lattice's stability limit "
+            f"{NU_STABLE_MAX} (unstable modes from 0.45); use nu <= {NU_STABLE_MAX} or "
+            "shear_model 'volumetric'")
 
 
 _AXES = "xyz"

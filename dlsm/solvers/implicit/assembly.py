@@ -42,6 +42,8 @@ GENERIC_KS_SHARE = 0.3
 # its kept structure and GAMG aggregation survive breakage events.
 MATRIX_FREE_ABOVE_BYTES = 1.0e7
 FRACTURE_MATRIX_FREE_ABOVE_BYTES = 3.0e9
+# K_v h / k_n of the generic values (any value away from 0 fills the volumetric term's entries)
+GENERIC_KV_SHARE = 0.3
 # Shear share of the matrix-free path's preconditioner matrix (assembly.spring_stiffness_values:
 # 0 the normal springs only, 1 the shear term's affine part as two-particle springs)
 SPRING_SHEAR = 0.0
@@ -113,11 +115,13 @@ def pattern_key(st, placed: bool) -> np.ndarray:
 def stiffness_values(st, pat: Pattern, fixed: np.ndarray | None = None, unit: float = 1.0,
                      out: np.ndarray | None = None) -> np.ndarray:
     """K's values (N/m) in ``pat``'s scalar layout for the state's current k_n, k_s (Eqs. 12,
-    20); ``fixed`` (N, 3) dofs eliminated (row: ``unit`` on the diagonal; column: zero)."""
+    20) and K_v; ``fixed`` (N, 3) dofs eliminated (row: ``unit`` on the diagonal; column:
+    zero)."""
     vals = np.empty(pat.sidx.size) if out is None else out
     fx = _no_fixed(st) if fixed is None else np.ascontiguousarray(fixed, dtype=np.bool_)
     assembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, st.kn_p, st.ks_p,
-                             pat.ptr, pat.cols, fx, float(unit), vals)
+                              st.vweight, st.kv_p, st.vcorr, st.volumetric, pat.ptr, pat.cols, fx,
+                              float(unit), vals)
     return vals
 
 
@@ -213,16 +217,16 @@ class KOperator:
 
 def generic_mask(st, pat: Pattern, values) -> np.ndarray:
     """The entries of ``pat`` above DROP_BELOW for generic stiffnesses (k_n varied from
-    particle to particle, k_s = GENERIC_KS_SHARE k_n; ``values(kn, ks, out)`` fills the
-    matrix's values): what the active bonds and the eliminated dofs can fill, whatever the
-    tangent. Seeding LinearSystem's kept set with it keeps the compacted structure, and so
+    particle to particle, k_s = GENERIC_KS_SHARE k_n, K_v = GENERIC_KV_SHARE k_n / h where the
+    state has the volumetric term; ``values(kn, ks, kv, out)`` fills the matrix's values): what
+    the active bonds and the eliminated dofs can fill, whatever the tangent. Seeding LinearSystem's kept set with it keeps the compacted structure, and so
     GAMG's aggregation, when k_s passes through 0 (nu_t at the DC cap 0.25) or comes back
-    (measured on the 2.25 m dam: 10 set-ups in 40 solves, one per layer, instead of 30); the
-    structural zeros (3x3 blocks of axis bonds, eliminated columns) are dropped as before."""
+    (docs/measurements.md, implicit solver); the structural zeros (3x3 blocks of axis bonds, eliminated columns) are dropped as before."""
     i = np.arange(st.n_particles)
     kn = np.abs(st.kn_p) * (1.0 + 0.25 * np.sin(1.7 * i))  # no accidental cancellation
     vals = np.empty(pat.sidx.size)
-    values(kn, GENERIC_KS_SHARE * kn, vals)
+    kv = (GENERIC_KV_SHARE / st.lattice.spacing) * kn if st.volumetric else np.zeros_like(kn)
+    values(kn, GENERIC_KS_SHARE * kn, kv, vals)
     mask = np.zeros(vals.size, dtype=np.bool_)
     assembly.csr_keep_mask(pat.sptr, vals, DROP_BELOW, mask, np.empty(pat.n_dofs, dtype=pat.sptr.dtype))
     return mask

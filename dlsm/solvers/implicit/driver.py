@@ -172,7 +172,7 @@ class ImplicitSettings:
 
 
 _INCREMENT_FIELDS = ("u", "bforce", "stress", "surface_stress", "force", "E_t", "nu_t", "kn_p",
-                     "ks_p", "dc_flags")
+                     "ks_p", "kv_p", "pvol", "vscale", "dc_flags")
 # what a breakage event changes besides an increment's fields (restored when a sub-increment
 # is halved; the geometry derived from bond_state then by refresh_geometry)
 _FRACTURE_FIELDS = _INCREMENT_FIELDS + ("bond_state", "just_broken")
@@ -187,25 +187,28 @@ def _trapezoidal_predictor(st, du0: np.ndarray, rtol: float, system: LinearSyste
                            stats: ImplicitStats | None) -> np.ndarray:
     """Heun's predictor for a DC increment: solve with the start tangent, read the tangent
     at the predicted end, restore the start and leave k_n, k_s at the mean of the two (the
-    caller's solve then takes the increment with it). Returns the predicted du (N, 3), the
+    caller's solve then takes the increment with it; K_v likewise). Returns the predicted du (N, 3), the
     corrector's initial guess."""
     saved = {name: getattr(st, name).copy() for name in _INCREMENT_FIELDS}
     equilibrium_step(st, du0, rtol, system, stats)
     du_pred = st.u - saved["u"]
-    kn1, ks1 = st.kn_p.copy(), st.ks_p.copy()
+    kn1, ks1, kv1 = st.kn_p.copy(), st.ks_p.copy(), st.kv_p.copy()
     for name, val in saved.items():
         getattr(st, name)[...] = val
     st.kn_p[:] = 0.5 * (saved["kn_p"] + kn1)
     st.ks_p[:] = 0.5 * (saved["ks_p"] + ks1)
+    st.kv_p[:] = 0.5 * (saved["kv_p"] + kv1)
     return du_pred
 
 
 def force_sum(st) -> float:
-    """The denominator of the unbalanced-force ratio (kernels.unbalanced_ratio), N: over the
-    placed particles, |f_ext|_1 plus |F_n| + |F_s|_1 of each of their bonds."""
+    """The denominator of the unbalanced-force ratio (kernels.diagnostics.unbalanced_ratio), N:
+    over the placed particles, |f_ext|_1 plus |F_n| + |F_s|_1 of each of their bonds (plus the
+    volumetric force terms' scale)."""
     act = st.active
     ends = act[st.bond_i].astype(float) + act[st.bond_j]
-    return float(np.abs(st.fext[act]).sum() + np.abs(st.bforce).sum(axis=1) @ ends)
+    s = float(np.abs(st.fext[act]).sum() + np.abs(st.bforce).sum(axis=1) @ ends)
+    return s + float(st.vscale[act].sum()) if st.volumetric else s
 
 
 def bond_normal_deformation(st) -> np.ndarray:

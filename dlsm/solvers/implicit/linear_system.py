@@ -211,9 +211,10 @@ class LinearSystem:
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
         unit = eliminated_unit(st)
 
-        def values(kn, ks, out):
-            kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, kn, ks, pat.ptr,
-                                     pat.cols, fx, unit, out)
+        def values(kn, ks, kv, out):
+            kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, kn, ks,
+                                       st.vweight, kv, st.vcorr, st.volumetric, pat.ptr, pat.cols, fx, unit,
+                                       out)
 
         self._compact(st, pat, values, st.ks_p)
 
@@ -225,9 +226,10 @@ class LinearSystem:
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
         shear = float(self.settings.spring_shear)
 
-        def values(kn, ks, out):
+        def values(kn, ks, kv, out):
             kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, kn, ks, shear,
-                                              pat.ptr, pat.cols, fx, unit, out)
+                                              st.ainv, st.vweight, kv, st.volumetric, pat.ptr,
+                                              pat.cols, fx, unit, out)
 
         self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
         self.operator = KOperator(st, fx, unit) if (
@@ -251,14 +253,14 @@ class LinearSystem:
         return self.pattern
 
     def _compact(self, st, pat: Pattern, values, ks: np.ndarray) -> None:
-        """Fill the values (``values(kn, ks, out)``, the state's k_n and ``ks``) and compact them
+        """Fill the values (``values(kn, ks, kv, out)``, the state's k_n and ``ks``) and compact them
         into self._csr with the DROP_BELOW rule, keeping every entry kept before: the generic
         mask (seeded once per pattern, see _generic_mask) and, in sticky fracture runs, the
         entries of broken bonds; a new structure when the pattern is new or the kept set grew."""
         if self._mask is None:
             self._mask = generic_mask(st, pat, values)
         vals = self._vals
-        values(st.kn_p, ks, vals)
+        values(st.kn_p, ks, st.kv_p, vals)
         counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
         added = kassembly.csr_keep_mask(pat.sptr, vals, DROP_BELOW, self._mask, counts)
         self._new_structure = self._csr is None or added > 0
