@@ -2,6 +2,8 @@
 
 Run: ``.venv/bin/python -m benchmarks.bench_fem`` (or under ``mpirun -n 2``). Prints one line per
 mesh; P2, CG + GAMG (rtol 1e-10), far-field size 8 mm, notch size as listed.
+``--high-nu [options]``: the nu -> 0.49 tables instead (benchmarks.bench_fem_high_nu; its options
+follow the flag).
 """
 
 from __future__ import annotations
@@ -11,6 +13,14 @@ import time
 
 
 def main(argv=None) -> int:
+    import sys
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if "--high-nu" in argv:
+        from benchmarks.bench_fem_high_nu import main as high_nu
+
+        argv.remove("--high-nu")
+        return high_nu(argv)
     from mpi4py import MPI
 
     from reference_fem.api import richardson, solve_notch_plate
