@@ -105,7 +105,9 @@ def print_cube(rows: list[dict], out=print) -> None:
 def dam_run(mesh_m: float, degree: int, nu_cap: float = NU_CAP, rock: str = DAM_ROCK) -> dict:
     """One staged DC dam run as the dam-settlement scene's fem_run, at ``nu_cap``, Table 1
     material ``rock``: line samples after the last stage (m), the wall time, and the largest
-    tangent nu at the final stresses (over all quadrature points)."""
+    tangent nu at the final stresses (over all quadrature points) and the fraction of points
+    within 1e-4 of the cap (Eq. 10 mixes a cap-bound nu_t with nu* by a weight that is tiny but not
+    zero far from failure)."""
     from dlsm.geometry.scenes import dam_settlement
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.material.models import DCMaterial
@@ -127,11 +129,13 @@ def dam_run(mesh_m: float, degree: int, nu_cap: float = NU_CAP, rock: str = DAM_
     w2 = -res.lines["vertical_2"]["u_m"][-1][:, 1]
     ux = res.lines["horizontal_1"]["u_m"][-1][:, 0]
     return {"mesh_m": mesh_m, "degree": degree, "nu_cap": nu_cap, "rock": rock, "nu_max": float(nu_t.max()),
-            "nu_at_cap": float(np.mean(nu_t >= nu_cap - 1e-12)), "dofs": res.dofs, "wall_s": wall, "cpu_s": cpu, "w": np.concatenate([w1, w2]),
+            "nu_at_cap": float(np.mean(nu_t >= nu_cap - 1e-4)), "dofs": res.dofs, "wall_s": wall, "cpu_s": cpu,
+            "w": np.concatenate([w1, w2]),
             "ux": ux, "peak_m": float(np.nanmax(w1)), "ux_max_m": float(np.nanmax(np.abs(ux))), "flags": res.flags}
 
 
-def dam_rows(sizes_p1=(4.5, 3.0, 2.0, 1.5, 1.0), sizes_p2=(4.5, 3.0, 2.0), log=None, rock: str = DAM_ROCK) -> list[dict]:
+def dam_rows(sizes_p1=(4.5, 3.0, 2.0, 1.5, 1.0), sizes_p2=(4.5, 3.0, 2.0), log=None,
+             rock: str = DAM_ROCK) -> list[dict]:
     """P1 at sizes_p1, P2 at sizes_p2 (m)."""
     rows = []
     for deg, sizes in ((1, sizes_p1), (2, sizes_p2)):
@@ -198,7 +202,8 @@ def print_dam_caps(mesh_m: float, caps=(0.25, 0.38, 0.49), rocks=("III", "I"), o
     for rock in rocks:
         for cap in caps:
             a, b = dam_run(mesh_m, 1, cap, rock), dam_run(mesh_m, 2, cap, rock)
-            out(f"{rock:>4} {cap:6.2f} {b['nu_max']:6.3f} {b['nu_at_cap']:6.3f} {a['peak_m']:10.6f} {b['peak_m']:10.6f} "
+            out(f"{rock:>4} {cap:6.2f} {b['nu_max']:6.3f} {b['nu_at_cap']:6.3f} {a['peak_m']:10.6f} "
+                f"{b['peak_m']:10.6f} "
                 f"{a['peak_m'] / b['peak_m'] - 1:9.2e} {a['ux_max_m']:9.6f} {b['ux_max_m']:9.6f} "
                 f"{a['ux_max_m'] / b['ux_max_m'] - 1:9.2e}")
 

@@ -182,6 +182,7 @@ def solve_lame_mixed(case: LameCylinder, n_r: int, comm=None) -> LameResult:
         dofs = dolfinx.fem.locate_dofs_topological(Wu.sub(comp), fdim, fm.facet_tags.find(fm.tag(face, 2)))
         bcs.append(dolfinx.fem.dirichletbc(PETSc.ScalarType(0), dofs, Wu.sub(comp)))
     n_cells = msh.topology.index_map(3).size_local + msh.topology.index_map(3).num_ghosts
+    msh.topology.create_connectivity(3, 3)  # cell dofs by cell "entities" (0.9 requires it)
     dofs_z = dolfinx.fem.locate_dofs_topological(Wu.sub(2), 3, np.arange(n_cells, dtype=np.int32))
     bcs.append(dolfinx.fem.dirichletbc(PETSc.ScalarType(0), dofs_z, Wu.sub(2)))  # plane strain
     mu = case.E_pa / (2.0 * (1.0 + case.nu))
