@@ -11,10 +11,10 @@ The weak form solved for a displacement (or displacement increment) du:
 where sigma0 is a per-cell stress already carried (zero for a plain linear solve; the current
 stress for an incremental step, which makes the right-hand side the out-of-balance force).
 
-Solvers (on the rows without a Dirichlet condition): CG + GAMG with the six rigid-body modes,
-restricted to those rows, as near-nullspace (rtol 1e-10 by default), or a MUMPS Cholesky
-factorisation for small problems (``method="lu"``; ``"auto"`` picks it below
-``direct_below_dofs``).
+Solvers: a MUMPS Cholesky factorisation of the rows without a Dirichlet condition
+(``method="lu"``; ``"auto"`` picks it below ``direct_below_dofs``), or CG + GAMG with the six
+rigid-body modes as near-nullspace (rtol 1e-10 by default), on all rows, or on the free rows
+(modes restricted to them) in a plane slice.
 """
 
 from __future__ import annotations
@@ -296,11 +296,24 @@ class ElasticModel:
         im = self.V.dofmap.index_map
         return im.size_global * self.V.dofmap.index_map_bs
 
-    def _make_ksp(self):
-        ksp = PETSc.KSP().create(self.msh.comm)
+    def _method(self) -> str:
+        """The solver method actually used ("lu" or "cg"; "auto" resolved by the dof count)."""
         method = self.settings.method
         if method == "auto":
             method = "lu" if self.num_dofs() < self.settings.direct_below_dofs else "cg"
+        return method
+
+    def _reduced(self) -> bool:
+        """Solve on the free rows only? Always for the factorisation; for CG + GAMG only in a
+        plane slice (a third of the rows held: GAMG on all rows diverged there at nu 0.49,
+        KSP_DIVERGED_INDEFINITE_PC on the P2 dam), since elsewhere the full system keeps the
+        matrix's 3-dof node blocks that GAMG aggregates by (the P2 notch test: 24 s full,
+        35 s reduced)."""
+        return self._method() == "lu" or self.fm.scene.plane_axis is not None
+
+    def _make_ksp(self):
+        ksp = PETSc.KSP().create(self.msh.comm)
+        method = self._method()
         if method == "lu":
             # the reduced K is symmetric positive definite: Cholesky (LL^T), about half an LU's work
             ksp.setType("preonly")
@@ -369,9 +382,9 @@ class ElasticModel:
         return PETSc.NullSpace().create(vectors=vecs, comm=self.msh.comm)
 
     def solve(self, bcs: list):
-        """Assemble K (current E, nu) and the right-hand side, solve on the rows without a
-        Dirichlet condition (the others take their prescribed values); returns the
-        displacement (increment) as a Function in V."""
+        """Assemble K (current E, nu) and the right-hand side and solve (on the rows without a
+        Dirichlet condition where ``_reduced``, the others taking their prescribed values);
+        returns the displacement (increment) as a Function in V."""
         if self._forms is None:
             self._build_forms()
         a, L = self._forms
@@ -389,32 +402,40 @@ class ElasticModel:
         dolfinx.fem.petsc.apply_lifting(b, [a], [bcs])
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         dolfinx.fem.petsc.set_bc(b, bcs)
-        iset, changed = self._free_set(bcs, A)
-        if changed or self._As is None:
-            if self._As is not None:
-                self._As.destroy()
-            self._As = A.createSubMatrix(iset, iset)
-        else:
-            A.createSubMatrix(iset, iset, submat=self._As)
-        As = self._As
-        As.setOption(PETSc.Mat.Option.SPD, True)
-        t1 = time.perf_counter()
-        if self._ksp is not None and changed:  # new free rows, new sizes: a fresh solver
-            self._ksp.destroy()
-            self._ksp = None
-        if self._ksp is None:
-            self._ksp = self._make_ksp()
-        if changed and self.method_used == "cg":
-            As.setNearNullSpace(self._reduced_near_nullspace(iset))
-        self._ksp.setOperators(As)
         u = dolfinx.fem.Function(self.V)
         x = compat.petsc_vec(u)
-        b.copy(x)  # prescribed values on the Dirichlet rows (set_bc put them into b)
-        bs = b.getSubVector(iset)
-        xs = x.getSubVector(iset)
-        self._ksp.solve(bs, xs)
-        x.restoreSubVector(iset, xs)
-        b.restoreSubVector(iset, bs)
+        if self._reduced():
+            iset, changed = self._free_set(bcs, A)
+            if changed or self._As is None:
+                if self._As is not None:
+                    self._As.destroy()
+                self._As = A.createSubMatrix(iset, iset)
+            else:
+                A.createSubMatrix(iset, iset, submat=self._As)
+            As = self._As
+            As.setOption(PETSc.Mat.Option.SPD, True)
+            t1 = time.perf_counter()
+            if self._ksp is not None and changed:  # new free rows, new sizes: a fresh solver
+                self._ksp.destroy()
+                self._ksp = None
+            if self._ksp is None:
+                self._ksp = self._make_ksp()
+            if changed and self.method_used == "cg":
+                As.setNearNullSpace(self._reduced_near_nullspace(iset))
+            self._ksp.setOperators(As)
+            b.copy(x)  # prescribed values on the Dirichlet rows (set_bc put them into b)
+            bs = b.getSubVector(iset)
+            xs = x.getSubVector(iset)
+            self._ksp.solve(bs, xs)
+            x.restoreSubVector(iset, xs)
+            b.restoreSubVector(iset, bs)
+        else:  # all rows (Dirichlet rows are identity rows of A)
+            A.setNearNullSpace(self._near_nullspace())
+            t1 = time.perf_counter()
+            if self._ksp is None:
+                self._ksp = self._make_ksp()
+            self._ksp.setOperators(A)
+            self._ksp.solve(b, x)
         reason = self._ksp.getConvergedReason()
         if reason < 0:
             raise RuntimeError(f"linear solver did not converge (PETSc reason {reason})")
