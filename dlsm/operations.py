@@ -55,7 +55,7 @@ def _particles(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.ndarra
         st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, bforce, fext, st.volume, st.active,
         st.dof_fixed, st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface,
         do_stress, do_dc, do_integrate, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
-        st.ks_p, st.dc_flags, st.volumetric, st.ainv, pvol, st.kv_p, st.vweight, st.vcorr, vscale)
+        st.ks_p, st.dc_flags, st.volumetric, st.ainv, pvol, st.kv_p, vscale)
 
 
 def _bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarray,
@@ -78,8 +78,10 @@ def local_strain(st: State, field: np.ndarray, out: np.ndarray) -> np.ndarray:
 
 def _surface_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
                   surface: np.ndarray) -> None:
-    step.surface_stress_update(st.surface_idx, st.surface_normal, st.surface_shear, st.active,
-                               st.kn_p, st.ks_p, strain, scale, incremental, surface)
+    """The surface particles' stress share (dlsm.surface)."""
+    t = st.surface
+    step.surface_stress_update(t.code, t.a, t.b, st.active, st.kn_p, st.ks_p, strain, scale,
+                               incremental, surface)
 
 
 def _volumetric_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
@@ -193,8 +195,7 @@ def volumetric_stiffness(st: State) -> np.ndarray:
     if st.volumetric:
         ccode, ctab = st.entry_geometry()
         diagnostics.volumetric_stiffness(st.nbr_ptr, st.nbr_idx, ccode, ctab, st.ainv,
-                                         st.vweight, st.kv_p, st.vcorr, np.empty(st.n_particles),
-                                         out)
+                                         st.volume, st.kv_p, np.empty(st.n_particles), out)
     return out
 
 
@@ -237,7 +238,7 @@ def stored_energy(st: State) -> float:
     e = float(diagnostics.bond_energy(st.bond_i, st.bond_j, st.bond_state, st.kn_p, st.ks_p,
                                       st.bforce))
     if st.volumetric:
-        e += float(diagnostics.volumetric_energy(st.vweight, st.kv_p, st.pvol, st.active))
+        e += float(diagnostics.volumetric_energy(st.volume, st.kv_p, st.pvol, st.active))
     return e
 
 

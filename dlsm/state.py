@@ -16,11 +16,12 @@ import numpy as np
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN, BOND_INACTIVE
 from dlsm.kernels import step
 from dlsm.errors import InputError
-from dlsm.lattice import Lattice, surface_stress_operators
+from dlsm.lattice import Lattice
 from dlsm.material.duncan_chang import N_PACKED, pack
 from dlsm.material.models import DCMaterial, ElasticMaterial, Material
 from dlsm.operations import update_stress_and_tangent
 from dlsm.springs import NU_PAIR_MAX, particle_constants
+from dlsm.surface import SurfaceTables, surface_tables
 
 
 # distinct bond-geometry rows a table holds (uint8 codes); more: every bond its own row
@@ -108,21 +109,16 @@ class State:
     stress (N,6) fabric stress (Eq. 24), Pa, tension +; E_t (N,) Pa, nu_t (N,); kn_p, ks_p (N,)
     particle spring constants (Eqs. 12, 20; a bond takes the mean of its two particles'), N/m;
     kv_p (N,) volumetric modulus K_v, Pa, pvol (N,) volumetric stress P = K_v eps_v (incremental),
-    Pa, tension +, vscale (N,) the volumetric force terms' 1-norm sum, N, vweight (N,) the
-    volume share the volumetric energy counts, m^3 (kernels.step.volumetric_weights), vcorr
-    (N,3) the surface particles' consistent-traction force per unit P, m^2
-    (kernels.step.volumetric_correction); the volumetric arrays only act where
-    :attr:`volumetric`; dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
+    Pa, tension +, vscale (N,) the volumetric force terms' 1-norm sum, N (dlsm.springs; they
+    only act where :attr:`volumetric`); dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
     ainv (N,6) inverse least-squares matrix; dof_fixed (N,3) bool, v_presc (N,3) m/s.
     cgeo (2B,4): per CSR entry (s n, s l0), zero for dead bonds (kernels.step.csr_geometry).
     Bonds (B): bgeo (B,4) = (n_x, n_y, n_z, l0) initial unit vector and length (m);
     bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
     the views fn (B,) and fs (B,3); bond_state (B,)
     int8 (dlsm.bonds); un_ref (B,) normal deformation at placement, m; un_star (B,) m.
-    surface_idx (S,) the particles that lack stencil bonds (on the solid's surface);
-    surface_normal, surface_shear (S,6,6) their missing bonds' Eq. 24 share per unit k_n, k_s;
-    surface_stress (N,6) Pa, that share under the particle's own strain, included in stress
-    (kernels.step.surface_stress_update; zero inside the solid).
+    surface_stress (N,6) Pa, the Eq. 24 share of the stencil bonds a surface particle lacks
+    under its own strain, included in stress (dlsm.surface; zero inside the solid).
     alpha3d: the alpha_3D the springs use (1/m, see EngineSettings.alpha_mode);
     time (s), steps (int), dt (s); mass_scaling: largest m_inert / m of the last scaling.
     """
@@ -147,8 +143,6 @@ class State:
     kv_p: np.ndarray
     pvol: np.ndarray
     vscale: np.ndarray
-    vweight: np.ndarray
-    vcorr: np.ndarray
     dc_flags: np.ndarray
     active: np.ndarray
     ainv: np.ndarray
@@ -166,9 +160,6 @@ class State:
     nbr_bond: np.ndarray
     bond_i: np.ndarray
     bond_j: np.ndarray
-    surface_idx: np.ndarray
-    surface_normal: np.ndarray
-    surface_shear: np.ndarray
     surface_stress: np.ndarray
     alpha3d: float = 0.0
     time: float = 0.0
@@ -198,6 +189,12 @@ class State:
         m = self.material
         top = m.nu if isinstance(m, ElasticMaterial) else m.settings.nu_cap
         return self.settings.shear_model == "volumetric" and top > NU_PAIR_MAX
+
+    @property
+    def surface(self) -> SurfaceTables:
+        """The surface codes and operators of the current active bonds (dlsm.surface), kept
+        current by :meth:`refresh_geometry`."""
+        return self.__dict__["_surface"]
 
     @property
     def n_particles(self) -> int:
@@ -281,13 +278,11 @@ class State:
 
     def refresh_geometry(self) -> None:
         """After breakage/activation: every particle's inverse least-squares matrix, cgeo, the
-        volumetric weights and the live entry codes (updated in place)."""
+        surface tables and the live entry codes (updated in place, the tables replaced)."""
         step.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
                              self.bond_state, self.cgeo)
         step.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
-        step.volumetric_weights(self.nbr_ptr, self.cgeo, self.volume, self.vweight)
-        step.volumetric_correction(self.nbr_ptr, self.nbr_idx, self.cgeo, self.ainv,
-                                   self.vweight, self.lattice.spacing ** 2, self.vcorr)
+        self.__dict__["_surface"] = surface_tables(self)
         if "_live_codes" in self.__dict__:
             self._entry_codes(refill=True)
 
@@ -349,15 +344,13 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         sys.stderr.write(f"dlsm: warning: shear_model 'paper' with nu up to {top_nu} > "
                          f"{NU_PAIR_MAX}: negative shear springs (Eq. 20) make the lattice "
                          "unstable under stiffness contrast or with broken bonds\n")
-    s_idx, s_normal, s_shear = surface_stress_operators(lattice)
     un_star = np.full(B, np.inf if settings.un_star_m is None else float(settings.un_star_m))
     st = State(
         lattice=lattice, material=material, settings=settings, packed=packed,
         u=np.zeros((N, 3)), v=np.zeros((N, 3)), force=np.zeros((N, 3)), fext=np.zeros((N, 3)),
         mass=mass, m_inert=mass.copy(), volume=np.ascontiguousarray(lattice.volume, dtype=float),
         strain=np.zeros((N, 6)), stress=np.zeros((N, 6)), E_t=E, nu_t=nu, kn_p=kn_p, ks_p=ks_p,
-        kv_p=kv_p, pvol=np.zeros(N), vscale=np.zeros(N), vweight=np.zeros(N),
-        vcorr=np.zeros((N, 3)),
+        kv_p=kv_p, pvol=np.zeros(N), vscale=np.zeros(N),
         dc_flags=np.zeros(N, dtype=np.int32), active=act, ainv=np.zeros((N, 6)),
         dof_fixed=np.zeros((N, 3), dtype=np.bool_), v_presc=np.zeros((N, 3)),
         bgeo=np.ascontiguousarray(np.column_stack([lattice.n0, lattice.l0]), dtype=float),
@@ -367,7 +360,6 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         nbr_idx=np.ascontiguousarray(lattice.nbr_idx, dtype=idx_t),
         nbr_bond=np.ascontiguousarray(lattice.nbr_bond, dtype=idx_t),
         bond_i=bi, bond_j=bj, alpha3d=alpha,
-        surface_idx=s_idx, surface_normal=s_normal, surface_shear=s_shear,
         surface_stress=np.zeros((N, 6)),
     )
     st.refresh_geometry()

@@ -183,45 +183,6 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
 
 
 @numba.njit(inline="always", **JIT)
-def _correction_row(i, nbr_ptr, nbr_idx, cgeo, ainv, kv_p, vcorr, cols, lo, hi, base, vals):
-    """Row i of the consistent-traction term's stiffness: K_iq -= K_v,i vcorr_i b_iq^T."""
-    s = kv_p[i]
-    v0 = vcorr[i, 0]
-    v1 = vcorr[i, 1]
-    v2 = vcorr[i, 2]
-    if s == 0.0 or (v0 == 0.0 and v1 == 0.0 and v2 == 0.0):
-        return
-    cnt = hi - lo
-    c0 = 0.0
-    c1 = 0.0
-    c2 = 0.0
-    for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-        L = abs(cgeo[k, 3])
-        if L == 0.0:
-            continue
-        d0 = L * cgeo[k, 0]
-        d1 = L * cgeo[k, 1]
-        d2 = L * cgeo[k, 2]
-        c0 += d0
-        c1 += d1
-        c2 += d2
-        w0, w1, w2 = _sym_mul(ainv, i, d0, d1, d2)
-        pq = _find_block(cols, lo, hi, np.int64(nbr_idx[k]))
-        for a in range(3):
-            va = v0 if a == 0 else (v1 if a == 1 else v2)
-            for b in range(3):
-                wb = w0 if b == 0 else (w1 if b == 1 else w2)
-                vals[base + 3 * a * cnt + 3 * pq + b] -= s * va * wb
-    w0, w1, w2 = _sym_mul(ainv, i, -c0, -c1, -c2)
-    pi = _find_block(cols, lo, hi, i)
-    for a in range(3):
-        va = v0 if a == 0 else (v1 if a == 1 else v2)
-        for b in range(3):
-            wb = w0 if b == 0 else (w1 if b == 1 else w2)
-            vals[base + 3 * a * cnt + 3 * pi + b] -= s * va * wb
-
-
-@numba.njit(inline="always", **JIT)
 def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
     """Eliminate the restrained dofs from particle i's block row (cnt blocks from vals[base],
     its diagonal block at position pi): a fixed row becomes unit times the identity, a fixed
@@ -240,8 +201,8 @@ def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
                     vals[rs + 3 * t + b] = 0.0
 
 @numba.njit(parallel=True, **JIT)
-def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, vcorr,
-                     volumetric, ptr, cols, fixed, unit, vals):
+def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, volumetric, ptr,
+                     cols, fixed, unit, vals):
     """Values of K (N/m) in the scalar CSR layout of stiffness_scalar_pattern: f_int = -K u is
     the total-form force of bond_forces + particle_update (Eqs. 11-20) for displacements u.
 
@@ -252,9 +213,7 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, vco
         eps_p m = sum_q M_pq (u_q - u_p), M_pq = ((w.m) I + w m^T) / 2, w = A_p^-1 d_pq over p's
         active bonds (d_pq = x0_q - x0_p; ainv as kernels.ls_inverse, zero for a rank-deficient
         cluster);
-      volumetric: the volumetric energy's stiffness (_volumetric_rows), symmetric, and the
-        surface particles' consistent traction P_i vcorr_i, P_i = K_v,i eps_v,i:
-        K_iq -= K_v,i vcorr_i b_iq^T (not symmetric).
+      volumetric: the volumetric energy's stiffness (_volumetric_rows), symmetric.
     fixed (N,3) bool: restrained dofs are eliminated, their rows become ``unit`` on the
     diagonal and zeros elsewhere, their columns zeros in the other rows (the caller moves the
     prescribed values to the right-hand side). All False gives K itself."""
@@ -323,8 +282,6 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, vco
         if volumetric:
             _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base,
                              vals, False)
-            _correction_row(i, nbr_ptr, nbr_idx, cgeo, ainv, kv_p, vcorr, cols, lo, hi, base,
-                            vals)
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
 
 @numba.njit(parallel=True, **JIT)

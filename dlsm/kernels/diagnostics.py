@@ -15,12 +15,11 @@ from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_k
 
 
 @numba.njit(parallel=True, **JIT)
-def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, vcorr, work, out):
-    """out[k] = a bound of row k's absolute sum in the volumetric energy's stiffness
+def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, work, out):
+    """out[k] = a bound of row k's absolute sum in the volumetric energy's
     sum_p K_v,p V_p b_p b_p^T (b_p = d eps_v,p / du: w_pq = A_p^-1 d_pq at p's neighbours q,
     -sum_q w_pq at p itself), N/m: sum over the centres p that reach k of
-    K_v,p V_p |b_pk|_inf |b_p|_1 (Gershgorin), plus the consistent-traction term's row,
-    K_v,k |vcorr_k|_inf |b_k|_1. work (N,) scratch: K_v,p V_p |b_p|_1. Two
+    K_v,p V_p |b_pk|_inf |b_p|_1 (Gershgorin). work (N,) scratch: |b_p|_1. Two
     parallel passes, each particle writing its own entry: deterministic."""
     n = nbr_ptr.shape[0] - 1
     dead = ctab.shape[0] - 1
@@ -47,7 +46,7 @@ def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, vcor
         w0 = ainv[p, 0] * c0 + ainv[p, 3] * c1 + ainv[p, 5] * c2
         w1 = ainv[p, 3] * c0 + ainv[p, 1] * c1 + ainv[p, 4] * c2
         w2 = ainv[p, 5] * c0 + ainv[p, 4] * c1 + ainv[p, 2] * c2
-        work[p] = kv_p[p] * volume[p] * (s + abs(w0) + abs(w1) + abs(w2))
+        work[p] = s + abs(w0) + abs(w1) + abs(w2)
     for i in prange(n):
         c0 = 0.0
         c1 = 0.0
@@ -68,14 +67,11 @@ def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, vcor
             w0 = ainv[p, 0] * d0 + ainv[p, 3] * d1 + ainv[p, 5] * d2
             w1 = ainv[p, 3] * d0 + ainv[p, 1] * d1 + ainv[p, 4] * d2
             w2 = ainv[p, 5] * d0 + ainv[p, 4] * d1 + ainv[p, 2] * d2
-            r += work[p] * max(abs(w0), max(abs(w1), abs(w2)))
+            r += kv_p[p] * volume[p] * work[p] * max(abs(w0), max(abs(w1), abs(w2)))
         w0 = ainv[i, 0] * c0 + ainv[i, 3] * c1 + ainv[i, 5] * c2
         w1 = ainv[i, 3] * c0 + ainv[i, 1] * c1 + ainv[i, 4] * c2
         w2 = ainv[i, 5] * c0 + ainv[i, 4] * c1 + ainv[i, 2] * c2
-        vc = max(abs(vcorr[i, 0]), max(abs(vcorr[i, 1]), abs(vcorr[i, 2])))
-        out[i] = r + work[i] * max(abs(w0), max(abs(w1), abs(w2)))
-        if volume[i] > 0.0:
-            out[i] += vc * work[i] / volume[i]
+        out[i] = r + kv_p[i] * volume[i] * work[i] * max(abs(w0), max(abs(w1), abs(w2)))
 
 
 @numba.njit(parallel=True, **JIT)

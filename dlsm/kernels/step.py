@@ -5,6 +5,7 @@ surface particles' stress share. Conventions: :mod:`dlsm.kernels`."""
 from __future__ import annotations
 
 import numba
+import numpy as np
 from numba import prange
 
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
@@ -334,9 +335,8 @@ def _sym_mul(a, i, x0, x1, x2):
 
 
 @numba.njit(inline="always", **JIT)
-def _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, vweight, pvol):
-    """The force on particle i of the volumetric energy sum_p 1/2 K_v,p V_p eps_v,p^2 (V_p the
-    weight of volumetric_weights), with
+def _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, pvol):
+    """The force on particle i of the volumetric energy sum_p 1/2 K_v,p V_p eps_v,p^2, with
     P_p = K_v,p eps_v,p (pvol, Pa, tension +) and eps_v,p = sum_q w_pq . (u_q - u_p),
     w_pq = A_p^-1 d_pq: f_i = -dW/du_i = sum over i's neighbours p of V_p P_p A_p^-1 d_ip
     + V_i P_i A_i^-1 sum_q d_iq (the second term vanishes inside the solid). Also returns the
@@ -361,13 +361,13 @@ def _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, vweight, pvol):
         c1 += d1
         c2 += d2
         p = nbr_idx[k]
-        sp = vweight[p] * pvol[p]
+        sp = volume[p] * pvol[p]
         a0, a1, a2 = _sym_mul(ainv, p, d0, d1, d2)
         f0 += sp * a0
         f1 += sp * a1
         f2 += sp * a2
         m += abs(sp) * (abs(a0) + abs(a1) + abs(a2))
-    si = vweight[i] * pvol[i]
+    si = volume[i] * pvol[i]
     a0, a1, a2 = _sym_mul(ainv, i, c0, c1, c2)
     m += abs(si) * (abs(a0) + abs(a1) + abs(a2))
     return f0 + si * a0, f1 + si * a1, f2 + si * a2, m
@@ -377,14 +377,13 @@ def _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, vweight, pvol):
 def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volume,
                     active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
                     surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
-                    kn_p, ks_p, dc_flags, volumetric, ainv, pvol, kv_p, vweight, vcorr, vscale):
+                    kn_p, ks_p, dc_flags, volumetric, ainv, pvol, kv_p, vscale):
     """Per particle, with the live entry geometry ctab[ccode[k]] = (s n, s l0)
     (State.entry_geometry; bonds that are not active are skipped). For each particle i
     (independent of the others, so race-free):
 
     force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
-        [+ the volumetric energy's force (volumetric: _volumetric_force, from pvol, ainv and
-        the weights vweight, + pvol[i] vcorr[i] on the surface: kernels volumetric_correction;
+        [+ the volumetric energy's force (volumetric: _volumetric_force, from pvol and ainv;
         vscale[i] the 1-norm sum of its terms)]
     do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
         + surface[i], the share of the bonds a surface particle lacks (surface_stress_update)
@@ -441,13 +440,12 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
                 s02 += g0 * nz + g2 * nx
             pv = 0.0
             if volumetric:
-                v0, v1, v2, vs = _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, vweight,
+                v0, v1, v2, vs = _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, volume,
                                                    pvol)
-                pv = pvol[i]  # the surface's consistent traction (volumetric_correction)
-                f0 += v0 + pv * vcorr[i, 0]
-                f1 += v1 + pv * vcorr[i, 1]
-                f2 += v2 + pv * vcorr[i, 2]
-                vscale[i] = vs + abs(pv) * (abs(vcorr[i, 0]) + abs(vcorr[i, 1]) + abs(vcorr[i, 2]))
+                vscale[i] = vs
+                f0 += v0
+                f1 += v1
+                f2 += v2
                 pv = pvol[i]
             force[i, 0] = f0
             force[i, 1] = f1
@@ -478,13 +476,12 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
                     f1 += F * ctab[g, 1] - bforce[b, 2]
                     f2 += F * ctab[g, 2] - bforce[b, 3]
             if volumetric:
-                v0, v1, v2, vs = _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, vweight,
+                v0, v1, v2, vs = _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, volume,
                                                    pvol)
-                pv = pvol[i]  # the surface's consistent traction (volumetric_correction)
-                f0 += v0 + pv * vcorr[i, 0]
-                f1 += v1 + pv * vcorr[i, 1]
-                f2 += v2 + pv * vcorr[i, 2]
-                vscale[i] = vs + abs(pv) * (abs(vcorr[i, 0]) + abs(vcorr[i, 1]) + abs(vcorr[i, 2]))
+                vscale[i] = vs
+                f0 += v0
+                f1 += v1
+                f2 += v2
             force[i, 0] = f0
             force[i, 1] = f1
             force[i, 2] = f2
@@ -496,29 +493,43 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
 # surface particles: the share of Eq. 24 of the bonds they lack
 # --------------------------------------------------------------------------------------------
 @numba.njit(parallel=True, **JIT)
-def surface_stress_update(sidx, s_normal, s_shear, active, kn_p, ks_p, strain, scale,
-                          incremental, surface):
-    """surface[i] (+)= (k_n,i A_i + k_s,i B_i) strain[i] scale for the surface particles sidx.
+def stencil_masks(nbr_ptr, cgeo, h, mask):
+    """mask[i]: the bits ((o_x+1) 9 + (o_y+1) 3 + (o_z+1)) of the integer offsets o (in units of
+    the spacing h) of particle i's active bonds (dlsm.surface)."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        m = 0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            L = abs(cgeo[k, 3])
+            if L == 0.0:
+                continue
+            ox = int(np.rint(L * cgeo[k, 0] / h))
+            oy = int(np.rint(L * cgeo[k, 1] / h))
+            oz = int(np.rint(L * cgeo[k, 2] / h))
+            m |= np.int64(1) << np.int64((ox + 1) * 9 + (oy + 1) * 3 + (oz + 1))
+        mask[i] = m
 
-    A particle on the solid's surface lacks some bonds of the lattice's stencil, so Eq. 24 over
-    its own bonds undercounts its stress (by ~10-25 % for in-plane components) and shows a
-    spurious normal stress. Each missing bond is given the force it would carry under the
-    particle's own least-squares strain, f = k_n l (n.eps n) n + k_s l (eps n - (n.eps n) n)
-    (Eqs. 12, 18, 20 with eps_bond = eps_i), and its Eq. 24 share l sym(f (x) n)/(2 V') is added:
-    A_i, B_i (6x6, Voigt xx yy zz xy yz xz, tensor shear components) are these shares per unit
-    k_n and k_s. Uniform strain then gives the bulk stress at every surface particle. Forces
-    are unchanged: this is the stress measurement only (and what the DC update reads).
-    incremental: strain = strain rate, scale = dt, accumulated; else strain = total strain."""
-    for a in prange(sidx.shape[0]):
-        i = sidx[a]
-        if not active[i]:
+
+@numba.njit(parallel=True, **JIT)
+def surface_stress_update(code, tab_a, tab_b, active, kn_p, ks_p, strain, scale, incremental,
+                          surface):
+    """surface[i] (+)= (k_n,i A + k_s,i B) strain[i] scale, (A, B) = tab_*[code[i]] (code 0:
+    a full stencil, nothing): the Eq. 24 share of the stencil bonds particle i lacks, each
+    given the force it would carry under the particle's own least-squares strain,
+    f = k_n l (n.eps n) n + k_s l (eps n - (n.eps n) n) (dlsm.surface). Uniform strain then
+    reads the bulk stress at every particle. Forces are unchanged: this is the stress read-out
+    only (and what the DC update reads). incremental: strain = strain rate, scale = dt,
+    accumulated; else strain = total strain."""
+    for i in prange(code.shape[0]):
+        c = code[i]
+        if c == 0 or not active[i]:
             continue
         kn = kn_p[i] * scale
         ks = ks_p[i] * scale
         for r in range(6):
             acc = 0.0
-            for c in range(6):
-                acc += (kn * s_normal[a, r, c] + ks * s_shear[a, r, c]) * strain[i, c]
+            for q in range(6):
+                acc += (kn * tab_a[c, r, q] + ks * tab_b[c, r, q]) * strain[i, q]
             if incremental:
                 surface[i, r] += acc
             else:
@@ -542,96 +553,3 @@ def volumetric_stress(strain, kv_p, active, scale, incremental, pvol):
             pvol[i] += dp
         else:
             pvol[i] = dp
-
-
-@numba.njit(parallel=True, **JIT)
-def volumetric_weights(nbr_ptr, cgeo, volume, out):
-    """out[i] = V'_i prod_a (h_a+ + h_a-) / 2, h_a+- = 1 where particle i has an active face
-    bond along +-e_a (cgeo: unit vectors of the simple-cubic stencil are exact): the share of
-    its volume the volumetric energy counts. A face particle counts half along its normal, an
-    edge a quarter, a corner an eighth, as the pair lattice does between the outer particle
-    layers (the distance Eqs. 28-30 measure strains over): a uniform pressure then meets the
-    traction of its face particles exactly."""
-    for i in prange(nbr_ptr.shape[0] - 1):
-        px = 0.0
-        mx = 0.0
-        py = 0.0
-        my = 0.0
-        pz = 0.0
-        mz = 0.0
-        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            if cgeo[k, 3] == 0.0:
-                continue
-            if cgeo[k, 0] == 1.0:
-                px = 0.5
-            elif cgeo[k, 0] == -1.0:
-                mx = 0.5
-            elif cgeo[k, 1] == 1.0:
-                py = 0.5
-            elif cgeo[k, 1] == -1.0:
-                my = 0.5
-            elif cgeo[k, 2] == 1.0:
-                pz = 0.5
-            elif cgeo[k, 2] == -1.0:
-                mz = 0.5
-        out[i] = volume[i] * ((px + mx) * (py + my) * (pz + mz))
-
-
-@numba.njit(parallel=True, **JIT)
-def volumetric_correction(nbr_ptr, nbr_idx, cgeo, ainv, vweight, area, out):
-    """out[k] = g_k - a_k: the force per unit P that makes a uniform volumetric stress P an
-    exact equilibrium with the traction P a_k on particle k's exposed faces. g_k = -(the
-    volumetric force on k at P = 1 everywhere, _volumetric_force); a_k = ``area`` times the sum
-    of the outward unit normals of the faces where k has no active face bond. Zero inside the
-    solid; on its surface the force term P_k out[k] is added to the volumetric force."""
-    for k in prange(nbr_ptr.shape[0] - 1):
-        f0 = 0.0
-        f1 = 0.0
-        f2 = 0.0
-        c0 = 0.0
-        c1 = 0.0
-        c2 = 0.0
-        px = 0.0
-        mx = 0.0
-        py = 0.0
-        my = 0.0
-        pz = 0.0
-        mz = 0.0
-        for e in range(nbr_ptr[k], nbr_ptr[k + 1]):
-            L = abs(cgeo[e, 3])
-            if L == 0.0:
-                continue
-            n0 = cgeo[e, 0]
-            n1 = cgeo[e, 1]
-            n2 = cgeo[e, 2]
-            if n0 == 1.0:
-                px = 1.0
-            elif n0 == -1.0:
-                mx = 1.0
-            elif n1 == 1.0:
-                py = 1.0
-            elif n1 == -1.0:
-                my = 1.0
-            elif n2 == 1.0:
-                pz = 1.0
-            elif n2 == -1.0:
-                mz = 1.0
-            d0 = L * n0
-            d1 = L * n1
-            d2 = L * n2
-            c0 += d0
-            c1 += d1
-            c2 += d2
-            p = nbr_idx[e]
-            a0, a1, a2 = _sym_mul(ainv, p, d0, d1, d2)
-            f0 += vweight[p] * a0
-            f1 += vweight[p] * a1
-            f2 += vweight[p] * a2
-        a0, a1, a2 = _sym_mul(ainv, k, c0, c1, c2)
-        f0 += vweight[k] * a0
-        f1 += vweight[k] * a1
-        f2 += vweight[k] * a2
-        # exposed faces: outward normal +e_a where the +e_a face bond is missing
-        out[k, 0] = -f0 - area * ((1.0 - px) - (1.0 - mx))
-        out[k, 1] = -f1 - area * ((1.0 - py) - (1.0 - my))
-        out[k, 2] = -f2 - area * ((1.0 - pz) - (1.0 - mz))

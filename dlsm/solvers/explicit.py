@@ -140,11 +140,11 @@ def scale_masses(st: State) -> tuple[float, float]:
 # --------------------------------------------------------------------------------------------
 # stepping
 # --------------------------------------------------------------------------------------------
-def keep_stable(st: State, mass_scaling: bool, broken: int) -> None:
-    """After a chunk of steps: if stiffnesses may have changed (a DC state, or ``broken``
-    bonds broke), rescale the masses (quasi-static runs) or recompute the time step, so the
-    next steps stay below the critical step."""
-    if not (st.is_dc or broken):
+def keep_stable(st: State, mass_scaling: bool, broken: int, dc: bool = True) -> None:
+    """After a chunk of steps: if stiffnesses may have changed (a DC state updated along the
+    steps, ``dc``, or ``broken`` bonds broke), rescale the masses (quasi-static runs) or
+    recompute the time step, so the next steps stay below the critical step."""
+    if not ((st.is_dc and dc) or broken):
         return
     if mass_scaling:
         scale_masses(st)
@@ -152,11 +152,13 @@ def keep_stable(st: State, mass_scaling: bool, broken: int) -> None:
         set_time_step(st)
 
 
-def advance(st: State, n_steps: int, want_stress: bool = True) -> int:
+def advance(st: State, n_steps: int, want_stress: bool = True, dc: bool = True) -> int:
     """Take n_steps explicit steps with dt = st.dt (:func:`dlsm.operations.explicit_step`).
     Returns the number of bonds that broke.
 
-    The stress is recomputed on every DC step and on the last step (if want_stress).
+    dc: a DC state updates its tangent every EngineSettings.dc_interval steps (False: it keeps
+    the tangent it has). The stress is recomputed on every DC step and on the last step (if
+    want_stress).
     Refuses (FloatingPointError, one line) a dt above the critical step of the particles that
     move (see :func:`check_time_step`): a step past it grows without bound."""
     if n_steps > 0:
@@ -165,7 +167,7 @@ def advance(st: State, n_steps: int, want_stress: bool = True) -> int:
     interval = st.settings.dc_interval
     with ops.threads_for(st):
         for k in range(n_steps):
-            do_dc = st.is_dc and (st.steps % interval == 0)
+            do_dc = dc and st.is_dc and (st.steps % interval == 0)
             broken += ops.explicit_step(st, do_dc, want_stress and k == n_steps - 1)
     return broken
 
@@ -192,21 +194,22 @@ class RelaxResult:
 
 def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
           progress: Progress | None = None, done_before: int = 0, *, where: str = "relaxation",
-          start: RelaxResult | None = None, on_chunk=None) -> RelaxResult:
+          start: RelaxResult | None = None, on_chunk=None, dc: bool = True) -> RelaxResult:
     """Step until the unbalanced-force ratio < tol (checked every check_interval steps) or
     max_steps; non-convergence is returned, the caller reports it. ``done_before``: increments
     finished before this one (for the progress bar). ``where``: the increment/stage label for
     the non-finite guard (:func:`check_finite`, run every check_interval steps). ``start``:
     continue a relaxation that stopped after start.steps steps (checkpoint resume).
     ``on_chunk(result_so_far)`` runs after every chunk that did not converge, at a point where
-    the state is complete (masses rescaled): checkpoints and interruptions happen there."""
+    the state is complete (masses rescaled): checkpoints and interruptions happen there.
+    ``dc``: a DC state updates its tangent along the steps (see :func:`advance`)."""
     ci = st.settings.check_interval
     steps = start.steps if start is not None else 0
     broken = start.broken if start is not None else 0
     ratio = start.ratio if start is not None else np.inf
     while steps < max_steps:
         n = min(ci, max_steps - steps)
-        broken += advance(st, n)
+        broken += advance(st, n, dc=dc)
         steps += n
         check_finite(st, where)
         ratio = ops.unbalanced_ratio(st)
@@ -215,7 +218,7 @@ def relax(st: State, tol: float, max_steps: int, rescale_masses: bool,
                                      f"(dt = {st.dt:.3e} s); check nu (stability) and dt_safety")
         if ratio < tol:
             return RelaxResult(steps, ratio, True, broken)
-        keep_stable(st, rescale_masses, broken)
+        keep_stable(st, rescale_masses, broken, dc)
         if progress is not None:  # this increment's share: log of the ratio on its way to tol
             share = min(1.0, max(0.0, np.log(ratio) / np.log(tol))) if 0 < ratio < 1 else 0.0
             progress.update(done_before + share, f"step {st.steps}, ratio {ratio:.1e} (tol {tol:.0e})")
@@ -232,20 +235,26 @@ class QuasiStaticSettings:
     values (loads in up to LOAD_RAMP_LEVELS equal stages); mass_scaling: scale inertial masses
     (always reported in the history).
 
-    The ramp is the loading path of the Duncan-Chang run: the tangent follows each particle's
-    stress every step, so an increment applied faster than the lattice can spread it (a few
-    wave transits, each ~3 steps per particle across with mass scaling) sends a stress front
-    from the loaded face that takes the particles behind it along another stress path than
-    the homogeneous one, and the relaxation does not undo it (the DC tangent is path
-    dependent). Measured on the 16^3 rockfill II cube, 24 shear increments to 15 %: ramp 100
-    steps 6.5 % off the material point (tol 1e-4 or 1e-6 alike), 300 steps 2.5 %, 1000 steps
-    2.5 % (implicit 3.0 %); the 40 m cube (n = 40) at ramp 100 was 6.4 % off (implicit
-    1.26 %). Scenes choose it with :func:`ramp_for`."""
+    dc_scheme (Duncan-Chang states): "euler" (default) takes each increment with the tangent
+    at the equilibrium it starts from, the same for every step of its ramp and relaxation: the
+    increment is then a linear problem, whose static answer does not depend on the path the
+    damped dynamics takes to it (first order in the increment, as the implicit solver's
+    "euler" scheme). "step": the paper's update of the tangent from each particle's stress at
+    every step: the loading path then matters (an increment applied faster than the lattice
+    spreads it sends a stress front that takes the particles along another stress path, and
+    relaxing does not undo it), and the ramp must be long; at nu near 0.5, where shear waves
+    are many times slower than the bulk ones the masses are scaled for, far longer than
+    :func:`ramp_for` gives (measured: docs/measurements.md, explicit loading ramp)."""
 
     tol: float = 1e-5
     max_steps: int = 20000
     ramp_steps: int = 100
     mass_scaling: bool = True
+    dc_scheme: str = "euler"
+
+    def __post_init__(self) -> None:
+        if self.dc_scheme not in ("euler", "step"):
+            raise InputError(f"quasi-static settings: dc_scheme must be 'euler' or 'step', got {self.dc_scheme!r}")
 
 
 LOAD_RAMP_LEVELS = 20
@@ -335,7 +344,8 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                     intr.stop(f"checkpoint at step {st.steps} of {where} written to {checkpoint_path}")
 
             res = relax(st, settings.tol, settings.max_steps - steps, settings.mass_scaling, bar, k,
-                        where=where, start=start, on_chunk=on_chunk)
+                        where=where, start=start, on_chunk=on_chunk,
+                        dc=settings.dc_scheme == "step")
             steps += res.steps
             broken += res.broken
             hist.append(st, cond, sets, label=incr.label or f"increment {k + 1}", steps=steps,
@@ -356,9 +366,13 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
 
 def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
                      settings: QuasiStaticSettings, where: str) -> tuple[tuple, int, int]:
-    """An increment's start: placement, mass scaling, load factors, the displacement ramp.
-    Returns (mass scaling (min, max), steps taken, bonds broken)."""
+    """An increment's start: placement, the DC tangent at the equilibrium it starts from
+    (dc_scheme "euler"), mass scaling, load factors, the displacement ramp. Returns (mass
+    scaling (min, max), steps taken, bonds broken)."""
     place_and_check(st, cond, incr, k)
+    step_dc = settings.dc_scheme == "step"
+    if st.is_dc and not step_dc:
+        ops.update_stress_and_tangent(st, dc=True)
     if settings.mass_scaling:
         ms = scale_masses(st)
     else:
@@ -388,11 +402,11 @@ def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
             for name, target in incr.displacements_m.items():
                 idx, c = cond.controls[name]
                 st.v_presc[idx, c] = (float(target) - st.u[idx, c]) / ((nr - steps) * st.dt)
-            b = advance(st, n_c)
+            b = advance(st, n_c, dc=step_dc)
             broken += b
             steps += n_c
             check_finite(st, where)
-            keep_stable(st, settings.mass_scaling, b)
+            keep_stable(st, settings.mass_scaling, b, step_dc)
     cond.factors.update(new)  # exactly the increment's factors (no round-off of the ramp)
     cond.apply(st)
     for name, target in incr.displacements_m.items():

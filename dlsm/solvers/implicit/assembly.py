@@ -120,7 +120,7 @@ def stiffness_values(st, pat: Pattern, fixed: np.ndarray | None = None, unit: fl
     vals = np.empty(pat.sidx.size) if out is None else out
     fx = _no_fixed(st) if fixed is None else np.ascontiguousarray(fixed, dtype=np.bool_)
     assembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, st.kn_p, st.ks_p,
-                              st.vweight, st.kv_p, st.vcorr, st.volumetric, pat.ptr, pat.cols, fx,
+                              st.volume, st.kv_p, st.volumetric, pat.ptr, pat.cols, fx,
                               float(unit), vals)
     return vals
 

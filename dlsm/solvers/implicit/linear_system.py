@@ -213,7 +213,7 @@ class LinearSystem:
 
         def values(kn, ks, kv, out):
             kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, kn, ks,
-                                       st.vweight, kv, st.vcorr, st.volumetric, pat.ptr, pat.cols, fx, unit,
+                                       st.volume, kv, st.volumetric, pat.ptr, pat.cols, fx, unit,
                                        out)
 
         self._compact(st, pat, values, st.ks_p)
@@ -228,7 +228,7 @@ class LinearSystem:
 
         def values(kn, ks, kv, out):
             kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, kn, ks, shear,
-                                              st.ainv, st.vweight, kv, st.volumetric, pat.ptr,
+                                              st.ainv, st.volume, kv, st.volumetric, pat.ptr,
                                               pat.cols, fx, unit, out)
 
         self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)

@@ -1,0 +1,88 @@
+"""The surface of a lattice, from each particle's active bonds: the stress read-out's share of
+the stencil bonds a particle lacks.
+
+A particle of the 18-neighbour simple-cubic lattice that lacks stencil bonds (on the solid's
+surface, on a layer's temporary top in staged construction, beside a broken bond) undercounts
+its stress in Eq. 24 (by ~10-25 % for in-plane components) and shows a spurious normal stress.
+Each lacking bond (unit n, length l) is given the force it would carry under the particle's
+own least-squares strain eps, and its Eq. 24 share is added:
+l^2 / (2 V') [k_n (n.eps n) n n + k_s sym((eps n - (n.eps n) n) n)] = (k_n A + k_s B) eps
+(6x6, Voigt ``xx yy zz xy yz xz``, tensor shear components), applied by
+:func:`dlsm.kernels.step.surface_stress_update`. Uniform strain then reads the bulk stress at
+every particle. The forces are not changed (a force correction of the same kind, a "ghost
+force", makes uniform strain an exact equilibrium but breaks the balance of the total force:
+docs/model.md).
+
+Particles are grouped by the set of stencil bonds they lack (a bit mask): the operators are
+computed once per distinct set and looked up by code; code 0 is a full stencil.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dlsm.kernels import step
+from dlsm.lattice import HALF_OFFSETS_18
+
+STENCIL = np.concatenate([HALF_OFFSETS_18, -HALF_OFFSETS_18]).astype(np.int64)
+_VOIGT = ((0, 0), (1, 1), (2, 2), (0, 1), (1, 2), (0, 2))
+
+
+def _bit(offsets: np.ndarray) -> np.ndarray:
+    return (offsets[..., 0] + 1) * 9 + (offsets[..., 1] + 1) * 3 + (offsets[..., 2] + 1)
+
+
+FULL_MASK = int(np.bitwise_or.reduce(np.int64(1) << _bit(STENCIL)))
+
+
+@dataclass
+class SurfaceTables:
+    """code (N,) int32 into the tables (0: full stencil); a, b (T,6,6) per unit k_n, k_s."""
+
+    code: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+
+
+def stress_share(offsets: np.ndarray, h: float, volume: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) (6,6): the Eq. 24 share of bonds along the integer ``offsets`` (units of h) of a
+    particle of ``volume``, per unit k_n, k_s and unit strain component."""
+    A = np.zeros((6, 6))
+    B = np.zeros((6, 6))
+    for off in offsets:
+        L = float(np.linalg.norm(off))
+        n = off / L
+        w = (L * h) ** 2 / (2.0 * volume)
+        for c, (a, b) in enumerate(_VOIGT):
+            eps = np.zeros((3, 3))
+            eps[a, b] = eps[b, a] = 1.0
+            en = eps @ n
+            nen = float(n @ en)
+            shear = en - nen * n
+            for r, (i, j) in enumerate(_VOIGT):
+                A[r, c] += w * nen * n[i] * n[j]
+                B[r, c] += w * 0.5 * (shear[i] * n[j] + shear[j] * n[i])
+    return A, B
+
+
+def surface_tables(st) -> SurfaceTables:
+    """The surface codes and operator tables of a state's current active bonds (regular
+    lattice: every particle of volume h^3)."""
+    lat = st.lattice
+    h = float(lat.spacing)
+    N = st.n_particles
+    mask = np.empty(N, dtype=np.int64)
+    step.stencil_masks(st.nbr_ptr, st.cgeo, h, mask)
+    surf = mask != FULL_MASK
+    uniq, inv = np.unique(mask[surf], return_inverse=True)
+    code = np.zeros(N, dtype=np.int32)
+    code[surf] = 1 + inv.astype(np.int32)
+    vol = float(np.max(lat.volume)) if N else h ** 3
+    a = np.zeros((uniq.size + 1, 6, 6))
+    b = np.zeros((uniq.size + 1, 6, 6))
+    for t, m in enumerate(uniq, start=1):
+        missing = STENCIL[(int(m) >> _bit(STENCIL)) & 1 == 0]
+        a[t], b[t] = stress_share(missing, h, vol)
+    return SurfaceTables(code, a, b)
