@@ -214,6 +214,7 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
         extra[k] = a[f"extra.{i}"]
     st = State(lattice=lat, material=material_from_dict(header["material"]),
                settings=EngineSettings(**header["settings"]), extra=extra, **kw)
+    st.refresh_geometry()  # the derived geometry (surface tables, live codes) of its bonds
     hist = header["history"]
     aux = dict(header.get("aux_json", {}))
     for i, k in enumerate(header.get("aux_arrays", [])):

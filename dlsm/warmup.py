@@ -24,7 +24,7 @@ def compile_kernels() -> float:
     from dlsm.lattice import cubic_box_lattice
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.solvers import explicit, implicit
-    from dlsm.state import NU_DC_MAX, EngineSettings, new_state
+    from dlsm.state import EngineSettings, new_state
     from dlsm.material.models import DCMaterial, ElasticMaterial
 
     t0 = time.perf_counter()
@@ -39,7 +39,7 @@ def compile_kernels() -> float:
         return st, cond
 
     elastic = ElasticMaterial(1.0e8, 0.2)
-    dc = DCMaterial(TABLE1["II"], DCSettings(nu_cap=NU_DC_MAX))
+    dc = DCMaterial(TABLE1["II"], DCSettings())
     one = [Increment(label="warm-up")]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -30,12 +30,12 @@ SCENE = textwrap.dedent('''
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.solvers import explicit as ex
     from dlsm.solvers.run import Increment
-    from dlsm.state import NU_DC_MAX, EngineSettings, new_state
+    from dlsm.state import EngineSettings, new_state
     from dlsm.material.models import DCMaterial
 
     def build(n=5):
         lat = cubic_box_lattice((n, n, n), 1.0e-3)
-        mat = DCMaterial(TABLE1["I"], DCSettings(nu_cap=NU_DC_MAX, nu_star=NU_DC_MAX))
+        mat = DCMaterial(TABLE1["I"], DCSettings())
         st = new_state(lat, mat, 2000.0, EngineSettings())
         c = Conditions(lat)
         for a in range(3):

@@ -12,7 +12,8 @@ from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import (FLAG_NU_CAP, FLAG_SIGMA3_FLOOR, FLAG_STRESS_LEVEL_CAP, TABLE1,
                                         DCParams, DCSettings, dc_tangent, failure_q_kpa, hyperbola_eps_vol,
                                         hyperbola_q_kpa, pack, principal_material_kpa,
-                                        principal_material_kpa_sym, spring_constants, tangent_moduli)
+                                        principal_material_kpa_sym, tangent_moduli)
+from dlsm.springs import particle_constants, spring_constants
 
 ORIGINAL = DCSettings(modified=False)
 
@@ -49,12 +50,16 @@ def test_tangent_matches_equations(name):
 
 
 def test_nu_cap_engages_for_rockfill_I_and_II_at_300kpa():
-    # SPEC.md: G - F lg(300/pa) > 0.5 for rockfill I and II.
+    # Table 1: G - F lg(300/pa) > 0.5 for rockfill I and II.
+    s = DCSettings()
     for name in ("I", "II"):
         p = TABLE1[name]
         assert p.G - p.F * math.log10(300 / p.pa_kpa) > 0.5
-        et, nu, fl = dc_tangent(300.0, 300.0, pack(p, DCSettings()))
-        assert nu == DCSettings().nu_cap and fl & FLAG_NU_CAP
+        et, nu, fl = dc_tangent(300.0, 300.0, pack(p, s))
+        # capped, then Eq. 10 blends in nu* with the weight w = 1/(1 + exp((1 - beta) gamma))
+        # of an unloaded state (E_t = E_i): 6.5e-8
+        w = 1.0 / (1.0 + math.exp((1.0 - s.beta) * s.gamma))
+        assert nu == pytest.approx((1 - w) * s.nu_cap + w * s.nu_star, rel=1e-12) and fl & FLAG_NU_CAP
     _, nu, fl = dc_tangent(300.0, 300.0, pack(TABLE1["III"]))
     assert fl == 0 and 0 < nu < DCSettings().nu_cap
 
@@ -139,7 +144,24 @@ def test_spring_constants_invert_to_nu():
     for nu in (0.0, 0.2, 0.25, 0.3, 0.42):
         kn, ks = spring_constants(30e9, nu, 6.0e3)
         assert kn == pytest.approx(3 * 30e9 / (6.0e3 * (1 - 2 * nu)))
-        assert (kn - ks) / (4 * kn + ks) == pytest.approx(nu, abs=1e-12)  # SPEC.md energy matching
+        assert (kn - ks) / (4 * kn + ks) == pytest.approx(nu, abs=1e-12)  # energy matching, Eqs. 12, 20
+
+
+@pytest.mark.parametrize("nu", [0.0, 0.1, 0.25, 0.3, 0.42, 0.49])
+def test_particle_constants_carry_the_shear_and_bulk_moduli(nu):
+    # The pair lattice of (k_n, k_s) has, by Eqs. 12 and 20, E_b = k_n alpha (1 - 2 nu_b) / 3 and
+    # nu_b = (k_n - k_s) / (4 k_n + k_s); its shear modulus must be the particle's G and its bulk
+    # modulus plus K_v the particle's K, to round-off; at nu <= 1/4 it is the paper's lattice.
+    E, alpha = 30e9, 6.0e3
+    kn, ks, kv = particle_constants(E, nu, alpha, True)
+    nu_b = (kn - ks) / (4 * kn + ks)
+    E_b = kn * alpha * (1 - 2 * nu_b) / 3
+    assert ks >= 0.0 and kv >= 0.0 and nu_b <= 0.25 + 1e-15
+    assert E_b / (2 * (1 + nu_b)) == pytest.approx(E / (2 * (1 + nu)), rel=1e-12)
+    assert E_b / (3 * (1 - 2 * nu_b)) + kv == pytest.approx(E / (3 * (1 - 2 * nu)), rel=1e-12)
+    if nu <= 0.25:
+        assert (kn, ks, kv) == (*spring_constants(E, nu, alpha), 0.0)  # bit for bit
+    assert particle_constants(E, nu, alpha, False) == (*spring_constants(E, nu, alpha), 0.0)
 
 
 @pytest.mark.parametrize("name", ["I", "II", "III"])

@@ -60,11 +60,11 @@ def breaks_seen_at_their_check(monkeypatch) -> dict:
     real = ex.advance
     seen = {"broke": [], "held": []}
 
-    def stepwise(st, n_steps, want_stress=True):
+    def stepwise(st, n_steps, want_stress=True, **kw):
         broken = 0
         for k in range(n_steps):
             u, before = st.u.copy(), st.bond_state.copy()
-            broken += real(st, 1, want_stress and k == n_steps - 1)
+            broken += real(st, 1, want_stress and k == n_steps - 1, **kw)
             checked = before == BOND_ACTIVE
             du = u[st.bond_j[checked]] - u[st.bond_i[checked]]
             n = st.lattice.n0[checked]

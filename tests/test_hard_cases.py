@@ -14,7 +14,7 @@ from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import (FLAG_NU_CAP, FLAG_SIGMA3_FLOOR, TABLE1, DCSettings,
                                         principal_material_kpa, tangent_moduli)
 from dlsm.solvers import explicit as ex
-from dlsm.state import NU_DC_MAX, NU_STABLE_MAX, EngineSettings, new_state
+from dlsm.state import NU_STABLE_MAX, EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
 from dlsm.solvers.run import Increment
 from dlsm.bonds import BOND_BROKEN
@@ -171,20 +171,21 @@ def test_cascade_of_bond_breakage_cuts_the_whole_section_without_nan():
 
 
 @pytest.mark.parametrize("nu", [0.45, 0.49])
-def test_elastic_nu_above_the_lattice_limit_is_refused(nu):
+def test_paper_lattice_refuses_nu_above_its_limit(nu):
     lat = cubic_box_lattice((4, 4, 4), H)
-    st = new_state(lat, ElasticMaterial(E, nu), 1000.0, EngineSettings())
+    st = new_state(lat, ElasticMaterial(E, nu), 1000.0, EngineSettings(shear_model="paper"))
     c = Conditions(lat)
     c.fix("x0")
-    with pytest.raises(InputError, match=f"nu = {nu} exceeds the lattice's stability limit {NU_STABLE_MAX}"):
+    with pytest.raises(InputError, match=f"nu = {nu} exceeds the paper lattice's stability limit {NU_STABLE_MAX}"):
         ex.quasi_static(st, c, [Increment()], progress=False)
     with pytest.raises(InputError, match="stability limit"):
         ex.dynamic(st, c, 10, progress=False)
 
 
-def test_elastic_nu_at_the_limit_runs():
+@pytest.mark.parametrize("nu, model", [(NU_STABLE_MAX, "paper"), (0.49, "volumetric")])
+def test_elastic_nu_at_the_limit_runs(nu, model):
     lat = cubic_box_lattice((4, 4, 4), H)
-    st = new_state(lat, ElasticMaterial(E, NU_STABLE_MAX), 1000.0, EngineSettings())
+    st = new_state(lat, ElasticMaterial(E, nu), 1000.0, EngineSettings(shear_model=model))
     c = Conditions(lat)
     for a in range(3):
         c.roller(measure.face_pair(a)[0], a)
@@ -196,8 +197,7 @@ def test_elastic_nu_at_the_limit_runs():
 
 def dc_cube(material="I"):
     lat = cubic_box_lattice((5, 5, 5), 1e-3)
-    st = new_state(lat, DCMaterial(TABLE1[material], DCSettings(nu_cap=NU_DC_MAX, nu_star=NU_DC_MAX)),
-                   2000.0, EngineSettings())
+    st = new_state(lat, DCMaterial(TABLE1[material], DCSettings()), 2000.0, EngineSettings())
     c = Conditions(lat)
     for a in range(3):
         c.roller(measure.face_pair(a)[0], a)
@@ -217,7 +217,7 @@ def test_dc_fitted_nu_above_one_half_is_capped_and_reported():
     s1, s3 = principal_material_kpa(st.stress_tensor())
     raw = tangent_moduli(s1, s3, TABLE1["I"], DCSettings(nu_cap=0.499, modified=False))
     assert np.count_nonzero(raw.flags & FLAG_NU_CAP) > st.n_particles // 2  # nu_t >= 0.499 there
-    assert np.all(st.nu_t <= NU_DC_MAX) and np.all(np.isfinite(st.u))
+    assert np.all(st.nu_t <= DCSettings().nu_cap) and np.all(np.isfinite(st.u))
     counts = run_summary(st)["dc_flag_counts"]
     assert counts[str(FLAG_NU_CAP)] == np.count_nonzero(st.dc_flags & FLAG_NU_CAP) > 0
 

@@ -188,24 +188,21 @@ def _dc_increments(m):
 
 
 def test_dc_cube_same_static_answer():
-    """Duncan-Chang is path dependent (hypoelastic): both drivers integrate the tangent along
-    the load path, and their answers depend on the increment size far more than on the
-    relaxation tolerance (measured on this cube: explicit 3.7 % from the fine-increment limit
-    with these 5 increments, 0.67 % with 4 sub-increments each, first order; the implicit
-    trapezoidal scheme 0.1 % with 5). So: both converge to the same limit."""
+    """Duncan-Chang is path dependent (hypoelastic): both drivers take each increment with
+    Heun's trapezoidal tangent (a fixed tangent per solve or relaxation: the static answer of a
+    linear problem), so at the same increments they give the same answer to the relaxation
+    tolerance, and both converge at second order in the increment; forward Euler is first
+    order."""
     u_ex1 = _explicit_u(_dc_cube, _dc_increments(1), 1e-6)
-    u_ex4 = _explicit_u(_dc_cube, _dc_increments(4), 1e-6)
     u_im1 = _implicit_u(_dc_cube, _dc_increments(1))
     u_im4 = _implicit_u(_dc_cube, _dc_increments(4))
     scale = np.max(np.abs(u_im4))
     d = lambda a, b: np.max(np.abs(a - b)) / scale  # noqa: E731
-    # explicit closes in on the implicit answer as its increments shrink (first order: ~4x per
-    # 4x smaller increments, measured 5.5x; 2.5x leaves room)
-    assert d(u_ex4, u_im4) < d(u_ex1, u_im4) / 2.5
-    # the implicit answer barely moves with the increment (second order): its own increment
-    # error is a small fraction of the explicit driver's
-    assert d(u_im1, u_im4) < 0.2 * d(u_ex1, u_ex4)
-    # forward Euler is first order: its error with 5 increments is of the explicit's size
+    # the same increments, the same tangents: the relaxation's tolerance (1e-6 of the forces)
+    # leaves ~1e-5 of u; the increments' own error is far larger
+    assert d(u_ex1, u_im1) < 1e-4 < d(u_im1, u_im4)
+    # second against first order: forward Euler's error with these increments is several
+    # times the trapezoidal scheme's
     u_eu1 = _implicit_u(_dc_cube, _dc_increments(1), im.ImplicitSettings(scheme="euler"))
     assert d(u_eu1, u_im4) > 5 * d(u_im1, u_im4)
 

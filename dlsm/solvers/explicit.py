@@ -235,11 +235,13 @@ class QuasiStaticSettings:
     values (loads in up to LOAD_RAMP_LEVELS equal stages); mass_scaling: scale inertial masses
     (always reported in the history).
 
-    dc_scheme (Duncan-Chang states): "euler" (default) takes each increment with the tangent
-    at the equilibrium it starts from, the same for every step of its ramp and relaxation: the
-    increment is then a linear problem, whose static answer does not depend on the path the
-    damped dynamics takes to it (first order in the increment, as the implicit solver's
-    "euler" scheme). "step": the paper's update of the tangent from each particle's stress at
+    dc_scheme (Duncan-Chang states): "trapezoidal" (default) takes each increment twice:
+    relaxed with the tangent at the equilibrium it starts from (the predictor), then again from
+    its start with the mean of that tangent and the one at the predicted end (Heun; second
+    order, twice the steps, as the implicit solver's default). "euler" stops after the
+    predictor (first order). Within a relaxation the tangent is fixed: each is a linear
+    problem, whose static answer does not depend on the path the damped dynamics takes to it.
+    "step": the paper's update of the tangent from each particle's stress at
     every step: the loading path then matters (an increment applied faster than the lattice
     spreads it sends a stress front that takes the particles along another stress path, and
     relaxing does not undo it), and the ramp must be long; at nu near 0.5, where shear waves
@@ -250,11 +252,12 @@ class QuasiStaticSettings:
     max_steps: int = 20000
     ramp_steps: int = 100
     mass_scaling: bool = True
-    dc_scheme: str = "euler"
+    dc_scheme: str = "trapezoidal"
 
     def __post_init__(self) -> None:
-        if self.dc_scheme not in ("euler", "step"):
-            raise InputError(f"quasi-static settings: dc_scheme must be 'euler' or 'step', got {self.dc_scheme!r}")
+        if self.dc_scheme not in ("trapezoidal", "euler", "step"):
+            raise InputError("quasi-static settings: dc_scheme must be 'trapezoidal', 'euler' or "
+                             f"'step', got {self.dc_scheme!r}")
 
 
 LOAD_RAMP_LEVELS = 20
@@ -280,19 +283,21 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                  resume: bool = False) -> History:
     """Run load/displacement increments, each relaxed to equilibrium (damped, Eq. 23).
 
-    Mass scaling, if on, is applied before every increment and whenever stiffnesses change;
-    its range is in History.mass_scaling. An increment that hits the step cap is flagged in
-    History.converged and warned about on stderr. Every check_interval steps the state is
-    checked for NaN/inf (FloatingPointError naming step, increment, particle and quantity).
+    Mass scaling, if on, is applied before every increment (and every phase of a trapezoidal
+    one) and whenever stiffnesses change; its range is in History.mass_scaling. An increment
+    that hits the step cap is flagged in History.converged and warned about on stderr. Every
+    check_interval steps the state is checked for NaN/inf (FloatingPointError naming step,
+    increment, particle and quantity). Duncan-Chang increments follow settings.dc_scheme.
 
     checkpoint_path: write a checkpoint (:mod:`dlsm.checkpoint`) after every increment and,
     if checkpoint_every_steps > 0, every that many relaxation steps (at the next multiple of
-    check_interval); SIGINT/SIGTERM then write one before the run stops (see :class:`dlsm.solvers.run.Interrupts`).
-    resume: continue from the checkpoint at checkpoint_path if there is one (finished
-    increments are skipped, an unfinished one continues where it stopped): ``st`` and
-    ``cond`` must be built as for the first run; they are overwritten in place and the result
-    is bit for bit that of an uninterrupted run. One path per quasi_static call: a checkpoint
-    written by a call with other increments or settings is refused (InputError)."""
+    check_interval); SIGINT/SIGTERM then write one before the run stops (see
+    :class:`dlsm.solvers.run.Interrupts`). resume: continue from the checkpoint at
+    checkpoint_path if there is one (finished increments are skipped, an unfinished one
+    continues where it stopped): ``st`` and ``cond`` must be built as for the first run; they
+    are overwritten in place and the result is bit for bit that of an uninterrupted run. One
+    path per quasi_static call: a checkpoint written by a call with other increments or
+    settings is refused (InputError)."""
     if st.settings.chi <= 0.0:
         raise InputError("quasi-static run needs local damping: engine settings chi > 0")
     check_material(st)
@@ -304,9 +309,8 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
     ck = ckf.resume(st, cond, resume)
     if ck is not None:
         hist, start_k, partial = ck.history, ck.increment_index, ck.partial
-
-    def save(k_done: int, part: dict | None) -> None:
-        ckf.save(st, cond, hist, k_done, part)
+    heun = st.is_dc and settings.dc_scheme == "trapezoidal"
+    step_dc = settings.dc_scheme == "step"
 
     bar = Progress(len(increments), "dlsm quasi-static", enabled=progress)
     with Interrupts(checkpoint_path is not None) as intr:
@@ -314,49 +318,64 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
             incr = increments[k]
             where = f"increment {k + 1}" + (f" {incr.label!r}" if incr.label else "")
             if partial is not None and partial["increment"] == k:  # resume inside it
+                phase, done, done_broken = partial["phase"], partial["done"], partial["done_broken"]
                 ms = tuple(partial["ms"])
                 steps, broken = partial["ramp_steps"], partial["ramp_broken"]
                 start = RelaxResult(partial["relax_steps"], partial["ratio"], False,
                                     partial["relax_broken"])
                 partial = None
             else:
-                ms, steps, broken = _begin_increment(st, cond, incr, k, settings, where)
-                start = None
+                place_and_check(st, cond, incr, k)
+                phase, done, done_broken, start = 0, 0, 0, None
+                ms, steps, broken = _begin_phase(st, cond, incr, settings, where, tangent=True,
+                                                 save_start=heun)
+            while True:
+                def part_of(r: RelaxResult, k=k, phase=phase, done=done, done_broken=done_broken,
+                            ms=ms, steps=steps, broken=broken) -> dict:
+                    return {"increment": k, "phase": phase, "done": done,
+                            "done_broken": done_broken, "ms": [float(x) for x in ms],
+                            "ramp_steps": steps, "ramp_broken": broken, "relax_steps": r.steps,
+                            "ratio": float(r.ratio), "relax_broken": r.broken}
 
-            def part_of(r: RelaxResult, k=k, ms=ms, steps=steps, broken=broken) -> dict:
-                return {"increment": k, "ms": [float(x) for x in ms], "ramp_steps": steps,
-                        "ramp_broken": broken, "relax_steps": r.steps, "ratio": float(r.ratio),
-                        "relax_broken": r.broken}
-
-            if intr.pending is not None:  # interrupted during the ramp: the state is complete
-                save(k, part_of(RelaxResult(0, np.inf, False, 0)))
-                bar.close()
-                intr.stop(f"checkpoint of {where} written to {checkpoint_path}")
-            last = [start.steps if start is not None else 0]
-
-            def on_chunk(r: RelaxResult, part_of=part_of, where=where, last=last) -> None:
-                due = checkpoint_every_steps > 0 and r.steps - last[0] >= checkpoint_every_steps
-                if due or intr.pending is not None:
-                    save(k, part_of(r))
-                    last[0] = r.steps
-                if intr.pending is not None:
+                if intr.pending is not None and start is None:  # interrupted in the ramp
+                    ckf.save(st, cond, hist, k, part_of(RelaxResult(0, np.inf, False, 0)))
                     bar.close()
-                    intr.stop(f"checkpoint at step {st.steps} of {where} written to {checkpoint_path}")
+                    intr.stop(f"checkpoint of {where} written to {checkpoint_path}")
+                last = [start.steps if start is not None else 0]
 
-            res = relax(st, settings.tol, settings.max_steps - steps, settings.mass_scaling, bar, k,
-                        where=where, start=start, on_chunk=on_chunk,
-                        dc=settings.dc_scheme == "step")
-            steps += res.steps
-            broken += res.broken
-            hist.append(st, cond, sets, label=incr.label or f"increment {k + 1}", steps=steps,
-                        ratio=res.ratio, converged=res.converged, broken=broken,
+                def on_chunk(r: RelaxResult, part_of=part_of, where=where, last=last) -> None:
+                    due = checkpoint_every_steps > 0 and r.steps - last[0] >= checkpoint_every_steps
+                    if due or intr.pending is not None:
+                        ckf.save(st, cond, hist, k, part_of(r))
+                        last[0] = r.steps
+                    if intr.pending is not None:
+                        bar.close()
+                        intr.stop(f"checkpoint at step {st.steps} of {where} written to {checkpoint_path}")
+
+                res = relax(st, settings.tol, settings.max_steps - done - steps,
+                            settings.mass_scaling, bar, k, where=where, start=start,
+                            on_chunk=on_chunk, dc=step_dc)
+                done += steps + res.steps
+                done_broken += broken + res.broken
+                start = None
+                if not heun or phase == 1:
+                    break
+                # Heun: the tangent at the predicted end, then the increment again from its
+                # start with the mean of the two tangents
+                _to_mean_tangent(st, cond)
+                phase = 1
+                ms, steps, broken = _begin_phase(st, cond, incr, settings, where, tangent=False)
+            if heun:
+                _drop_start(st)
+            hist.append(st, cond, sets, label=incr.label or f"increment {k + 1}", steps=done,
+                        ratio=res.ratio, converged=res.converged, broken=done_broken,
                         mass_scaling=ms, dt=st.dt)
             if not res.converged:
                 bar.close()
                 sys.stderr.write(f"dlsm: warning: {hist.label[-1]} stopped at the step cap "
-                                 f"({steps} steps) with unbalanced-force ratio {res.ratio:.2e} "
+                                 f"({done} steps) with unbalanced-force ratio {res.ratio:.2e} "
                                  f"> tol {settings.tol:.1e}\n")
-            save(k + 1, None)
+            ckf.save(st, cond, hist, k + 1, None)
             if intr.pending is not None:
                 bar.close()
                 intr.stop(f"checkpoint after {where} written to {checkpoint_path}")
@@ -364,15 +383,50 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
     return hist
 
 
-def _begin_increment(st: State, cond: Conditions, incr: Increment, k: int,
-                     settings: QuasiStaticSettings, where: str) -> tuple[tuple, int, int]:
-    """An increment's start: placement, the DC tangent at the equilibrium it starts from
-    (dc_scheme "euler"), mass scaling, load factors, the displacement ramp. Returns (mass
-    scaling (min, max), steps taken, bonds broken)."""
-    place_and_check(st, cond, incr, k)
+# what an increment changes (kept at its start for the trapezoidal scheme's second phase, in
+# State.extra so that a checkpoint inside the increment carries it)
+_START_FIELDS = ("u", "v", "bforce", "stress", "surface_stress", "force", "E_t", "nu_t", "kn_p",
+                 "ks_p", "kv_p", "pvol", "vscale", "dc_flags", "bond_state", "just_broken")
+_START = "increment_start."
+
+
+def _save_start(st: State, cond: Conditions) -> None:
+    for name in _START_FIELDS:
+        st.extra[_START + name] = getattr(st, name).copy()
+    st.extra[_START + "factors"] = dict(cond.factors)
+
+
+def _drop_start(st: State) -> None:
+    for key in [k for k in st.extra if k.startswith(_START)]:
+        del st.extra[key]
+
+
+def _to_mean_tangent(st: State, cond: Conditions) -> None:
+    """Heun's corrector start: the tangent at the predicted end (the equilibrium just reached),
+    the state back at the increment's start, the spring constants the mean of the two."""
+    ops.update_stress_and_tangent(st, dc=True)
+    end = {name: getattr(st, name).copy() for name in ("kn_p", "ks_p", "kv_p")}
+    for name in _START_FIELDS:
+        getattr(st, name)[...] = st.extra[_START + name]
+    st.refresh_geometry()
+    cond.factors.clear()
+    cond.factors.update(st.extra[_START + "factors"])
+    cond.apply(st)
+    for name, val in end.items():
+        getattr(st, name)[:] = 0.5 * (getattr(st, name) + val)
+
+
+def _begin_phase(st: State, cond: Conditions, incr: Increment, settings: QuasiStaticSettings,
+                 where: str, tangent: bool, save_start: bool = False) -> tuple[tuple, int, int]:
+    """An increment's (or a trapezoidal one's second phase's) start: the DC tangent at the
+    equilibrium it starts from (``tangent``, dc_scheme "euler" and "trapezoidal"), the state
+    kept for the second phase (``save_start``), mass scaling, load factors, the displacement
+    ramp. Returns (mass scaling (min, max), steps taken, bonds broken)."""
     step_dc = settings.dc_scheme == "step"
-    if st.is_dc and not step_dc:
+    if tangent and st.is_dc and not step_dc:
         ops.update_stress_and_tangent(st, dc=True)
+    if save_start:
+        _save_start(st, cond)
     if settings.mass_scaling:
         ms = scale_masses(st)
     else:

@@ -12,8 +12,8 @@ this monotonic path agree as long as nothing breaks before the last lambda).
 
 Material (choice): Duncan-Chang rockfill I (Table 1) as in the paper, with the sigma3 floor
 (0.1 p_a) that makes E_i finite where gravity leaves sigma3 near zero (crest, slopes) and in
-tension zones, where DC is soft (E_t falls as q approaches q_f at the floored sigma3). Poisson cap
-0.25 (k_s >= 0): the engine diverges on bond breakage with k_s < 0 (see notched_tension.py).
+tension zones, where DC is soft (E_t falls as q approaches q_f at the floored sigma3). Eq. 10 as
+the paper uses it (nu* = 0.42, nu capped at 0.49), the lattice's volumetric model (dlsm.springs).
 Density 2000 kg/m3 (chosen; the paper gives none).
 
 Strength implied by u_n*: a bond breaks at the strain eps* = u_n*/h (0.04 at h = 0.5 m); DC in
@@ -50,7 +50,7 @@ DESCRIPTION = "bonded dam, gravity + pseudo-static 0.2/0.5/0.8 g, DC rockfill I:
 UN_STAR_M = 0.02
 RHO = 2000.0
 LAMBDAS = (0.2, 0.5, 0.8)
-DC_SETTINGS = DCSettings(nu_cap=0.25)  # k_s >= 0, see the module docstring
+DC_SETTINGS = DCSettings()  # Eq. 10 as the paper uses it (nu* 0.42, cap 0.49)
 PARTICLE = {"test": 3.0, "quick": 1.5, "full": 0.5}
 # step budget per stage (a collapsing stage stops earlier, at COLLAPSE_FRACTION)
 STAGE_STEPS = {"test": 6000, "quick": 8000, "full": 60000}
@@ -278,7 +278,7 @@ def run(ctx: RunContext) -> SceneResult:
         metrics[f"converged_{k}"] = r["converged"]
         metrics[f"collapsed_{k}"] = r["collapsed"]
         metrics[f"diverged_{k}"] = r["diverged"] is not None
-    notes = [f"DC rockfill I, nu cap 0.25, h = {h:g} m, heel = within {max(3.0, HEEL_PARTICLES * h):g} m "
+    notes = [f"DC rockfill I, nu* {DC_SETTINGS.nu_star}, nu cap {DC_SETTINGS.nu_cap}, h = {h:g} m, heel = within {max(3.0, HEEL_PARTICLES * h):g} m "
              f"of the toe; loading path gravity -> 0.2 -> 0.5 -> 0.8 g"]
     for r in rows:
         if r["skipped"]:

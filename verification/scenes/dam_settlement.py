@@ -30,8 +30,9 @@ dam is not a confined column).
 
 Convergence study (quick, full): the DC run at every particle size with both DLSM solvers
 (rows "dlsm-explicit", "dlsm-implicit"; the metrics come from ctx.solver at the finest size) and
-the FEM at every mesh ("fem-P1"; staged DC is P1-only), each peak settlement against the finest
-FEM; observed orders (``dlsm_observed_order``, ``dlsm_observed_order_by_solver``,
+the FEM at every mesh ("fem-P2": quadratic displacements with the stress at the quadrature
+points, free of volumetric locking as nu -> 0.49; P1 at the test level, which only checks that
+the scene runs), each peak settlement against the finest FEM; observed orders (``dlsm_observed_order``, ``dlsm_observed_order_by_solver``,
 ``fem_observed_order``), the speed-accuracy plot, and ``implicit_vs_explicit`` at the finest size.
 """
 
@@ -48,7 +49,7 @@ from dlsm.lattice import build_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit, implicit
 from dlsm.solvers.solve import solve
-from dlsm.state import NU_DC_MAX, EngineSettings, new_state
+from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
 from verification.convergence import observed_order
 from verification.plots import line_plot, speed_accuracy
@@ -62,15 +63,17 @@ RHO = 2150.0  # kg/m^3, compacted rockfill
 G = 9.81  # m/s^2
 N_LAYERS = 10
 SIGMA3_FLOOR_KPA = 100.0  # the paper's 100 kPa initial pressure (see the module docstring)
-DC_SETTINGS = DCSettings(sigma3_floor_kpa=SIGMA3_FLOOR_KPA, nu_cap=NU_DC_MAX)  # DLSM, FEM alike
+DC_SETTINGS = DCSettings(sigma3_floor_kpa=SIGMA3_FLOOR_KPA)  # DLSM, FEM alike (nu* 0.42, cap 0.49)
 MATERIAL = TABLE1["III"]
 # LE twin: E_i of rockfill III at sigma3 = 200 kPa (K p_a (2 p_a/p_a)^n ~ 110 MPa), nu = 0.3
 E_LE_PA, NU_LE = 110.0e6, 0.3
 # particle sizes (m), coarse to fine (the last gives the metrics); FEM mesh sizes (m)
 # (4.5 m, one particle per layer, is the cheap coarse point of the convergence study)
 PARTICLES = {"test": (2.25,), "quick": (4.5, 2.25, 1.5), "full": (1.5, 1.0, 0.5)}
-FEM_MESH = {"test": (3.0,), "quick": (4.5, 3.0, 2.0), "full": (3.0, 2.0, 1.5)}
-# (no P2 rows: reference_fem.staged runs Duncan-Chang on P1 only, one stress state per cell)
+FEM_MESH = {"test": (3.0,), "quick": (4.5, 3.0), "full": (3.0, 2.0, 1.5)}
+# FEM degree per level: P2 carries nu up to the 0.49 cap without locking (docs/fem_reference.md:
+# its peak settlement at 3 m is within 1e-4 of its 1.5 m value)
+FEM_DEGREE = {"test": 1, "quick": 2, "full": 2}
 # both DLSM solvers run the particle sizes of the study (quick, full); at test only ctx.solver
 SOLVERS = ("explicit", "implicit")
 # particles across the DLSM slice (z): the lattice wraps its bonds around the slice (periodic,
@@ -174,7 +177,7 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
 
 
 def fem_run(mesh_m: float, elastic: bool, degree: int = 1) -> dict:
-    """The staged FEM on a one-element-thick slice (P1; P2 for the elastic twin only)."""
+    """The staged FEM on a one-element-thick slice (P1 or P2, linear elastic or DC)."""
     from reference_fem.elastic import Fixed
     from reference_fem.staged import solve_staged
 
@@ -249,7 +252,7 @@ def _plots(ctx: RunContext, tag: str, dls: list[dict], fem: dict, cmp_last: dict
                    "label": f"DLSM h = {d['size_m']:g} m"} for d in dls]
         rec = fem["res"].lines[name]
         series.append({"x": -rec["u_m"][-1][:, 1] * 1e3, "y": rec["points"][:, 1], "fmt": "k-",
-                       "label": f"FEM P1, mesh {fem['size_m']:g} m"})
+                       "label": f"FEM P{fem['degree']}, mesh {fem['size_m']:g} m"})
         if elastic:
             from reference_fem.staged import oedometer_settlement_m
 
@@ -266,7 +269,7 @@ def _plots(ctx: RunContext, tag: str, dls: list[dict], fem: dict, cmp_last: dict
                "fmt": "o-", "label": f"DLSM h = {d['size_m']:g} m"} for d in dls]
     rec = fem["res"].lines["horizontal_1"]
     series.append({"x": rec["points"][:, 0], "y": rec["u_m"][-1][:, 0] * 1e3, "fmt": "k-",
-                   "label": f"FEM P1, mesh {fem['size_m']:g} m"})
+                   "label": f"FEM P{fem['degree']}, mesh {fem['size_m']:g} m"})
     fn = f"dam_{tag}_horizontal_1.png"
     line_plot(ctx.out_dir / fn, series, "x (m), y = 22.5 m", "u_x since placement (mm)",
               f"dam, {kind}: horizontal displacement along horizontal_1 after stage 10")
@@ -290,7 +293,8 @@ def run(ctx: RunContext) -> SceneResult:
     # --- linear-elastic twin: isolates the lattice's error from the DC model's
     _log("linear elastic: DLSM and FEM")
     le_dl = dlsm_run(PARTICLES[ctx.level][-1], True, solver, SLICE_PARTICLES[ctx.level], ctx.checkpoint)
-    le_fem = fem_run(FEM_MESH[ctx.level][-1], True)
+    degree = FEM_DEGREE[ctx.level]
+    le_fem = fem_run(FEM_MESH[ctx.level][-1], True, degree)
     le_cmp = compare(le_dl, le_fem)
     metrics.update({f"le_{k}": v for k, v in le_cmp.items() if k != "fem_profiles"})
     files += _plots(ctx, "le", [le_dl], le_fem, le_cmp, True)
@@ -298,7 +302,7 @@ def run(ctx: RunContext) -> SceneResult:
     fems = []
     for hm in FEM_MESH[ctx.level]:
         _log(f"DC FEM, mesh {hm:g} m")
-        fems.append(fem_run(hm, False))
+        fems.append(fem_run(hm, False, degree))
     ref = fems[-1]
     dls = []
     by_solver: dict[str, list[dict]] = {}
@@ -316,10 +320,10 @@ def run(ctx: RunContext) -> SceneResult:
                  f"{d['steps']} steps, {d['wall_s']:.1f} s")
         by_solver[sv] = runs
     dls = by_solver[solver]
-    # FEM rows: peak settlement on vertical_1 against the finest P1 (the DLSM's reference)
+    # FEM rows: peak settlement on vertical_1 against the finest mesh (the DLSM's reference)
     w_ref = _fem_peak_m(ref)
     for f in fems:
-        conv.append(_row("fem-P1", f["size_m"], f["wall_s"], abs(_fem_peak_m(f) - w_ref) / w_ref,
+        conv.append(_row(f"fem-P{degree}", f["size_m"], f["wall_s"], abs(_fem_peak_m(f) - w_ref) / w_ref,
                          dofs=f["dofs"], steps=N_LAYERS * FEM_N_SUB))
     orders = {sv: observed_order([d["size_m"] for d in runs],
                                  [d["cmp"]["settlement_max_rel_error"] for d in runs])
@@ -374,8 +378,8 @@ def run(ctx: RunContext) -> SceneResult:
         with warnings.catch_warnings():  # at test: one size per method, no order to fit
             warnings.simplefilter("ignore")
             speed_accuracy(ctx.out_dir / "dam_speed_accuracy.png", rows,
-                           "dam settlement: peak settlement error against the finest P1 FEM "
-                           "(DLSM: both solvers)")
+                           f"dam settlement: peak settlement error against the finest P{degree} "
+                           "FEM (DLSM: both solvers)")
         files.append("dam_speed_accuracy.png")
     from dlsm.io import write_snapshot
 
@@ -387,7 +391,7 @@ def run(ctx: RunContext) -> SceneResult:
                                      bonds=last["bonds"], steps=last["steps"]),
                  "fem": MethodStats(wall_s=ref["wall_s"], dofs=ref["dofs"])},
         tolerances=tols, files=files, convergence=conv,
-        notes=[f"solver {solver}, {N_SUB[solver]} increment(s) per layer; FEM P1 DC, mesh "
+        notes=[f"solver {solver}, {N_SUB[solver]} increment(s) per layer; FEM P{degree} DC, mesh "
                f"{ref['size_m']:g} m, {FEM_N_SUB} mid-increment steps per layer",
                "rockfill III parameters as printed in Table 1 (fitted by the paper to Fu et al.'s "
                "data, which we do not have)",

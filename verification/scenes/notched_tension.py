@@ -18,9 +18,9 @@ the static path spares.
 Material (choice): Duncan-Chang rockfill I (Table 1), as in the paper, with the default sigma3
 floor (0.1 p_a): in tension sigma3 < 0 is floored for E_i and q_f, and q = sigma1 - sigma3 is the
 tensile stress, so under uniaxial tension DC follows the hyperbola q = eps / (1/E_i + R_f eps /
-q_f) at sigma3 = floor. The Poisson cap is lowered to 0.25 (k_s >= 0): with k_s < 0 (nu > 0.25)
-the engine diverges as soon as bonds break (measured here: nu = 0.30 and 0.38 blow up at the
-first broken bond, elastic and DC alike; 0.20 and 0.25 run) -- reported to the engine's owner.
+q_f) at sigma3 = floor. Eq. 10 as the paper uses it (nu* = 0.42, nu capped at 0.49): the
+lattice's volumetric model (dlsm.springs) keeps every spring non-negative, so breakage cannot
+make it unstable (the paper's k_s < 0 above nu = 0.25 diverged at the first broken bond).
 Density 2000 kg/m3 (not given; irrelevant for statics).
 
 Tensile strength implied by u_n* (written down): in uniaxial tension sigma_x the most stretched
@@ -58,8 +58,7 @@ NAME = "notched-tension"
 DESCRIPTION = "notched specimen in tension, DC rockfill I, u_n* = 0.009 mm: force-displacement, peak, crack path"
 UN_STAR_M = 9.0e-6
 RHO = 2000.0
-NU_CAP_FRACTURE = 0.25  # k_s >= 0: the engine diverges on breakage with k_s < 0 (see docstring)
-DC_SETTINGS = DCSettings(nu_cap=NU_CAP_FRACTURE)
+DC_SETTINGS = DCSettings()  # Eq. 10 as the paper uses it (nu* 0.42, cap 0.49)
 PARTICLE = {"test": 0.005, "quick": 0.0025, "full": 0.001}
 # increments up to U_MAX_FACTOR * eps* * L (the peak comes at about a third of it); the run stops
 # once the specimen has parted
@@ -93,9 +92,10 @@ def _tolerances(level: str) -> dict[str, Tolerance]:
                                              "the force falls to the relaxation noise"),
         "first_break_distance_h": Tolerance(1.5, "the first bond to break is at the notch tip (the "
                                             "stress concentration): within a cell diagonal of it"),
-        "peak_over_net_excess": Tolerance(0.07, "the net section at sigma_t bounds the peak; lateral "
-                                          "constraint can raise it by at most 1/(1-nu^2) - 1 = 6.7 % "
-                                          "at nu = 0.25"),
+        "peak_over_net_excess": Tolerance(
+            round(1.0 / (1.0 - DC_SETTINGS.nu_cap ** 2) - 1.0, 3),
+            "the net section at sigma_t bounds the peak; lateral constraint can raise it by at most "
+            f"1/(1-nu^2) - 1 at the largest nu the model gives ({DC_SETTINGS.nu_cap})"),
         "peak_below_net_shortfall": Tolerance(round(1.0 - 1.0 / kt, 3),
                                               f"the notch concentration (Kt = 1 + 2 sqrt(d/rho) = "
                                               f"{kt:.2f} for rho = h) lowers the peak below the net "
@@ -263,7 +263,7 @@ def run(ctx: RunContext) -> SceneResult:
         if solver == "explicit" else
         f"implicit quasi-static displacement control, event-driven breakage: {stats.break_events} "
         f"events, {stats.solves} solves, {stats.halvings} halvings",
-        f"DC rockfill I, nu cap {NU_CAP_FRACTURE} (k_s >= 0: the engine diverges on breakage with k_s < 0)",
+        f"DC rockfill I, Eq. 10 nu* {DC_SETTINGS.nu_star}, nu cap {DC_SETTINGS.nu_cap} (volumetric model)",
         f"sigma_t = q_DC(u_n*/h) = {sigma_t / 1e6:.3f} MPa at h = {h * 1e3:g} mm (paper: ~0.48 MPa)",
         f"peak {f_peak:.1f} N = {ratio:.2f} x net-section estimate {f_net:.1f} N",
     ]

@@ -219,20 +219,13 @@ def data_misfit(params: DCParams, settings: DCSettings, test: TriaxialTest, curv
 
 
 # --------------------------------------------------------------------------------------------
-# The DC Poisson ratio cap of this scene (see SCENE_SETTINGS' note). 0.25 is where the shear
-# spring k_s of Eq. 12 changes sign: at or below it every bond is positive (semi-)definite and
-# the damped relaxation is stable for any neighbour-to-neighbour stiffness contrast.
-NU_CAP_SCENE = 0.25
-SCENE_SETTINGS = DCSettings(nu_cap=NU_CAP_SCENE)
+# The model as the paper uses it, one setting for the material point, the FEM and the DLSM:
+# Eq. 10 with nu* = 0.42, nu capped at 0.49 (the DLSM's volumetric model carries any nu < 0.5)
+SCENE_SETTINGS = DCSettings()
 NU_CAP_NOTE = (
-    f"DCSettings nu_cap = {NU_CAP_SCENE} for all three methods (the default 0.38 is not usable "
-    "in sheared cubes): with 0.38 the 6^3 and 10^3 cubes diverged at ~0.7 % axial strain; the "
-    "x1/y1 edge particles lose their lateral stress, reach failure first and make an E_t contrast "
-    "> 100 with their neighbours (the lattice's stability limit at contrast 100 is nu ~ 0.30); "
-    "0.35 and 0.30 diverged on 6^3 too (0.30 ran on 10^3). At nu <= 0.25, k_s >= 0 on every bond: "
-    "stable for any contrast. The fitted rockfill has nu_i = G - F lg(s3/pa) > 0.38 at every "
-    "pressure, so nu_t sits on the cap throughout and eps_vol is the cap's (compression only; "
-    "the data's dilation cannot be reproduced by a capped model)")
+    f"DCSettings (Eq. 10, nu* = {SCENE_SETTINGS.nu_star}, nu cap {SCENE_SETTINGS.nu_cap}) for "
+    "all three methods; the DLSM lattice: pair springs at min(nu, 1/4) plus the volumetric "
+    "energy (dlsm.springs)")
 
 
 def _write_curves(path: Path, rows: list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]) -> None:
@@ -455,7 +448,8 @@ def run(ctx: RunContext) -> SceneResult:
         "fem_q_rms_rel": max(p["fem_q_rms_rel"] for p in per.values()),
         "data_q_rms_rel": max(p["data_q_rms_rel"] for p in per.values()),
         "per_sigma3": per, "particles_across": lv.n, "shear_increments": lv.n_shear,
-        "fit_params": params.to_dict(), "nu_cap": NU_CAP_SCENE, **metrics_extra,
+        "fit_params": params.to_dict(), "nu_cap": SCENE_SETTINGS.nu_cap,
+        "nu_star": SCENE_SETTINGS.nu_star, **metrics_extra,
     }
     files = []
     _write_curves(out / "curves_dlsm.csv", rows)
