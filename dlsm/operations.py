@@ -105,13 +105,26 @@ def explicit_step(st: State, do_dc: bool, do_stress: bool) -> int:
     broken = _bond_pass(st, field, st.strain, st.bforce, scale, inc, st.settings.fracture,
                         st.just_broken)
     if broken:
-        st.refresh_geometry()
+        release_broken(st)
     _particles(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
                st.vscale, do_stress=do_stress or do_dc, do_dc=do_dc, do_integrate=True,
                chi=st.settings.chi, dt=st.dt)
     st.steps += 1
     st.time += st.dt
     return broken
+
+
+def release_broken(st: State) -> None:
+    """After bonds broke (just_broken == 1): the particles' geometry refreshed, and the
+    volumetric stress P of each particle that lost a bond released (set to 0), as a broken
+    bond releases its own forces: a crack face carries no normal stress (an accumulated P would
+    keep pressing on it). The bonds are then marked processed (just_broken = 2)."""
+    new = np.nonzero(st.just_broken == 1)[0]
+    if st.volumetric and new.size:
+        st.pvol[st.bond_i[new]] = 0.0
+        st.pvol[st.bond_j[new]] = 0.0
+    st.just_broken[new] = 2
+    st.refresh_geometry()
 
 
 def add_increment(st: State, du: np.ndarray) -> None:

@@ -116,7 +116,8 @@ class State:
     Bonds (B): bgeo (B,4) = (n_x, n_y, n_z, l0) initial unit vector and length (m);
     bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
     the views fn (B,) and fs (B,3); bond_state (B,)
-    int8 (dlsm.bonds); un_ref (B,) normal deformation at placement, m; un_star (B,) m.
+    int8 (dlsm.bonds); just_broken (B,) uint8, 1 for a bond broken since the last
+    dlsm.operations.release_broken, 2 after it; un_ref (B,) normal deformation at placement, m; un_star (B,) m.
     surface_stress (N,6) Pa, the Eq. 24 share of the stencil bonds a surface particle lacks
     under its own strain, included in stress (dlsm.surface; zero inside the solid).
     alpha3d: the alpha_3D the springs use (1/m, see EngineSettings.alpha_mode);

@@ -167,3 +167,20 @@ def test_paper_lattice_cube_at_the_same_nu_does_not_run():
     except FloatingPointError:
         ok = False
     assert not ok
+
+
+def test_implicit_solver_refuses_the_indefinite_paper_lattice():
+    # The 6^3 rockfill-I cube at 300 kPa with nu up to 0.42 in the paper's lattice: with k_s < 0
+    # and the DC contrast the tangent turns indefinite, which GMRES and LU solve as readily as a
+    # stable one; the solution is refused, not returned
+    with pytest.raises(FloatingPointError, match="indefinite"):
+        dc_cube("implicit", "paper")
+    # the paper's lattice with uniform stiffness at nu = 0.3 (stable) solves as before
+    lat = cubic_box_lattice((5, 5, 5), 1e-3)
+    st = new_state(lat, ElasticMaterial(30e9, 0.3), 2450.0, EngineSettings(shear_model="paper"))
+    c = Conditions(lat)
+    for a in range(3):
+        c.roller(measure.face_pair(a)[0], a)
+    c.pressure("x1", 1e6)
+    hist = im.quasi_static(st, c, [Increment()], im.ImplicitSettings(tol=1e-9), progress=False)
+    assert all(hist.converged)

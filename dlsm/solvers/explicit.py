@@ -358,8 +358,8 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                 done += steps + res.steps
                 done_broken += broken + res.broken
                 start = None
-                if not heun or phase == 1:
-                    break
+                if not heun or phase == 1 or not res.converged:
+                    break  # (a predictor that hit the step cap has no end to correct with)
                 # Heun: the tangent at the predicted end, then the increment again from its
                 # start with the mean of the two tangents
                 _to_mean_tangent(st, cond)

@@ -55,6 +55,9 @@ PARTICLE = {"test": 3.0, "quick": 1.5, "full": 0.5}
 # step budget per stage (a collapsing stage stops earlier, at COLLAPSE_FRACTION)
 STAGE_STEPS = {"test": 6000, "quick": 8000, "full": 60000}
 CHUNK = 1000
+# a stage is one increment relaxed in chunks (the crest watched between them): each chunk takes
+# the tangent at the state it starts from and keeps it (the DC tangent lags a chunk)
+DC_SCHEME = "euler"
 TOL = 1e-4
 COLLAPSE_FRACTION = 0.02  # crest displacement > 2 % of H (0.9 m): a mechanism, not a static state
 # a stage whose explicit state turns non-finite while bonds break and its unbalanced-force ratio
@@ -143,7 +146,7 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
                    "checkpoint_every_steps": kw.get("checkpoint_every_steps", 0), "resume": resume}
         last = {name: getattr(st, name).copy() for name in LAST_FINITE}
         try:
-            hist = ex.quasi_static(st, cond, [inc], ex.QuasiStaticSettings(tol=TOL, max_steps=n),
+            hist = ex.quasi_static(st, cond, [inc], ex.QuasiStaticSettings(tol=TOL, max_steps=n, dc_scheme=DC_SCHEME),
                                    progress=False, **kwj)
         except FloatingPointError as exc:
             # a mechanism under way (bonds breaking in this stage, far from equilibrium): its

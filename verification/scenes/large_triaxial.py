@@ -37,7 +37,8 @@ from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import TABLE1, failure_q_kpa, pack
 from verification.plots import line_plot
 from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
-from verification.scenes.triaxial import NU_CAP_NOTE, SCENE_SETTINGS, compare, dlsm_triaxial, shear_targets
+from verification.scenes.triaxial import (BOUNDARY_LAYER, NU_CAP_NOTE, SCENE_SETTINGS, compare,
+                                          dlsm_triaxial, shear_targets)
 
 NAME = "large-triaxial"
 DESCRIPTION = "10-40 m triaxial cubes of 1 m particles (rockfill II, 300 kPa) vs the 20 mm cube"
@@ -72,21 +73,28 @@ LEVELS = {
     "full": Level(large=((10.0, 1.0), (20.0, 1.0), (40.0, 1.0)), n_small=20, n_shear=60),
 }
 
-TOLERANCES = {
-    "q_rms_rel": Tolerance(0.05, "the lattice's boundary layer (softer by about 0.45/n, n >= 6 "
-                           "particles across) and the first-order DC increments, as in the "
-                           "triaxial scene's 5 %"),
-    "same_ratio_q_rms_rel": Tolerance(1e-3, "the DC-DLSM equations are scale-free (k ~ E h, "
-                                      "F ~ sigma h^2, mass-scaled relaxation): equal n must give "
-                                      "equal curves; measured 1.2e-4 at relaxation tol 1e-4 and "
-                                      "7e-5 at 1e-6 (6^3, 20 mm vs 6 m: step counts differ, "
-                                      "4250 vs 4400, so the runs are not bit-identical), while "
-                                      "a real size effect would be O(0.45/n) ~ 1e-2"),
-    "q_rms_rel_vs_small_max": Tolerance(0.05, "cubes with other n than the small cube differ "
-                                        "from it by the difference of their boundary layers, "
-                                        "|0.45/n1 - 0.45/n2| of the elastic stiffness, less "
-                                        "near failure"),
-}
+def tolerances(level: str) -> dict[str, Tolerance]:
+    """The scene's tolerances at a level (the boundary-layer limits scale with its cubes)."""
+    lv = LEVELS[level]
+    ns = [int(round(side / h)) for side, h in lv.large] + [lv.n_small]
+    n_min, n_max = min(ns), max(ns)
+    return {
+        "q_rms_rel": Tolerance(round(BOUNDARY_LAYER / n_min, 4), (
+            f"the lattice's boundary layer, as in the triaxial scene: {BOUNDARY_LAYER}/n at the "
+            f"level's smallest n = {n_min}")),
+        "same_ratio_q_rms_rel": Tolerance(1e-3, (
+            "the DC-DLSM equations are scale-free (k ~ E h, F ~ sigma h^2, mass-scaled "
+            "relaxation): equal n must give equal curves up to the relaxation tolerance (1e-4 of "
+            "the forces; the step counts differ, so the runs are not bit-identical), while a "
+            "real size effect would be of the boundary layer's order, 1e-1")),
+        "q_rms_rel_vs_small_max": Tolerance(
+            round(BOUNDARY_LAYER * (1.0 / n_min - 1.0 / n_max), 4) if n_min != n_max else 1e-3,
+            "cubes with other n than the small cube differ from it by the difference of their "
+            f"boundary layers, {BOUNDARY_LAYER} |1/n1 - 1/n2|"),
+    }
+
+
+TOLERANCES = tolerances("quick")
 
 
 def _log(msg: str) -> None:
@@ -180,7 +188,7 @@ def run(ctx: RunContext) -> SceneResult:
         scene=NAME, level=ctx.level, metrics=metrics,
         methods={"dlsm": MethodStats(wall_s=time.perf_counter() - t0, particles=last["particles"],
                                      bonds=last["bonds"], steps=sum(r["curve"]["steps"] for r in runs.values()))},
-        tolerances=TOLERANCES, files=files, convergence=conv,
+        tolerances=tolerances(ctx.level), files=files, convergence=conv,
         notes=["rockfill II from the paper's Table 1 (its source data, Dong et al. 2013, are not "
                "available here); the material point is the reference",
                f"solver {ctx.solver}; {lv.n_consol} consolidation + {lv.n_shear} shear increments to "

@@ -69,6 +69,7 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
             x0 = np.where(fixed, 0.0, guess).reshape(-1)
         x, its = system.solve(st, r.reshape(-1), rtol, x0)
         t2 = time.perf_counter()
+        refuse_indefinite(st, fixed, x, r.reshape(-1))
         x = x.reshape(-1, 3)
         du[~fixed] = x[~fixed]
     finally:
@@ -86,6 +87,40 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
         stats.iterations += its
         stats.dofs = max(stats.dofs, step.dofs)
     return step
+
+
+# lattices up to this many unknowns get the eigenvalue probe of refuse_indefinite (a sparse LU
+# of the two-hop K and a few shift-invert Arnoldi steps: well under a second there)
+EIGEN_PROBE_MAX_DOFS = 20000
+
+
+def refuse_indefinite(st, fixed: np.ndarray, x: np.ndarray, r: np.ndarray) -> None:
+    """Refuse (FloatingPointError, one line) the solve of an indefinite tangent: GMRES and LU
+    solve such a system as readily as a stable one, and the "converged" equilibrium is then a
+    saddle the lattice would never rest at. Only the paper's lattice (shear_model "paper") with
+    a negative shear spring (nu > 1/4, Eq. 20) can be indefinite; there: up to
+    EIGEN_PROBE_MAX_DOFS unknowns the eigenvalues of K nearest zero must have positive real
+    parts, and on any size the solve's curvature du . K du = du . r must be positive."""
+    if st.settings.shear_model != "paper" or not np.any(st.ks_p[st.active] < 0.0):
+        return
+    curvature = float(np.dot(x, r))
+    lowest = None
+    n_free = int(np.count_nonzero(~fixed))
+    if n_free <= EIGEN_PROBE_MAX_DOFS:
+        import scipy.sparse.linalg as spla
+
+        from dlsm.solvers.implicit.assembly import stiffness_matrix
+
+        K = stiffness_matrix(st, fixed).tocsc()
+        lam = spla.eigs(K, k=min(6, K.shape[0] - 2), sigma=0.0, return_eigenvectors=False)
+        lowest = float(np.min(lam.real))
+    if curvature < 0.0 or (lowest is not None and lowest < 0.0):
+        what = (f"an eigenvalue with real part {lowest:.3e} N/m" if lowest is not None and lowest < 0
+                else f"negative curvature du.K.du = {curvature:.3e}")
+        raise FloatingPointError(
+            f"implicit solver: the tangent stiffness is indefinite ({what}): the paper's lattice "
+            "with negative shear springs (nu > 0.25, Eq. 20) is unstable here, and its solution "
+            "is refused; use EngineSettings(shear_model='volumetric')")
 
 
 def _forces_at_rest(st, dc: bool) -> None:
@@ -228,12 +263,12 @@ def overloaded_bonds(st) -> tuple[np.ndarray, np.ndarray]:
 
 def break_bonds(st, idx: np.ndarray) -> None:
     """Break bonds ``idx`` for good (Eq. 11): normal and shear spring together, forces zero,
-    state BOND_BROKEN, the particles' geometry (CSR entries, least-squares inverse) refreshed:
-    what :func:`dlsm.kernels.step.bond_forces` does on breakage."""
+    state BOND_BROKEN, the particles' geometry refreshed and their volumetric stress released
+    (:func:`dlsm.operations.release_broken`): what the explicit step does on breakage."""
     st.bond_state[idx] = BOND_BROKEN
     st.just_broken[idx] = 1
     st.bforce[idx] = 0.0
-    st.refresh_geometry()
+    ops.release_broken(st)
 
 
 @dataclass
