@@ -56,6 +56,8 @@ def _particles(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.ndarra
         st.dof_fixed, st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface,
         do_stress, do_dc, do_integrate, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
         st.ks_p, st.dc_flags, st.volumetric, st.ainv, pvol, st.kv_p, vscale)
+    if do_dc and st.volumetric:
+        st.kv_p[st.cracked] = 0.0  # a cracked particle's volumetric energy stays released
 
 
 def _bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarray,
@@ -116,15 +118,17 @@ def explicit_step(st: State, do_dc: bool, do_stress: bool) -> int:
 
 def release_broken(st: State) -> None:
     """After bonds broke (just_broken == 1): the particles' geometry refreshed, and the
-    volumetric stress P of each particle that lost a bond released (set to 0), as a broken
-    bond releases its own forces: a crack face carries no normal stress (an accumulated P would
-    keep pressing on it). The bonds are then marked processed (just_broken = 2)."""
+    volumetric energy of each particle that lost a bond released for good (P = 0, K_v = 0),
+    as a broken bond releases its own springs. A cracked particle's least-squares strain then
+    rests on the bonds of one side of the crack, and a volumetric stress there would bridge the
+    crack: the halves of a parted bar stayed joined by particles in volumetric tension whose
+    bonds were all in compression. The bonds are then marked processed (just_broken = 2)."""
     new = np.nonzero(st.just_broken == 1)[0]
-    if st.volumetric and new.size:
-        st.pvol[st.bond_i[new]] = 0.0
-        st.pvol[st.bond_j[new]] = 0.0
     st.just_broken[new] = 2
     st.refresh_geometry()
+    if st.volumetric:
+        st.pvol[st.cracked] = 0.0
+        st.kv_p[st.cracked] = 0.0
 
 
 def add_increment(st: State, du: np.ndarray) -> None:

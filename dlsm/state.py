@@ -198,6 +198,13 @@ class State:
         return self.__dict__["_surface"]
 
     @property
+    def cracked(self) -> np.ndarray:
+        """Indices of the particles that have lost a bond to breakage (sorted): they carry no
+        volumetric energy (K_v = 0, P = 0; dlsm.operations.release_broken), kept current by
+        :meth:`refresh_geometry`."""
+        return self.__dict__["_cracked"]
+
+    @property
     def n_particles(self) -> int:
         return int(self.u.shape[0])
 
@@ -284,6 +291,8 @@ class State:
                              self.bond_state, self.cgeo)
         step.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
         self.__dict__["_surface"] = surface_tables(self)
+        broken = self.bond_state == BOND_BROKEN
+        self.__dict__["_cracked"] = np.union1d(self.bond_i[broken], self.bond_j[broken])
         if "_live_codes" in self.__dict__:
             self._entry_codes(refill=True)
 

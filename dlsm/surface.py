@@ -20,6 +20,7 @@ computed once per distinct set and looked up by code; code 0 is a full stencil.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -47,24 +48,30 @@ class SurfaceTables:
 
 
 def stress_share(offsets: np.ndarray, h: float, volume: float) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) (6,6): the Eq. 24 share of bonds along the integer ``offsets`` (units of h) of a
-    particle of ``volume``, per unit k_n, k_s and unit strain component."""
-    A = np.zeros((6, 6))
-    B = np.zeros((6, 6))
-    for off in offsets:
-        L = float(np.linalg.norm(off))
-        n = off / L
-        w = (L * h) ** 2 / (2.0 * volume)
-        for c, (a, b) in enumerate(_VOIGT):
-            eps = np.zeros((3, 3))
-            eps[a, b] = eps[b, a] = 1.0
-            en = eps @ n
-            nen = float(n @ en)
-            shear = en - nen * n
-            for r, (i, j) in enumerate(_VOIGT):
-                A[r, c] += w * nen * n[i] * n[j]
-                B[r, c] += w * 0.5 * (shear[i] * n[j] + shear[j] * n[i])
+    """(A, B) (6,6): the Eq. 24 share of bonds along the integer ``offsets`` (M,3) (units of h)
+    of a particle of ``volume``, per unit k_n, k_s and unit strain component."""
+    off = np.asarray(offsets, dtype=float).reshape(-1, 3)
+    L = np.linalg.norm(off, axis=1)
+    n = off / L[:, None]
+    w = (L * h) ** 2 / (2.0 * volume)
+    E = np.zeros((6, 3, 3))  # the unit strain of each Voigt component (tensor shear)
+    for c, (a, b) in enumerate(_VOIGT):
+        E[c, a, b] = E[c, b, a] = 1.0
+    en = np.einsum("cij,mj->mci", E, n)
+    nen = np.einsum("mi,mci->mc", n, en)
+    shear = en - nen[:, :, None] * n[:, None, :]
+    i, j = np.array(_VOIGT).T
+    A = np.einsum("m,mc,mr->rc", w, nen, n[:, i] * n[:, j])
+    B = 0.5 * np.einsum("m,mcr->rc", w, shear[:, :, i] * n[:, None, j] + shear[:, :, j] * n[:, None, i])
     return A, B
+
+
+@lru_cache(maxsize=4096)
+def _share_of_mask(mask: int, h: float, volume: float) -> tuple[np.ndarray, np.ndarray]:
+    # a particle's lacking bonds are those of the stencil its mask does not hold; breakage
+    # refreshes the tables often, with mostly the same few masks
+    missing = STENCIL[(mask >> _bit(STENCIL)) & 1 == 0]
+    return stress_share(missing, h, volume)
 
 
 def surface_tables(st) -> SurfaceTables:
@@ -83,6 +90,5 @@ def surface_tables(st) -> SurfaceTables:
     a = np.zeros((uniq.size + 1, 6, 6))
     b = np.zeros((uniq.size + 1, 6, 6))
     for t, m in enumerate(uniq, start=1):
-        missing = STENCIL[(int(m) >> _bit(STENCIL)) & 1 == 0]
-        a[t], b[t] = stress_share(missing, h, vol)
+        a[t], b[t] = _share_of_mask(int(m), h, vol)
     return SurfaceTables(code, a, b)

@@ -126,7 +126,7 @@ def notch_plate(
     mesh_size_m: float = 0.004,
     notch_mesh_size_m: float = 0.001,
 ) -> SceneMesh:
-    """The notch plate of SPEC.md: x along the 200 mm length, y across the 100 mm width, z through
+    """The notch plate of the paper's section 4 (set-up in docs/model.md): x along the 200 mm length, y across the 100 mm width, z through
     the 10 mm thickness; a semicircular notch of radius R = 20 mm cut through the thickness into
     the edge y = width, centred at x = length / 2.
 

@@ -1,5 +1,5 @@
 """Automatic acquisition of the Duncan-Chang parameters from drained triaxial curves (paper section 2.1,
-with SPEC.md's corrections), plus an optional least-squares refinement.
+with the Eq. 8 misprint corrected, docs/model.md), plus an optional least-squares refinement.
 
 Choices (real curves have a start offset, a peak with softening, dilation, scattered E_i):
 

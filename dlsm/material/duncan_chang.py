@@ -5,7 +5,7 @@ compression positive; ``sigma1 >= sigma3`` are the largest and smallest principa
 The one place where solver signs/units (tension positive, Pa) switch to these is
 :func:`principal_material_kpa`.
 
-Model (SPEC.md):
+Model (docs/model.md, Eqs. 1-10):
 
 * ``q = sigma1 - sigma3``; ``q_f = (2 c cos(phi) + 2 sigma3 sin(phi)) / (1 - sin(phi))`` (Mohr-Coulomb);
 * ``E_i = K p_a (sigma3/p_a)**n`` (Eq. 3); ``E_t = E_i (1 - R_f q/q_f)**2`` (Eq. 2);

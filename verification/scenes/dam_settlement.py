@@ -91,7 +91,7 @@ FEM_N_SUB = 4
 
 TOLERANCES = {
     "settlement_max_rel_error": Tolerance(
-        0.15, "the issue's 15 % at quick: 3 particles per 4.5 m layer (the foundation row sits "
+        0.15, "15 % at quick: 3 particles per 4.5 m layer (the foundation row sits "
         "h/2 above the base, a boundary layer of h), staircase slopes, and the DC tangent's "
         "sensitivity near failure (E_t ~ (1 - R_f q/q_f)^2 with S near 0.9 at mid-height) "
         "amplify the lattice's stress error (the slice itself is periodic: no z-face error)"),

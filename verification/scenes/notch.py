@@ -1,7 +1,7 @@
 """notch: the notch plate in tension, linear elastic; sigma_xx along the monitoring line.
 
-The set-up pinned down in SPEC.md: 200 x 100 x 10 mm, semicircular notch R = 20 mm in the edge
-y = 100 mm at x = 100 mm; 1 MPa in +x on x = 200 mm; u_x = 0 on x = 0; u_y = 0 at (0, 0, 0) and
+The set-up (docs/model.md, where the paper is silent): 200 x 100 x 10 mm, semicircular notch
+R = 20 mm in the edge y = 100 mm at x = 100 mm; 1 MPa in +x on x = 200 mm; u_x = 0 on x = 0; u_y = 0 at (0, 0, 0) and
 (0, 0, 10 mm), u_z = 0 at (0, 0, 0). E = 30 GPa, nu = 0.3, rho = 2450 kg/m3. Nothing can break
 (no fracture check), nothing is non-linear (no DC update).
 

@@ -4,8 +4,12 @@ Set-up (dlsm.geometry.scenes.notched_tension; the paper gives no dimensions): a 
 (y) x 10 (z) mm with an edge notch 10 mm deep at mid-length cut into y = 0. The notch is made
 2 h wide (h the particle size; 2 mm at full, the builder's default): a rasterised notch must
 remove at least one whole column of cells, and with L / h even two columns centred on x = L/2
-are removed exactly. Grips: "left" (x = 0) clamped (u = 0), "right" (x = L) a rigid grip pulled
-in +x by quasi-static displacement increments (u_y = u_z = 0 there). ``--solver explicit`` (the
+are removed exactly. Grips (smooth): "left" (x = 0) held in x, with two point restraints that
+remove the rigid motions (its (y min, z min) particle in y and z, its (y max, z min) particle in
+z); "right" (x = L) pulled in +x by quasi-static displacement increments, free laterally. Clamped
+grips (u = 0 on both ends) make the grip corners, not the notch, the stress concentration once
+nu nears 0.5 (measured at test level, nu 0.49: the first bond broke 14.5 h from the notch tip,
+the crack lay 2.4 h off the notch plane on average, and 17 % of the peak force remained). ``--solver explicit`` (the
 paper's reference) relaxes each increment dynamically (damped, mass-scaled), and a bond breaks
 whenever its u_n reaches u_n* (Eq. 11) during that relaxation; ``--solver implicit`` takes the
 same increments with the implicit solver and event-driven breakage (after each equilibrium the
@@ -64,7 +68,9 @@ PARTICLE = {"test": 0.005, "quick": 0.0025, "full": 0.001}
 # once the specimen has parted
 N_INC = {"test": 24, "quick": 30, "full": 60}
 U_MAX_FACTOR = 0.8
-QS = ex.QuasiStaticSettings(tol=1e-4, max_steps=8000, ramp_steps=50)
+# the damped relaxation slows as K/G grows (nu 0.49: K/G = 50): a cap of 8000 steps left the
+# unbalanced-force ratio at 2-4e-3 and the reported grip forces off equilibrium (test level)
+QS = ex.QuasiStaticSettings(tol=1e-4, max_steps=30000, ramp_steps=50)
 # implicit: the explicit run's equilibrium criterion; one bond per breakage event (the reference)
 # (quick level, measured: caps 100 events x 3 halvings and 50 x 2 give the same crack and peak;
 # the unstable crack settles at no sub-increment, so the lower caps waste 300 fewer solves)
@@ -158,8 +164,13 @@ def run(ctx: RunContext) -> SceneResult:
     st = new_state(lat, DCMaterial(TABLE1["I"], DC_SETTINGS), RHO,
                    EngineSettings(fracture=True, un_star_m=UN_STAR_M))
     cond = Conditions(lat)
-    cond.fix("left")
-    cond.fix("right", (1, 2))
+    left = cond.set("left")
+    cond.roller("left", 0)
+    x0 = lat.x0[left]
+    a = left[np.lexsort((x0[:, 2], x0[:, 1]))[0]]  # y min, z min
+    b = left[np.lexsort((x0[:, 2], -x0[:, 1]))[0]]  # y max, z min
+    cond.fix_particles(np.array([a]), (1, 2))
+    cond.fix_particles(np.array([b]), (2,))
     cond.displacement_control("pull", "right", 0)
     sigma_t, eps_star = dc_tensile_strength_pa(h)
     f_net = sigma_t * (W - d) * T

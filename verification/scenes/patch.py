@@ -31,7 +31,7 @@ SIZES = {"test": (10, 20), "quick": (8, 12, 16, 20), "full": (10, 14, 20, 28)}
 
 TOLERANCES = {
     "E_rel_error": Tolerance(0.03, "the lattice's boundary layer softens the cube by about "
-                             "0.45/n (n particles across; measured 2.2 % at n = 20), the issue's 3 %"),
+                             "0.45/n (n particles across; measured 2.2 % at n = 20), a 3 % bar"),
     "nu_abs_error": Tolerance(0.01, "same boundary layer: nu_app = nu - O(1/n), measured "
                               "0.004 below the input at n = 20"),
 }
@@ -59,7 +59,7 @@ def run(ctx: RunContext) -> SceneResult:
     nu = float(ctx.options.get("nu", 0.3))
     if not (-0.5 < nu < NU_STABLE_MAX):
         raise InputError(f"--nu {nu}: the default lattice is stable for nu < {NU_STABLE_MAX} "
-                         "(measured; SPEC.md), give a value below it")
+                         "(measured; docs/measurements.md), give a value below it")
     rows = [apparent(n, nu, ctx.solver, ctx.checkpoint) for n in SIZES[ctx.level]]
     last = rows[-1]
     metrics = {
