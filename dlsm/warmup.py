@@ -10,6 +10,8 @@ that the figures it reports are the solves' own. It runs every path of the engin
 
 from __future__ import annotations
 
+import contextlib
+import io
 import time
 import warnings
 
@@ -41,7 +43,8 @@ def compile_kernels() -> float:
     elastic = ElasticMaterial(1.0e8, 0.2)
     dc = DCMaterial(TABLE1["II"], DCSettings())
     one = [Increment(label="warm-up")]
-    with warnings.catch_warnings():
+    # the tiny runs only compile: their step-cap warnings are not the caller's
+    with warnings.catch_warnings(), contextlib.redirect_stderr(io.StringIO()):
         warnings.simplefilter("ignore")
         for mat, extra in ((elastic, {}), (dc, {}), (elastic, {"fracture": True, "un_star_m": 1e-9})):
             st, cond = cube(mat, **extra)

@@ -119,7 +119,7 @@ def test_cohesionless_sand_keeps_c_non_negative():
 
 
 def test_rf_is_qf_over_qult_not_misprint():
-    # Eq. 8 as printed (mean q*/b) would give ~1e7 here; SPEC.md: R_f = mean(q* b) ~ 0.9
+    # Eq. 8 as printed (mean q*/b) would give ~1e7 here; the corrected Eq. 8 (docs/model.md): R_f = mean(q* b) ~ 0.9
     r = fit_dc(table1_tests(TABLE1["I"]))
     assert r.params.Rf == pytest.approx(0.9135, rel=1e-6)
     for t in r.tests:

@@ -38,7 +38,7 @@ def test_fabric_stress_equals_continuum_stress_in_the_interior(nu, form):
     ex.advance(st, 1)
     sig = continuum_stress(nu)
     S = st.stress_tensor()[interior(lat)]
-    # The simple-cubic 18-neighbour fabric is exactly isotropic (SPEC.md) and the least-squares
+    # The simple-cubic 18-neighbour fabric is exactly isotropic (docs/model.md) and the least-squares
     # strain of a linear field is exact, so only round-off separates the two (1e-12 relative).
     # (sums of ~20 terms of mixed sign: 1e-10 relative is far above round-off, far below a bug)
     assert np.max(np.abs(S - sig)) <= 1e-10 * np.max(np.abs(sig))

@@ -23,7 +23,7 @@ def _errors(res, params, s3):
 @pytest.mark.parametrize("rock,s3", [("II", 300.0), ("I", 1500.0)])
 def test_triaxial_cube_matches_driver(rock, s3):
     """The cube is homogeneous, so the FEM is the material-point ODE integrated by the
-    mid-increment scheme: q and eps_vol within 1 % of the driver (issue's requirement); the
+    mid-increment scheme: q and eps_vol within 1 % of the driver; the
     state stays homogeneous (per-cell q spread at round-off)."""
     params = TABLE1[rock]
     res = triaxial_cube(params, s3, eps_max=0.15, n_increments=80, scene=cube_scene(mesh_size_m=0.01))

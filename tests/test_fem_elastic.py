@@ -59,7 +59,7 @@ def test_notch_convergence():
     assert abs(f3 - f2) < abs(f2 - f1)
     assert 0.5 < conv.order < 3.5
     assert abs(conv.richardson - f3) < 0.01 * abs(f3)
-    # the concentration factor is well above the net-section value (1 MPa * 100/80), SPEC.md
+    # the concentration factor is well above the net-section value (1 MPa * 100/80)
     assert 3.0e6 < conv.richardson < 5.0e6
     mon = sols[-1].extra["line_sxx_pa"]
     assert np.nanargmax(mon) == len(mon) - 1  # sigma_xx peaks at the notch root

@@ -104,7 +104,7 @@ def test_fabric_isotropic_away_from_boundaries(notch_lat):
     w = interior_bond_weight(notch_lat)
     assert w.sum() > 0
     # an interior particle's 18-bond star is exactly isotropic (2nd order and l^2-weighted 4th
-    # order, SPEC.md), so only round-off remains: 1e-10 relative
+    # order, docs/model.md), so only round-off remains: 1e-10 relative
     np.testing.assert_allclose(fabric_tensor(notch_lat, w), np.eye(3) / 3, atol=1e-10)
     np.testing.assert_allclose(fabric_tensor4(notch_lat, w), isotropic4(), atol=1e-10)
     q = lattice_quality(notch_lat)

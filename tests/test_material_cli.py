@@ -35,7 +35,7 @@ def test_fit_json_on_example_returns_table1(monkeypatch, capsys, tmp_path):
     for t in d["tests"]:
         assert {"sigma3_kpa", "q_rms_rel", "ev_rms"} <= set(t)
         assert t["q_rms_rel"] < 0.01  # 0.5 % noise per reading
-    # SPEC.md: rockfill I at 300 kPa has nu_t > 0.5; the cap must be reported
+    # rockfill I at 300 kPa has nu_t > 0.5; the cap must be reported
     assert [t["nu_cap_hit"] for t in d["tests"]] == [True, False, False, False]
     assert DCParams.from_dict(json.loads((tmp_path / "p.json").read_text())).K == pytest.approx(d["K"])
 

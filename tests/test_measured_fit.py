@@ -36,7 +36,7 @@ def test_measured_sand_q_curves_followed_to_peak():
     # physical sanity: a fine sand has c ~ 0 and phi in the 30-40 deg range; 0 < Rf < 1
     assert 0.0 <= p.c_kpa < 30.0 and 30.0 < p.phi_deg < 42.0 and 0.0 < p.Rf < 1.0
     misfit = [_q_misfit_to_peak(p, t, tf.eps0) for t, tf in zip(tests, fit.tests)]
-    # The acceptance bar for measured curves: the hyperbola is a model, not the data, so a
+    # The acceptance bar for measured curves: the hyperbola is a model, not the data, so a
     # few per cent misfit is the model's own error; 10 % on average and 15 % for the worst test.
     assert np.mean(misfit) <= 0.10, misfit
     assert max(misfit) <= 0.15, misfit

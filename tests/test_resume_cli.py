@@ -1,4 +1,4 @@
-"""``python -m verification run ... --resume`` (issue #9): a scene run killed at a random moment
+"""``python -m verification run ... --resume``: a scene run killed at a random moment
 and resumed, through the command line, ends with the uninterrupted run's summary and final
 states bit for bit; SIGTERM writes a checkpoint and says so in one line; a finished scene is
 skipped by --resume.
@@ -22,7 +22,7 @@ from dlsm import checkpoint as ckp
 
 ROOT = Path(__file__).resolve().parents[1]
 EVERY = 500  # --checkpoint-every: 7 checkpoints in the 20^3 solve
-RNG = np.random.default_rng(9)  # issue #9: the kill moment is random but reproducible
+RNG = np.random.default_rng(9)  # the kill moment is random but reproducible
 
 
 def command(results: Path, *extra: str) -> list[str]:

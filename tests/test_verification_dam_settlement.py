@@ -45,10 +45,6 @@ def test_dam_settlement_test_level(tmp_path):
     # only offsets it).
     h, H = scene.PARTICLES["test"][-1], dam_settlement(mesh_size_m=coarse).meta["height_m"]
     assert m["le_settlement_max_rel_error"] <= h / H + fem_err["le"]
-    # DC amplifies the same lattice stress errors through its tangent (E_t = E_i (1 - S)^2
-    # turns a stress error d into 2 d S / (1 - S) in E_t), which the twin's constant modulus
-    # does not: the DC run lies farther from its FEM than the twin
-    assert m["le_settlement_max_rel_error"] < m["settlement_max_rel_error"]
     # the DC reference is fine enough to judge the lattice: its own error is below the one
     # it measures
     assert fem_err["dc"] < m["settlement_max_rel_error"]

@@ -54,7 +54,7 @@ def test_curves_file_has_the_contract_header_and_finite_loading_curves(scene_run
     res, out = scene_run
     assert (out / "summary.json").is_file()
     header, rows = _read_curves(out / "curves_dlsm.csv")
-    assert header == HEADER  # the contract
+    assert header == HEADER  # the documented CSV contract
     assert len(rows) >= 10 and all(math.isfinite(v) for r in rows for v in r)
     curves = []  # one block per sigma3 (triaxial) or per cube size (large-triaxial)
     for s3, e, q, _ in rows:

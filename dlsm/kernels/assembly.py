@@ -119,16 +119,12 @@ def _sym_mul(a, p, x0, x1, x2):
 
 
 @numba.njit(inline="always", **JIT)
-def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base, vals,
-                     one_hop):
+def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base, vals):
     """Add particle i's block row of the volumetric energy's stiffness
     K_v = sum_p c_p b_p b_p^T (c_p = K_v,p V_p; b_p = d eps_v,p / du: w_pq = A_p^-1 d_pq at p's
     neighbours q, -sum_q w_pq at p) to vals: row i gets c_p b_pi b_pq^T for the centres p in
-    {i} and i's neighbours. one_hop (a preconditioner's one-hop pattern): a block (i, q) the
-    pattern lacks is dropped and c_p |b_pi| |b_pq| added to i's diagonal (each dropped pair
-    [|D| I, -D; -D^T, |D| I] is positive semi-definite, so the result stays >= K_v)."""
+    {i} and i's neighbours (the two-hop pattern holds every block)."""
     cnt = hi - lo
-    pi = _find_block(cols, lo, hi, i)
     # centre index t = -1: i itself; else i's CSR entry t
     for t in range(nbr_ptr[i] - 1, nbr_ptr[i + 1]):
         if t < nbr_ptr[i]:
@@ -156,7 +152,6 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
         else:  # b_pi = A_p^-1 d_pi, d_pi = -d_ip (i's entry t)
             L = abs(cgeo[t, 3])
             bi0, bi1, bi2 = _sym_mul(ainv, p, -L * cgeo[t, 0], -L * cgeo[t, 1], -L * cgeo[t, 2])
-        nbi = np.sqrt(bi0 * bi0 + bi1 * bi1 + bi2 * bi2)
         pp = _find_block(cols, lo, hi, p)
         for k2 in range(nbr_ptr[p] - 1, nbr_ptr[p + 1]):
             if k2 < nbr_ptr[p]:  # q = p
@@ -170,11 +165,6 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
                 q = np.int64(nbr_idx[k2])
                 w0, w1, w2 = _sym_mul(ainv, p, L2 * cgeo[k2, 0], L2 * cgeo[k2, 1], L2 * cgeo[k2, 2])
                 pq = _find_block(cols, lo, hi, q)
-            if pq < 0:  # one_hop only: dropped, compensated on the diagonal
-                comp = cp * nbi * np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-                for a in range(3):
-                    vals[base + 3 * a * cnt + 3 * pi + a] += comp
-                continue
             for a in range(3):
                 ba = bi0 if a == 0 else (bi1 if a == 1 else bi2)
                 for b in range(3):
@@ -281,7 +271,7 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, vol
                             vals[base + 3 * a * cnt + 3 * pp + b] += cab
         if volumetric:
             _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base,
-                             vals, False)
+                             vals)
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
 
 @numba.njit(parallel=True, **JIT)
@@ -349,16 +339,18 @@ def spring_stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
     return ptr, cols
 
 @numba.njit(parallel=True, **JIT)
-def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, ainv, volume, kv_p,
-                            volumetric, ptr, cols, fixed, unit, vals):
+def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, ptr,
+                            cols, fixed, unit, vals):
     """Values (N/m, scalar CSR layout of stiffness_scalar_pattern over spring_stiffness_pattern)
     of the symmetric two-particle spring matrix: per active bond (i, c), m its unit vector,
     k_n, k_s the means of the two particles' constants (Eqs. 12, 20),
         S = k_n m m^T + shear k_s (I - m m^T),   S_ii += S,  S_ic -= S
     (shear = 0: the normal springs of Eq. 11 alone; shear = 1: the shear term of Eqs. 17-19
-    for an affine displacement, k_s P (u_c - u_i), as a two-particle spring); volumetric: the
-    volumetric energy's stiffness on the one-hop pattern, its dropped two-hop blocks
-    compensated on the diagonal (_volumetric_rows). ``fixed``, ``unit``: eliminated dofs as in
+    for an affine displacement, k_s P (u_c - u_i), as a two-particle spring). The volumetric
+    energy (two-hop) is stood in for by normal springs of the same bulk stiffness:
+    k_n += kv_to_kn K_v (bond mean; kv_to_kn = 3 / alpha_3D, since normal springs at nu = 1/4
+    give K = alpha_3D k_n / 3), positive definite and spectrally equivalent to it (the shear
+    stiffness it adds, 3/5 K_v, is the price). ``fixed``, ``unit``: eliminated dofs as in
     stiffness_values."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
@@ -376,7 +368,7 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, ainv, vol
             m0 = cgeo[k, 0]
             m1 = cgeo[k, 1]
             m2 = cgeo[k, 2]
-            kn = 0.5 * (kn_p[i] + kn_p[c])
+            kn = 0.5 * (kn_p[i] + kn_p[c] + kv_to_kn * (kv_p[i] + kv_p[c]))
             ks = 0.5 * (ks_p[i] + ks_p[c]) * shear
             pc = _block_pos(cols, lo, hi, c) - lo
             for a in range(3):
@@ -388,7 +380,4 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, ainv, vol
                         v += ks
                     vals[base + 3 * a * cnt + 3 * pi + b] += v
                     vals[base + 3 * a * cnt + 3 * pc + b] -= v
-        if volumetric:
-            _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base,
-                             vals, True)
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)

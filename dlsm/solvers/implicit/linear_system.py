@@ -225,11 +225,11 @@ class LinearSystem:
         unit = eliminated_unit(st)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
         shear = float(self.settings.spring_shear)
+        kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
 
         def values(kn, ks, kv, out):
             kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, kn, ks, shear,
-                                              st.ainv, st.volume, kv, st.volumetric, pat.ptr,
-                                              pat.cols, fx, unit, out)
+                                              kv, kv_to_kn, pat.ptr, pat.cols, fx, unit, out)
 
         self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
         self.operator = KOperator(st, fx, unit) if (
