@@ -2,8 +2,10 @@
 
 Both run on the same simple-cubic 18-neighbour lattice (about --particles particles) in the
 same process. The DC-DLSM step is everything a quasi-static Duncan-Chang run does per step:
-least-squares strain rate, incremental normal and shear bond forces, force sum + fabric stress
-+ DC update (principal stresses, E_t, nu_t, k_n, k_s) + damped integration. The central-spring
+least-squares strain rate, incremental normal and shear bond forces, the volumetric stress and
+force, force sum + fabric stress + DC update (principal stresses, E_t, nu_t, k_n, k_s, K_v) +
+damped integration; the same step with nu capped at 1/4 (pair springs only) gives the
+volumetric term's cost. The central-spring
 step is the minimal bond kernel (k n.(u_j - u_i)) plus the gathered force sum and integration.
 Figures are bond updates per second: bonds / wall time of one step (median of the timed repeats;
 a DC-DLSM repeat is check_interval steps, one relaxation chunk).
@@ -13,11 +15,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 
 import numba
 import numpy as np
+
 from dlsm.errors import InputError
 from dlsm.kernels import diagnostics
 
@@ -40,23 +44,83 @@ def _median_time(fn, steps: int) -> float:
     return float(np.median(times))
 
 
-def bench_state(particles: int):
-    """The benched state: a simple-cubic 18-neighbour cube of side round(particles^(1/3)),
-    Duncan-Chang rockfill II (nu capped at NU_DC_MAX), rollers on x0, y0, z0, 300/300/400 kPa
-    on x1, y1, z1, masses scaled, after 3 loading steps (forces, strains, stresses live)."""
-    from dlsm.conditions import Conditions
+def cube_bonds(n: int) -> int:
+    """Bonds of the n^3 simple-cubic 18-neighbour cube: 3 n^2 (n - 1) along the axes and
+    6 n (n - 1)^2 along the face diagonals."""
+    return 3 * n * n * (n - 1) + 6 * n * (n - 1) ** 2
+
+
+def _state_bytes(st) -> int:
+    """The numpy arrays a state holds (its own, its lattice's, its surface tables')."""
+    seen, total = set(), 0
+    for obj in (st, st.lattice, st.surface):
+        for v in vars(obj).values():
+            if isinstance(v, np.ndarray) and id(v) not in seen:
+                seen.add(id(v))
+                total += v.nbytes
+    return total
+
+
+def available_bytes() -> int:
+    """Memory available to this process now (MemAvailable, else the physical memory)."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+
+
+# the build's temporaries (lattice construction, CSR sorting) and the bench's own copies on top
+# of the state's arrays
+BUILD_PEAK_FACTOR = 1.5
+
+
+def estimated_bytes(n: int) -> int:
+    """Peak memory of :func:`bench_state` for the n^3 cube: the state's bytes per particle
+    and per bond, fitted on two small cubes, times BUILD_PEAK_FACTOR."""
+    sizes = (6, 9)
+    rows, b = [], []
+    for m in sizes:
+        st = _dc_state(m)
+        rows.append((m ** 3, st.n_bonds))
+        b.append(_state_bytes(st))
+    per_particle, per_bond = np.linalg.solve(np.array(rows, dtype=float), np.array(b, dtype=float))
+    return int(BUILD_PEAK_FACTOR * (per_particle * n ** 3 + per_bond * cube_bonds(n)))
+
+
+def _dc_state(n: int, settings=None):
     from dlsm.lattice import cubic_box_lattice
     from dlsm.material.duncan_chang import TABLE1, DCSettings
-    from dlsm.solvers import explicit as ex
-    from dlsm.state import NU_DC_MAX, EngineSettings, new_state
     from dlsm.material.models import DCMaterial
+    from dlsm.state import EngineSettings, new_state
+
+    lat = cubic_box_lattice((n, n, n), 1.0e-3)
+    return new_state(lat, DCMaterial(TABLE1["II"], settings or DCSettings()), 2000.0,
+                     EngineSettings())
+
+
+def bench_state(particles: int, settings=None):
+    """The benched state: a simple-cubic 18-neighbour cube of side round(particles^(1/3)),
+    Duncan-Chang rockfill II (``settings``, default DCSettings(): Eq. 10 with nu* 0.42 and the
+    cap 0.49, so the volumetric term is on), rollers on x0, y0, z0, 300/300/400 kPa on x1, y1,
+    z1, masses scaled, after 3 loading steps (forces, strains, stresses live). Refused
+    (InputError) when its estimated memory exceeds what is available."""
+    from dlsm.conditions import Conditions
+    from dlsm.solvers import explicit as ex
 
     if particles < 8:
         raise InputError(f"--particles must be >= 8 (got {particles})")
     n = max(2, int(round(particles ** (1.0 / 3.0))))
-    lat = cubic_box_lattice((n, n, n), 1.0e-3)
-    st = new_state(lat, DCMaterial(TABLE1["II"], DCSettings(nu_cap=NU_DC_MAX)), 2000.0, EngineSettings())
-    c = Conditions(lat)
+    need, have = estimated_bytes(n), available_bytes()
+    if need > have:
+        raise InputError(f"--particles {particles}: the {n}^3 cube needs about "
+                         f"{need / 2**30:.3g} GiB, {have / 2**30:.3g} GiB are available; "
+                         f"give at most about {int(particles * have / need):.3g} particles")
+    st = _dc_state(n, settings)
+    c = Conditions(st.lattice)
     for a, face in enumerate(("x0", "y0", "z0")):
         c.roller(face, a)
     c.pressure("x1", 300e3)
@@ -69,24 +133,18 @@ def bench_state(particles: int):
     return st
 
 
-def bench(particles: int, steps: int = 5) -> dict:
-    """Build the lattice and the two steps, time them; returns the figures as a dict."""
+def _dc_step_time(st, steps: int) -> float:
+    """Median wall time of one DC-DLSM step (a repeat is check_interval steps, one relaxation
+    chunk: advance checks the time step once per call)."""
     from dlsm.solvers import explicit as ex
 
-    if particles < 8 or steps < 1:
-        raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
-    st = bench_state(particles)
-    lat = st.lattice
-
-    # steps per advance call as in a relaxation: check_interval steps between its checks
-    # (advance checks the time step once per call)
     chunk = st.settings.check_interval
+    return _median_time(lambda: ex.advance(st, chunk), steps) / chunk
 
-    def dc_steps():
-        ex.advance(st, chunk)
 
-    t_dc = _median_time(dc_steps, steps) / chunk
-
+def _spring_step_time(st, steps: int) -> float:
+    """Median wall time of the minimal central-spring step on the state's lattice."""
+    lat = st.lattice
     k = 0.5 * (st.kn_p[st.bond_i] + st.kn_p[st.bond_j])
     u = st.u.copy()
     v = np.zeros_like(u)
@@ -99,15 +157,36 @@ def bench(particles: int, steps: int = 5) -> dict:
         diagnostics.spring_bond_forces(bi, bj, n0, k, u, fn)
         diagnostics.spring_particle_update(nbr_ptr, nbr_idx, nbr_bond, n0, fn, m, 0.1, v, u)
 
-    t_sp = _median_time(spring_step, steps)
+    return _median_time(spring_step, steps)
+
+
+def bench(particles: int, steps: int = 5) -> dict:
+    """Build the lattice and the steps, time them; returns the figures as a dict. Three steps
+    on the same cube: DC-DLSM with the volumetric term (the default material), DC-DLSM with
+    nu capped at 1/4 (no volumetric term: the pair springs alone), central springs."""
+    from dlsm.material.duncan_chang import DCSettings
+    from dlsm.springs import NU_PAIR_MAX
+
+    if particles < 8 or steps < 1:
+        raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
+    st = bench_state(particles)
+    lat = st.lattice
+    t_dc = _dc_step_time(st, steps)
+    t_sp = _spring_step_time(st, steps)
+    del st
+    pair = bench_state(particles, DCSettings(nu_cap=NU_PAIR_MAX, nu_star=NU_PAIR_MAX))
+    t_pair = _dc_step_time(pair, steps)
     B = lat.n_bonds
     return {
         "particles": lat.n_particles,
         "bonds": B,
         "threads": int(numba.get_num_threads()),
         "dc_step_bond_updates_per_s": B / t_dc,
+        "pair_dc_step_bond_updates_per_s": B / t_pair,
         "spring_step_bond_updates_per_s": B / t_sp,
+        "volumetric_cost": t_dc / t_pair - 1.0,
         "dc_step_s": t_dc,
+        "pair_dc_step_s": t_pair,
         "spring_step_s": t_sp,
     }
 
@@ -116,13 +195,17 @@ def run_bench(args: argparse.Namespace) -> int:
     res = bench(int(args.particles), int(args.steps))
     if args.json:
         keys = ("particles", "bonds", "threads", "dc_step_bond_updates_per_s",
-                "spring_step_bond_updates_per_s")
+                "pair_dc_step_bond_updates_per_s", "spring_step_bond_updates_per_s",
+                "volumetric_cost")
         print(json.dumps({k: res[k] for k in keys}))
     else:
         print(f"lattice: {res['particles']} particles, {res['bonds']} bonds, "
               f"{res['threads']} numba threads")
         print(f"DC-DLSM step:        {res['dc_step_s'] * 1e3:8.2f} ms  "
               f"{res['dc_step_bond_updates_per_s']:.3e} bond updates/s")
+        print(f"DC-DLSM, nu <= 1/4:  {res['pair_dc_step_s'] * 1e3:8.2f} ms  "
+              f"{res['pair_dc_step_bond_updates_per_s']:.3e} bond updates/s  "
+              f"(the volumetric term costs {100 * res['volumetric_cost']:.0f} % of it)")
         print(f"central-spring step: {res['spring_step_s'] * 1e3:8.2f} ms  "
               f"{res['spring_step_bond_updates_per_s']:.3e} bond updates/s")
         print(f"ratio: {res['spring_step_bond_updates_per_s'] / res['dc_step_bond_updates_per_s']:.2f}")

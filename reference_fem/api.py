@@ -52,7 +52,7 @@ def _comm(comm):
 
 
 def notch_plate_conditions(scene: SceneMesh) -> tuple[list, list]:
-    """The pinned-down notch plate set-up (SPEC.md): u_x = 0 on "left", u_y = 0 at (0,0,0) and
+    """The pinned-down notch plate set-up (docs/model.md): u_x = 0 on "left", u_y = 0 at (0,0,0) and
     (0,0,t), u_z = 0 at (0,0,0); 1 MPa in +x on "right"."""
     t = float(scene.meta.get("thickness_m", 0.01))
     fixed = [Fixed("left", (0,)), PointFixed((0.0, 0.0, 0.0), (1, 2)), PointFixed((0.0, 0.0, t), (1,))]

@@ -7,7 +7,7 @@ per cell; reference_fem.quadrature). Each increment: principal stresses ->
 -> E_t, nu_t from ``tangent_moduli`` (the same code and caps dlsm uses), per point -> tangent
 stiffness reassembled -> solve.
 
-Increment scheme (written down as the issue asks): the mid-increment method of Duncan et al.
+Increment scheme (where the paper is silent): the mid-increment method of Duncan et al.
 (1980), second order: (1) solve with the tangent at sigma_n, take half the stress increment,
 sigma_mid = sigma_n + 1/2 dsigma; (2) re-solve the same increment with the tangent at sigma_mid;
 sigma_{n+1} = sigma_n + C(sigma_mid) : deps. Both solves carry the out-of-balance force

@@ -1,6 +1,6 @@
 """Staged construction: regions activated one stage at a time under self-weight.
 
-Choices (written down as the issue asks):
+Choices (where the paper is silent):
 - Inactive cells stay in the mesh with ``inactive_factor`` (1e-9) times the stiffness and no
   weight, and every node that touches no active cell has its displacement increment held at zero.
   So the matrix stays well conditioned and a node's displacement is zero until it is placed:
