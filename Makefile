@@ -11,9 +11,12 @@ setup:
 verify: setup
 	@bash tools/verify.sh $(LEVEL)
 
-## test: the test suite (fails on "no tests collected", pytest's exit code 5)
+## test: the test suite (fails on "no tests collected", pytest's exit code 5), one pytest-xdist
+## worker per core, each test file on one worker (its module fixtures built once); the numba
+## kernels are compiled first, once, so that the workers load them from the cache
 test: setup
-	@$(PY) -m pytest -q; rc=$$?; \
+	@$(PY) -c "from dlsm.warmup import compile_kernels; compile_kernels()"
+	@$(PY) -m pytest -q -n auto --dist loadfile $(PYTEST_ARGS); rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing on purpose"; exit 1; fi; exit $$rc
 
 ## bench: the benchmarks (print figures; minutes)

@@ -14,6 +14,17 @@ import pytest
 HERE = Path(__file__).parent
 
 
+def pytest_configure(config):
+    """Under pytest-xdist (``make test``: one worker per core) each worker runs the kernels on
+    one numba thread: two workers of two threads each oversubscribe the two cores, and a
+    parallel kernel then waits on a descheduled thread. (NUMBA_NUM_THREADS itself cannot change
+    here, for the worker's subprocesses: numba rereads it at every compilation.)"""
+    if hasattr(config, "workerinput"):
+        import numba
+
+        numba.set_num_threads(1)
+
+
 @pytest.fixture
 def mpi_answers(tmp_path):
     """run(n, script): an answers script (tests/mpi/) run serially (n = 1) or under
@@ -21,7 +32,9 @@ def mpi_answers(tmp_path):
 
     def run(n: int, script: Path) -> dict:
         out = tmp_path / f"{script.stem}_{n}.npz"
+        # one numba thread per rank (the ranks fill the cores)
         env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+                   NUMBA_NUM_THREADS="1",
                    PYTHONPATH=str(HERE.parent) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         cmd = [sys.executable, str(script), str(out)]
         if n > 1:

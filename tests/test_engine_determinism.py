@@ -15,6 +15,7 @@ from dlsm.solvers.run import Increment
 
 
 def run(threads: int, material):
+    before = numba.get_num_threads()
     numba.set_num_threads(threads)
     try:
         lat = cubic_box_lattice((7, 6, 5), 1.0e-3)
@@ -30,7 +31,7 @@ def run(threads: int, material):
                         measure_sets=["x0"], progress=False)
         return st
     finally:
-        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        numba.set_num_threads(before)
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")

@@ -1,5 +1,7 @@
 """Uniaxial stress on a cube: apparent E and nu from boundary measurements (Eqs. 28-31)."""
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,7 @@ NU = 0.3
 P = 1.0e6
 
 
+@functools.lru_cache(maxsize=None)  # the n = 18 x-run serves two tests
 def apparent(n: int, axis: int, form: str = "incremental"):
     """Rollers on the three near faces, pressure P on the far face normal to ``axis``."""
     h = 1.0e-3

@@ -1,4 +1,8 @@
-"""dam-settlement at level "test": DLSM staged DC construction against the staged DC FEM."""
+"""dam-settlement at level "test": DLSM staged DC construction against the staged DC FEM.
+
+The lattice runs the implicit solver here (16 s against 45 s explicit for the same answer, 3.2 %
+against 3.8 %); the explicit staged construction is tested on the layered column
+(test_engine_conditions, test_implicit) and runs in the verification suite."""
 
 from __future__ import annotations
 
@@ -23,7 +27,7 @@ def _rows_xy(out, tag: str) -> np.ndarray:
 
 
 def test_dam_settlement_test_level(tmp_path):
-    res = run_scene("dam-settlement", "test", data=None, options={}, solver="explicit", results=tmp_path)
+    res = run_scene("dam-settlement", "test", data=None, options={}, solver="implicit", results=tmp_path)
     # the contract's metrics within the scene's tolerances (each with its physical reason)
     for name, ok in res.checks.items():
         assert ok, f"{name} = {res.metrics.get(name)} > {scene.TOLERANCES[name].limit}"

@@ -16,16 +16,37 @@ from verification.runner import run_scene
 
 @pytest.fixture(scope="module")
 def notched(tmp_path_factory):
+    # the implicit solver: the same crack as the explicit one in half the time (the explicit
+    # crack is tested on the bar, test_implicit_fracture, and runs in the verification suite)
     out = tmp_path_factory.mktemp("results")
-    return run_scene("notched-tension", "test", data=None, options={}, solver="explicit",
+    return run_scene("notched-tension", "test", data=None, options={}, solver="implicit",
                      results=out), out / "notched-tension" / "test"
 
 
 @pytest.fixture(scope="module")
 def dam(tmp_path_factory):
+    """The dam-seismic scene, run once for all its tests, with its state made non-finite in the
+    0.8 g stage's second relaxation chunk (bonds broke in the first): the verdict (gravity to
+    0.5 g) is untouched, and the collapse's reporting of a diverged state is tested on it."""
+    from dlsm.solvers import explicit as ex
+    from verification.scenes import dam_seismic as ds
+
+    real = ex.quasi_static
+    calls = {"0.8": 0}
+
+    def diverging(st, cond, incs, *a, **k):
+        if incs[0].label == "lambda=0.8":
+            calls["0.8"] += 1
+            if calls["0.8"] == 2:
+                st.u[:] = np.nan
+                raise FloatingPointError("step 1, increment 1 'lambda=0.8': displacement of particle 0 is nan")
+        return real(st, cond, incs, *a, **k)
+
     out = tmp_path_factory.mktemp("results")
-    return run_scene("dam-seismic", "test", data=None, options={}, solver="explicit",
-                     results=out), out / "dam-seismic" / "test"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ds.ex, "quasi_static", diverging)
+        res = run_scene("dam-seismic", "test", data=None, options={}, solver="explicit", results=out)
+    return res, out / "dam-seismic" / "test"
 
 
 def test_notched_tension_passes_its_physics_checks(notched):
@@ -84,33 +105,18 @@ def test_dam_seismic_passes_its_physics_checks(dam):
     assert all(r["converged"] == "1" for r in rows[:3])
 
 
-def test_dam_seismic_reports_a_state_that_diverges_in_a_collapse_as_that_collapse(tmp_path, monkeypatch):
+def test_dam_seismic_reports_a_state_that_diverges_in_a_collapse_as_that_collapse(dam, tmp_path, monkeypatch):
     """A collapsing stage whose explicit state turns non-finite (the 0.5 m dam at full, 0.8 g)
     ends as a collapse reported from its last finite chunk; a non-finite state where nothing
     is collapsing stays an error."""
-    from dlsm.solvers import explicit as ex
     from verification.scenes import dam_seismic as ds
 
-    real = ex.quasi_static
-    calls = {"0.8": 0}
-
-    def diverging(st, cond, incs, *a, **k):
-        if incs[0].label == "lambda=0.8":
-            calls["0.8"] += 1
-            if calls["0.8"] == 2:  # the collapse's second chunk (bonds broke in the first)
-                st.u[:] = np.nan
-                raise FloatingPointError("step 1, increment 1 'lambda=0.8': displacement of particle 0 is nan")
-        return real(st, cond, incs, *a, **k)
-
-    monkeypatch.setattr(ds.ex, "quasi_static", diverging)
-    res = run_scene("dam-seismic", "test", data=None, options={}, solver="explicit", results=tmp_path)
+    res, _ = dam
     m = res.metrics
     assert m["diverged_0.8"] and m["collapsed_0.8"] and not m["diverged_0.5"]
     assert res.passed  # the verdict is about gravity to 0.5 g; 0.8 g is reported
     assert math.isfinite(m["crest_displacement_m_0.8"]) and m["broken_bonds_0.8"] > m["broken_bonds_0.5"]
     assert any("diverged during the collapse" in n for n in res.notes)
-
-    calls["0.8"] = 0
 
     def diverging_at_rest(st, cond, incs, *a, **k):  # the gravity stage: nothing collapses
         raise FloatingPointError("step 1, increment 1 'gravity': displacement of particle 0 is nan")
