@@ -22,4 +22,22 @@ threads. Of ``fastmath`` only ``contract`` is on (a * b + c may become one fused
 decided at compile time, the same for every thread; no reassociation, NaN and inf kept).
 """
 
+import numba
+
 JIT = dict(cache=True, fastmath={"contract"})  # the options of every kernel
+
+
+@numba.njit(inline="always", **JIT)
+def sym_mul(a, p, x0, x1, x2):
+    """(A_p x) for the symmetric 3x3 A stored as a[p] = (xx, yy, zz, xy, yz, xz)."""
+    return (a[p, 0] * x0 + a[p, 3] * x1 + a[p, 5] * x2,
+            a[p, 3] * x0 + a[p, 1] * x1 + a[p, 4] * x2,
+            a[p, 5] * x0 + a[p, 4] * x1 + a[p, 2] * x2)
+
+
+@numba.njit(inline="always", **JIT)
+def bond_vector(tab, r):
+    """d = l0 m of a bond-geometry row tab[r] = (m, +-l0) (m the unit vector seen from the
+    row's particle): the bond's initial vector, m."""
+    L = abs(tab[r, 3])
+    return L * tab[r, 0], L * tab[r, 1], L * tab[r, 2]

@@ -14,7 +14,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from dlsm.kernels import JIT
+from dlsm.kernels import JIT, bond_vector, sym_mul
 
 
 @numba.njit(**JIT)
@@ -111,14 +111,6 @@ def _find_block(cols, lo, hi, r):
 
 
 @numba.njit(inline="always", **JIT)
-def _sym_mul(a, p, x0, x1, x2):
-    """(A_p x) for the symmetric 3x3 A stored as a[p] = (xx, yy, zz, xy, yz, xz)."""
-    return (a[p, 0] * x0 + a[p, 3] * x1 + a[p, 5] * x2,
-            a[p, 3] * x0 + a[p, 1] * x1 + a[p, 4] * x2,
-            a[p, 5] * x0 + a[p, 4] * x1 + a[p, 2] * x2)
-
-
-@numba.njit(inline="always", **JIT)
 def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base, vals):
     """Add particle i's block row of the volumetric energy's stiffness
     K_v = sum_p c_p b_p b_p^T (c_p = K_v,p V_p; b_p = d eps_v,p / du: w_pq = A_p^-1 d_pq at p's
@@ -140,18 +132,18 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
         c1 = 0.0
         c2 = 0.0
         for k2 in range(nbr_ptr[p], nbr_ptr[p + 1]):
-            L2 = abs(cgeo[k2, 3])
-            if L2 == 0.0:
+            if cgeo[k2, 3] == 0.0:
                 continue
-            c0 += L2 * cgeo[k2, 0]
-            c1 += L2 * cgeo[k2, 1]
-            c2 += L2 * cgeo[k2, 2]
-        bpp0, bpp1, bpp2 = _sym_mul(ainv, p, -c0, -c1, -c2)  # b_pp = -A_p^-1 sum_q d_pq
+            d0, d1, d2 = bond_vector(cgeo, k2)
+            c0 += d0
+            c1 += d1
+            c2 += d2
+        bpp0, bpp1, bpp2 = sym_mul(ainv, p, -c0, -c1, -c2)  # b_pp = -A_p^-1 sum_q d_pq
         if p == i:
             bi0, bi1, bi2 = bpp0, bpp1, bpp2
         else:  # b_pi = A_p^-1 d_pi, d_pi = -d_ip (i's entry t)
-            L = abs(cgeo[t, 3])
-            bi0, bi1, bi2 = _sym_mul(ainv, p, -L * cgeo[t, 0], -L * cgeo[t, 1], -L * cgeo[t, 2])
+            d0, d1, d2 = bond_vector(cgeo, t)
+            bi0, bi1, bi2 = sym_mul(ainv, p, -d0, -d1, -d2)
         pp = _find_block(cols, lo, hi, p)
         for k2 in range(nbr_ptr[p] - 1, nbr_ptr[p + 1]):
             if k2 < nbr_ptr[p]:  # q = p
@@ -159,11 +151,11 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
                 w0, w1, w2 = bpp0, bpp1, bpp2
                 pq = pp
             else:
-                L2 = abs(cgeo[k2, 3])
-                if L2 == 0.0:
+                if cgeo[k2, 3] == 0.0:
                     continue
                 q = np.int64(nbr_idx[k2])
-                w0, w1, w2 = _sym_mul(ainv, p, L2 * cgeo[k2, 0], L2 * cgeo[k2, 1], L2 * cgeo[k2, 2])
+                d0, d1, d2 = bond_vector(cgeo, k2)
+                w0, w1, w2 = sym_mul(ainv, p, d0, d1, d2)
                 pq = _find_block(cols, lo, hi, q)
             for a in range(3):
                 ba = bi0 if a == 0 else (bi1 if a == 1 else bi2)
@@ -237,24 +229,13 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, vol
                     vals[base + 3 * a * cnt + 3 * pc + b] -= v
             for e in range(2):
                 p = np.int64(i) if e == 0 else c
-                b00 = ainv[p, 0]
-                b11 = ainv[p, 1]
-                b22 = ainv[p, 2]
-                b01 = ainv[p, 3]
-                b12 = ainv[p, 4]
-                b02 = ainv[p, 5]
                 pp = _block_pos(cols, lo, hi, p) - lo
                 for k2 in range(nbr_ptr[p], nbr_ptr[p + 1]):
-                    L2 = abs(cgeo[k2, 3])
-                    if L2 == 0.0:
+                    if cgeo[k2, 3] == 0.0:
                         continue
                     q = nbr_idx[k2]
-                    d0 = L2 * cgeo[k2, 0]
-                    d1 = L2 * cgeo[k2, 1]
-                    d2 = L2 * cgeo[k2, 2]
-                    w0 = b00 * d0 + b01 * d1 + b02 * d2
-                    w1 = b01 * d0 + b11 * d1 + b12 * d2
-                    w2 = b02 * d0 + b12 * d1 + b22 * d2
+                    d0, d1, d2 = bond_vector(cgeo, k2)
+                    w0, w1, w2 = sym_mul(ainv, p, d0, d1, d2)
                     wm = w0 * m0 + w1 * m1 + w2 * m2
                     pq = _block_pos(cols, lo, hi, q) - lo
                     # C = h P M_pq = (h/2) ((w.m) (I - 2 m m^T) + w m^T); K_iq -= C, K_ip += C

@@ -10,7 +10,7 @@ import numpy as np
 from numba import prange
 
 from dlsm.bonds import BOND_ACTIVE
-from dlsm.kernels import JIT
+from dlsm.kernels import JIT, bond_vector, sym_mul
 from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_kpa
 
 
@@ -32,20 +32,13 @@ def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, work
             g = ccode[k]
             if g == dead:
                 continue
-            L = abs(ctab[g, 3])
-            d0 = L * ctab[g, 0]
-            d1 = L * ctab[g, 1]
-            d2 = L * ctab[g, 2]
+            d0, d1, d2 = bond_vector(ctab, g)
             c0 += d0
             c1 += d1
             c2 += d2
-            w0 = ainv[p, 0] * d0 + ainv[p, 3] * d1 + ainv[p, 5] * d2
-            w1 = ainv[p, 3] * d0 + ainv[p, 1] * d1 + ainv[p, 4] * d2
-            w2 = ainv[p, 5] * d0 + ainv[p, 4] * d1 + ainv[p, 2] * d2
+            w0, w1, w2 = sym_mul(ainv, p, d0, d1, d2)
             s += abs(w0) + abs(w1) + abs(w2)
-        w0 = ainv[p, 0] * c0 + ainv[p, 3] * c1 + ainv[p, 5] * c2
-        w1 = ainv[p, 3] * c0 + ainv[p, 1] * c1 + ainv[p, 4] * c2
-        w2 = ainv[p, 5] * c0 + ainv[p, 4] * c1 + ainv[p, 2] * c2
+        w0, w1, w2 = sym_mul(ainv, p, c0, c1, c2)
         work[p] = s + abs(w0) + abs(w1) + abs(w2)
     for i in prange(n):
         c0 = 0.0
@@ -56,21 +49,14 @@ def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, work
             g = ccode[k]
             if g == dead:
                 continue
-            L = abs(ctab[g, 3])
-            d0 = L * ctab[g, 0]
-            d1 = L * ctab[g, 1]
-            d2 = L * ctab[g, 2]
+            d0, d1, d2 = bond_vector(ctab, g)
             c0 += d0
             c1 += d1
             c2 += d2
             p = nbr_idx[k]
-            w0 = ainv[p, 0] * d0 + ainv[p, 3] * d1 + ainv[p, 5] * d2
-            w1 = ainv[p, 3] * d0 + ainv[p, 1] * d1 + ainv[p, 4] * d2
-            w2 = ainv[p, 5] * d0 + ainv[p, 4] * d1 + ainv[p, 2] * d2
+            w0, w1, w2 = sym_mul(ainv, p, d0, d1, d2)
             r += kv_p[p] * volume[p] * work[p] * max(abs(w0), max(abs(w1), abs(w2)))
-        w0 = ainv[i, 0] * c0 + ainv[i, 3] * c1 + ainv[i, 5] * c2
-        w1 = ainv[i, 3] * c0 + ainv[i, 1] * c1 + ainv[i, 4] * c2
-        w2 = ainv[i, 5] * c0 + ainv[i, 4] * c1 + ainv[i, 2] * c2
+        w0, w1, w2 = sym_mul(ainv, i, c0, c1, c2)
         out[i] = r + kv_p[i] * volume[i] * work[i] * max(abs(w0), max(abs(w1), abs(w2)))
 
 

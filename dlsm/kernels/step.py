@@ -9,7 +9,7 @@ import numpy as np
 from numba import prange
 
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
-from dlsm.kernels import JIT
+from dlsm.kernels import JIT, bond_vector, sym_mul
 from dlsm.material.duncan_chang import dc_tangent
 from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_kpa
 from dlsm.springs import particle_constants
@@ -185,11 +185,8 @@ def local_strain(nbr_ptr, nbr_idx, ccode, ctab, field, ainv, out):
             g = ccode[k]
             if g == dead:
                 continue
-            L = abs(ctab[g, 3])
             j = nbr_idx[k]
-            d0 = L * ctab[g, 0]
-            d1 = L * ctab[g, 1]
-            d2 = L * ctab[g, 2]
+            d0, d1, d2 = bond_vector(ctab, g)
             g0 = field[j, 0] - f0
             g1 = field[j, 1] - f1
             g2 = field[j, 2] - f2
@@ -327,14 +324,6 @@ def _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, kv_p, dc_flags
     dc_flags[i] = fl
 
 @numba.njit(inline="always", **JIT)
-def _sym_mul(a, i, x0, x1, x2):
-    """(A x) for the symmetric 3x3 A stored as a[i] = (xx, yy, zz, xy, yz, xz)."""
-    return (a[i, 0] * x0 + a[i, 3] * x1 + a[i, 5] * x2,
-            a[i, 3] * x0 + a[i, 1] * x1 + a[i, 4] * x2,
-            a[i, 5] * x0 + a[i, 4] * x1 + a[i, 2] * x2)
-
-
-@numba.njit(inline="always", **JIT)
 def _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, pvol):
     """The force on particle i of the volumetric energy sum_p 1/2 K_v,p V_p eps_v,p^2, with
     P_p = K_v,p eps_v,p (pvol, Pa, tension +) and eps_v,p = sum_q w_pq . (u_q - u_p),
@@ -353,22 +342,19 @@ def _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, pvol):
         g = ccode[k]
         if g == dead:
             continue
-        L = abs(ctab[g, 3])
-        d0 = L * ctab[g, 0]
-        d1 = L * ctab[g, 1]
-        d2 = L * ctab[g, 2]
+        d0, d1, d2 = bond_vector(ctab, g)
         c0 += d0
         c1 += d1
         c2 += d2
         p = nbr_idx[k]
         sp = volume[p] * pvol[p]
-        a0, a1, a2 = _sym_mul(ainv, p, d0, d1, d2)
+        a0, a1, a2 = sym_mul(ainv, p, d0, d1, d2)
         f0 += sp * a0
         f1 += sp * a1
         f2 += sp * a2
         m += abs(sp) * (abs(a0) + abs(a1) + abs(a2))
     si = volume[i] * pvol[i]
-    a0, a1, a2 = _sym_mul(ainv, i, c0, c1, c2)
+    a0, a1, a2 = sym_mul(ainv, i, c0, c1, c2)
     m += abs(si) * (abs(a0) + abs(a1) + abs(a2))
     return f0 + si * a0, f1 + si * a1, f2 + si * a2, m
 
