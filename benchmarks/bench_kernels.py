@@ -18,68 +18,55 @@ import time
 import numba
 import numpy as np
 from dlsm import operations as ops
-from dlsm.kernels import step
 
 
 CLOCK = time.perf_counter
 
 
-def _median(fn, repeat: int) -> float:
-    fn()
-    ts = []
-    for _ in range(repeat):
-        t0 = CLOCK()
-        fn()
-        ts.append(CLOCK() - t0)
-    return float(np.median(ts))
-
-
 def kernel_times(particles: int, repeat: int) -> list[tuple[str, float]]:
+    """Each pass of one explicit step (dlsm.operations), timed on its own, then a 10-step
+    advance. The passes accumulate (incremental form), so repeats restore the state first."""
     from dlsm.bench import bench_state
     from dlsm.solvers import explicit as ex
 
     t0 = time.perf_counter()
     st = bench_state(particles)
     t_build = time.perf_counter() - t0
-    s = st.settings
-    f, sc, inc, alpha = st.v, st.dt, True, float(st.alpha3d)
-    # the kernels run on copies where they accumulate, so that repeats see the same state
-    v0, u0, bf0, sf0 = st.v.copy(), st.u.copy(), st.bforce.copy(), st.surface_stress.copy()
+    inc = st.settings.form == "incremental"
+    keep = {k: getattr(st, k).copy() for k in ("v", "u", "bforce", "surface_stress", "pvol")}
 
     def restore():
-        st.v[:] = v0
-        st.u[:] = u0
-        st.bforce[:] = bf0
-        st.surface_stress[:] = sf0
+        for k, a in keep.items():
+            getattr(st, k)[:] = a
 
     rows = [("build lattice + state (once)", t_build)]
 
-    def t(name, fn):
-        rows.append((name, _median(fn, repeat)))
+    def t(name, fn):  # the restore is not timed
+        ts = []
+        for _ in range(repeat + 1):  # the first call warms up
+            restore()
+            t0 = CLOCK()
+            fn()
+            ts.append(CLOCK() - t0)
+        restore()
+        rows.append((name, float(np.median(ts[1:]))))
 
     with ops.threads_for(st):
-        bcode, btab = st.bond_geometry()
-        ccode, ctab = st.entry_geometry()
-        t("local_strain", lambda: step.local_strain(
-            st.nbr_ptr, st.nbr_idx, ccode, ctab, f, st.ainv,
-            st.strain))
-        t("surface_stress_update", lambda: step.surface_stress_update(
-            st.surface_idx, st.surface_normal, st.surface_shear, st.active, st.kn_p, st.ks_p,
-            st.strain, sc, inc, st.surface_stress))
-        t("bond_forces", lambda: step.bond_forces(
-            st.bond_i, st.bond_j, bcode, btab, st.bond_state, f, st.strain, st.kn_p, st.ks_p,
-            st.bforce, sc, inc, s.fracture, st.u, st.un_ref, st.un_star, st.just_broken))
-        for name, stress, dc in (("particle_update (force+integrate)", False, False),
-                                 ("particle_update (+stress)", True, False),
-                                 ("particle_update (+stress+DC)", True, True)):
-            t(name, lambda stress=stress, dc=dc: step.particle_update(
-                st.nbr_ptr, st.nbr_bond, ccode, ctab, st.bforce, st.fext,
-                st.volume, st.active, st.dof_fixed, st.v_presc, st.m_inert, s.chi, st.dt, st.v,
-                st.u, st.force, st.stress, st.surface_stress, stress, dc, True, st.packed, alpha,
-                st.E_t, st.nu_t, st.kn_p, st.ks_p, st.dc_flags))
+        t("local strain rate", lambda: ops.local_strain(st, st.v, st.strain))
+        t("surface stress share", lambda: ops._surface_pass(st, st.strain, st.dt, inc,
+                                                             st.surface_stress))
+        if st.volumetric:
+            t("volumetric stress", lambda: ops._volumetric_pass(st, st.strain, st.dt, inc, st.pvol))
+        t("bond forces", lambda: ops._bond_pass(st, st.v, st.strain, st.bforce, st.dt, inc,
+                                                st.settings.fracture, st.just_broken))
+        for name, stress, dc in (("particles (force+integrate)", False, False),
+                                 ("particles (+stress)", True, False),
+                                 ("particles (+stress+DC)", True, True)):
+            t(name, lambda stress=stress, dc=dc: ops._particles(
+                st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
+                st.vscale, do_stress=stress, do_dc=dc, do_integrate=True, chi=st.settings.chi,
+                dt=st.dt))
         t("check_time_step (per advance)", lambda: ex.check_time_step(st))
-        t("moving_critical_dt", lambda: ex.moving_critical_dt(st))
-    restore()
     t("advance(10) / 10", lambda: ex.advance(st, 10))
     rows[-1] = (rows[-1][0], rows[-1][1] / 10)
     return rows, st.n_bonds

@@ -51,11 +51,15 @@ def _particles(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.ndarra
     the fabric stress (+ surface share, + pvol), with do_dc the DC update of E_t, nu_t, k_n,
     k_s, K_v, with do_integrate Eqs. 21-23 on st.v and st.u."""
     ccode, ctab = st.entry_geometry()
+    tens, vforce = st.volumetric_work()
+    if st.volumetric:
+        step.volumetric_force(st.nbr_ptr, st.nbr_idx, ccode, ctab, st.ainv, st.volume, pvol,
+                              tens, vforce, vscale)
     step.particle_update(
         st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, bforce, fext, st.volume, st.active,
         st.dof_fixed, st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface,
         do_stress, do_dc, do_integrate, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
-        st.ks_p, st.dc_flags, st.volumetric, st.ainv, pvol, st.kv_p, vscale)
+        st.ks_p, st.dc_flags, st.volumetric, vforce, pvol, st.kv_p)
     if do_dc and st.volumetric:
         st.kv_p[st.cracked] = 0.0  # a cracked particle's volumetric energy stays released
 

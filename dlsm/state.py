@@ -284,6 +284,15 @@ class State:
             step.csr_live_codes(self.nbr_bond, self.bond_state, ccode, ctab.shape[0] - 1, live)
         return live, ctab
 
+    def volumetric_work(self) -> tuple[np.ndarray, np.ndarray]:
+        """Scratch of the volumetric force pass (kernels.step.volumetric_force): T_p = V_p P_p
+        A_p^-1 (N,6) and the force (N,3); (0,6) and (0,3) where the state is not volumetric."""
+        w = self.__dict__.get("_volumetric_work")
+        if w is None:
+            n = self.n_particles if self.volumetric else 0
+            w = self.__dict__["_volumetric_work"] = (np.zeros((n, 6)), np.zeros((n, 3)))
+        return w
+
     def refresh_geometry(self) -> None:
         """After breakage/activation: every particle's inverse least-squares matrix, cgeo, the
         surface tables and the live entry codes (updated in place, the tables replaced)."""

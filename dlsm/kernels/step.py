@@ -323,54 +323,60 @@ def _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, kv_p, dc_flags
     kv_p[i] = kv
     dc_flags[i] = fl
 
-@numba.njit(inline="always", **JIT)
-def _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, pvol):
-    """The force on particle i of the volumetric energy sum_p 1/2 K_v,p V_p eps_v,p^2, with
-    P_p = K_v,p eps_v,p (pvol, Pa, tension +) and eps_v,p = sum_q w_pq . (u_q - u_p),
-    w_pq = A_p^-1 d_pq: f_i = -dW/du_i = sum over i's neighbours p of V_p P_p A_p^-1 d_ip
-    + V_i P_i A_i^-1 sum_q d_iq (the second term vanishes inside the solid). Also returns the
-    sum of the terms' 1-norms (N), the volumetric share of the unbalanced-force ratio's scale."""
+@numba.njit(parallel=True, **JIT)
+def volumetric_force(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, pvol, tens, vforce, vscale):
+    """vforce[i] = the force on particle i of the volumetric energy sum_p 1/2 K_v,p V_p eps_v,p^2
+    (N), with P_p = K_v,p eps_v,p (pvol, Pa, tension +) and eps_v,p = sum_q w_pq . (u_q - u_p),
+    w_pq = A_p^-1 d_pq: f_i = -dW/du_i = sum over i's neighbours p of T_p d_ip + T_i sum_q d_iq,
+    T_p = V_p P_p A_p^-1 (tens, first pass; the second term vanishes inside the solid).
+    vscale[i] = the sum of the terms' 1-norms (N), the volumetric share of the
+    unbalanced-force ratio's scale. A pass of its own: inlined into particle_update it cost
+    twice as much (register pressure in the fused loop)."""
+    n = nbr_ptr.shape[0] - 1
     dead = ctab.shape[0] - 1
-    f0 = 0.0
-    f1 = 0.0
-    f2 = 0.0
-    c0 = 0.0
-    c1 = 0.0
-    c2 = 0.0
-    m = 0.0
-    for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-        g = ccode[k]
-        if g == dead:
-            continue
-        d0, d1, d2 = bond_vector(ctab, g)
-        c0 += d0
-        c1 += d1
-        c2 += d2
-        p = nbr_idx[k]
+    for p in prange(n):
         sp = volume[p] * pvol[p]
-        a0, a1, a2 = sym_mul(ainv, p, d0, d1, d2)
-        f0 += sp * a0
-        f1 += sp * a1
-        f2 += sp * a2
-        m += abs(sp) * (abs(a0) + abs(a1) + abs(a2))
-    si = volume[i] * pvol[i]
-    a0, a1, a2 = sym_mul(ainv, i, c0, c1, c2)
-    m += abs(si) * (abs(a0) + abs(a1) + abs(a2))
-    return f0 + si * a0, f1 + si * a1, f2 + si * a2, m
+        for r in range(6):
+            tens[p, r] = sp * ainv[p, r]
+    for i in prange(n):
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        c0 = 0.0
+        c1 = 0.0
+        c2 = 0.0
+        m = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            g = ccode[k]
+            if g == dead:
+                continue
+            d0, d1, d2 = bond_vector(ctab, g)
+            c0 += d0
+            c1 += d1
+            c2 += d2
+            a0, a1, a2 = sym_mul(tens, nbr_idx[k], d0, d1, d2)
+            f0 += a0
+            f1 += a1
+            f2 += a2
+            m += abs(a0) + abs(a1) + abs(a2)
+        a0, a1, a2 = sym_mul(tens, i, c0, c1, c2)
+        vforce[i, 0] = f0 + a0
+        vforce[i, 1] = f1 + a1
+        vforce[i, 2] = f2 + a2
+        vscale[i] = m + abs(a0) + abs(a1) + abs(a2)
 
 
 @numba.njit(parallel=True, **JIT)
 def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volume,
                     active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
                     surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
-                    kn_p, ks_p, dc_flags, volumetric, ainv, pvol, kv_p, vscale):
+                    kn_p, ks_p, dc_flags, volumetric, vforce, pvol, kv_p):
     """Per particle, with the live entry geometry ctab[ccode[k]] = (s n, s l0)
     (State.entry_geometry; bonds that are not active are skipped). For each particle i
     (independent of the others, so race-free):
 
     force[i] = fext[i] + sum over its bonds of (+-)(F_n n + F_s)   (gathered, N)
-        [+ the volumetric energy's force (volumetric: _volumetric_force, from pvol and ainv;
-        vscale[i] the 1-norm sum of its terms)]
+        [+ vforce[i], the volumetric energy's force (volumetric: volumetric_force)]
     do_stress: stress[i] = 1/(2 V_i') sum l0 sym((F_n n + F_s) (x) n)   (Eq. 24, Pa, tension +)
         + surface[i], the share of the bonds a surface particle lacks (surface_stress_update)
         [+ pvol[i] I, the volumetric stress]
@@ -426,12 +432,9 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
                 s02 += g0 * nz + g2 * nx
             pv = 0.0
             if volumetric:
-                v0, v1, v2, vs = _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, volume,
-                                                   pvol)
-                vscale[i] = vs
-                f0 += v0
-                f1 += v1
-                f2 += v2
+                f0 += vforce[i, 0]
+                f1 += vforce[i, 1]
+                f2 += vforce[i, 2]
                 pv = pvol[i]
             force[i, 0] = f0
             force[i, 1] = f1
@@ -462,12 +465,9 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
                     f1 += F * ctab[g, 1] - bforce[b, 2]
                     f2 += F * ctab[g, 2] - bforce[b, 3]
             if volumetric:
-                v0, v1, v2, vs = _volumetric_force(i, nbr_ptr, nbr_idx, ccode, ctab, ainv, volume,
-                                                   pvol)
-                vscale[i] = vs
-                f0 += v0
-                f1 += v1
-                f2 += v2
+                f0 += vforce[i, 0]
+                f1 += vforce[i, 1]
+                f2 += vforce[i, 2]
             force[i, 0] = f0
             force[i, 1] = f1
             force[i, 2] = f2
