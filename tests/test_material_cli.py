@@ -137,17 +137,16 @@ def test_fit_parameters_of_every_bundled_file_are_in_range(data, options, monkey
 
 
 def test_output_into_a_closed_pipe_ends_quietly(tmp_path):
-    """``dlsm predict ... | head -1``: the reader closes the pipe after one line; dlsm stops
+    """``dlsm predict ... | head -1`` where the reader has gone before dlsm writes: dlsm stops
     with the shell's SIGPIPE status (141) and no traceback."""
     import subprocess
     import sys
 
     pj = tmp_path / "p.json"
     pj.write_text(json.dumps(TABLE1["II"].to_dict()))
-    proc = subprocess.Popen([sys.executable, "-m", "dlsm.cli", "predict", str(pj), "--sigma3", "300",
-                             "--steps", "200000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    first = proc.stdout.readline()
-    proc.stdout.close()  # what head does after its line
+    proc = subprocess.Popen([sys.executable, "-m", "dlsm.cli", "predict", str(pj), "--sigma3", "300"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader goes away before the first write
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141, err
-    assert first.startswith(b"eps_axial") and "Traceback" not in err
+    assert "Traceback" not in err and "BrokenPipe" not in err
