@@ -105,3 +105,36 @@ def test_fit_on_jittery_file_equals_fit_on_cleaned_copy(tmp_path, monkeypatch, c
     proj, _ = _fit_json(DATA, [], monkeypatch, capsys)
     for k in keys:
         assert jit[k] == pytest.approx(proj[k], rel=1e-5), k
+
+
+def test_verification_data_is_read_with_the_reader_options(tmp_path, monkeypatch, capsys):
+    """``python -m verification run triaxial --data LAB --strain-unit percent --columns ...``
+    reads the lab export as dlsm fit does (the scene's fit sees the measured file's tests); the
+    options are part of the run's record; reading options without --data are refused."""
+    from verification import runner
+    from verification.scenes import triaxial as tx
+
+    class Read(Exception):
+        pass
+
+    seen = {}
+
+    def spy(path, **kw):  # the real reader, then stop the scene before its solves
+        seen["tests"] = read_triaxial_csv(path, **kw)
+        seen["kw"] = kw
+        raise Read
+
+    monkeypatch.setattr(tx, "read_triaxial_csv", spy)
+    monkeypatch.setattr("dlsm.warmup.compile_kernels", lambda: 0.0)
+    argv = ["run", "triaxial", "--level", "test", "--results", str(tmp_path), "--data", str(LAB), *LAB_OPTIONS]
+    with pytest.raises(Read):
+        runner.main(argv)
+    assert seen["kw"]["columns"] == LAB_COLUMNS and seen["kw"]["strain_unit"] == "percent"
+    ref = read_triaxial_csv(DATA)
+    assert [(t.test_id, t.eps_axial.size) for t in seen["tests"]] == [(t.test_id, t.eps_axial.size) for t in ref]
+    record = json.loads((tmp_path / "triaxial" / "test" / "checkpoints" / "run.json").read_text())
+    assert record["options"]["reader"]["columns"] == LAB_COLUMNS
+    capsys.readouterr()
+    assert runner.main(["run", "triaxial", "--level", "test", "--strain-unit", "percent"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "give --data too" in err

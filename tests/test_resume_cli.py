@@ -146,6 +146,7 @@ def test_resume_refuses_checkpoints_of_a_run_with_other_options(tmp_path):
     proc = subprocess.run(command(tmp_path, "--resume"), cwd=ROOT, capture_output=True, text=True,
                           env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
     assert proc.returncode == 2
-    assert proc.stderr.count("\n") == 1 and "other options" in proc.stderr, proc.stderr
+    lines = messages(proc.stderr)
+    assert len(lines) == 1 and "other options" in lines[0], proc.stderr
     assert (ck_dir / "run.json").exists()
     assert main(["run", "patch", "--level", "test", "--checkpoint-every", "-1"]) == 2

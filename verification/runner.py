@@ -1,7 +1,8 @@
 """``python -m verification``: list, run and report the verification scenes.
 
     python -m verification list
-    python -m verification run SCENE|all [--level test|quick|full] [--data FILE] [--json]
+    python -m verification run SCENE|all [--level test|quick|full] [--data FILE [--strain-unit U]
+                                         [--columns MAP] [--strain-jitter TOL] [--q-zero Z]] [--json]
                                          [--resume] [--checkpoint-every N] [--keep-checkpoints]
     python -m verification report [--level quick]
 
@@ -53,6 +54,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from dlsm.errors import InputError
+from dlsm.material.triaxial_data import READER_DEFAULTS, add_reader_arguments, reader_options
 from verification.registry import SCENES, available
 from dlsm.io import jsonable, write_summary
 from verification.scene import LEVELS, RunContext, SceneResult
@@ -73,7 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run one scene, or all")
     r.add_argument("scene", help="scene name, or 'all'")
     r.add_argument("--level", choices=LEVELS, default="quick")
-    r.add_argument("--data", type=Path, default=None, help="triaxial data CSV (project format)")
+    r.add_argument("--data", type=Path, default=None,
+                   help="triaxial data CSV (the triaxial scene; read with the options below)")
+    add_reader_arguments(r)
     r.add_argument("--nu", type=float, default=None, help="Poisson ratio (patch scene)")
     r.add_argument("--solver", choices=("explicit", "implicit"), default="explicit")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -254,6 +258,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"report written: {path}")
             return 0
         options = {"nu": args.nu} if args.nu is not None else {}
+        reader = reader_options(args)
+        if args.data is not None:
+            options["reader"] = reader
+        elif reader != READER_DEFAULTS:
+            raise InputError("--strain-unit, --columns, --strain-jitter and --q-zero read the "
+                             "--data file: give --data too")
         names = list(available()) if args.scene == "all" else [args.scene]
         if args.scene != "all" and args.scene not in available():
             raise InputError(f"unknown scene '{args.scene}' (known: {', '.join(available()) or 'none'})")

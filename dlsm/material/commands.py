@@ -14,7 +14,7 @@ from dlsm.errors import InputError
 from dlsm.material.calibration import FitResult, cap_report, fit_dc
 from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import DCParams, DCSettings
-from dlsm.material.triaxial_data import Q_ZERO, STRAIN_JITTER, parse_column_map, read_triaxial_csv
+from dlsm.material.triaxial_data import add_reader_arguments, read_triaxial_csv, reader_options
 
 
 def add_fit_arguments(p: argparse.ArgumentParser) -> None:
@@ -22,19 +22,7 @@ def add_fit_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("-o", "--output", metavar="params.json", help="write the fitted parameters as JSON")
     p.add_argument("--plot", metavar="fit.png", help="plot data against fitted curves")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
-    p.add_argument("--strain-unit", choices=("fraction", "percent"), default="fraction",
-                   help="unit of eps_axial and eps_vol in the file (default fraction)")
-    p.add_argument("--columns", action="append", metavar="NAME=HEADER,...",
-                   help="read other headers: e.g. eps_axial=\"Axial strain (%%)\",q_kpa=q (NAME one of "
-                        "test_id, sigma3_kpa, eps_axial, q_kpa, eps_vol; other columns of the file are then "
-                        "ignored; may be repeated)")
-    p.add_argument("--strain-jitter", type=float, default=STRAIN_JITTER, metavar="TOL",
-                   help=f"axial-strain back-steps up to TOL (fraction) are dropped as logger jitter, "
-                        f"larger ones refused as unloading (default {STRAIN_JITTER:g}; 0: every reading must increase)")
-    p.add_argument("--q-zero", choices=Q_ZERO, default="keep",
-                   help="keep: q as measured, a seating load at the first reading is taken up by the fit's "
-                        "start offset (default); first: subtract each test's first q reading (a load cell "
-                        "not zeroed before shearing)")
+    add_reader_arguments(p)
     p.add_argument("--no-refine", action="store_true", help="keep the closed-form estimate (no least-squares refinement)")
 
 
@@ -54,22 +42,8 @@ def _table(res: FitResult, caps: list[dict]) -> str:
     return "\n".join(out)
 
 
-def _column_map(options: list[str] | None) -> dict[str, str] | None:
-    """The --columns occurrences merged into one mapping (None when the option is absent)."""
-    if not options:
-        return None
-    out: dict[str, str] = {}
-    for text in options:
-        for name, header in parse_column_map(text).items():
-            if out.get(name, header) != header:
-                raise InputError(f"--columns: {name} is mapped twice ({out[name]!r} and {header!r})")
-            out[name] = header
-    return out
-
-
 def run_fit(args: argparse.Namespace) -> int:
-    tests = read_triaxial_csv(args.data, strain_unit=args.strain_unit, columns=_column_map(args.columns),
-                              strain_jitter=args.strain_jitter, q_zero=args.q_zero,
+    tests = read_triaxial_csv(args.data, **reader_options(args),
                               warn=lambda m: print(f"dlsm fit: warning: {m}", file=sys.stderr))
     try:
         res = fit_dc(tests, refine=not args.no_refine, source=str(args.data))

@@ -60,6 +60,9 @@ SIGMA3_TOL = 0.03  # relative spread of sigma3 allowed within one test (and to c
 STRAIN_JITTER = 1e-5  # largest axial-strain back-step (fraction) dropped as measurement jitter (module docstring)
 STRAIN_JITTER_MAX = 1e-3  # a back-step of 0.1 % strain is an unload-reload loop, never jitter
 Q_ZERO = ("keep", "first")  # q as measured, or less each test's first reading (module docstring)
+# read_triaxial_csv's reading options when none is given (as reader_options returns them)
+READER_DEFAULTS = {"strain_unit": "fraction", "columns": None, "strain_jitter": STRAIN_JITTER,
+                   "q_zero": "keep"}
 _LISTED_LINES = 5  # dropped lines named in a warning
 
 
@@ -139,6 +142,39 @@ def _check_columns(columns: Mapping[str, str]) -> dict[str, str]:
 
 def _split(line: str) -> list[str]:
     return [f.strip() for f in next(csv.reader([line], skipinitialspace=True))]
+
+
+def add_reader_arguments(p) -> None:
+    """The reader's options on an argparse parser (``dlsm fit`` and ``verification run --data``);
+    :func:`reader_options` turns the parsed values into read_triaxial_csv's keywords."""
+    p.add_argument("--strain-unit", choices=("fraction", "percent"), default="fraction",
+                   help="unit of eps_axial and eps_vol in the file (default fraction)")
+    p.add_argument("--columns", action="append", metavar="NAME=HEADER,...",
+                   help="read other headers: e.g. eps_axial=\"Axial strain (%%)\",q_kpa=q (NAME one of "
+                        "test_id, sigma3_kpa, eps_axial, q_kpa, eps_vol; other columns of the file are then "
+                        "ignored; may be repeated)")
+    p.add_argument("--strain-jitter", type=float, default=STRAIN_JITTER, metavar="TOL",
+                   help=f"axial-strain back-steps up to TOL (fraction) are dropped as logger jitter, "
+                        f"larger ones refused as unloading (default {STRAIN_JITTER:g}; 0: every reading must increase)")
+    p.add_argument("--q-zero", choices=Q_ZERO, default="keep",
+                   help="keep: q as measured, a seating load at the first reading is taken up by the fit's "
+                        "start offset (default); first: subtract each test's first q reading (a load cell "
+                        "not zeroed before shearing)")
+
+
+def reader_options(args) -> dict:
+    """read_triaxial_csv's keywords from the options of :func:`add_reader_arguments` (the
+    --columns occurrences merged into one mapping, None when absent)."""
+    columns = None
+    if args.columns:
+        columns = {}
+        for text in args.columns:
+            for name, header in parse_column_map(text).items():
+                if columns.get(name, header) != header:
+                    raise InputError(f"--columns: {name} is mapped twice ({columns[name]!r} and {header!r})")
+                columns[name] = header
+    return {"strain_unit": args.strain_unit, "columns": columns,
+            "strain_jitter": args.strain_jitter, "q_zero": args.q_zero}
 
 
 def read_triaxial_csv(

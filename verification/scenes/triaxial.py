@@ -388,7 +388,7 @@ def _size_study(ctx: RunContext, lv: Level, params: DCParams, settings: DCSettin
 def run(ctx: RunContext) -> SceneResult:
     lv = LEVELS[ctx.level]
     data = Path(ctx.data_path) if ctx.data_path is not None else DEFAULT_DATA
-    tests_all = read_triaxial_csv(data)
+    tests_all = read_triaxial_csv(data, **ctx.options.get("reader", {}))  # runner: --data's options
     fit = fit_dc(tests_all, source=str(data))
     params, settings = fit.params, SCENE_SETTINGS
     # one test per pressure (the first), in increasing sigma3; at `test` the lowest and highest
