@@ -131,3 +131,15 @@ def test_hyperbola_fit_exact():
     q = e / (2e-6 + 3e-4 * e)
     a, b, e0 = fit_hyperbola(e, q, fit_offset=True)
     assert a == pytest.approx(2e-6, rel=1e-6) and b == pytest.approx(3e-4, rel=1e-6) and abs(e0) < 1e-9
+
+
+def test_refinement_at_the_edge_of_the_parameter_range_keeps_the_estimate():
+    """A material at the top of DCParams' K range (1e6, which DCParams accepts): the
+    refinement's trial points step past it (its Jacobian's forward difference in ln K), and a
+    trial out of range is the optimiser's business, not bad input: the fit returns the data's
+    parameters instead of refusing them."""
+    import dataclasses
+
+    p = dataclasses.replace(TABLE1["II"], K=1.0e6)
+    r = fit_dc(table1_tests(p), refine=True)  # exact curves: the estimate is K = 1e6 itself
+    assert r.params.K == pytest.approx(1.0e6, rel=5e-3)  # exact data: the round trip's 0.5 %

@@ -317,7 +317,7 @@ def _refine_q(tests, per, start: DCParams, offsets, cost0, fit_offset):
     th0 = np.clip(th0, lo, hi)
     try:
         r = least_squares(res, th0, bounds=(lo, hi), x_scale="jac", xtol=1e-12, ftol=1e-12)
-    except (ValueError, FloatingPointError):
+    except (ValueError, FloatingPointError, InputError):  # InputError: a trial left DCParams' range
         return start, offsets, cost0
     p, offs = unpack(r.x)
     c1 = float(np.sum(res(r.x)[: -len(tests)] ** 2))  # the curves' misfit alone decides
@@ -345,7 +345,7 @@ def _refine_v(tests, per, start: DCParams, offsets, cost0):
     try:
         r = least_squares(res, th0, bounds=([-np.inf, -np.inf, -np.inf], [np.inf, np.inf, dmax]),
                           x_scale="jac", xtol=1e-12, ftol=1e-12)
-    except (ValueError, FloatingPointError):
+    except (ValueError, FloatingPointError, InputError):  # InputError: a trial left DCParams' range
         return start, cost0
     c1 = float(np.sum(res(r.x) ** 2))
     if c1 < cost0:
