@@ -53,16 +53,16 @@ def kernel_times(particles: int, repeat: int) -> list[tuple[str, float]]:
 
     with ops.threads_for(st):
         t("local strain rate", lambda: ops.local_strain(st, st.v, st.strain))
-        t("surface stress share", lambda: ops._surface_pass(st, st.strain, st.dt, inc,
+        t("surface stress share", lambda: ops.surface_pass(st, st.strain, st.dt, inc,
                                                              st.surface_stress))
         if st.volumetric:
-            t("volumetric stress", lambda: ops._volumetric_pass(st, st.strain, st.dt, inc, st.pvol))
-        t("bond forces", lambda: ops._bond_pass(st, st.v, st.strain, st.bforce, st.dt, inc,
+            t("volumetric stress", lambda: ops.volumetric_pass(st, st.strain, st.dt, inc, st.pvol))
+        t("bond forces", lambda: ops.bond_pass(st, st.v, st.strain, st.bforce, st.dt, inc,
                                                 st.settings.fracture, st.just_broken))
         for name, stress, dc in (("particles (force+integrate)", False, False),
                                  ("particles (+stress)", True, False),
                                  ("particles (+stress+DC)", True, True)):
-            t(name, lambda stress=stress, dc=dc: ops._particles(
+            t(name, lambda stress=stress, dc=dc: ops.particle_pass(
                 st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
                 st.vscale, do_stress=stress, do_dc=dc, do_integrate=True, chi=st.settings.chi,
                 dt=st.dt))

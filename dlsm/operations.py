@@ -9,7 +9,10 @@ kernels (:mod:`dlsm.kernels.step`), used by the explicit and the implicit solver
   E_t, nu_t and the spring constants per particle, without motion;
 - :func:`internal_force`: the total-form force of a displacement field with the current
   stiffnesses (the linear operator -K u the implicit solver's K is the Jacobian of);
-- :func:`unbalanced_ratio`, energies, and :func:`dense_stiffness` (small lattices).
+- :func:`unbalanced_ratio`, energies, and :func:`dense_stiffness` (small lattices);
+- the passes these are made of (:func:`local_strain`, :func:`surface_pass`,
+  :func:`volumetric_pass`, :func:`bond_pass`, :func:`particle_pass`), each one kernel call,
+  public for the per-pass benchmark (benchmarks/bench_kernels.py).
 
 SI units, tension positive (see :mod:`dlsm.kernels`).
 """
@@ -42,10 +45,10 @@ def threads_for(st: State):
         numba.set_num_threads(threads)
 
 
-def _particles(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.ndarray,
-               stress: np.ndarray, surface: np.ndarray, pvol: np.ndarray, vscale: np.ndarray, *,
-               do_stress: bool, do_dc: bool, do_integrate: bool, chi: float = 0.0,
-               dt: float = 0.0) -> None:
+def particle_pass(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.ndarray,
+                  stress: np.ndarray, surface: np.ndarray, pvol: np.ndarray, vscale: np.ndarray, *,
+                  do_stress: bool, do_dc: bool, do_integrate: bool, chi: float = 0.0,
+                  dt: float = 0.0) -> None:
     """The per-particle pass (kernels.step.particle_update) over the live entry geometry:
     force = fext + bond forces (+ the volumetric energy's force from ``pvol``); with do_stress
     the fabric stress (+ surface share, + pvol), with do_dc the DC update of E_t, nu_t, k_n,
@@ -64,7 +67,7 @@ def _particles(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.ndarra
         st.kv_p[st.cracked] = 0.0  # a cracked particle's volumetric energy stays released
 
 
-def _bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarray,
+def bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarray,
                scale: float, incremental: bool, fracture: bool, just_broken: np.ndarray) -> int:
     """Bond forces (kernels.step.bond_forces) from ``field`` and the local ``strain``;
     returns the number of bonds that broke."""
@@ -82,7 +85,7 @@ def local_strain(st: State, field: np.ndarray, out: np.ndarray) -> np.ndarray:
     return out
 
 
-def _surface_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
+def surface_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
                   surface: np.ndarray) -> None:
     """The surface particles' stress share (dlsm.surface)."""
     t = st.surface
@@ -90,7 +93,7 @@ def _surface_pass(st: State, strain: np.ndarray, scale: float, incremental: bool
                                incremental, surface)
 
 
-def _volumetric_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
+def volumetric_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
                      pvol: np.ndarray) -> None:
     """P (+)= K_v eps_v of the strain (the volumetric model only)."""
     if st.volumetric:
@@ -106,13 +109,13 @@ def explicit_step(st: State, do_dc: bool, do_stress: bool) -> int:
     field = st.v if inc else st.u
     scale = st.dt if inc else 1.0
     local_strain(st, field, st.strain)
-    _surface_pass(st, st.strain, scale, inc, st.surface_stress)
-    _volumetric_pass(st, st.strain, scale, inc, st.pvol)  # Eq. 11's increment, for P
-    broken = _bond_pass(st, field, st.strain, st.bforce, scale, inc, st.settings.fracture,
+    surface_pass(st, st.strain, scale, inc, st.surface_stress)
+    volumetric_pass(st, st.strain, scale, inc, st.pvol)  # Eq. 11's increment, for P
+    broken = bond_pass(st, field, st.strain, st.bforce, scale, inc, st.settings.fracture,
                         st.just_broken)
     if broken:
         release_broken(st)
-    _particles(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
+    particle_pass(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
                st.vscale, do_stress=do_stress or do_dc, do_dc=do_dc, do_integrate=True,
                chi=st.settings.chi, dt=st.dt)
     st.steps += 1
@@ -141,15 +144,15 @@ def add_increment(st: State, du: np.ndarray) -> None:
     share; the force sum and stress are left to :func:`update_stress_and_tangent`."""
     st.u += du
     strain = local_strain(st, du, np.zeros_like(st.strain))
-    _surface_pass(st, strain, 1.0, True, st.surface_stress)
-    _volumetric_pass(st, strain, 1.0, True, st.pvol)
-    _bond_pass(st, du, strain, st.bforce, 1.0, True, False, st.just_broken)
+    surface_pass(st, strain, 1.0, True, st.surface_stress)
+    volumetric_pass(st, strain, 1.0, True, st.pvol)
+    bond_pass(st, du, strain, st.bforce, 1.0, True, False, st.just_broken)
 
 
 def update_stress_and_tangent(st: State, dc: bool) -> None:
     """force = f_ext + bond forces and the fabric stress (Eq. 24) of the current bond forces;
     with ``dc`` also E_t, nu_t, k_n, k_s per placed particle (Eqs. 2-10, 12, 20). No motion."""
-    _particles(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
+    particle_pass(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
                st.vscale, do_stress=True, do_dc=dc, do_integrate=False)
 
 
@@ -184,9 +187,9 @@ def internal_force(st: State, u: np.ndarray, work: ForceWork | None = None) -> n
     u = np.ascontiguousarray(u, dtype=float)
     local_strain(st, u, w.strain)
     w.bforce[:] = 0.0  # bonds that are not active keep zero force
-    _bond_pass(st, u, w.strain, w.bforce, 1.0, False, False, w.just_broken)
-    _volumetric_pass(st, w.strain, 1.0, False, w.pvol)
-    _particles(st, w.bforce, w.fext, w.force, w.stress, w.surface, w.pvol, w.vscale,
+    bond_pass(st, u, w.strain, w.bforce, 1.0, False, False, w.just_broken)
+    volumetric_pass(st, w.strain, 1.0, False, w.pvol)
+    particle_pass(st, w.bforce, w.fext, w.force, w.stress, w.surface, w.pvol, w.vscale,
                do_stress=False, do_dc=False, do_integrate=False)
     return w.force
 
