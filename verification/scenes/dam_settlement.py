@@ -109,7 +109,8 @@ TOLERANCES = {
 # explicit run's own convergence tolerance, measured in the same run (metric: the excess over it)
 AGREEMENT = Tolerance(0.0, "implicit and explicit solve the same lattice: their peak settlements "
                       "may differ by at most the explicit run's own convergence tolerance (its last "
-                      "particle-size step plus its increment doubling, both measured in this run)")
+                      "particle-size step plus both runs' increment error from doubling the "
+                      "explicit increments, both measured in this run)")
 
 
 def _log(msg: str) -> None:
@@ -337,9 +338,10 @@ def run(ctx: RunContext) -> SceneResult:
         me, mi = e["cmp"]["settlement_max_rel_error"], i["cmp"]["settlement_max_rel_error"]
         ex = by_solver["explicit"]
         # the explicit run's own convergence tolerance: how much its metric still moves in the
-        # last particle-size step of the study, plus how much its peak moves when the increments
-        # per layer are doubled (measured at the study's middle size: the explicit DC update is
-        # first order in the increment)
+        # last particle-size step of the study, plus the increment error of both runs: the
+        # explicit one from doubling its increments per layer (measured at the study's middle
+        # size; Richardson for the trapezoidal scheme, second order: e = 4/3 |u_n - u_2n|),
+        # the implicit one, with N_SUB's increments, (N_SUB explicit / implicit)^2 of it
         size_step = (abs(ex[-1]["cmp"]["settlement_max_rel_error"] - ex[-2]["cmp"]["settlement_max_rel_error"])
                      if len(ex) >= 2 else float("nan"))
         mid = ex[len(ex) // 2]
@@ -347,13 +349,15 @@ def run(ctx: RunContext) -> SceneResult:
         fine = dlsm_run(mid["size_m"], False, "explicit", SLICE_PARTICLES[ctx.level], ctx.checkpoint,
                         n_sub=2 * N_SUB["explicit"])
         inc_step = agreement(fine, mid)["settlement_max_rel_diff"]
-        own = size_step + inc_step
+        inc_err = 4.0 / 3.0 * inc_step * (1.0 + (N_SUB["explicit"] / N_SUB["implicit"]) ** 2)
+        own = size_step + inc_err
         diff = agreement(i, e)
         metrics["implicit_vs_explicit"] = {
             "size_m": e["size_m"], "settlement_max_rel_error_explicit": me,
             "settlement_max_rel_error_implicit": mi, "metric_rel_diff": abs(mi - me) / me, **diff,
             "explicit_size_step_settlement_max_rel_error": size_step,
             "explicit_increment_step_settlement_max_rel_diff": inc_step,
+            "increment_error_both_runs": inc_err,
             "explicit_tolerance": own,
             "within_explicit_tolerance": bool(diff["settlement_max_rel_diff"] <= own),
             "wall_s_explicit": e["wall_s"], "wall_s_implicit": i["wall_s"]}
@@ -361,7 +365,7 @@ def run(ctx: RunContext) -> SceneResult:
         metrics["implicit_vs_explicit_beyond_tolerance"] = max(0.0, diff["settlement_max_rel_diff"] - own)
         _log(f"implicit vs explicit (h = {e['size_m']:g} m): settlement_max_rel_error {mi:.4f} vs {me:.4f}, "
              f"peaks {diff['settlement_max_rel_diff']:.4f} apart; explicit's own tolerance {own:.4f} "
-             f"(size step {size_step:.4f} + increment doubling {inc_step:.4f})")
+             f"(size step {size_step:.4f} + both runs' increment error {inc_err:.4f})")
     tols = dict(TOLERANCES)
     if len(by_solver) == 2:
         tols["implicit_vs_explicit_beyond_tolerance"] = AGREEMENT

@@ -98,7 +98,11 @@ def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints)
     """sigma_xx (Pa) per particle row along the monitoring line, and run figures."""
     t0 = time.perf_counter()
     lat = build_lattice(scene, h)
-    st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings())
+    # the paper's lattice (Eqs. 12, 20; k_s < 0 at nu 0.3): linear elastic, one modulus and no
+    # fracture, where it is stable (docs/measurements.md: uniform-stiffness limits), and the
+    # paper's own model of its own scene; the volumetric lattice's surface layer reads the notch
+    # line 0.8 % higher at quick (docs/measurements.md, per-scene accuracy)
+    st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings(shear_model="paper"))
     res = solve_linear(st, notch_conditions(lat), solver,
                        **ck(f"h{h * 1e3:.4g}mm" + ("" if solver == "explicit" else "_implicit")))
     idx = lat.sets["monitor"]
