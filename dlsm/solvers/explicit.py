@@ -233,7 +233,9 @@ class QuasiStaticSettings:
     increment (hitting it is recorded and warned about, never silent); ramp_steps: steps over
     which an increment's displacement controls and load factors go from their old to their new
     values (loads in up to LOAD_RAMP_LEVELS equal stages); mass_scaling: scale inertial masses
-    (always reported in the history).
+    (always reported in the history); warn_at_cap: warn on stderr when an increment hits
+    max_steps (False for a caller that relaxes in chunks of max_steps and judges convergence
+    itself, as dam-seismic does; the history records it either way).
 
     dc_scheme (Duncan-Chang states): "trapezoidal" (default) takes each increment twice:
     relaxed with the tangent at the equilibrium it starts from (the predictor), then again from
@@ -253,6 +255,7 @@ class QuasiStaticSettings:
     ramp_steps: int = 100
     mass_scaling: bool = True
     dc_scheme: str = "trapezoidal"
+    warn_at_cap: bool = True
 
     def __post_init__(self) -> None:
         if self.dc_scheme not in ("trapezoidal", "euler", "step"):
@@ -370,7 +373,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
             hist.append(st, cond, sets, label=incr.label or f"increment {k + 1}", steps=done,
                         ratio=res.ratio, converged=res.converged, broken=done_broken,
                         mass_scaling=ms, dt=st.dt)
-            if not res.converged:
+            if not res.converged and settings.warn_at_cap:
                 bar.close()
                 sys.stderr.write(f"dlsm: warning: {hist.label[-1]} stopped at the step cap "
                                  f"({done} steps) with unbalanced-force ratio {res.ratio:.2e} "

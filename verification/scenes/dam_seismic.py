@@ -146,8 +146,8 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
                    "checkpoint_every_steps": kw.get("checkpoint_every_steps", 0), "resume": resume}
         last = {name: getattr(st, name).copy() for name in LAST_FINITE}
         try:
-            hist = ex.quasi_static(st, cond, [inc], ex.QuasiStaticSettings(tol=TOL, max_steps=n, dc_scheme=DC_SCHEME),
-                                   progress=False, **kwj)
+            qs = ex.QuasiStaticSettings(tol=TOL, max_steps=n, dc_scheme=DC_SCHEME, warn_at_cap=False)
+            hist = ex.quasi_static(st, cond, [inc], qs, progress=False, **kwj)
         except FloatingPointError as exc:
             # a mechanism under way (bonds breaking in this stage, far from equilibrium): its
             # fast motion outran the mass-scaled step; the stage is a collapse, reported from
