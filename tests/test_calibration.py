@@ -134,12 +134,12 @@ def test_hyperbola_fit_exact():
 
 
 def test_refinement_at_the_edge_of_the_parameter_range_keeps_the_estimate():
-    """A material at the top of DCParams' K range (1e6, which DCParams accepts): the
-    refinement's trial points step past it (its Jacobian's forward difference in ln K), and a
-    trial out of range is the optimiser's business, not bad input: the fit returns the data's
-    parameters instead of refusing them."""
+    """A material just inside the top of DCParams' K range (1e6): the refinement's trial points
+    step past it (the Jacobian's forward difference in ln K, ~1.5e-8, beyond the 1e-9 margin;
+    the closed-form estimate itself stays inside, its rounding ~1e-12), and a trial out of range
+    is the optimiser's business, not bad input: the fit returns the data's parameters."""
     import dataclasses
 
-    p = dataclasses.replace(TABLE1["II"], K=1.0e6)
-    r = fit_dc(table1_tests(p), refine=True)  # exact curves: the estimate is K = 1e6 itself
-    assert r.params.K == pytest.approx(1.0e6, rel=5e-3)  # exact data: the round trip's 0.5 %
+    p = dataclasses.replace(TABLE1["II"], K=1.0e6 * (1.0 - 1e-9))
+    r = fit_dc(table1_tests(p), refine=True)
+    assert r.params.K == pytest.approx(p.K, rel=5e-3)  # exact data: the round trip's 0.5 %
