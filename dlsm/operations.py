@@ -27,6 +27,7 @@ import numba
 import numpy as np
 
 from dlsm.kernels import diagnostics, step
+from dlsm.surface import surface_tangent
 
 if TYPE_CHECKING:
     from dlsm.state import State
@@ -63,8 +64,10 @@ def particle_pass(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.nda
         st.dof_fixed, st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface,
         do_stress, do_dc, do_integrate, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
         st.ks_p, st.dc_flags, st.volumetric, vforce, pvol, st.kv_p)
-    if do_dc and st.volumetric:
-        st.kv_p[st.cracked] = 0.0  # a cracked particle's volumetric energy stays released
+    if do_dc and st.is_dc:
+        surface_tangent(st)  # a surface particle's tangent from its interior neighbours
+        if st.volumetric:
+            st.kv_p[st.cracked] = 0.0  # a cracked particle's volumetric energy stays released
 
 
 def bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarray,

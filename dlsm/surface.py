@@ -40,11 +40,34 @@ FULL_MASK = int(np.bitwise_or.reduce(np.int64(1) << _bit(STENCIL)))
 
 @dataclass
 class SurfaceTables:
-    """code (N,) int32 into the tables (0: full stencil); a, b (T,6,6) per unit k_n, k_s."""
+    """code (N,) int32 into the tables (0: full stencil); a, b (T,6,6) per unit k_n, k_s.
+    The surface particles' interior neighbours (over active bonds), for the DC tangent of
+    :func:`surface_tangent`: ``tangent_to`` (S,) the surface particles that have any,
+    ``inner_row`` / ``inner_col`` (M,) pairs (position in tangent_to, interior neighbour),
+    ``inner_count`` (S,)."""
 
     code: np.ndarray
     a: np.ndarray
     b: np.ndarray
+    tangent_to: np.ndarray
+    inner_row: np.ndarray
+    inner_col: np.ndarray
+    inner_count: np.ndarray
+
+
+def surface_tangent(st) -> None:
+    """A surface particle's Duncan-Chang tangent (E_t, nu_t, k_n, k_s, K_v) becomes the mean of
+    its interior neighbours' (where it has any). Its own stress read-out is not traction
+    consistent: at a loaded face it reads about half the applied pressure normal to the face and
+    falls to the tensile floor along a triaxial shear, so its own tangent would put the face
+    layer at failure early (docs/measurements.md, the volumetric model)."""
+    t = st.surface
+    if t.tangent_to.size == 0:
+        return
+    for name in ("E_t", "nu_t", "kn_p", "ks_p", "kv_p"):
+        a = getattr(st, name)
+        a[t.tangent_to] = np.bincount(t.inner_row, weights=a[t.inner_col],
+                                      minlength=t.tangent_to.size) / t.inner_count
 
 
 def stress_share(offsets: np.ndarray, h: float, volume: float) -> tuple[np.ndarray, np.ndarray]:
@@ -91,4 +114,10 @@ def surface_tables(st) -> SurfaceTables:
     b = np.zeros((uniq.size + 1, 6, 6))
     for t, m in enumerate(uniq, start=1):
         a[t], b[t] = _share_of_mask(int(m), h, vol)
-    return SurfaceTables(code, a, b)
+    # surface particle -> its interior neighbours over live entries
+    rows = np.repeat(np.arange(N), np.diff(st.nbr_ptr))
+    cols = np.asarray(st.nbr_idx, dtype=np.int64)
+    ok = (st.cgeo[:, 3] != 0.0) & (code[rows] != 0) & (code[cols] == 0)
+    tangent_to, inner_row = np.unique(rows[ok], return_inverse=True)
+    inner_count = np.bincount(inner_row, minlength=tangent_to.size).astype(float)
+    return SurfaceTables(code, a, b, tangent_to, inner_row.astype(np.int64), cols[ok], inner_count)

@@ -42,9 +42,17 @@ def test_particle_tangent_matches_the_material_model():
     s1, s3 = principal_material_kpa(st.stress_tensor())
     ref = tangent_moduli(s1, s3, TABLE1["I"], SETTINGS)
     # the kernel's update ran with these very stresses: the same numbers, up to the
-    # closed-form vs LAPACK eigenvalues (1e-9 relative)
-    assert np.allclose(st.E_t, ref.E_t_kpa * 1e3, rtol=1e-9, atol=0)
-    assert np.allclose(st.nu_t, ref.nu_t, rtol=1e-9, atol=1e-12)
+    # closed-form vs LAPACK eigenvalues (1e-9 relative), at every interior particle; a surface
+    # particle has the mean of its interior neighbours' (dlsm.surface.surface_tangent)
+    t = st.surface
+    inner = t.code == 0
+    assert inner.sum() == 4 ** 3
+    assert np.allclose(st.E_t[inner], ref.E_t_kpa[inner] * 1e3, rtol=1e-9, atol=0)
+    assert np.allclose(st.nu_t[inner], ref.nu_t[inner], rtol=1e-9, atol=1e-12)
+    for name, own in (("E_t", ref.E_t_kpa * 1e3), ("nu_t", ref.nu_t)):
+        mean = np.bincount(t.inner_row, weights=own[t.inner_col]) / t.inner_count
+        assert np.allclose(getattr(st, name)[t.tangent_to], mean, rtol=1e-9, atol=1e-12), name
+    assert t.tangent_to.size == 6 ** 3 - 4 ** 3 - 8  # every surface particle but the corners
     assert np.ptp(st.E_t) > 0.1 * np.max(st.E_t)  # the stiffness did vary over the cube
 
 
@@ -79,11 +87,14 @@ def test_drained_triaxial_converges_to_the_material_point_curve():
     # The cube's error is the lattice's boundary layer: its surface particles (half a face
     # particle's volumetric traction rests on the second layer, the pair springs lack bonds)
     # follow another stress path than the homogeneous one, a share ~1/n of the cube; the
-    # increments' error (trapezoidal, second order) is far smaller. First order in 1/n: the
-    # error at n = 8 is half that at n = 4 (0.6 allows for the O(1/n^2) term).
+    # increments' error (trapezoidal, second order) is far smaller. With the surface
+    # particles' tangent from their interior neighbours the error falls more slowly than 1/n
+    # (measured 0.137 / 0.113 / 0.096 / 0.071 at n = 4 / 6 / 8 / 12, order ~0.7: at n = 4 the
+    # 56 surface particles take the tangent of 8 interior ones): it must fall, and at n = 8
+    # stay far from the stress path's own scale.
     e4, e8 = triaxial_q_error(4), triaxial_q_error(8)
-    assert e8 < 0.6 * e4
-    assert e8 < 0.2  # 1/n of the cube at n = 8, far from the stress path's own scale
+    assert e8 < 0.8 * e4  # (4/8)^0.7 = 0.62, with room for the relaxation tolerance
+    assert e8 < 0.15
 
 
 def test_closed_form_principal_stresses_match_the_contract_conversion():

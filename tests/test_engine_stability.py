@@ -169,12 +169,29 @@ def test_paper_lattice_cube_at_the_same_nu_does_not_run():
     assert not ok
 
 
+def _broken_cube(model: str):
+    """A 6^3 elastic cube at nu 0.42 with 20 % of its bonds broken at random (seed 0), rollers
+    on three faces, 1 MPa on x1."""
+    lat = cubic_box_lattice((6, 6, 6), 1e-3)
+    st = new_state(lat, ElasticMaterial(30e9, 0.42), 2450.0, EngineSettings(shear_model=model))
+    st.bond_state[np.random.default_rng(0).random(lat.n_bonds) < 0.2] = BOND_BROKEN
+    st.refresh_geometry()
+    c = Conditions(lat)
+    for a in range(3):
+        c.roller(measure.face_pair(a)[0], a)
+    c.pressure("x1", 1e6)
+    return st, c
+
+
 def test_implicit_solver_refuses_the_indefinite_paper_lattice():
-    # The 6^3 rockfill-I cube at 300 kPa with nu up to 0.42 in the paper's lattice: with k_s < 0
-    # and the DC contrast the tangent turns indefinite, which GMRES and LU solve as readily as a
-    # stable one; the solution is refused, not returned
+    # The paper's lattice with k_s < 0 (nu 0.42) and broken bonds turns indefinite (this seed:
+    # negative curvature), which GMRES and LU solve as readily as a stable one; the solution is
+    # refused, not returned. The volumetric lattice solves the same cube.
+    st, c = _broken_cube("paper")
     with pytest.raises(FloatingPointError, match="indefinite"):
-        dc_cube("implicit", "paper")
+        im.quasi_static(st, c, [Increment()], im.ImplicitSettings(tol=1e-9), progress=False)
+    st, c = _broken_cube("volumetric")
+    assert all(im.quasi_static(st, c, [Increment()], im.ImplicitSettings(tol=1e-9), progress=False).converged)
     # the paper's lattice with uniform stiffness at nu = 0.3 (stable) solves as before
     lat = cubic_box_lattice((5, 5, 5), 1e-3)
     st = new_state(lat, ElasticMaterial(30e9, 0.3), 2450.0, EngineSettings(shear_model="paper"))
