@@ -165,6 +165,19 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
 
 
 @numba.njit(inline="always", **JIT)
+def _clear_row(i, ptr, cols, vals):
+    """Zero particle i's block row (its cnt 3x3 blocks from vals[base]); returns
+    (lo, hi, cnt, base, pi), pi the position of its diagonal block in the row."""
+    lo = ptr[i]
+    hi = ptr[i + 1]
+    cnt = hi - lo
+    base = 9 * lo
+    for t in range(9 * cnt):
+        vals[base + t] = 0.0
+    return lo, hi, cnt, base, _block_pos(cols, lo, hi, i) - lo
+
+
+@numba.njit(inline="always", **JIT)
 def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
     """Eliminate the restrained dofs from particle i's block row (cnt blocks from vals[base],
     its diagonal block at position pi): a fixed row becomes unit times the identity, a fixed
@@ -201,13 +214,7 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, vol
     prescribed values to the right-hand side). All False gives K itself."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
-        lo = ptr[i]
-        hi = ptr[i + 1]
-        cnt = hi - lo
-        base = 9 * lo
-        for t in range(9 * cnt):
-            vals[base + t] = 0.0
-        pi = _block_pos(cols, lo, hi, i) - lo
+        lo, hi, cnt, base, pi = _clear_row(i, ptr, cols, vals)
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
             lam = cgeo[k, 3]
             if lam == 0.0:
@@ -335,13 +342,7 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, kv_p, kv_
     stiffness_values."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
-        lo = ptr[i]
-        hi = ptr[i + 1]
-        cnt = hi - lo
-        base = 9 * lo
-        for t in range(9 * cnt):
-            vals[base + t] = 0.0
-        pi = _block_pos(cols, lo, hi, i) - lo
+        lo, hi, cnt, base, pi = _clear_row(i, ptr, cols, vals)
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
             if cgeo[k, 3] == 0.0:
                 continue
