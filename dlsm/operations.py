@@ -71,7 +71,7 @@ def particle_pass(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.nda
 
 
 def bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarray,
-               scale: float, incremental: bool, fracture: bool, just_broken: np.ndarray) -> int:
+              scale: float, incremental: bool, fracture: bool, just_broken: np.ndarray) -> int:
     """Bond forces (kernels.step.bond_forces) from ``field`` and the local ``strain``;
     returns the number of bonds that broke."""
     bcode, btab = st.bond_geometry()
@@ -89,7 +89,7 @@ def local_strain(st: State, field: np.ndarray, out: np.ndarray) -> np.ndarray:
 
 
 def surface_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
-                  surface: np.ndarray) -> None:
+                 surface: np.ndarray) -> None:
     """The surface particles' stress share (dlsm.surface)."""
     t = st.surface
     step.surface_stress_update(t.code, t.a, t.b, st.active, st.kn_p, st.ks_p, strain, scale,
@@ -97,7 +97,7 @@ def surface_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
 
 
 def volumetric_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
-                     pvol: np.ndarray) -> None:
+                    pvol: np.ndarray) -> None:
     """P (+)= K_v eps_v of the strain (the volumetric model only)."""
     if st.volumetric:
         step.volumetric_stress(strain, st.kv_p, st.active, scale, incremental, pvol)
@@ -115,12 +115,12 @@ def explicit_step(st: State, do_dc: bool, do_stress: bool) -> int:
     surface_pass(st, st.strain, scale, inc, st.surface_stress)
     volumetric_pass(st, st.strain, scale, inc, st.pvol)  # Eq. 11's increment, for P
     broken = bond_pass(st, field, st.strain, st.bforce, scale, inc, st.settings.fracture,
-                        st.just_broken)
+                       st.just_broken)
     if broken:
         release_broken(st)
     particle_pass(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
-               st.vscale, do_stress=do_stress or do_dc, do_dc=do_dc, do_integrate=True,
-               chi=st.settings.chi, dt=st.dt)
+                  st.vscale, do_stress=do_stress or do_dc, do_dc=do_dc, do_integrate=True,
+                  chi=st.settings.chi, dt=st.dt)
     st.steps += 1
     st.time += st.dt
     return broken
@@ -156,7 +156,7 @@ def update_stress_and_tangent(st: State, dc: bool) -> None:
     """force = f_ext + bond forces and the fabric stress (Eq. 24) of the current bond forces;
     with ``dc`` also E_t, nu_t, k_n, k_s per placed particle (Eqs. 2-10, 12, 20). No motion."""
     particle_pass(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
-               st.vscale, do_stress=True, do_dc=dc, do_integrate=False)
+                  st.vscale, do_stress=True, do_dc=dc, do_integrate=False)
 
 
 @dataclass
@@ -193,7 +193,7 @@ def internal_force(st: State, u: np.ndarray, work: ForceWork | None = None) -> n
     bond_pass(st, u, w.strain, w.bforce, 1.0, False, False, w.just_broken)
     volumetric_pass(st, w.strain, 1.0, False, w.pvol)
     particle_pass(st, w.bforce, w.fext, w.force, w.stress, w.surface, w.pvol, w.vscale,
-               do_stress=False, do_dc=False, do_integrate=False)
+                  do_stress=False, do_dc=False, do_integrate=False)
     return w.force
 
 

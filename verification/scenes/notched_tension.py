@@ -211,8 +211,8 @@ def run(ctx: RunContext) -> SceneResult:
     # bonds within 2 h of a gripped face: the rigid grips hold the halves' rotation, and the
     # corner where the ligament's load path meets a grip concentrates stress; what breaks there
     # is the boundary condition's, reported as grip_broken_fraction, not part of the crack
-    at_grip = (mid[:, 0] < 2 * h) | (mid[:, 0] > L - 2 * h) if mid.size else np.zeros(0, bool)
-    grip_frac = float(np.mean(at_grip)) if mid.size else 0.0
+    at_grip = (mid[:, 0] < 2 * h) | (mid[:, 0] > L - 2 * h)
+    grip_frac = float(np.mean(at_grip)) if at_grip.size else 0.0
     crack = mid[~at_grip]
     if crack.size:
         rms = float(np.sqrt(np.mean((crack[:, 0] - xn) ** 2)))
