@@ -56,7 +56,7 @@ def kernel_times(particles: int, repeat: int) -> list[tuple[str, float]]:
         t("surface stress share", lambda: ops.surface_pass(st, st.strain, st.dt, inc,
                                                              st.surface_stress))
         if st.volumetric:
-            t("volumetric stress", lambda: ops.volumetric_pass(st, st.strain, st.dt, inc, st.pvol))
+            t("volumetric stress", lambda: ops.volumetric_pass(st, st.v, st.strain, st.dt, inc, st.pvol, st.cell_p))
         t("bond forces", lambda: ops.bond_pass(st, st.v, st.strain, st.bforce, st.dt, inc,
                                                 st.settings.fracture, st.just_broken))
         for name, stress, dc in (("particles (force+integrate)", False, False),

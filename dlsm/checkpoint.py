@@ -48,6 +48,8 @@ FORMAT = "dlsm-checkpoint-2"  # 2: the volumetric term (kv_p, pvol, vscale)
 _STATE_SCALARS = ("alpha3d", "time", "steps", "dt", "mass_scaling")
 _LATTICE_ARRAYS = ("x0", "volume", "radius", "bond_i", "bond_j", "l0", "n0", "nbr_ptr",
                    "nbr_idx", "nbr_bond", "region")
+# lattice arrays written since the node lattice (absent: the paper's lattice, Lattice defaults)
+_LATTICE_OPTIONAL = ("bond_weight", "cells", "pcell")
 
 
 @dataclass
@@ -107,6 +109,8 @@ def save_checkpoint(path: str | Path, state, conditions: Conditions, history: di
     lat: Lattice = state.lattice
     for name in _LATTICE_ARRAYS:
         arrays[f"lattice.{name}"] = getattr(lat, name)
+    for name in _LATTICE_OPTIONAL:
+        arrays[f"lattice.{name}"] = getattr(lat, name)
     set_names = sorted(lat.sets)
     for i, k in enumerate(set_names):
         arrays[f"lattice.set.{i}"] = lat.sets[k]
@@ -137,7 +141,7 @@ def save_checkpoint(path: str | Path, state, conditions: Conditions, history: di
         "extra_arrays": extra_arrays,
         "extra_json": extra_json,
         "lattice": {"spacing": float(lat.spacing), "alpha3d": float(lat.alpha3d),
-                    "plane_axis": lat.plane_axis, "sets": set_names,
+                    "plane_axis": lat.plane_axis, "boundary": lat.boundary, "sets": set_names,
                     "area": [k in lat.set_area for k in set_names],
                     "normal": [k in lat.set_normal for k in set_names]},
         "conditions": {"loads": [[k, bool(conditions.loads[k].per_mass)] for k in load_names],
@@ -186,8 +190,9 @@ def _lattice(header: dict, a: dict[str, np.ndarray]) -> Lattice:
         if h["normal"][i]:
             normal[k] = a[f"lattice.set_normal.{i}"]
     return Lattice(**{n: a[f"lattice.{n}"] for n in _LATTICE_ARRAYS}, spacing=h["spacing"],
+                   **{n: a.get(f"lattice.{n}") for n in _LATTICE_OPTIONAL},
                    alpha3d=h["alpha3d"], sets=sets, set_area=area, set_normal=normal,
-                   plane_axis=h["plane_axis"])
+                   plane_axis=h["plane_axis"], boundary=h.get("boundary", "paper"))
 
 
 def _conditions(header: dict, a: dict[str, np.ndarray], lattice: Lattice) -> Conditions:
@@ -206,6 +211,8 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     header, a = _read(path)
     lat = _lattice(header, a)
     kw = {k[len("state."):]: v for k, v in a.items() if k.startswith("state.")}
+    kw.setdefault("bond_w", lat.bond_weight)  # written before bond weights: all 1
+    kw.setdefault("cell_p", np.zeros(lat.cells.shape[0]))
     for name in _STATE_SCALARS:
         v = a[f"scalar.{name}"]
         kw[name] = int(v) if name == "steps" else float(v)

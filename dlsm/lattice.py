@@ -29,6 +29,14 @@ class Lattice:
     set_area: face group name -> (len(set),) tributary area of each particle on that face, m^2,
         summing to the face's area; set_normal: face group name -> (len(set), 3) outward normal.
     plane_axis: as :attr:`SceneMesh.plane_axis`.
+    bond_weight: (B,) factor on each bond's spring constants; None (the paper's lattice) gives 1
+        for every bond. A node lattice (:func:`cell_weights`) gives each bond the share of the
+        cubic cells it belongs to (1 inside, 1/2 or 1/4 on its surface).
+    boundary: "paper" (particles at cell centres, every bond 1) or "cells" (particles on the
+        nodes, :func:`regular_lattice`).
+    cells: (C, 8) int64 a node lattice's cubes by their corner particles, corner a = 4 c_x +
+        2 c_y + c_z (c in {0, 1}^3, sign vector s = 2 c - 1); pcell: (N, 8) int64 the cube in
+        which a particle is corner a, -1 where there is none. (0, 8) for the paper's lattice.
     """
 
     x0: np.ndarray
@@ -48,6 +56,18 @@ class Lattice:
     set_area: dict[str, np.ndarray] = field(default_factory=dict)
     set_normal: dict[str, np.ndarray] = field(default_factory=dict)
     plane_axis: int | None = None
+    bond_weight: np.ndarray | None = None
+    boundary: str = "paper"
+    cells: np.ndarray | None = None
+    pcell: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.bond_weight is None:
+            self.bond_weight = np.ones(self.bond_i.shape[0])
+        if self.cells is None:
+            self.cells = np.zeros((0, 8), dtype=np.int64)
+        if self.pcell is None:
+            self.pcell = np.zeros((0, 8), dtype=np.int64)
 
     @property
     def n_particles(self) -> int:
@@ -124,6 +144,92 @@ def regular_bonds(ijk: np.ndarray, dims: tuple[int, int, int],
     return p.astype(np.int64), nbr[p, k], k.astype(np.int64)
 
 
+def cell_weights(ijk: np.ndarray, dims: tuple[int, int, int], bond_p: np.ndarray,
+                 offsets: np.ndarray, periodic_axis: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The node lattice's cell shares: particles sit on the nodes ``ijk`` (N, 3) of a grid, and
+    the solid is the union of the grid cubes whose 8 corners are all particles.
+
+    Returns (cells (N,) the number of such cubes at each particle, 0-8, so its volume is
+    cells / 8 h^3; weight (B,) per bond, given by the index ``offsets`` (B,) into
+    HALF_OFFSETS_18 from its first particle ijk[p]: the cubes that hold the bond over the
+    number that hold it inside the solid, 4 for an axial bond and 2 for a face diagonal).
+    Then each cube carries the same springs, and under uniform strain its corner forces are
+    -(h^2/4) sigma s (s the corner's sign vector): those of a trilinear element, so the
+    lattice's surface particles balance the traction over their tributary faces exactly."""
+    dims = tuple(int(d) for d in dims)
+    occ = np.zeros(dims, dtype=bool)
+    occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
+    wrap = [a == periodic_axis for a in range(3)]
+    # cube (i, j, k) spans nodes i..i+1, ...; ok when all corners are occupied
+    ok = np.ones(dims, dtype=bool)
+    for c in np.ndindex(2, 2, 2):
+        sh = occ
+        for a in range(3):
+            if c[a]:
+                sh = np.roll(sh, -1, axis=a)
+                if not wrap[a]:  # no cube beyond the last node
+                    idx = [slice(None)] * 3
+                    idx[a] = -1
+                    sh = sh.copy()
+                    sh[tuple(idx)] = False
+        ok &= sh
+    # cubes at a node: origins node - c for c in {0,1}^3
+    cells = np.zeros(ijk.shape[0], dtype=np.int64)
+    pad = np.pad(ok, 1)  # pad[o + 1] = ok[o]; out of range reads False
+    for c in np.ndindex(2, 2, 2):
+        o = ijk - np.array(c)
+        for a in range(3):
+            if wrap[a]:
+                o[:, a] %= dims[a]
+        cells += pad[o[:, 0] + 1, o[:, 1] + 1, o[:, 2] + 1]
+    weight = np.zeros(offsets.shape[0])
+    p_ijk = ijk[bond_p]
+    for k, d in enumerate(HALF_OFFSETS_18):
+        sel = np.nonzero(offsets == k)[0]
+        if sel.size == 0:
+            continue
+        choices = [((0,) if d[a] == 1 else (-1,)) if d[a] != 0 else (-1, 0) for a in range(3)]
+        count = np.zeros(sel.size)
+        for cx in choices[0]:
+            for cy in choices[1]:
+                for cz in choices[2]:
+                    o = p_ijk[sel] + np.array([cx, cy, cz])
+                    for a in range(3):
+                        if wrap[a]:
+                            o[:, a] %= dims[a]
+                    count += pad[o[:, 0] + 1, o[:, 1] + 1, o[:, 2] + 1]
+        weight[sel] = count / (4.0 if np.count_nonzero(d) == 1 else 2.0)
+    return cells, weight
+
+
+def cube_tables(ijk: np.ndarray, dims: tuple[int, int, int],
+                periodic_axis: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(cells (C, 8), pcell (N, 8)) of the particles on the grid nodes ``ijk`` (Lattice.cells,
+    Lattice.pcell): every grid cube whose 8 corners are particles, in C order of its origin."""
+    dims = tuple(int(d) for d in dims)
+    n = ijk.shape[0]
+    grid = np.full(dims, -1, dtype=np.int64)
+    grid[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.arange(n)
+    corners = []
+    for c in np.ndindex(2, 2, 2):
+        g = grid
+        for a in range(3):
+            if c[a]:
+                g = np.roll(g, -1, axis=a)
+                if a != periodic_axis:  # no cube beyond the last node
+                    idx = [slice(None)] * 3
+                    idx[a] = -1
+                    g = g.copy()
+                    g[tuple(idx)] = -1
+        corners.append(g.reshape(-1))
+    allc = np.stack(corners, axis=1)
+    cells = allc[np.all(allc >= 0, axis=1)]
+    pcell = np.full((n, 8), -1, dtype=np.int64)
+    for a in range(8):
+        pcell[cells[:, a], a] = np.arange(cells.shape[0])
+    return cells, pcell
+
+
 def regular_lattice(
     ijk: np.ndarray,
     dims: tuple[int, int, int],
@@ -131,68 +237,111 @@ def regular_lattice(
     h: float,
     region: np.ndarray | None = None,
     plane_axis: int | None = None,
+    boundary: str = "paper",
 ) -> Lattice:
     """Simple-cubic 18-neighbour lattice on the occupied cells ``ijk`` of a grid.
 
-    Particle p sits at the centre ``origin + (ijk[p] + 0.5) h`` of its cell and represents the
-    cell's volume h^3 (m^3); radius h/2. Sets are left empty (the caller adds them).
+    boundary "paper": particle p sits at the centre ``origin + (ijk[p] + 0.5) h`` of its cell
+    and represents the cell's volume h^3 (m^3), every bond of weight 1. "cells": p sits on the
+    grid node ``origin + ijk[p] h``, the solid is the union of the cubes between nodes
+    (:func:`cell_weights`): volume (cubes at p) / 8 h^3, bonds weighted by their cubes' share,
+    bonds and particles in no cube dropped. Radius h/2. Sets are left empty (the caller adds
+    them).
     With ``plane_axis`` (a slice that is plane in nature, at least 3 cells thick, every column
     full along that axis) the bonds wrap around it: the slice is one period of the infinite
     body, so its out-of-plane faces carry no surface error (plane strain, with u = 0 along the
     axis imposed by the conditions).
     """
+    if boundary not in ("paper", "cells"):
+        raise InputError(f"lattice boundary must be 'paper' or 'cells', got {boundary!r}")
     ijk = np.ascontiguousarray(ijk, dtype=np.int64)
-    n = ijk.shape[0]
-    x0 = np.asarray(origin, dtype=np.float64)[None, :] + (ijk.astype(np.float64) + 0.5) * h
     if plane_axis is not None and dims[plane_axis] < 3:
         raise InputError(f"a plane slice needs at least 3 particles through its thickness, got "
                          f"{dims[plane_axis]} (particle size {h} m)")
     bi, bj, off = regular_bonds(ijk, dims, plane_axis)
+    weight = None
+    if boundary == "cells":
+        cells, weight = cell_weights(ijk, dims, bi, off, plane_axis)
+        keep = cells > 0
+        if not np.all(keep):  # particles in no cube: drop them and renumber
+            new = np.cumsum(keep) - 1
+            ok = (weight > 0) & keep[bi] & keep[bj]
+            bi, bj, off, weight = new[bi[ok]], new[bj[ok]], off[ok], weight[ok]
+            ijk, cells = ijk[keep], cells[keep]
+            if region is not None:
+                region = np.asarray(region)[keep]
+        ok = weight > 0
+        bi, bj, off, weight = bi[ok], bj[ok], off[ok], weight[ok]
+    n = ijk.shape[0]
+    shift = 0.0 if boundary == "cells" else 0.5
+    x0 = np.asarray(origin, dtype=np.float64)[None, :] + (ijk.astype(np.float64) + shift) * h
     d = HALF_OFFSETS_18[off].astype(np.float64) * h  # exact bond vectors of the regular lattice
     swap = bi > bj  # wrapped bonds: keep bond_i < bond_j, the vector still from i to j
     bi, bj = np.where(swap, bj, bi), np.where(swap, bi, bj)
     d[swap] *= -1.0
     l0 = np.sqrt(np.einsum("ij,ij->i", d, d))
     n0 = d / l0[:, None]
-    volume = np.full(n, h**3, dtype=np.float64)
+    volume = np.full(n, h**3, dtype=np.float64) if weight is None else cells * (h**3 / 8.0)
     alpha3d = float(np.sum(l0**2) / np.sum(volume)) if n else 0.0  # Eq. 13
     ptr, idx, bond = csr_neighbours(n, bi, bj)
+    tables = cube_tables(ijk, dims, plane_axis) if boundary == "cells" else (None, None)
     if region is None:
         region = np.ones(n, dtype=np.int32)
     return Lattice(
         x0=x0, volume=volume, radius=np.full(n, 0.5 * h), spacing=float(h),
         bond_i=bi, bond_j=bj, l0=l0, n0=n0, alpha3d=alpha3d,
         nbr_ptr=ptr, nbr_idx=idx, nbr_bond=bond,
-        region=np.asarray(region, dtype=np.int32), plane_axis=plane_axis,
+        region=np.asarray(region, dtype=np.int32), plane_axis=plane_axis, bond_weight=weight,
+        boundary=boundary, cells=tables[0], pcell=tables[1],
     )
 
 
-def cubic_box_lattice(n: tuple[int, int, int], h: float) -> Lattice:
-    """The 18-neighbour simple-cubic lattice filling the box [0, n_x h] x [0, n_y h] x [0, n_z h].
+def cubic_box_lattice(n: tuple[int, int, int], h: float, boundary: str = "paper") -> Lattice:
+    """The 18-neighbour simple-cubic lattice of n_x x n_y x n_z particles, spacing h.
 
-    Particles at the cell centres (C order of (i, j, k)), volume h^3 each, radius h/2; region
-    "solid" with tag 1 (all particles); face sets "x0", "x1", "y0", "y1", "z0", "z1" are the
-    outermost particle layers, each particle with tributary area h^2 (so they sum to the face's
-    area) and the face's outward unit normal. Exact and deterministic.
+    boundary "paper": particles at the cell centres of the box [0, n_x h] x ..., volume h^3
+    each, every face particle with tributary area h^2. "cells": particles on the nodes of the
+    box [0, (n_x - 1) h] x ... (:func:`regular_lattice`), volumes and face areas the cubes' and
+    squares' shares (h^2 on a face, h^2 / 2 on an edge, h^2 / 4 at a corner). Both: C order of
+    (i, j, k), radius h/2; region "solid" with tag 1 (all particles); face sets "x0", "x1",
+    "y0", "y1", "z0", "z1" are the outermost particle layers, each particle with its tributary
+    area (they sum to the face's area) and the face's outward unit normal. Exact and
+    deterministic.
     """
     n = tuple(int(v) for v in n)
     if len(n) != 3 or min(n) < 1:
         raise InputError(f"cubic_box_lattice: n must be three positive integers, got {n}")
     if not (h > 0 and np.isfinite(h)):
         raise InputError(f"cubic_box_lattice: particle size h must be > 0, got {h}")
+    if boundary == "cells" and min(n) < 2:
+        raise InputError(f"cubic_box_lattice: a node lattice needs 2 or more particles per axis, got {n}")
     ijk = np.indices(n, dtype=np.int64).reshape(3, -1).T  # C order
-    lat = regular_lattice(ijk, n, np.zeros(3), h)
+    lat = regular_lattice(ijk, n, np.zeros(3), h, boundary=boundary)
     lat.sets["solid"] = np.arange(lat.n_particles, dtype=np.int64)
     for axis, name in enumerate("xyz"):
+        others = [a for a in range(3) if a != axis]
         for side, last in ((0, 0), (1, n[axis] - 1)):
             ids = np.nonzero(ijk[:, axis] == last)[0].astype(np.int64)
             key = f"{name}{side}"
             lat.sets[key] = ids
-            lat.set_area[key] = np.full(ids.shape[0], h * h)
+            area = np.full(ids.shape[0], h * h)
+            if boundary == "cells":  # half a square per in-face axis the particle ends
+                for a in others:
+                    area[(ijk[ids, a] == 0) | (ijk[ids, a] == n[a] - 1)] *= 0.5
+            lat.set_area[key] = area
             normal = np.zeros(3)
             normal[axis] = 1.0 if side else -1.0
             lat.set_normal[key] = np.tile(normal, (ids.shape[0], 1))
     return lat
+
+
+def cube_lattice(n: int, side_m: float, boundary: str = "cells") -> Lattice:
+    """n^3 particles filling the cube [0, side_m]^3 (:func:`cubic_box_lattice`): spacing
+    side_m / (n - 1) with the outer particles on the faces ("cells"), or side_m / n with the
+    particles at the cell centres ("paper")."""
+    n = int(n)
+    h = side_m / (n - 1) if boundary == "cells" and n > 1 else side_m / n
+    return cubic_box_lattice((n, n, n), h, boundary=boundary)
 
 
 # --- a regular lattice clipped by a scene's tetrahedral mesh ---------------------------------

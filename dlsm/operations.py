@@ -49,14 +49,18 @@ def threads_for(st: State):
 def particle_pass(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.ndarray,
                   stress: np.ndarray, surface: np.ndarray, pvol: np.ndarray, vscale: np.ndarray, *,
                   do_stress: bool, do_dc: bool, do_integrate: bool, chi: float = 0.0,
-                  dt: float = 0.0) -> None:
+                  dt: float = 0.0, cell_p: np.ndarray | None = None) -> None:
     """The per-particle pass (kernels.step.particle_update) over the live entry geometry:
     force = fext + bond forces (+ the volumetric energy's force from ``pvol``); with do_stress
     the fabric stress (+ surface share, + pvol), with do_dc the DC update of E_t, nu_t, k_n,
-    k_s, K_v, with do_integrate Eqs. 21-23 on st.v and st.u."""
+    k_s, K_v, with do_integrate Eqs. 21-23 on st.v and st.u. A node lattice's volumetric force
+    comes from its cubes' ``cell_p`` (default st.cell_p), and pvol is their mean per particle."""
     ccode, ctab = st.entry_geometry()
     tens, vforce = st.volumetric_work()
-    if st.volumetric:
+    if st.volumetric and st.cubes:
+        step.cube_force(st.lattice.pcell, st.cell_alive, st.cell_p if cell_p is None else cell_p,
+                        float(st.lattice.spacing), vforce, vscale, pvol)
+    elif st.volumetric:
         step.volumetric_force(st.nbr_ptr, st.nbr_idx, ccode, ctab, st.ainv, st.volume, pvol,
                               tens, vforce, vscale)
     step.particle_update(
@@ -76,7 +80,7 @@ def bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarr
     returns the number of bonds that broke."""
     bcode, btab = st.bond_geometry()
     return step.bond_forces(st.bond_i, st.bond_j, bcode, btab, st.bond_state, field, strain,
-                            st.kn_p, st.ks_p, bforce, scale, incremental, fracture, st.u,
+                            st.kn_p, st.ks_p, st.bond_w, bforce, scale, incremental, fracture, st.u,
                             st.un_ref, st.un_star, just_broken)
 
 
@@ -96,10 +100,15 @@ def surface_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
                                incremental, surface)
 
 
-def volumetric_pass(st: State, strain: np.ndarray, scale: float, incremental: bool,
-                    pvol: np.ndarray) -> None:
-    """P (+)= K_v eps_v of the strain (the volumetric model only)."""
-    if st.volumetric:
+def volumetric_pass(st: State, field: np.ndarray, strain: np.ndarray, scale: float,
+                    incremental: bool, pvol: np.ndarray, cell_p: np.ndarray) -> None:
+    """P (+)= K_v eps_v (the volumetric model only): per particle from its least-squares
+    ``strain``, or per cube of a node lattice from the cube's divergence of ``field``
+    (into ``cell_p``; particle_pass then takes the particles' mean)."""
+    if st.volumetric and st.cubes:
+        step.cube_pressure(st.lattice.cells, st.cell_alive, st.kv_p, field,
+                           float(st.lattice.spacing), scale, incremental, cell_p)
+    elif st.volumetric:
         step.volumetric_stress(strain, st.kv_p, st.active, scale, incremental, pvol)
 
 
@@ -113,7 +122,7 @@ def explicit_step(st: State, do_dc: bool, do_stress: bool) -> int:
     scale = st.dt if inc else 1.0
     local_strain(st, field, st.strain)
     surface_pass(st, st.strain, scale, inc, st.surface_stress)
-    volumetric_pass(st, st.strain, scale, inc, st.pvol)  # Eq. 11's increment, for P
+    volumetric_pass(st, field, st.strain, scale, inc, st.pvol, st.cell_p)  # Eq. 11's increment, for P
     broken = bond_pass(st, field, st.strain, st.bforce, scale, inc, st.settings.fracture,
                        st.just_broken)
     if broken:
@@ -139,6 +148,7 @@ def release_broken(st: State) -> None:
     if st.volumetric:
         st.pvol[st.cracked] = 0.0
         st.kv_p[st.cracked] = 0.0
+        st.cell_p[~st.cell_alive] = 0.0
 
 
 def add_increment(st: State, du: np.ndarray) -> None:
@@ -148,7 +158,7 @@ def add_increment(st: State, du: np.ndarray) -> None:
     st.u += du
     strain = local_strain(st, du, np.zeros_like(st.strain))
     surface_pass(st, strain, 1.0, True, st.surface_stress)
-    volumetric_pass(st, strain, 1.0, True, st.pvol)
+    volumetric_pass(st, du, strain, 1.0, True, st.pvol, st.cell_p)
     bond_pass(st, du, strain, st.bforce, 1.0, True, False, st.just_broken)
 
 
@@ -170,6 +180,7 @@ class ForceWork:
     stress: np.ndarray
     surface: np.ndarray
     pvol: np.ndarray
+    cell_p: np.ndarray
     vscale: np.ndarray
     just_broken: np.ndarray
 
@@ -178,7 +189,8 @@ class ForceWork:
         N = st.n_particles
         return cls(strain=np.zeros_like(st.strain), bforce=np.zeros_like(st.bforce),
                    force=np.zeros((N, 3)), fext=np.zeros((N, 3)), stress=np.zeros_like(st.stress),
-                   surface=np.zeros_like(st.stress), pvol=np.zeros(N), vscale=np.zeros(N),
+                   surface=np.zeros_like(st.stress), pvol=np.zeros(N),
+                   cell_p=np.zeros_like(st.cell_p), vscale=np.zeros(N),
                    just_broken=np.zeros_like(st.just_broken))
 
 
@@ -191,9 +203,9 @@ def internal_force(st: State, u: np.ndarray, work: ForceWork | None = None) -> n
     local_strain(st, u, w.strain)
     w.bforce[:] = 0.0  # bonds that are not active keep zero force
     bond_pass(st, u, w.strain, w.bforce, 1.0, False, False, w.just_broken)
-    volumetric_pass(st, w.strain, 1.0, False, w.pvol)
+    volumetric_pass(st, u, w.strain, 1.0, False, w.pvol, w.cell_p)
     particle_pass(st, w.bforce, w.fext, w.force, w.stress, w.surface, w.pvol, w.vscale,
-                  do_stress=False, do_dc=False, do_integrate=False)
+                  do_stress=False, do_dc=False, do_integrate=False, cell_p=w.cell_p)
     return w.force
 
 
@@ -219,7 +231,11 @@ def volumetric_stiffness(st: State) -> np.ndarray:
     """(N,) the volumetric energy's share of each particle's stiffness bound (N/m, Gershgorin:
     kernels.diagnostics.volumetric_stiffness); zeros for a state without the term."""
     out = np.zeros(st.n_particles)
-    if st.volumetric:
+    if st.volumetric and st.cubes:
+        lat = st.lattice
+        diagnostics.cube_stiffness(lat.pcell, st.cell_alive, lat.cells, st.kv_p,
+                                   float(lat.spacing), out)
+    elif st.volumetric:
         ccode, ctab = st.entry_geometry()
         diagnostics.volumetric_stiffness(st.nbr_ptr, st.nbr_idx, ccode, ctab, st.ainv,
                                          st.volume, st.kv_p, np.empty(st.n_particles), out)
@@ -232,7 +248,7 @@ def particle_stiffness(st: State) -> np.ndarray:
     run)."""
     out = np.zeros(st.n_particles)
     diagnostics.particle_stiffness(st.nbr_ptr, st.nbr_bond, st.bond_state, st.bond_i,
-                                   st.bond_j, st.kn_p, st.ks_p, volumetric_stiffness(st),
+                                   st.bond_j, st.kn_p, st.ks_p, st.bond_w, volumetric_stiffness(st),
                                    st.volumetric, out)
     return out
 
@@ -241,7 +257,7 @@ def min_mass_stiffness_ratio(st: State, moving_only: bool) -> float:
     """min over placed particles with bonds (and, if moving_only, a free component) of
     m_inert / K_i (s^2), K_i as :func:`particle_stiffness`; inf if there is none."""
     return float(diagnostics.min_mass_stiffness_ratio(
-        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, st.kn_p, st.ks_p,
+        st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_state, st.kn_p, st.ks_p, st.bond_w,
         volumetric_stiffness(st), st.volumetric, st.m_inert, st.active, st.dof_fixed,
         moving_only))
 
@@ -263,8 +279,11 @@ def stored_energy(st: State) -> float:
     """Bond energy sum F_n^2/(2k_n) + |F_s|^2/(2k_s) plus the volumetric energy
     sum V' P^2/(2 K_v) (J), for constant stiffnesses."""
     e = float(diagnostics.bond_energy(st.bond_i, st.bond_j, st.bond_state, st.kn_p, st.ks_p,
-                                      st.bforce))
-    if st.volumetric:
+                                      st.bond_w, st.bforce))
+    if st.volumetric and st.cubes:
+        e += float(diagnostics.cube_energy(st.lattice.cells, st.cell_alive, st.kv_p, st.cell_p,
+                                           float(st.lattice.spacing)))
+    elif st.volumetric:
         e += float(diagnostics.volumetric_energy(st.volume, st.kv_p, st.pvol, st.active))
     return e
 

@@ -109,7 +109,8 @@ class State:
     stress (N,6) fabric stress (Eq. 24), Pa, tension +; E_t (N,) Pa, nu_t (N,); kn_p, ks_p (N,)
     particle spring constants (Eqs. 12, 20; a bond takes the mean of its two particles'), N/m;
     kv_p (N,) volumetric modulus K_v, Pa, pvol (N,) volumetric stress P = K_v eps_v (incremental),
-    Pa, tension +, vscale (N,) the volumetric force terms' 1-norm sum, N (dlsm.springs; they
+    Pa, tension +, cell_p (C,) the same per cube of a node lattice (Lattice.cells; pvol is then
+    the mean of a particle's cubes), vscale (N,) the volumetric force terms' 1-norm sum, N (dlsm.springs; they
     only act where :attr:`volumetric`); dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
     ainv (N,6) inverse least-squares matrix; dof_fixed (N,3) bool, v_presc (N,3) m/s.
     cgeo (2B,4): per CSR entry (s n, s l0), zero for dead bonds (kernels.step.csr_geometry).
@@ -143,6 +144,7 @@ class State:
     ks_p: np.ndarray
     kv_p: np.ndarray
     pvol: np.ndarray
+    cell_p: np.ndarray
     vscale: np.ndarray
     dc_flags: np.ndarray
     active: np.ndarray
@@ -150,6 +152,7 @@ class State:
     dof_fixed: np.ndarray
     v_presc: np.ndarray
     bgeo: np.ndarray
+    bond_w: np.ndarray
     bforce: np.ndarray
     cgeo: np.ndarray
     bond_state: np.ndarray
@@ -198,6 +201,18 @@ class State:
         return self.__dict__["_surface"]
 
     @property
+    def cubes(self) -> bool:
+        """Whether the volumetric energy is carried by the lattice's cubes (a node lattice,
+        Lattice.cells) rather than by each particle's least-squares strain."""
+        return self.lattice.cells.shape[0] > 0
+
+    @property
+    def cell_alive(self) -> np.ndarray:
+        """(C,) bool: the cubes whose corners are all placed and none cracked (they carry the
+        volumetric energy), kept current by :meth:`refresh_geometry`."""
+        return self.__dict__["_cell_alive"]
+
+    @property
     def cracked(self) -> np.ndarray:
         """Indices of the particles that have lost a bond to breakage (sorted): they carry no
         volumetric energy (K_v = 0, P = 0; dlsm.operations.release_broken), kept current by
@@ -213,9 +228,10 @@ class State:
         return int(self.bforce.shape[0])
 
     def bond_stiffness(self) -> tuple[np.ndarray, np.ndarray]:
-        """(k_n, k_s) per bond, N/m: the mean of its two particles' values (Eqs. 12, 20)."""
-        return (0.5 * (self.kn_p[self.bond_i] + self.kn_p[self.bond_j]),
-                0.5 * (self.ks_p[self.bond_i] + self.ks_p[self.bond_j]))
+        """(k_n, k_s) per bond, N/m: the mean of its two particles' values (Eqs. 12, 20) times
+        the bond's weight."""
+        return (0.5 * (self.kn_p[self.bond_i] + self.kn_p[self.bond_j]) * self.bond_w,
+                0.5 * (self.ks_p[self.bond_i] + self.ks_p[self.bond_j]) * self.bond_w)
 
     def stress_tensor(self) -> np.ndarray:
         """(N, 3, 3) fabric stress, Pa, tension positive."""
@@ -302,6 +318,10 @@ class State:
         self.__dict__["_surface"] = surface_tables(self)
         broken = self.bond_state == BOND_BROKEN
         self.__dict__["_cracked"] = np.union1d(self.bond_i[broken], self.bond_j[broken])
+        cells = self.lattice.cells
+        ok = self.active.copy()
+        ok[self.__dict__["_cracked"]] = False
+        self.__dict__["_cell_alive"] = np.ascontiguousarray(np.all(ok[cells], axis=1))
         if "_live_codes" in self.__dict__:
             self._entry_codes(refill=True)
 
@@ -369,10 +389,11 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         u=np.zeros((N, 3)), v=np.zeros((N, 3)), force=np.zeros((N, 3)), fext=np.zeros((N, 3)),
         mass=mass, m_inert=mass.copy(), volume=np.ascontiguousarray(lattice.volume, dtype=float),
         strain=np.zeros((N, 6)), stress=np.zeros((N, 6)), E_t=E, nu_t=nu, kn_p=kn_p, ks_p=ks_p,
-        kv_p=kv_p, pvol=np.zeros(N), vscale=np.zeros(N),
+        kv_p=kv_p, pvol=np.zeros(N), cell_p=np.zeros(lattice.cells.shape[0]), vscale=np.zeros(N),
         dc_flags=np.zeros(N, dtype=np.int32), active=act, ainv=np.zeros((N, 6)),
         dof_fixed=np.zeros((N, 3), dtype=np.bool_), v_presc=np.zeros((N, 3)),
         bgeo=np.ascontiguousarray(np.column_stack([lattice.n0, lattice.l0]), dtype=float),
+        bond_w=np.ascontiguousarray(lattice.bond_weight, dtype=float),
         bforce=np.zeros((B, 4)), cgeo=np.zeros((2 * B, 4)), bond_state=bstate, un_ref=np.zeros(B),
         un_star=un_star, just_broken=np.zeros(B, dtype=np.uint8),
         nbr_ptr=np.ascontiguousarray(lattice.nbr_ptr, dtype=np.int64),

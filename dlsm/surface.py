@@ -70,13 +70,15 @@ def surface_tangent(st) -> None:
                                       minlength=t.tangent_to.size) / t.inner_count
 
 
-def stress_share(offsets: np.ndarray, h: float, volume: float) -> tuple[np.ndarray, np.ndarray]:
+def stress_share(offsets: np.ndarray, h: float, volume: float,
+                 coef: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) (6,6): the Eq. 24 share of bonds along the integer ``offsets`` (M,3) (units of h)
-    of a particle of ``volume``, per unit k_n, k_s and unit strain component."""
+    of a particle of ``volume``, per unit k_n, k_s and unit strain component, each bond counted
+    ``coef`` times (default once)."""
     off = np.asarray(offsets, dtype=float).reshape(-1, 3)
     L = np.linalg.norm(off, axis=1)
     n = off / L[:, None]
-    w = (L * h) ** 2 / (2.0 * volume)
+    w = (L * h) ** 2 / (2.0 * volume) * (1.0 if coef is None else np.asarray(coef, dtype=float))
     E = np.zeros((6, 3, 3))  # the unit strain of each Voigt component (tensor shear)
     for c, (a, b) in enumerate(_VOIGT):
         E[c, a, b] = E[c, b, a] = 1.0
@@ -103,6 +105,8 @@ def surface_tables(st) -> SurfaceTables:
     lat = st.lattice
     h = float(lat.spacing)
     N = st.n_particles
+    if lat.boundary == "cells":
+        return _cube_surface_tables(st)
     mask = np.empty(N, dtype=np.int64)
     step.stencil_masks(st.nbr_ptr, st.cgeo, h, mask)
     surf = mask != FULL_MASK
@@ -121,3 +125,50 @@ def surface_tables(st) -> SurfaceTables:
     tangent_to, inner_row = np.unique(rows[ok], return_inverse=True)
     inner_count = np.bincount(inner_row, minlength=tangent_to.size).astype(float)
     return SurfaceTables(code, a, b, tangent_to, inner_row.astype(np.int64), cols[ok], inner_count)
+
+
+@lru_cache(maxsize=4096)
+def _share_of_weights(key: int, h: float) -> tuple[np.ndarray, np.ndarray]:
+    # key: base-5 digits 4 w_d of the 18 stencil directions, times 9, plus the cubes at the
+    # particle (its volume cubes / 8 h^3)
+    cubes, rest = key % 9, key // 9
+    w = np.array([(rest // 5 ** d) % 5 for d in range(STENCIL.shape[0])]) / 4.0
+    v = cubes / 8.0
+    return stress_share(STENCIL, h, v * h ** 3, v - w)
+
+
+def _cube_surface_tables(st) -> SurfaceTables:
+    """A node lattice's read-out share: Eq. 24 over a particle's bonds of weight w_d (its
+    cubes' share) and volume V' = (cubes / 8) h^3 reads uniform strain exactly inside and on
+    faces, but at edges and corners the bonds of one diagonal of a face lack their mirror and
+    the particle reads a shear stress that is not there. Each stencil direction d is given the
+    share (V'/h^3 - w_d) under the particle's own strain, so that every particle reads
+    sum_d 1/(2 h^3) l^2 (...): the bulk stress, exactly, for uniform strain; zero where the
+    stencil is the bulk's (w_d = 1, V' = h^3), and on flat faces where the mirrored bonds
+    cancel. Broken bonds count as w_d = 0, as missing bonds do in the paper's lattice."""
+    lat = st.lattice
+    h = float(lat.spacing)
+    N = st.n_particles
+    rows = np.repeat(np.arange(N), np.diff(st.nbr_ptr))
+    live = st.cgeo[:, 3] != 0.0
+    L = np.abs(st.cgeo[:, 3])
+    off = np.rint(st.cgeo[:, :3] * L[:, None] / h).astype(np.int64)
+    lookup = np.full(27, -1, dtype=np.int64)
+    lookup[_bit(STENCIL)] = np.arange(STENCIL.shape[0])
+    d = lookup[_bit(off)]
+    q = np.rint(4.0 * st.bond_w[np.asarray(st.nbr_bond, dtype=np.int64)]).astype(np.int64)
+    digit = np.where(live & (d >= 0), q * 5 ** np.maximum(d, 0), 0)
+    key = np.bincount(rows, weights=digit, minlength=N).astype(np.int64)
+    cubes = np.rint(8.0 * lat.volume / h ** 3).astype(np.int64)
+    key = key * 9 + cubes
+    bulk = (4 * sum(5 ** k for k in range(STENCIL.shape[0]))) * 9 + 8
+    surf = key != bulk
+    uniq, inv = np.unique(key[surf], return_inverse=True)
+    code = np.zeros(N, dtype=np.int32)
+    code[surf] = 1 + inv.astype(np.int32)
+    a = np.zeros((uniq.size + 1, 6, 6))
+    b = np.zeros((uniq.size + 1, 6, 6))
+    for t, k in enumerate(uniq, start=1):
+        a[t], b[t] = _share_of_weights(int(k), h)
+    none = np.zeros(0, dtype=np.int64)
+    return SurfaceTables(code, a, b, none, none, none, np.zeros(0))

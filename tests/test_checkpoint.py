@@ -258,3 +258,31 @@ def test_resume_without_a_checkpoint_starts_afresh(tmp_path, reference):
     ref_st, _, ref_h, _ = reference
     st, _, h = run(tmp_path / "none_yet.npz", resume=True)
     assert_identical(st, h, ref_st, ref_h)
+
+
+def test_node_lattice_checkpoint_carries_its_cubes(tmp_path):
+    # a node lattice's bond weights, cubes and cube pressures travel with the checkpoint, and
+    # the rebuilt state steps on bit for bit (the volumetric model: DC with nu up to 0.49)
+    from dlsm.conditions import Conditions
+    from dlsm.lattice import cubic_box_lattice
+    from dlsm.material.duncan_chang import TABLE1, DCSettings
+    from dlsm.material.models import DCMaterial
+    from dlsm.state import EngineSettings, new_state
+
+    lat = cubic_box_lattice((4, 4, 4), 1e-3, boundary="cells")
+    st = new_state(lat, DCMaterial(TABLE1["I"], DCSettings(nu_cap=0.49)), 2000.0, EngineSettings())
+    c = Conditions(lat)
+    c.fix("z0")
+    c.pressure("z1", 2e5)
+    c.apply(st)
+    ex.advance(st, 30)
+    assert st.cubes and np.any(st.cell_p != 0.0)
+    path = ckp.save_checkpoint(tmp_path / "n.npz", st, c, None, 0)
+    twin = ckp.read_checkpoint(path).state
+    for name in ("bond_weight", "cells", "pcell", "volume"):
+        assert np.array_equal(getattr(twin.lattice, name), getattr(lat, name)), name
+    assert twin.lattice.boundary == "cells"
+    ex.advance(st, 10)
+    ex.advance(twin, 10)
+    for name in ("u", "bforce", "cell_p", "pvol", "stress"):
+        assert np.array_equal(getattr(st, name), getattr(twin, name)), name

@@ -41,3 +41,9 @@ def bond_vector(tab, r):
     row's particle): the bond's initial vector, m."""
     L = abs(tab[r, 3])
     return L * tab[r, 0], L * tab[r, 1], L * tab[r, 2]
+
+
+@numba.njit(inline="always", **JIT)
+def corner_sign(a):
+    """The sign vector s = 2 c - 1 of cube corner a = 4 c_x + 2 c_y + c_z (Lattice.cells)."""
+    return 2.0 * (a >> 2) - 1.0, 2.0 * ((a >> 1) & 1) - 1.0, 2.0 * (a & 1) - 1.0

@@ -14,7 +14,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from dlsm.kernels import JIT, bond_vector, sym_mul
+from dlsm.kernels import JIT, bond_vector, corner_sign, sym_mul
 
 
 @numba.njit(**JIT)
@@ -165,6 +165,36 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
 
 
 @numba.njit(inline="always", **JIT)
+def _cube_rows(i, pcell, alive, cells, kv_p, h, cols, lo, hi, base, vals):
+    """Add particle i's block row of the cubes' volumetric stiffness: per live cube c at i
+    (corner a), K_c h / 16 s_a s_b^T to the block of each corner b (the Hessian of
+    1/2 K_c h^3 div_c^2, div_c = sum_b s_b . u_b / (4 h); the two-hop pattern holds every
+    corner of a live cube)."""
+    cnt = hi - lo
+    for a in range(8):
+        c = pcell[i, a]
+        if c < 0 or not alive[c]:
+            continue
+        K = 0.0
+        for b in range(8):
+            K += kv_p[cells[c, b]]
+        coef = 0.125 * K * h / 16.0
+        if coef == 0.0:
+            continue
+        sa0, sa1, sa2 = corner_sign(a)
+        for b in range(8):
+            sb0, sb1, sb2 = corner_sign(b)
+            pq = _find_block(cols, lo, hi, cells[c, b])
+            if pq < 0:
+                continue
+            for r in range(3):
+                sr = sa0 if r == 0 else (sa1 if r == 1 else sa2)
+                vals[base + 3 * r * cnt + 3 * pq + 0] += coef * sr * sb0
+                vals[base + 3 * r * cnt + 3 * pq + 1] += coef * sr * sb1
+                vals[base + 3 * r * cnt + 3 * pq + 2] += coef * sr * sb2
+
+
+@numba.njit(inline="always", **JIT)
 def _clear_row(i, ptr, cols, vals):
     """Zero particle i's block row (its cnt 3x3 blocks from vals[base]); returns
     (lo, hi, cnt, base, pi), pi the position of its diagonal block in the row."""
@@ -196,19 +226,20 @@ def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
                     vals[rs + 3 * t + b] = 0.0
 
 @numba.njit(parallel=True, **JIT)
-def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, volumetric, ptr,
-                     cols, fixed, unit, vals):
+def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, volume, kv_p,
+                     volumetric, pcell, alive, cells, spacing, ptr, cols, fixed, unit, vals):
     """Values of K (N/m) in the scalar CSR layout of stiffness_scalar_pattern: f_int = -K u is
     the total-form force of bond_forces + particle_update (Eqs. 11-20) for displacements u.
 
     Per bond of particle i (other end c, m = s n its unit vector seen from i, l0, k_n, k_s the
-    means of the two particles' constants, Eqs. 12, 20):
+    means of the two particles' constants, Eqs. 12, 20, times the bond's weight bw):
       normal (Eq. 11):  f_i += k_n m m^T (u_c - u_i);
       shear (Eqs. 17-19): f_i += (k_s l0 / 2) P (eps_i + eps_c) m, P = I - m m^T, where
         eps_p m = sum_q M_pq (u_q - u_p), M_pq = ((w.m) I + w m^T) / 2, w = A_p^-1 d_pq over p's
         active bonds (d_pq = x0_q - x0_p; ainv as kernels.ls_inverse, zero for a rank-deficient
         cluster);
-      volumetric: the volumetric energy's stiffness (_volumetric_rows), symmetric.
+      volumetric: the volumetric energy's stiffness, symmetric: per particle
+        (_volumetric_rows), or per cube where the lattice has cubes (pcell rows, _cube_rows).
     fixed (N,3) bool: restrained dofs are eliminated, their rows become ``unit`` on the
     diagonal and zeros elsewhere, their columns zeros in the other rows (the caller moves the
     prescribed values to the right-hand side). All False gives K itself."""
@@ -224,8 +255,9 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, vol
             m0 = cgeo[k, 0]
             m1 = cgeo[k, 1]
             m2 = cgeo[k, 2]
-            kn = 0.5 * (kn_p[i] + kn_p[c])
-            h = 0.25 * (ks_p[i] + ks_p[c]) * L  # k_s l0 / 2
+            wb = bw[nbr_bond[k]]
+            kn = 0.5 * (kn_p[i] + kn_p[c]) * wb
+            h = 0.25 * (ks_p[i] + ks_p[c]) * L * wb  # k_s l0 / 2
             pc = _block_pos(cols, lo, hi, c) - lo
             for a in range(3):
                 ma = m0 if a == 0 else (m1 if a == 1 else m2)
@@ -257,7 +289,9 @@ def stiffness_values(nbr_ptr, nbr_idx, cgeo, ainv, kn_p, ks_p, volume, kv_p, vol
                             cab *= 0.5 * h
                             vals[base + 3 * a * cnt + 3 * pq + b] -= cab
                             vals[base + 3 * a * cnt + 3 * pp + b] += cab
-        if volumetric:
+        if volumetric and pcell.shape[0]:
+            _cube_rows(i, pcell, alive, cells, kv_p, spacing, cols, lo, hi, base, vals)
+        elif volumetric:
             _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base,
                              vals)
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
@@ -327,11 +361,11 @@ def spring_stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
     return ptr, cols
 
 @numba.njit(parallel=True, **JIT)
-def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, ptr,
-                            cols, fixed, unit, vals):
+def spring_stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p,
+                            kv_to_kn, ptr, cols, fixed, unit, vals):
     """Values (N/m, scalar CSR layout of stiffness_scalar_pattern over spring_stiffness_pattern)
     of the symmetric two-particle spring matrix: per active bond (i, c), m its unit vector,
-    k_n, k_s the means of the two particles' constants (Eqs. 12, 20),
+    k_n, k_s the means of the two particles' constants (Eqs. 12, 20) times the bond's weight bw,
         S = k_n m m^T + shear k_s (I - m m^T),   S_ii += S,  S_ic -= S
     (shear = 0: the normal springs of Eq. 11 alone; shear = 1: the shear term of Eqs. 17-19
     for an affine displacement, k_s P (u_c - u_i), as a two-particle spring). The volumetric
@@ -350,8 +384,9 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, cgeo, kn_p, ks_p, shear, kv_p, kv_
             m0 = cgeo[k, 0]
             m1 = cgeo[k, 1]
             m2 = cgeo[k, 2]
-            kn = 0.5 * (kn_p[i] + kn_p[c] + kv_to_kn * (kv_p[i] + kv_p[c]))
-            ks = 0.5 * (ks_p[i] + ks_p[c]) * shear
+            wb = bw[nbr_bond[k]]
+            kn = 0.5 * (kn_p[i] + kn_p[c] + kv_to_kn * (kv_p[i] + kv_p[c])) * wb
+            ks = 0.5 * (ks_p[i] + ks_p[c]) * shear * wb
             pc = _block_pos(cols, lo, hi, c) - lo
             for a in range(3):
                 ma = m0 if a == 0 else (m1 if a == 1 else m2)

@@ -61,7 +61,42 @@ def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, work
 
 
 @numba.njit(parallel=True, **JIT)
-def particle_stiffness(nbr_ptr, nbr_bond, bond_state, bond_i, bond_j, kn_p, ks_p, extra,
+def cube_stiffness(pcell, alive, cells, kv_p, h, out):
+    """out[k] = row k's absolute sum (Gershgorin) of the cubes' volumetric stiffness
+    sum_c K_c h^3 g_c g_c^T (g_c = d div_c / du, entries s / (4 h)): 24 K_c h / 16 per live
+    cube at k (N/m), K_c the mean K_v of the cube's corners."""
+    for k in prange(pcell.shape[0]):
+        r = 0.0
+        for a in range(8):
+            c = pcell[k, a]
+            if c < 0 or not alive[c]:
+                continue
+            K = 0.0
+            for b in range(8):
+                K += kv_p[cells[c, b]]
+            r += 1.5 * h * 0.125 * K
+        out[k] = r
+
+
+@numba.njit(**JIT)
+def cube_energy(cells, alive, kv_p, cell_p, h):
+    """sum over live cubes with K_c > 0 of h^3 P_c^2 / (2 K_c) (J), the cubes' volumetric
+    energy 1/2 K_c h^3 div_c^2 for constant K_c."""
+    e = 0.0
+    for c in range(cells.shape[0]):
+        if not alive[c]:
+            continue
+        K = 0.0
+        for b in range(8):
+            K += kv_p[cells[c, b]]
+        K *= 0.125
+        if K > 0.0:
+            e += 0.5 * h ** 3 * cell_p[c] * cell_p[c] / K
+    return e
+
+
+@numba.njit(parallel=True, **JIT)
+def particle_stiffness(nbr_ptr, nbr_bond, bond_state, bond_i, bond_j, kn_p, ks_p, bw, extra,
                        with_extra, out):
     """out[i] = sum over i's active bonds of (k_n + |k_s|) (N/m) [+ extra[i] if with_extra, the
     volumetric term's bound]: the stiffness bound that sets the critical time step
@@ -76,13 +111,13 @@ def particle_stiffness(nbr_ptr, nbr_bond, bond_state, bond_i, bond_j, kn_p, ks_p
                 continue
             p = bond_i[b]
             q = bond_j[b]
-            s += 0.5 * (kn_p[p] + kn_p[q]) + abs(0.5 * (ks_p[p] + ks_p[q]))
+            s += (0.5 * (kn_p[p] + kn_p[q]) + abs(0.5 * (ks_p[p] + ks_p[q]))) * bw[b]
         if with_extra:
             s += extra[i]
         out[i] = s
 
 @numba.njit(parallel=True, **JIT)
-def min_mass_stiffness_ratio(nbr_ptr, nbr_idx, nbr_bond, bond_state, kn_p, ks_p, extra,
+def min_mass_stiffness_ratio(nbr_ptr, nbr_idx, nbr_bond, bond_state, kn_p, ks_p, bw, extra,
                              with_extra, m_inert, active, dof_fixed, moving_only):
     """min over placed particles with K_i > 0 (and, if moving_only, at least one free
     component) of m_inert_i / K_i (kg m/N = s^2), K_i as :func:`particle_stiffness` (same
@@ -102,10 +137,11 @@ def min_mass_stiffness_ratio(nbr_ptr, nbr_idx, nbr_bond, bond_state, kn_p, ks_p,
                 continue
             s = 0.0
             for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-                if bond_state[nbr_bond[k]] != BOND_ACTIVE:
+                b = nbr_bond[k]
+                if bond_state[b] != BOND_ACTIVE:
                     continue
                 j = nbr_idx[k]
-                s += 0.5 * (kn_p[i] + kn_p[j]) + abs(0.5 * (ks_p[i] + ks_p[j]))
+                s += (0.5 * (kn_p[i] + kn_p[j]) + abs(0.5 * (ks_p[i] + ks_p[j]))) * bw[b]
             if with_extra:
                 s += extra[i]
             if s > 0.0:
@@ -153,7 +189,7 @@ def kinetic_energy(m, v):
     return e
 
 @numba.njit(**JIT)
-def bond_energy(bond_i, bond_j, bond_state, kn_p, ks_p, bforce):
+def bond_energy(bond_i, bond_j, bond_state, kn_p, ks_p, bw, bforce):
     """sum over active bonds of F_n^2 / (2 k_n) + |F_s|^2 / (2 k_s) (J): the stored energy of
     Eq. 26 for constant stiffnesses (k_s = 0 bonds contribute their normal part only)."""
     e = 0.0
@@ -162,8 +198,8 @@ def bond_energy(bond_i, bond_j, bond_state, kn_p, ks_p, bforce):
             continue
         i = bond_i[b]
         j = bond_j[b]
-        kn = 0.5 * (kn_p[i] + kn_p[j])
-        ks = 0.5 * (ks_p[i] + ks_p[j])
+        kn = 0.5 * (kn_p[i] + kn_p[j]) * bw[b]
+        ks = 0.5 * (ks_p[i] + ks_p[j]) * bw[b]
         e += 0.5 * bforce[b, 0] * bforce[b, 0] / kn
         if ks != 0.0:
             e += 0.5 * (bforce[b, 1] ** 2 + bforce[b, 2] ** 2 + bforce[b, 3] ** 2) / ks

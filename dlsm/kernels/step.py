@@ -9,7 +9,7 @@ import numpy as np
 from numba import prange
 
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
-from dlsm.kernels import JIT, bond_vector, sym_mul
+from dlsm.kernels import JIT, bond_vector, corner_sign, sym_mul
 from dlsm.material.duncan_chang import dc_tangent
 from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_kpa
 from dlsm.springs import particle_constants
@@ -206,9 +206,9 @@ def local_strain(nbr_ptr, nbr_idx, ccode, ctab, field, ainv, out):
 # bond forces (Eqs. 11, 14-20) and breakage
 # --------------------------------------------------------------------------------------------
 @numba.njit(inline="always", **JIT)
-def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bforce, scale, incremental):
+def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bw, bforce, scale, incremental):
     """Bond b = (i, j) with geometry row geo[g] = (n, l0) (bgeo with g = b, or a geometry
-    table with g = the bond's code)."""
+    table with g = the bond's code) and weight bw[b] (Lattice.bond_weight)."""
     nx = geo[g, 0]
     ny = geo[g, 1]
     nz = geo[g, 2]
@@ -228,9 +228,9 @@ def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bforce, scale, incr
     w1 = (e01 * nx + e11 * ny + e12 * nz) * L
     w2 = (e02 * nx + e12 * ny + e22 * nz) * L
     wn = w0 * nx + w1 * ny + w2 * nz
-    # Eqs. 12, 20: bond stiffness = mean of the two particles' values
-    kn = 0.5 * (kn_p[i] + kn_p[j]) * scale
-    ks = 0.5 * (ks_p[i] + ks_p[j]) * scale
+    # Eqs. 12, 20: bond stiffness = mean of the two particles' values, times its cell share
+    kn = 0.5 * (kn_p[i] + kn_p[j]) * bw[b] * scale
+    ks = 0.5 * (ks_p[i] + ks_p[j]) * bw[b] * scale
     if incremental:  # Eqs. 11, 17
         bforce[b, 0] += kn * dn
         bforce[b, 1] += ks * (w0 - wn * nx)
@@ -243,7 +243,7 @@ def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bforce, scale, incr
         bforce[b, 3] = ks * (w2 - wn * nz)
 
 @numba.njit(inline="always", **JIT)
-def _coded_bond(b, i, j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bforce, scale,
+def _coded_bond(b, i, j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bw, bforce, scale,
                 incremental, fracture, u, un_ref, un_star, just_broken):
     """Bond b = (i, j)'s update as :func:`bond_forces` (Eqs. 11, 14-20; breakage check first if
     fracture) with its geometry btab[bcode[b]] = (n, l0). Returns 1 if it broke, else 0."""
@@ -257,11 +257,11 @@ def _coded_bond(b, i, j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bfo
             for c in range(4):
                 bforce[b, c] = 0.0
             return 1
-    _bond_update(b, g, i, j, btab, field, strain, kn_p, ks_p, bforce, scale, incremental)
+    _bond_update(b, g, i, j, btab, field, strain, kn_p, ks_p, bw, bforce, scale, incremental)
     return 0
 
 @numba.njit(parallel=True, **JIT)
-def bond_forces(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bforce,
+def bond_forces(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bw, bforce,
                 scale, incremental, fracture, u, un_ref, un_star, just_broken):
     """Update the normal force F_n (N, tension positive) and shear force vector F_s (N) of every
     active bond (bforce rows), with the bond geometry btab[bcode[b]] = (n, l0)
@@ -271,7 +271,8 @@ def bond_forces(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn_p, ks
         with field = velocities, strain = local strain rates, scale = dt.
     total: F_n = k_n n . (u_j - u_i), F_s = k_s l P_n eps_b n with field = displacements,
         strain = local strains, scale = 1 (the linear-elastic check of the incremental form).
-    k_n, k_s of the bond: mean of its two particles' values (Eqs. 12, 20); eps_b = mean of the two
+    k_n, k_s of the bond: mean of its two particles' values (Eqs. 12, 20) times its weight bw
+    (Lattice.bond_weight: 1, or its cubes' share in a node lattice); eps_b = mean of the two
     particles' local strains (Eq. 19); P_n = I - n n^T removes the normal part (Eq. 18).
     fracture: before the update, a bond whose normal deformation u_n = n . (u_j - u_i) - un_ref
     (Eq. 14, small-strain form, counted from the bond's placement) reaches un_star (m) breaks:
@@ -281,7 +282,7 @@ def bond_forces(bond_i, bond_j, bcode, btab, bond_state, field, strain, kn_p, ks
         if bond_state[b] != BOND_ACTIVE:
             continue
         nbroken += _coded_bond(b, bond_i[b], bond_j[b], bcode, btab, bond_state, field, strain,
-                               kn_p, ks_p, bforce, scale, incremental, fracture, u, un_ref,
+                               kn_p, ks_p, bw, bforce, scale, incremental, fracture, u, un_ref,
                                un_star, just_broken)
     return nbroken
 
@@ -539,3 +540,66 @@ def volumetric_stress(strain, kv_p, active, scale, incremental, pvol):
             pvol[i] += dp
         else:
             pvol[i] = dp
+
+
+# --------------------------------------------------------------------------------------------
+# the volumetric energy of a node lattice, cube by cube (Lattice.cells)
+# --------------------------------------------------------------------------------------------
+@numba.njit(parallel=True, **JIT)
+def cube_pressure(cells, alive, kv_p, field, h, scale, incremental, cell_p):
+    """cell_p[c] (+)= K_c div_c(field) scale (Pa, tension +) of every live cube c:
+    div_c = 1/(4 h) sum over its corners a of s_a . field[a], the divergence of the trilinear
+    interpolation at the cube's centre; K_c = the mean K_v of its corners. incremental: field
+    = velocities, scale = dt, accumulated; else displacements, scale = 1, and dead cubes 0."""
+    q = 0.25 / h
+    for c in prange(cells.shape[0]):
+        if not alive[c]:
+            if not incremental:
+                cell_p[c] = 0.0
+            continue
+        K = 0.0
+        d = 0.0
+        for a in range(8):
+            p = cells[c, a]
+            K += kv_p[p]
+            sx, sy, sz = corner_sign(a)
+            d += sx * field[p, 0] + sy * field[p, 1] + sz * field[p, 2]
+        dp = 0.125 * K * d * q * scale
+        if incremental:
+            cell_p[c] += dp
+        else:
+            cell_p[c] = dp
+
+
+@numba.njit(parallel=True, **JIT)
+def cube_force(pcell, alive, cell_p, h, vforce, vscale, pvol):
+    """vforce[p] = -(h^2 / 4) sum over p's live cubes of P_c s_(p,c) (N), the force of the
+    volumetric energy sum_c 1/2 K_c h^3 div_c^2 (uniform P gives a trilinear element's
+    consistent nodal forces, so a surface particle balances its tributary traction exactly);
+    vscale[p] the terms' 1-norm (N); pvol[p] = the mean P_c of p's live cubes (Pa, 0 without
+    any), the particle's volumetric stress."""
+    w = 0.25 * h * h
+    for p in prange(pcell.shape[0]):
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        m = 0.0
+        sp = 0.0
+        nc = 0
+        for a in range(8):
+            c = pcell[p, a]
+            if c < 0 or not alive[c]:
+                continue
+            P = cell_p[c]
+            sx, sy, sz = corner_sign(a)
+            f0 -= w * P * sx
+            f1 -= w * P * sy
+            f2 -= w * P * sz
+            m += 3.0 * w * abs(P)
+            sp += P
+            nc += 1
+        vforce[p, 0] = f0
+        vforce[p, 1] = f1
+        vforce[p, 2] = f2
+        vscale[p] = m
+        pvol[p] = sp / nc if nc else 0.0

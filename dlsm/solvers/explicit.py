@@ -389,7 +389,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
 # what an increment changes (kept at its start for the trapezoidal scheme's second phase, in
 # State.extra so that a checkpoint inside the increment carries it)
 _START_FIELDS = ("u", "v", "bforce", "stress", "surface_stress", "force", "E_t", "nu_t", "kn_p",
-                 "ks_p", "kv_p", "pvol", "vscale", "dc_flags", "bond_state", "just_broken")
+                 "ks_p", "kv_p", "pvol", "cell_p", "vscale", "dc_flags", "bond_state", "just_broken")
 _START = "increment_start."
 
 

@@ -119,8 +119,10 @@ def stiffness_values(st, pat: Pattern, fixed: np.ndarray | None = None, unit: fl
     zero)."""
     vals = np.empty(pat.sidx.size) if out is None else out
     fx = _no_fixed(st) if fixed is None else np.ascontiguousarray(fixed, dtype=np.bool_)
-    assembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, st.kn_p, st.ks_p,
-                              st.volume, st.kv_p, st.volumetric, pat.ptr, pat.cols, fx,
+    lat = st.lattice
+    assembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, st.cgeo, st.ainv,
+                              st.kn_p, st.ks_p, st.volume, st.kv_p, st.volumetric, lat.pcell,
+                              st.cell_alive, lat.cells, float(lat.spacing), pat.ptr, pat.cols, fx,
                               float(unit), vals)
     return vals
 

@@ -207,7 +207,7 @@ class ImplicitSettings:
 
 
 _INCREMENT_FIELDS = ("u", "bforce", "stress", "surface_stress", "force", "E_t", "nu_t", "kn_p",
-                     "ks_p", "kv_p", "pvol", "vscale", "dc_flags")
+                     "ks_p", "kv_p", "pvol", "cell_p", "vscale", "dc_flags")
 # what a breakage event changes besides an increment's fields (restored when a sub-increment
 # is halved; the geometry derived from bond_state then by refresh_geometry)
 _FRACTURE_FIELDS = _INCREMENT_FIELDS + ("bond_state", "just_broken")

@@ -212,9 +212,11 @@ class LinearSystem:
         unit = eliminated_unit(st)
 
         def values(kn, ks, kv, out):
-            kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, st.ainv, kn, ks,
-                                       st.volume, kv, st.volumetric, pat.ptr, pat.cols, fx, unit,
-                                       out)
+            lat = st.lattice
+            kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, st.cgeo,
+                                       st.ainv, kn, ks, st.volume, kv, st.volumetric, lat.pcell,
+                                       st.cell_alive, lat.cells, float(lat.spacing), pat.ptr,
+                                       pat.cols, fx, unit, out)
 
         self._compact(st, pat, values, st.ks_p)
 
@@ -228,7 +230,8 @@ class LinearSystem:
         kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
 
         def values(kn, ks, kv, out):
-            kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.cgeo, kn, ks, shear,
+            kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
+                                              st.cgeo, kn, ks, shear,
                                               kv, kv_to_kn, pat.ptr, pat.cols, fx, unit, out)
 
         self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
