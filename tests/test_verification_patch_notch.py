@@ -17,9 +17,13 @@ def test_patch_scene_passes_and_both_solvers_agree(tmp_path):
     # ratio-to-displacement error of a soft mode).
     assert im.metrics["E_app_pa"] == pytest.approx(ex.metrics["E_app_pa"], rel=1e-3)
     assert im.metrics["nu_app"] == pytest.approx(ex.metrics["nu_app"], rel=1e-3)
-    # E converges to the input as the cube is refined (boundary layer ~0.45/n)
-    errs = [r["error"] for r in ex.convergence]
-    assert errs[-1] < errs[0]
+    # the node lattice carries uniform stress exactly at every n: each size within the limit
+    # (the solve's tolerance), while the paper's lattice at the largest n is soft by its
+    # boundary layer, about 0.45/n (2.3 % at n = 20): more than ten times the node lattice's
+    lim = ex.tolerances["E_rel_error"].limit
+    assert all(r["error"] <= lim for r in ex.convergence + im.convergence)
+    assert ex.metrics["paper_lattice_E_rel_error"] > 10 * ex.metrics["E_rel_error"]
+    assert im.metrics["paper_lattice_E_rel_error"] > 0.3 / ex.metrics["particles_across"]
     summary = json.loads((tmp_path / "patch" / "test" / "summary.json").read_text())
     assert summary["passed"] and set(summary["methods"]["dlsm"]) >= {"wall_s", "particles", "bonds", "steps"}
 

@@ -71,38 +71,35 @@ def test_curves_file_has_the_contract_header_and_finite_loading_curves(scene_run
         assert (out / name).stat().st_size > 0
 
 
-def test_every_pressure_within_tolerance_and_fem_tighter(triaxial_run):
+def test_every_pressure_within_tolerance(triaxial_run):
     res, _ = triaxial_run  # per-pressure metrics: the triaxial scene's (one sigma3 in large-triaxial)
     per = res.metrics["per_sigma3"]
     assert len(per) >= 2
     for p in per.values():
         assert p["converged"]
         assert p["q_rms_rel"] <= res.tolerances["q_rms_rel"].limit  # at every pressure
-        # the FEM cube is homogeneous: it differs from the material point only by its
-        # second-order increments, well below the lattice's boundary-layer error
-        assert p["fem_q_rms_rel"] < p["q_rms_rel"]
+        assert p["ev_rms"] <= res.tolerances["ev_rms"].limit
+        assert p["fem_q_rms_rel"] <= res.tolerances["fem_q_rms_rel"].limit
 
 
-def test_large_cubes_closer_to_the_material_point_with_more_particles_across(large_run):
-    """large-triaxial's cubes one by one (its metric q_rms_rel is their maximum): the error falls
-    with the particles across, n, as the boundary layer's softening (~0.45/n) does."""
+def test_large_cubes_of_every_n_give_the_small_cubes_curve(large_run):
+    """large-triaxial's cubes one by one: the node lattice carries the homogeneous cube exactly,
+    so cubes of other n than the small cube's give its curve (no size effect at fixed particle
+    size), to the relaxation tolerance."""
     res, _ = large_run
     per = sorted(res.metrics["per_size"].values(), key=lambda p: p["n"])
     assert len({p["n"] for p in per}) >= 2
-    assert all(b["q_rms_rel"] < a["q_rms_rel"] for a, b in zip(per, per[1:]) if b["n"] > a["n"])
+    assert all(p["q_rms_rel_vs_small"] <= res.tolerances["q_rms_rel_vs_small_max"].limit for p in per)
 
 
-
-def test_both_solvers_converge_with_particle_size_and_agree_within_the_explicit_tolerance():
-    """Issues #7/#8 at small scale: the 300 kPa cube at 4 and 6 particles across, both solvers,
-    the test level's 24 shear increments. The lattice's boundary layer (softer by ~0.45/n)
-    shrinks with n, so each solver's q_rms_rel against the material point must fall from n = 4
-    to 6. Both solve the same lattice equations and differ only in how an increment is
-    integrated (explicit: first order, tangent at the increment's start; implicit: trapezoidal),
-    so at each n they must agree to within the explicit run's own convergence tolerance: its
-    change over the size step plus its change when the increments are doubled (the scene's
-    implicit_vs_explicit criterion; the size step alone is not enough at 24 increments: measured
-    0.0074 apart at n = 6 against a size step of 0.0063)."""
+def test_node_lattice_cube_is_exact_at_any_size_and_both_solvers_agree():
+    """The 300 kPa cube at 3 and 5 particles across, both solvers, the test level's 24 shear
+    increments. On the node lattice every particle follows the material point's stress path,
+    so the q error is the increments' alone: the same at n = 3 and 5 (to the relaxation
+    tolerance, 1e-4 of the forces: 1e-3 of q_f leaves room for its effect on the curve), within
+    the scene's limit for both solvers (they integrate an increment differently: explicit first
+    order, implicit trapezoidal), and far below the paper's lattice at n = 5, whose boundary
+    layer softens the cube by about 0.45 / n (measured 7 % of q_f at n = 6)."""
     import numpy as np
 
     from dlsm.material.calibration import fit_dc
@@ -113,17 +110,14 @@ def test_both_solvers_converge_with_particle_size_and_agree_within_the_explicit_
     params, settings = fit_dc(tests, source="bundled").params, tri.SCENE_SETTINGS
     t = min(tests, key=lambda t: abs(t.sigma3_kpa - tri.SWEEP_SIGMA3_KPA))
     s3 = float(t.sigma3_kpa)
-    eps_max = float(min(tri.EPS_CAP, np.max(t.eps_axial)))
-    m = tri.LEVELS["test"].n_shear
+    targets = tri.shear_targets(float(min(tri.EPS_CAP, np.max(t.eps_axial))), tri.LEVELS["test"].n_shear)
     err = {}
-    for solver, n, inc in [(s, n, m) for s in tri.SOLVERS for n in (4, 6)] + [("explicit", 6, 2 * m)]:
-        d = tri.dlsm_triaxial(params, settings, s3, n, tri.SIDE_M, tri.shear_targets(eps_max, inc), solver, 4)
-        assert d["converged"]
-        err[solver, n, inc] = tri.compare(params, settings, s3, d)[0]
     for solver in tri.SOLVERS:
-        assert err[solver, 6, m] < err[solver, 4, m], err
-    own = abs(err["explicit", 4, m] - err["explicit", 6, m]) + abs(err["explicit", 6, 2 * m] - err["explicit", 6, m])
-    for n in (4, 6):
-        assert abs(err["implicit", n, m] - err["explicit", n, m]) < own, err
-    assert tri.observed_order([tri.SIDE_M / 4, tri.SIDE_M / 6],
-                              [err["explicit", 4, m], err["explicit", 6, m]]) > 0
+        for n in (3, 5):
+            d = tri.dlsm_triaxial(params, settings, s3, n, tri.SIDE_M, targets, solver, 4)
+            assert d["converged"]
+            err[solver, n] = tri.compare(params, settings, s3, d)[0]
+        assert abs(err[solver, 3] - err[solver, 5]) < 1e-3, err
+        assert err[solver, 5] < tri.INCREMENT_Q_TOL, err
+    paper = tri.dlsm_triaxial(params, settings, s3, 5, tri.SIDE_M, targets, "implicit", 4, boundary="paper")
+    assert tri.compare(params, settings, s3, paper)[0] > 10 * err["implicit", 5], err

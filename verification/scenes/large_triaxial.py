@@ -12,10 +12,12 @@ their curves share one strain grid.
 
 What the comparison shows: the DC-DLSM equations are scale-free (k_n, k_s proportional to
 E h, forces to sigma h^2; the mass-scaled relaxation has no length in it), so a cube's response
-depends only on n = side / particle size. A 20 m cube of 1 m particles and the 20 mm cube of
-1 mm particles (both n = 20) give the same curve up to round-off; cubes with other n differ by
-the lattice's boundary layer (softer by about 0.45/n), i.e. a size effect at fixed particle size
-that vanishes as n grows.
+depends only on n, the particles across (side / particle size + 1: the node lattice's outer
+particles lie on the faces). A 20 m cube of 2 m particles and the 20 mm cube of 2 mm particles
+(equal n) give the same curve up to the relaxation tolerance. The node lattice carries the
+homogeneous cube exactly, so cubes of other n give that curve too: there is no size effect at
+fixed particle size (the paper's lattice, particles at cell centres, is softer by its boundary
+layer, about 0.45 / n).
 
 Metrics: ``q_rms_rel`` = max over the large cubes of RMS (q - q_MP) / q_f;
 ``q_rms_rel_vs_small`` {side_m: RMS (q - q_small) / q_f}; ``same_ratio_q_rms_rel``: the large cube
@@ -37,8 +39,8 @@ from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import TABLE1, failure_q_kpa, pack
 from verification.plots import line_plot
 from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
-from verification.scenes.triaxial import (BOUNDARY_LAYER, NU_CAP_NOTE, SCENE_SETTINGS, compare,
-                                          dlsm_triaxial, shear_targets)
+from verification.scenes.triaxial import (INCREMENT_Q_TOL, NU_CAP_NOTE, SCENE_SETTINGS, compare,
+                                          dlsm_triaxial, particles_across, shear_targets)
 
 NAME = "large-triaxial"
 DESCRIPTION = "10-40 m triaxial cubes of 1 m particles (rockfill II, 300 kPa) vs the 20 mm cube"
@@ -59,7 +61,7 @@ class Level:
 
 
 LEVELS = {
-    "test": Level(large=((6.0, 1.0), (10.0, 1.0)), n_small=6, n_shear=24),
+    "test": Level(large=((6.0, 1.0), (10.0, 1.0)), n_small=7, n_shear=24),
     # quick: 10 m of 1 m and 20 m of 2 m particles (both n = 10, the small cube's n). With the old
     # fixed 100-step displacement ramp the error grew with n (n = 16: 6.5 %, n = 40: 6.4 % at full;
     # relaxation tol 1e-6 changed nothing, implicit gave 3.0 % and 1.26 %): the platen increment
@@ -69,28 +71,25 @@ LEVELS = {
     # the explicit DC update's first-order increment error (stiff) cancelled part of the n = 10
     # lattice's softness, so the same 10 m cube of 1 m particles gave 3.39 % at 24 and 3.53 % at 60
     # (about 0.1 % from the fine-increment limit, c/N with c from those two).
-    "quick": Level(large=((10.0, 1.0), (20.0, 2.0)), n_small=10, n_shear=60),
-    "full": Level(large=((10.0, 1.0), (20.0, 1.0), (40.0, 1.0)), n_small=20, n_shear=60),
+    "quick": Level(large=((10.0, 1.0), (20.0, 2.0)), n_small=11, n_shear=60),
+    "full": Level(large=((10.0, 1.0), (20.0, 1.0), (40.0, 1.0)), n_small=21, n_shear=60),
 }
 
 def tolerances(level: str) -> dict[str, Tolerance]:
-    """The scene's tolerances at a level (the boundary-layer limits scale with its cubes)."""
-    lv = LEVELS[level]
-    ns = [int(round(side / h)) for side, h in lv.large] + [lv.n_small]
-    n_min, n_max = min(ns), max(ns)
+    """The scene's tolerances (the same at every level: the node lattice carries every cube
+    exactly, whatever its n)."""
     return {
-        "q_rms_rel": Tolerance(round(BOUNDARY_LAYER / n_min, 4), (
-            f"the lattice's boundary layer, as in the triaxial scene: {BOUNDARY_LAYER}/n at the "
-            f"level's smallest n = {n_min}")),
+        "q_rms_rel": Tolerance(INCREMENT_Q_TOL, (
+            "as in the triaxial scene: the node lattice is exact for the homogeneous cube, what "
+            "is left is the increments' error, ten times over")),
         "same_ratio_q_rms_rel": Tolerance(1e-3, (
             "the DC-DLSM equations are scale-free (k ~ E h, F ~ sigma h^2, mass-scaled "
             "relaxation): equal n must give equal curves up to the relaxation tolerance (1e-4 of "
             "the forces; the step counts differ, so the runs are not bit-identical), while a "
-            "real size effect would be of the boundary layer's order, 1e-1")),
-        "q_rms_rel_vs_small_max": Tolerance(
-            round(BOUNDARY_LAYER * (1.0 / n_min - 1.0 / n_max), 4) if n_min != n_max else 1e-3,
-            "cubes with other n than the small cube differ from it by the difference of their "
-            f"boundary layers, {BOUNDARY_LAYER} |1/n1 - 1/n2|"),
+            "real size effect would be of the paper's lattice's boundary layer, 1e-1")),
+        "q_rms_rel_vs_small_max": Tolerance(1e-3, (
+            "cubes of other n than the small cube: the node lattice has no boundary layer, so "
+            "they too differ from it only by the relaxation tolerance")),
     }
 
 
@@ -115,7 +114,7 @@ def run(ctx: RunContext) -> SceneResult:
          f"({small['wall_s']:.1f} s)")
     runs = {}
     for side, h in lv.large:
-        n = int(round(side / h))
+        n = particles_across(side, h)
         d = dlsm_triaxial(params, settings, SIGMA3_KPA, n, side, targets, ctx.solver, lv.n_consol, lv.tol,
                           ck=ctx.checkpoint)
         rel, ev = compare(params, settings, SIGMA3_KPA, d)
@@ -126,7 +125,7 @@ def run(ctx: RunContext) -> SceneResult:
     same = [r for r in runs.values() if r["n"] == lv.n_small]
     # levels where no large cube has the small cube's n run one more (scale check, its own size)
     if not same:
-        side = float(lv.n_small * lv.large[0][1])
+        side = float((lv.n_small - 1) * lv.large[0][1])
         d = dlsm_triaxial(params, settings, SIGMA3_KPA, lv.n_small, side, targets, ctx.solver,
                           lv.n_consol, lv.tol, ck=ctx.checkpoint)
         same_rel = float(np.sqrt(np.mean(((d["q_kpa"] - small["q_kpa"]) / qf) ** 2)))

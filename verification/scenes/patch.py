@@ -3,6 +3,9 @@
 Rollers on the faces x0, y0, z0 (each face held along its normal), a pressure on x1; strains
 from mean face displacements over the distance between the outer particle layers (Eqs. 28-30)
 and stress from the support reaction on x0 (Eq. 31). No FEM: the exact answer is the input.
+The node lattice (dlsm.lattice.cube_lattice) carries uniform stress exactly, so what is left is
+the solve's tolerance; the paper's lattice at the largest n is reported beside it
+(``paper_lattice_E_rel_error``, ``paper_lattice_nu_abs_error``): its boundary layer.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ import numpy as np
 from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
-from dlsm.lattice import cubic_box_lattice
+from dlsm.lattice import cube_lattice
 from dlsm.state import NU_STABLE_MAX, EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
 from verification.plots import line_plot, speed_accuracy
@@ -29,25 +32,31 @@ SIDE_M = 0.02
 # particles across the cube, coarse to fine; the last one gives the metrics
 SIZES = {"test": (10, 20), "quick": (8, 12, 16, 20), "full": (10, 14, 20, 28)}
 
+BOUNDARY = "cells"  # the node lattice: its outer particles on the faces
+
 TOLERANCES = {
-    "E_rel_error": Tolerance(0.03, "the lattice's boundary layer softens the cube by about "
-                             "0.45/n (n particles across; measured 2.2 % at n = 20), a 3 % bar"),
-    "nu_abs_error": Tolerance(0.01, "same boundary layer: nu_app = nu - O(1/n), measured "
-                              "0.004 below the input at n = 20"),
+    "E_rel_error": Tolerance(0.005, "the node lattice carries uniform stress exactly (E to "
+                             "1e-15 with a direct solve): what is left is the relaxation's "
+                             "tolerance (1e-5 of the forces); the paper's lattice is soft by "
+                             "about 0.45/n (2.6 % at n = 20)"),
+    "nu_abs_error": Tolerance(0.002, "the same: nu exact to the solve's tolerance; the paper's "
+                              "lattice lies O(1/n) off (0.004 at n = 20)"),
 }
 
 
-def apparent(n: int, nu: float, solver: str, ck: Checkpoints = no_checkpoints) -> dict:
+def apparent(n: int, nu: float, solver: str, ck: Checkpoints = no_checkpoints,
+             boundary: str = BOUNDARY) -> dict:
     """Apparent E (Pa) and nu of an n^3 cube; also particles, bonds, steps, wall time."""
-    h = SIDE_M / n
-    lat = cubic_box_lattice((n, n, n), h)
+    lat = cube_lattice(n, SIDE_M, boundary)
+    h = lat.spacing
     t0 = time.perf_counter()
     st = new_state(lat, ElasticMaterial(E_PA, nu), 2450.0, EngineSettings())
     cond = Conditions(lat)
     for a in range(3):
         cond.roller(measure.face_pair(a)[0], a)
     cond.pressure("x1", PRESSURE_PA)
-    res = solve_linear(st, cond, solver, measure_sets=["x0"], **ck(f"n{n}"))
+    res = solve_linear(st, cond, solver, measure_sets=["x0"],
+                       **ck(f"n{n}" if boundary == BOUNDARY else f"n{n}_{boundary}"))
     eps = measure.face_strains(lat, st.u)  # Eqs. 28-30
     sigma = measure.face_stress(lat, "x0", res.reaction["x0"])[0]  # Eq. 31
     wall = time.perf_counter() - t0
@@ -62,9 +71,12 @@ def run(ctx: RunContext) -> SceneResult:
                          "(measured; docs/measurements.md), give a value below it")
     rows = [apparent(n, nu, ctx.solver, ctx.checkpoint) for n in SIZES[ctx.level]]
     last = rows[-1]
+    paper = apparent(last["n"], nu, ctx.solver, ctx.checkpoint, boundary="paper")
     metrics = {
         "E_rel_error": abs(last["E_app"] - E_PA) / E_PA,
         "nu_abs_error": abs(last["nu_app"] - nu),
+        "paper_lattice_E_rel_error": abs(paper["E_app"] - E_PA) / E_PA,
+        "paper_lattice_nu_abs_error": abs(paper["nu_app"] - nu),
         "E_app_pa": last["E_app"], "nu_app": last["nu_app"], "nu_input": nu,
         "particles_across": last["n"],
     }
@@ -72,10 +84,9 @@ def run(ctx: RunContext) -> SceneResult:
              "bonds": r["bonds"], "steps": r["steps"], "wall_s": r["wall_s"],
              "error": abs(r["E_app"] - E_PA) / E_PA, "nu_app": r["nu_app"]} for r in rows]
     files = []
-    h = np.array([r["size_m"] for r in rows])
     line_plot(ctx.out_dir / "patch_E.png",
-              [{"x": SIDE_M / h, "y": [r["E_app"] / E_PA for r in rows], "fmt": "o-", "label": "E_app / E"},
-               {"x": SIDE_M / h, "y": [r["nu_app"] / nu if nu else r["nu_app"] for r in rows], "fmt": "s-",
+              [{"x": [r["n"] for r in rows], "y": [r["E_app"] / E_PA for r in rows], "fmt": "o-", "label": "E_app / E"},
+               {"x": [r["n"] for r in rows], "y": [r["nu_app"] / nu if nu else r["nu_app"] for r in rows], "fmt": "s-",
                 "label": "nu_app / nu"}],
               "particles across the cube", "apparent / input", "patch: uniaxial cube")
     files.append("patch_E.png")

@@ -47,7 +47,7 @@ import numpy as np
 from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.io import write_snapshot
-from dlsm.lattice import cubic_box_lattice
+from dlsm.lattice import cube_lattice
 from dlsm.material.calibration import fit_dc
 from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import DCParams, DCSettings, failure_q_kpa, pack
@@ -68,6 +68,9 @@ SIDE_M = 0.02  # the paper's cube
 DENSITY = 2000.0  # kg/m3; quasi-static (mass-scaled), the answer does not depend on it
 EPS_CAP = 0.15  # largest axial strain sheared to (the paper's curves end at 15 %)
 SEAT_FRACTION = 0.1  # seating pressure = this x sigma3 (above the 10 kPa floor for sigma3 >= 102 kPa)
+# the node lattice: its outer particles on the cube's faces, each cube of the grid carrying the
+# same springs, so uniform strain is an exact equilibrium (docs/model.md, the node lattice)
+BOUNDARY = "cells"
 
 
 @dataclass(frozen=True)
@@ -102,29 +105,28 @@ SWEEP_N = {"test": (), "quick": (4, 6, 8), "full": (6, 10, 14)}
 # side / (nodes^(1/3) - 1). side / 12 (5676 dofs) costs 50 s for the same error to 1e-13.
 SWEEP_FEM_DIV = {"test": (), "quick": (8,), "full": (8, 12)}
 
-# The cube's q error is the lattice's boundary layer, first order in 1/n (n particles across):
-# its surface particles (the volumetric energy rests half of a face particle's traction on the
-# second layer; the pair springs lack bonds at edges and corners) follow another stress path,
-# and once Eq. 10 raises nu towards 0.42-0.49 near failure the volumetric term dominates the
-# bulk stiffness. Its coefficient, measured on these cubes with the increments' error far below
-# it (docs/measurements.md, the volumetric model): 1.4-2.0 over 300-2500 kPa. The limit is
-# BOUNDARY_LAYER / n; the 5 % of the material point this scene aims at needs a boundary-exact
-# lattice.
-BOUNDARY_LAYER = 2.5
+# The cube is homogeneous (smooth platens) and the node lattice carries uniform strain exactly
+# (every particle reads the bulk stress, every cube balances its faces' traction), so every
+# particle follows the material point's stress path: what is left of the q error is the
+# increments' (the trapezoidal implicit scheme and the explicit relaxation) and the relaxation
+# tolerance, measured 0.06-0.13 % of q_f at 40 increments and the same at n = 4, 6 and 10
+# (docs/measurements.md, the node lattice). The limit is ten times that; the paper's lattice
+# (particles at cell centres) misses it by its boundary layer, 4-7 % at n = 10.
+INCREMENT_Q_TOL = 0.01
+INCREMENT_EV_TOL = 0.001
 
 
 def tolerances(level: str) -> dict[str, Tolerance]:
-    """The scene's tolerances at a level (the q limit scales with the level's cube)."""
-    n = LEVELS[level].n
+    """The scene's tolerances (the same at every level: the cube is exact, its increments are
+    not)."""
     return {
-        "q_rms_rel": Tolerance(round(BOUNDARY_LAYER / n, 4), (
-            f"the lattice's boundary layer, first order in 1/n: {BOUNDARY_LAYER}/n at n = {n} "
-            "(surface particles follow another stress path, the volumetric term near failure; "
-            "measured coefficient 1.4-2.0)")),
-        "ev_rms": Tolerance(0.005, "eps_vol = eps_a (1 - 2 nu) along the path: the lattice's "
-                            "apparent nu lies O(1/n) from the input (0.006 at n = 10 and nu "
-                            "= 0.49, uniaxial), i.e. about 2 x 0.01 x eps_a ~ 0.003 at eps_a "
-                            "= 15 %"),
+        "q_rms_rel": Tolerance(INCREMENT_Q_TOL, (
+            "the node lattice is exact for the homogeneous cube: the increments' error (0.06-"
+            "0.13 % of q_f measured at 40 increments, the same at n = 4-10) and the relaxation "
+            "tolerance, ten times over")),
+        "ev_rms": Tolerance(INCREMENT_EV_TOL, (
+            "the same for eps_vol: 1e-5-3e-5 measured at 40 increments, against 0.003 asked "
+            "of the lattice")),
         "fem_q_rms_rel": Tolerance(0.03, "the FEM cube is homogeneous (smooth platens), so it "
                                    "only differs from the material point by its increments "
                                    "(mid-increment tangent, second order): a cross-check of "
@@ -142,6 +144,12 @@ AGREEMENT = Tolerance(0.0, "implicit and explicit solve the same cube: their q_r
 
 
 # --------------------------------------------------------------------------------------------
+def particles_across(side_m: float, size_m: float, boundary: str = BOUNDARY) -> int:
+    """Particles across a cube of ``side_m`` with particles of ``size_m`` (dlsm.lattice.cube_lattice)."""
+    n = int(round(side_m / size_m))
+    return n + 1 if boundary == "cells" else n
+
+
 def shear_targets(eps_max: float, n: int, grading: float = 1.5) -> np.ndarray:
     """(n,) axial strain targets eps_max (k/n)^grading: small steps where the curve bends most."""
     return eps_max * (np.arange(1, n + 1) / n) ** grading
@@ -157,13 +165,16 @@ def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str], ch
 
 def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: int, side_m: float,
                   eps_targets: np.ndarray, solver: str = "explicit", n_consol: int = 5,
-                  tol: float = 1e-4, ck: Checkpoints = no_checkpoints) -> dict:
-    """Drained triaxial test of an n^3 DLSM cube of side ``side_m`` (m) at ``sigma3_kpa`` (kPa).
+                  tol: float = 1e-4, ck: Checkpoints = no_checkpoints,
+                  boundary: str = BOUNDARY) -> dict:
+    """Drained triaxial test of an n^3 DLSM cube of side ``side_m`` (m) at ``sigma3_kpa`` (kPa);
+    ``boundary``: the lattice's (dlsm.lattice.cube_lattice).
 
     Returns eps_axial, q_kpa, eps_vol (compression positive, from the end of consolidation, the
-    first entry 0 at the end of consolidation), the final state, steps, wall time, convergence."""
+    first entry 0 at the end of consolidation), the final state, steps, wall time, convergence,
+    the particle spacing size_m."""
     t0 = time.perf_counter()
-    lat = cubic_box_lattice((n, n, n), side_m / n)
+    lat = cube_lattice(n, side_m, boundary)
     st = new_state(lat, DCMaterial(params, settings), DENSITY, EngineSettings())
     cond = Conditions(lat)
     for a in range(3):
@@ -177,6 +188,8 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
     incs = [Increment(factors=dict(x=p, y=p, z=p), label=f"consolidation {p / 1e3:.0f} kPa")
             for p in ps]
     tag = f"sigma3_{sigma3_kpa:g}kpa_n{n}_side{side_m * 1e3:g}mm_shear{len(eps_targets)}"  # ck: checkpoint kwargs
+    if boundary != "cells":
+        tag += f"_{boundary}"
     if solver != "explicit":  # its own tags: both solvers may run in one scene run
         tag += f"_{solver}"
     h1 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_consolidation"))
@@ -199,7 +212,8 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
     conv = all(h1.converged) and all(h2.converged)
     return {"eps_axial": np.array(ea), "q_kpa": np.array(q), "eps_vol": np.array(ev), "state": st,
             "steps": int(sum(h1.steps) + sum(h2.steps)), "wall_s": time.perf_counter() - t0,
-            "converged": conv, "particles": lat.n_particles, "bonds": lat.n_bonds}
+            "converged": conv, "particles": lat.n_particles, "bonds": lat.n_bonds,
+            "size_m": lat.spacing}
 
 
 def fem_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, eps_max: float,
@@ -331,15 +345,23 @@ def _size_study(ctx: RunContext, lv: Level, params: DCParams, settings: DCSettin
                 d = dlsm_triaxial(params, settings, s3, n, SIDE_M, targets, solver, lv.n_consol, lv.tol,
                                   ck=ctx.checkpoint)
             qr, evr = compare(params, settings, s3, d)
-            conv.append(_row(f"dlsm-{solver}", SIDE_M / n, d["particles"], None, d["steps"], lv.n_shear,
+            conv.append(_row(f"dlsm-{solver}", d["size_m"], d["particles"], None, d["steps"], lv.n_shear,
                              d["wall_s"], qr, s3, study="size", bonds=d["bonds"]))
             _log(f"size study sigma3 {s3:g}: {solver} n = {n}: q_rms_rel {qr:.4f} ev_rms {evr:.2e} "
                  f"({d['wall_s']:.1f} s, converged {d['converged']})")
-            hs.append(SIDE_M / n)
+            hs.append(d["size_m"])
             es.append(qr)
             if n == lv.n:
                 main[solver] = d
         orders[solver] = observed_order(hs, es)
+    # the paper's lattice (particles at cell centres) on the same cube: what the node lattice buys
+    pl = dlsm_triaxial(params, settings, s3, lv.n, SIDE_M, targets, "implicit", lv.n_consol, lv.tol,
+                       ck=ctx.checkpoint, boundary="paper")
+    pq, pev = compare(params, settings, s3, pl)
+    conv.append(_row("dlsm-implicit-paper-lattice", pl["size_m"], pl["particles"], None, pl["steps"],
+                     lv.n_shear, pl["wall_s"], pq, s3, study="size", bonds=pl["bonds"]))
+    _log(f"size study sigma3 {s3:g}: the paper's lattice, implicit, n = {lv.n}: q_rms_rel {pq:.4f} "
+         f"ev_rms {pev:.2e}")
     fh, fe = [], []
     for k in (None, *SWEEP_FEM_DIV[ctx.level]):  # None: the main mesh, from the main run
         f = curves[s3]["fem"] if k is None else fem_triaxial(params, settings, s3, eps_max, lv.n_fem,
@@ -379,6 +401,7 @@ def _size_study(ctx: RunContext, lv: Level, params: DCParams, settings: DCSettin
          f"{diff['q_curve_rms_diff_rel']:.4f} of q_f apart; explicit's own tolerance {own_tol:.4f}")
     return {"dlsm_observed_order": orders[ctx.solver], "dlsm_observed_order_by_solver": orders,
             "fem_observed_order": observed_order(fh, fe), "size_study_sigma3_kpa": s3,
+            "paper_lattice_q_rms_rel": pq, "paper_lattice_ev_rms": pev,
             "implicit_vs_explicit_q_rms_rel_diff": agree["q_rms_rel_rel_diff"],
             "implicit_vs_explicit_beyond_tolerance": max(
                 0.0, abs(qi - qe) - own_tol, diff["q_curve_rms_diff_rel"] - own_tol),
