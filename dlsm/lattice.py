@@ -489,13 +489,16 @@ def _line_set(x0: np.ndarray, ends: np.ndarray, h: float) -> np.ndarray:
     return np.nonzero(ok)[0].astype(np.int64)
 
 
-def build_lattice(mesh: SceneMesh, particle_size_m: float) -> Lattice:
+def build_lattice(mesh: SceneMesh, particle_size_m: float, boundary: str = "paper") -> Lattice:
     """The default DLSM lattice of a scene: regular simple cubic (18 neighbours), clipped by the
     scene's tetrahedral mesh.
 
-    The grid of cells of size h = ``particle_size_m`` starts at the mesh's bounding-box minimum;
-    a particle sits at every cell centre inside a tetrahedron (first containing tetrahedron wins),
-    represents the volume h^3 and takes that tetrahedron's region tag. Sets: one per 3-D group
+    The grid of cells of size h = ``particle_size_m`` starts at the mesh's bounding-box minimum.
+    boundary "paper": a particle sits at every cell centre inside a tetrahedron (first
+    containing tetrahedron wins), represents the volume h^3 and takes that tetrahedron's region
+    tag. "cells": a particle sits at every grid node inside (or on) the solid, and the solid is
+    the union of the grid cubes with all eight corners inside (:func:`regular_lattice`); a
+    plane slice's periodic axis keeps the cells' count of nodes, so its period is unchanged. Sets: one per 3-D group
     (particles of that region); one per 2-D group (the boundary particles nearest to the group's
     triangles, sampled finer than h, each with its tributary area, m^2 — the areas sum to the
     group's area exactly — and the area-weighted outward normal); one per monitoring line
@@ -517,22 +520,31 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float) -> Lattice:
     n_cells = dims[0] * dims[1] * dims[2]
     if n_cells > 400_000_000:
         raise InputError(f"--size {h} m gives a grid of {n_cells} cells for scene {mesh.name}: too fine")
+    origin = lo.astype(np.float64)
+    if boundary == "cells":  # nodes: the centres of a grid shifted by -h/2, one more per axis
+        dims = tuple(d if a == mesh.plane_axis else d + 1 for a, d in enumerate(dims))
+        origin = origin - 0.5 * h
+        if mesh.plane_axis is not None:  # the slice's nodes at its cells' centres
+            origin[mesh.plane_axis] += 0.5 * h
     owner = rasterise_tets(np.ascontiguousarray(mesh.points, dtype=np.float64),
                            np.ascontiguousarray(mesh.tetra, dtype=np.int64),
-                           lo.astype(np.float64), h, dims[0], dims[1], dims[2], 1e-9)
+                           origin, h, dims[0], dims[1], dims[2], 1e-9)
     cells = np.nonzero(owner >= 0)[0]
     if cells.size == 0:
         raise InputError(f"scene {mesh.name}: particle size {h} m leaves no particle inside the solid")
     ijk = np.stack(np.unravel_index(cells, dims), axis=1).astype(np.int64)
     region = mesh.cell_tags[owner[cells]].astype(np.int32)
-    lat = regular_lattice(ijk, dims, lo, h, region=region, plane_axis=mesh.plane_axis)
+    lat = regular_lattice(ijk, dims, origin + (0.5 * h if boundary == "cells" else 0.0), h,
+                          region=region, plane_axis=mesh.plane_axis, boundary=boundary)
+    if lat.n_particles == 0:
+        raise InputError(f"scene {mesh.name}: particle size {h} m leaves no whole grid cube inside the solid")
 
     for gname, (dim, tag) in mesh.groups.items():
         if dim == 3:
-            lat.sets[gname] = np.nonzero(region == tag)[0].astype(np.int64)
+            lat.sets[gname] = np.nonzero(lat.region == tag)[0].astype(np.int64)
     # faces: boundary particles only (fewer than 18 neighbours) are candidates
-    boundary = np.nonzero(np.diff(lat.nbr_ptr) < HALF_OFFSETS_18.shape[0] * 2)[0]
-    tree = cKDTree(lat.x0[boundary])
+    outer = np.nonzero(np.diff(lat.nbr_ptr) < HALF_OFFSETS_18.shape[0] * 2)[0]
+    tree = cKDTree(lat.x0[outer])
     area_vec = _tri_normals_outward(mesh.points, mesh.tetra, mesh.triangles)
     unit = area_vec / np.linalg.norm(area_vec, axis=1)[:, None]
     for gname, (dim, tag) in mesh.groups.items():
@@ -541,7 +553,7 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float) -> Lattice:
         tri_ids = np.nonzero(mesh.facet_tags == tag)[0]
         xs, w, t = _face_samples(mesh.points, mesh.triangles[tri_ids], unit[tri_ids], lo, h)
         _, nearest = tree.query(xs)
-        pid = boundary[nearest]
+        pid = outer[nearest]
         ids, inv = np.unique(pid, return_inverse=True)
         lat.sets[gname] = ids.astype(np.int64)
         lat.set_area[gname] = np.bincount(inv, weights=w, minlength=ids.size)

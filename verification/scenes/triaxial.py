@@ -109,7 +109,7 @@ SWEEP_FEM_DIV = {"test": (), "quick": (8,), "full": (8, 12)}
 # (every particle reads the bulk stress, every cube balances its faces' traction), so every
 # particle follows the material point's stress path: what is left of the q error is the
 # increments' (the trapezoidal implicit scheme and the explicit relaxation) and the relaxation
-# tolerance, measured 0.06-0.13 % of q_f at 40 increments and the same at n = 4, 6 and 10
+# tolerance, measured 0.12-0.16 % of q_f at 40 increments with both solvers at n = 4-10
 # (docs/measurements.md, the node lattice). The limit is ten times that; the paper's lattice
 # (particles at cell centres) misses it by its boundary layer, 4-7 % at n = 10.
 INCREMENT_Q_TOL = 0.01
@@ -121,8 +121,8 @@ def tolerances(level: str) -> dict[str, Tolerance]:
     not)."""
     return {
         "q_rms_rel": Tolerance(INCREMENT_Q_TOL, (
-            "the node lattice is exact for the homogeneous cube: the increments' error (0.06-"
-            "0.13 % of q_f measured at 40 increments, the same at n = 4-10) and the relaxation "
+            "the node lattice is exact for the homogeneous cube: the increments' error (0.12-"
+            "0.16 % of q_f measured at 40 increments, the same at n = 4-10) and the relaxation "
             "tolerance, ten times over")),
         "ev_rms": Tolerance(INCREMENT_EV_TOL, (
             "the same for eps_vol: 1e-5-3e-5 measured at 40 increments, against 0.003 asked "
