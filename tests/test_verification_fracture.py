@@ -94,6 +94,12 @@ def test_dam_seismic_passes_its_physics_checks(dam):
     assert m["crest_displacement_m_0.5"] > m["crest_displacement_m_0.2"]
     # nothing breaks before the last lambda (the one loading path stands for separate runs)
     assert m["broken_before_last_lambda"] == 0 == m["broken_bonds_0.5"]
+    # why the heel does not crack at 0.5 g (the paper's does): nothing is stretched to u_n*, the
+    # heel's bonds least of all (the base shear strains the row above the glued foundation), and
+    # the section's own statics keep the heel in compression (W/B - 6M/B^2 > 0)
+    assert m["heel_max_stretch_ratio_0.5"] < m["max_stretch_ratio_0.5"] < 1.0
+    assert m["statics_heel_sigma_v_kpa_0.5"] > 0.0
+    assert m["statics_heel_sigma_v_kpa_0.5"] < m["statics_heel_sigma_v_kpa_0.2"]
     # the summary's numbers are finite
     summary = json.loads((out / "summary.json").read_text())
     for k, v in summary["metrics"].items():

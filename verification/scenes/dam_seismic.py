@@ -103,6 +103,34 @@ def _attached(st, foundation: np.ndarray) -> np.ndarray:
     return np.isin(comp, np.unique(comp[foundation]))
 
 
+def stretch(st, bonds: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+    """The most stretched intact bond (of ``bonds``, default all): (u_n / u_n*, its midpoint
+    (3,) m, its unit vector (3,)); u_n counted from the bond's placement (Eq. 14)."""
+    lat = st.lattice
+    un = np.einsum("ij,ij->i", lat.n0, st.u[st.bond_j] - st.u[st.bond_i]) - st.un_ref
+    ok = st.bond_state == BOND_ACTIVE
+    if bonds is not None:
+        ok &= bonds
+    r = np.where(ok, un / st.un_star, -np.inf)
+    k = int(np.argmax(r))
+    return float(r[k]), 0.5 * (lat.x0[st.bond_i[k]] + lat.x0[st.bond_j[k]]), lat.n0[k]
+
+
+def section_heel_stress_kpa(st, foundation: np.ndarray, lam: float, g: float = 9.81) -> float:
+    """The heel's vertical stress (kPa, compression +) of the section taken as a rigid block on
+    its base (beam statics, N/B - 6 M/B^2 per unit thickness): weight W of the placed particles,
+    the pseudo-static lam W at their centroid's height, moments about the base's centre."""
+    lat = st.lattice
+    m = st.mass * st.active
+    W = float(m.sum()) * g
+    xc, yc = (m @ lat.x0[:, :2]) / m.sum()
+    xb = lat.x0[foundation, 0]
+    B, x_mid = float(xb.max() - xb.min()), 0.5 * float(xb.max() + xb.min())
+    t = float(np.ptp(lat.x0[:, 2])) + lat.spacing  # the slice's thickness (plane_axis 2)
+    M = W * (xc - x_mid) + lam * W * (yc - float(lat.x0[foundation, 1].mean()))
+    return (W / B - 6.0 * M / B ** 2) / t / 1e3
+
+
 def _chunk_files(path: Path) -> list[tuple[int, int, Path]]:
     """The chunk checkpoints of one stage's tag path: (chunk index, steps before the chunk,
     file), in chunk order. File names: ``TAG_chunkJ_fromS.npz``."""
@@ -242,6 +270,12 @@ def run(ctx: RunContext) -> SceneResult:
                 # equilibrium, shear springs never break); the median is the line's own
                 "centre_line_median_disp_m": float(np.median(line_disp)),
             })
+            ratio, at, _ = stretch(st)
+            heel_ratio, heel_at, _ = stretch(st, heel_bonds)
+            r.update({"max_stretch_ratio": ratio, "max_stretch_at_m": at[:2].tolist(),
+                      "heel_max_stretch_ratio": heel_ratio, "heel_max_stretch_at_m": heel_at[:2].tolist(),
+                      "statics_heel_sigma_v_kpa": section_heel_stress_kpa(
+                          st, lat.sets["foundation"], 0.0 if lam is None else lam)})
             rows.append(r)
             order = np.argsort(lat.x0[line, 1])
             profiles.append((label, lat.x0[line[order], 1], st.u[line[order]].copy()))
@@ -278,6 +312,11 @@ def run(ctx: RunContext) -> SceneResult:
         if r["broken_centroid_m"] is not None:
             metrics[f"broken_centroid_x_m_{k}"] = r["broken_centroid_m"][0]
             metrics[f"broken_centroid_y_m_{k}"] = r["broken_centroid_m"][1]
+        metrics[f"max_stretch_ratio_{k}"] = r["max_stretch_ratio"]
+        metrics[f"max_stretch_x_m_{k}"] = r["max_stretch_at_m"][0]
+        metrics[f"max_stretch_y_m_{k}"] = r["max_stretch_at_m"][1]
+        metrics[f"heel_max_stretch_ratio_{k}"] = r["heel_max_stretch_ratio"]
+        metrics[f"statics_heel_sigma_v_kpa_{k}"] = r["statics_heel_sigma_v_kpa"]
         metrics[f"converged_{k}"] = r["converged"]
         metrics[f"collapsed_{k}"] = r["collapsed"]
         metrics[f"diverged_{k}"] = r["diverged"] is not None
@@ -298,14 +337,19 @@ def run(ctx: RunContext) -> SceneResult:
     first_break = next((r for r in seis if r["broken"] > 0), None)
     r05 = next((r for r in seis if r["lambda"] == 0.5), None)
     if r05 is not None and r05["heel_broken"] == 0:
-        notes.append("the model does NOT fail from the heel at 0.5 g: with u_n* = 0.02 m a bond breaks "
-                     f"only at the strain u_n*/h = {UN_STAR_M / h:.3g}, far beyond what 0.5 g gives at "
-                     "the heel (it is held by the fixed foundation and compressed by the weight above "
-                     "it); breakage starts only when the whole section has no pseudo-static "
-                     "equilibrium (see the broken-bond centroid), not as heel cracking"
-                     if first_break is None or first_break["lambda"] > 0.5 else
-                     "the model breaks bonds at 0.5 g, but not at the heel")
+        notes.append(
+            "the model does NOT fail from the heel at 0.5 g as the paper shows. Measured at 0.5 g: "
+            f"the most stretched bond is at {r05['max_stretch_ratio']:.2f} of u_n* (x = "
+            f"{r05['max_stretch_at_m'][0]:.1f} m, y = {r05['max_stretch_at_m'][1]:.1f} m: the row "
+            "above the fixed foundation, where the base shear strains the diagonal bonds), the "
+            f"heel's at {r05['heel_max_stretch_ratio']:.3f}; the section's statics (a rigid block on "
+            f"its base) put the heel at {r05['statics_heel_sigma_v_kpa']:.0f} kPa of compression, "
+            "so this profile (slopes 1V:1.5H, chosen: the paper gives no dimensions) has no heel "
+            "tension to crack at 0.5 g; neither nu (cap 0.25: 0.18 of u_n*) nor the load path "
+            "(0.5 g at once: 0.24) changes that (docs/measurements.md, dam-seismic against the "
+            "paper). Breakage starts only when the section has no pseudo-static equilibrium")
     # files
+    files = []    # files
     files = []
     with open(ctx.out_dir / "stages.csv", "w") as fh:
         fh.write("stage,lambda,converged,collapsed,steps,broken,broken_fraction,heel_broken,"
