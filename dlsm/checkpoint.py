@@ -49,7 +49,7 @@ _STATE_SCALARS = ("alpha3d", "time", "steps", "dt", "mass_scaling")
 _LATTICE_ARRAYS = ("x0", "volume", "radius", "bond_i", "bond_j", "l0", "n0", "nbr_ptr",
                    "nbr_idx", "nbr_bond", "region")
 # lattice arrays written since the node lattice (absent: the paper's lattice, Lattice defaults)
-_LATTICE_OPTIONAL = ("bond_weight", "cells", "pcell")
+_LATTICE_OPTIONAL = ("bond_weight", "cells", "pcell", "cell_fraction")
 
 
 @dataclass

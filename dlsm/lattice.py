@@ -36,7 +36,9 @@ class Lattice:
         nodes, :func:`regular_lattice`).
     cells: (C, 8) int64 a node lattice's cubes by their corner particles, corner a = 4 c_x +
         2 c_y + c_z (c in {0, 1}^3, sign vector s = 2 c - 1); pcell: (N, 8) int64 the cube in
-        which a particle is corner a, -1 where there is none. (0, 8) for the paper's lattice.
+        which a particle is corner a, -1 where there is none; cell_fraction: (C,) the solid
+        fraction of each cube (1 unless the solid's surface cuts it). Empty for the paper's
+        lattice.
     """
 
     x0: np.ndarray
@@ -60,6 +62,7 @@ class Lattice:
     boundary: str = "paper"
     cells: np.ndarray | None = None
     pcell: np.ndarray | None = None
+    cell_fraction: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.bond_weight is None:
@@ -68,6 +71,8 @@ class Lattice:
             self.cells = np.zeros((0, 8), dtype=np.int64)
         if self.pcell is None:
             self.pcell = np.zeros((0, 8), dtype=np.int64)
+        if self.cell_fraction is None:
+            self.cell_fraction = np.ones(self.cells.shape[0])
 
     @property
     def n_particles(self) -> int:
@@ -144,44 +149,59 @@ def regular_bonds(ijk: np.ndarray, dims: tuple[int, int, int],
     return p.astype(np.int64), nbr[p, k], k.astype(np.int64)
 
 
-def cell_weights(ijk: np.ndarray, dims: tuple[int, int, int], bond_p: np.ndarray,
-                 offsets: np.ndarray, periodic_axis: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The node lattice's cell shares: particles sit on the nodes ``ijk`` (N, 3) of a grid, and
-    the solid is the union of the grid cubes whose 8 corners are all particles.
-
-    Returns (cells (N,) the number of such cubes at each particle, 0-8, so its volume is
-    cells / 8 h^3; weight (B,) per bond, given by the index ``offsets`` (B,) into
-    HALF_OFFSETS_18 from its first particle ijk[p]: the cubes that hold the bond over the
-    number that hold it inside the solid, 4 for an axial bond and 2 for a face diagonal).
-    Then each cube carries the same springs, and under uniform strain its corner forces are
-    -(h^2/4) sigma s (s the corner's sign vector): those of a trilinear element, so the
-    lattice's surface particles balance the traction over their tributary faces exactly."""
+def cube_solid(ijk: np.ndarray, dims: tuple[int, int, int],
+               periodic_axis: int | None = None) -> np.ndarray:
+    """(dims) bool: the grid cubes (by origin node) whose 8 corners are all in ``ijk``."""
     dims = tuple(int(d) for d in dims)
     occ = np.zeros(dims, dtype=bool)
     occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
-    wrap = [a == periodic_axis for a in range(3)]
-    # cube (i, j, k) spans nodes i..i+1, ...; ok when all corners are occupied
     ok = np.ones(dims, dtype=bool)
     for c in np.ndindex(2, 2, 2):
         sh = occ
         for a in range(3):
             if c[a]:
                 sh = np.roll(sh, -1, axis=a)
-                if not wrap[a]:  # no cube beyond the last node
+                if a != periodic_axis:  # no cube beyond the last node
                     idx = [slice(None)] * 3
                     idx[a] = -1
                     sh = sh.copy()
                     sh[tuple(idx)] = False
         ok &= sh
-    # cubes at a node: origins node - c for c in {0,1}^3
-    cells = np.zeros(ijk.shape[0], dtype=np.int64)
-    pad = np.pad(ok, 1)  # pad[o + 1] = ok[o]; out of range reads False
-    for c in np.ndindex(2, 2, 2):
-        o = ijk - np.array(c)
+    return ok
+
+
+def cell_weights(ijk: np.ndarray, dims: tuple[int, int, int], bond_p: np.ndarray,
+                 offsets: np.ndarray, periodic_axis: int | None = None,
+                 fraction: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The node lattice's cube shares: particles sit on the nodes ``ijk`` (N, 3) of a grid and
+    the solid is made of the grid's cubes, cube o (its origin node) holding the solid fraction
+    ``fraction[o]`` (dims-shaped; default 1 for a cube whose 8 corners are all particles, else
+    0: :func:`cube_solid`).
+
+    Returns (cubes (N,) the sum of the fractions of the cubes at each particle, 0-8, so its
+    volume is cubes / 8 h^3; weight (B,) per bond, given by its particle ``bond_p`` (B,) and the
+    index ``offsets`` (B,) into HALF_OFFSETS_18 from it (:func:`regular_bonds`): the sum of the
+    fractions of the cubes that hold the bond over the number of cubes that hold it inside the
+    solid, 4 for an axial bond and 2 for a face diagonal). Then each cube carries the same
+    springs times its fraction, and under uniform strain a whole cube's corner forces are
+    -(h^2/4) sigma s (s the corner's sign vector): those of a trilinear element, so the
+    lattice's surface particles balance the traction over their tributary faces exactly."""
+    dims = tuple(int(d) for d in dims)
+    wrap = [a == periodic_axis for a in range(3)]
+    frac = (cube_solid(ijk, dims, periodic_axis).astype(float) if fraction is None
+            else np.asarray(fraction, dtype=float))
+    pad = np.pad(frac, 1)  # pad[o + 1] = frac[o]; out of range reads 0
+
+    def at(o: np.ndarray) -> np.ndarray:
+        o = o.copy()
         for a in range(3):
             if wrap[a]:
                 o[:, a] %= dims[a]
-        cells += pad[o[:, 0] + 1, o[:, 1] + 1, o[:, 2] + 1]
+        return pad[o[:, 0] + 1, o[:, 1] + 1, o[:, 2] + 1]
+
+    cubes = np.zeros(ijk.shape[0])
+    for c in np.ndindex(2, 2, 2):  # cubes at a node: origins node - c
+        cubes += at(ijk - np.array(c))
     weight = np.zeros(offsets.shape[0])
     p_ijk = ijk[bond_p]
     for k, d in enumerate(HALF_OFFSETS_18):
@@ -193,19 +213,17 @@ def cell_weights(ijk: np.ndarray, dims: tuple[int, int, int], bond_p: np.ndarray
         for cx in choices[0]:
             for cy in choices[1]:
                 for cz in choices[2]:
-                    o = p_ijk[sel] + np.array([cx, cy, cz])
-                    for a in range(3):
-                        if wrap[a]:
-                            o[:, a] %= dims[a]
-                    count += pad[o[:, 0] + 1, o[:, 1] + 1, o[:, 2] + 1]
+                    count += at(p_ijk[sel] + np.array([cx, cy, cz]))
         weight[sel] = count / (4.0 if np.count_nonzero(d) == 1 else 2.0)
-    return cells, weight
+    return cubes, weight
 
 
-def cube_tables(ijk: np.ndarray, dims: tuple[int, int, int],
-                periodic_axis: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(cells (C, 8), pcell (N, 8)) of the particles on the grid nodes ``ijk`` (Lattice.cells,
-    Lattice.pcell): every grid cube whose 8 corners are particles, in C order of its origin."""
+def cube_tables(ijk: np.ndarray, dims: tuple[int, int, int], periodic_axis: int | None = None,
+                fraction: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(cells (C, 8), pcell (N, 8), cell_fraction (C,)) of the particles on the grid nodes
+    ``ijk`` (Lattice.cells, Lattice.pcell, Lattice.cell_fraction): every grid cube whose 8
+    corners are particles (and whose ``fraction``, dims-shaped, is > 0 where given), in C order
+    of its origin."""
     dims = tuple(int(d) for d in dims)
     n = ijk.shape[0]
     grid = np.full(dims, -1, dtype=np.int64)
@@ -223,11 +241,14 @@ def cube_tables(ijk: np.ndarray, dims: tuple[int, int, int],
                     g[tuple(idx)] = -1
         corners.append(g.reshape(-1))
     allc = np.stack(corners, axis=1)
-    cells = allc[np.all(allc >= 0, axis=1)]
+    keep = np.all(allc >= 0, axis=1)
+    frac = np.ones(allc.shape[0]) if fraction is None else np.asarray(fraction, dtype=float).reshape(-1)
+    keep &= frac > 0.0
+    cells = allc[keep]
     pcell = np.full((n, 8), -1, dtype=np.int64)
     for a in range(8):
         pcell[cells[:, a], a] = np.arange(cells.shape[0])
-    return cells, pcell
+    return cells, pcell, np.ascontiguousarray(frac[keep])
 
 
 def regular_lattice(
@@ -238,6 +259,7 @@ def regular_lattice(
     region: np.ndarray | None = None,
     plane_axis: int | None = None,
     boundary: str = "paper",
+    fraction: np.ndarray | None = None,
 ) -> Lattice:
     """Simple-cubic 18-neighbour lattice on the occupied cells ``ijk`` of a grid.
 
@@ -245,7 +267,9 @@ def regular_lattice(
     and represents the cell's volume h^3 (m^3), every bond of weight 1. "cells": p sits on the
     grid node ``origin + ijk[p] h``, the solid is the union of the cubes between nodes
     (:func:`cell_weights`): volume (cubes at p) / 8 h^3, bonds weighted by their cubes' share,
-    bonds and particles in no cube dropped. Radius h/2. Sets are left empty (the caller adds
+    bonds and particles in no cube dropped; ``fraction`` (dims-shaped, by a cube's origin node)
+    the solid fraction of each cube where the solid cuts the grid (default: 1 for a cube with
+    all 8 corners among ``ijk``, else 0). Radius h/2. Sets are left empty (the caller adds
     them).
     With ``plane_axis`` (a slice that is plane in nature, at least 3 cells thick, every column
     full along that axis) the bonds wrap around it: the slice is one period of the infinite
@@ -261,13 +285,13 @@ def regular_lattice(
     bi, bj, off = regular_bonds(ijk, dims, plane_axis)
     weight = None
     if boundary == "cells":
-        cells, weight = cell_weights(ijk, dims, bi, off, plane_axis)
-        keep = cells > 0
+        cubes, weight = cell_weights(ijk, dims, bi, off, plane_axis, fraction)
+        keep = cubes > 0
         if not np.all(keep):  # particles in no cube: drop them and renumber
             new = np.cumsum(keep) - 1
             ok = (weight > 0) & keep[bi] & keep[bj]
             bi, bj, off, weight = new[bi[ok]], new[bj[ok]], off[ok], weight[ok]
-            ijk, cells = ijk[keep], cells[keep]
+            ijk, cubes = ijk[keep], cubes[keep]
             if region is not None:
                 region = np.asarray(region)[keep]
         ok = weight > 0
@@ -281,10 +305,11 @@ def regular_lattice(
     d[swap] *= -1.0
     l0 = np.sqrt(np.einsum("ij,ij->i", d, d))
     n0 = d / l0[:, None]
-    volume = np.full(n, h**3, dtype=np.float64) if weight is None else cells * (h**3 / 8.0)
+    volume = np.full(n, h**3, dtype=np.float64) if weight is None else cubes * (h**3 / 8.0)
     alpha3d = float(np.sum(l0**2) / np.sum(volume)) if n else 0.0  # Eq. 13
     ptr, idx, bond = csr_neighbours(n, bi, bj)
-    tables = cube_tables(ijk, dims, plane_axis) if boundary == "cells" else (None, None)
+    tables = (cube_tables(ijk, dims, plane_axis, fraction) if boundary == "cells"
+              else (None, None, None))
     if region is None:
         region = np.ones(n, dtype=np.int32)
     return Lattice(
@@ -292,7 +317,7 @@ def regular_lattice(
         bond_i=bi, bond_j=bj, l0=l0, n0=n0, alpha3d=alpha3d,
         nbr_ptr=ptr, nbr_idx=idx, nbr_bond=bond,
         region=np.asarray(region, dtype=np.int32), plane_axis=plane_axis, bond_weight=weight,
-        boundary=boundary, cells=tables[0], pcell=tables[1],
+        boundary=boundary, cells=tables[0], pcell=tables[1], cell_fraction=tables[2],
     )
 
 
@@ -489,6 +514,74 @@ def _line_set(x0: np.ndarray, ends: np.ndarray, h: float) -> np.ndarray:
     return np.nonzero(ok)[0].astype(np.int64)
 
 
+# sub-samples per cube edge for a cut cube's solid fraction; cubes below the smallest fraction
+# are left out (their corners would carry almost nothing)
+CUT_SAMPLES = 8
+CUT_FRACTION_MIN = 0.05
+
+
+def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int], h: float) -> Lattice:
+    """The node lattice of a scene (boundary "cells"): the grid cubes of size h from ``lo``, each
+    with the fraction of its volume inside the solid (CUT_SAMPLES^3 sub-cube centres tested
+    against the tetrahedra), the cubes above CUT_FRACTION_MIN kept with all their corners as
+    particles (some lie outside the solid: they carry the cut cube's share). A particle takes
+    the region of its first cube (corner order), a cube that of its first inside sample. A
+    plane slice's periodic axis keeps the cells' count of nodes (its period), and its cubes the
+    fraction of the slice's section."""
+    from dlsm.geometry.raster import rasterise_tets
+
+    pa = mesh.plane_axis
+    m = CUT_SAMPLES
+    ndims = tuple(d if a == pa else d + 1 for a, d in enumerate(dims))  # nodes per axis
+    cdims = tuple(1 if a == pa else d for a, d in enumerate(dims))  # cubes sampled per axis
+    origin = lo.astype(np.float64).copy()
+    if pa is not None:  # the slice's nodes at its cells' centres (its section does not vary)
+        origin[pa] += 0.5 * h
+    sub = rasterise_tets(np.ascontiguousarray(mesh.points, dtype=np.float64),
+                         np.ascontiguousarray(mesh.tetra, dtype=np.int64),
+                         origin, h / m, cdims[0] * m, cdims[1] * m, cdims[2] * m, 1e-9)
+    sub = sub.reshape(cdims[0], m, cdims[1], m, cdims[2], m).transpose(0, 2, 4, 1, 3, 5)
+    sub = sub.reshape(cdims + (m ** 3,))
+    inside = sub >= 0
+    frac = inside.mean(axis=-1)
+    frac[frac < CUT_FRACTION_MIN] = 0.0
+    first = np.where(inside.any(axis=-1), sub[..., 0], -1)
+    for k in range(1, m ** 3):  # the first inside sample's tetrahedron
+        first = np.where(first < 0, sub[..., k], first)
+    cube_region = np.where(first >= 0, mesh.cell_tags[np.maximum(first, 0)], 0).astype(np.int32)
+    if pa is not None:  # the same section all through the slice
+        reps = [1, 1, 1]
+        reps[pa] = ndims[pa]
+        frac, cube_region = np.tile(frac, reps), np.tile(cube_region, reps)
+    fr = np.zeros(ndims)
+    reg = np.zeros(ndims, dtype=np.int32)
+    sl = tuple(slice(0, c if a != pa else ndims[a]) for a, c in enumerate(frac.shape))
+    fr[sl], reg[sl] = frac, cube_region
+    if not np.any(fr > 0):
+        raise InputError(f"scene {mesh.name}: particle size {h} m leaves no grid cube inside the solid")
+    # particles: the corners of the kept cubes, each with its first cube's region
+    node = np.zeros(ndims, dtype=bool)
+    node_reg = np.zeros(ndims, dtype=np.int32)
+    for c in reversed(list(np.ndindex(2, 2, 2))):  # corner 0 last: its region wins
+        keep = fr > 0
+        sh = np.roll(keep, shift=c, axis=(0, 1, 2))
+        rg = np.roll(reg, shift=c, axis=(0, 1, 2))
+        for a in range(3):
+            if c[a] and a != pa:  # nothing wraps into index 0
+                idx = [slice(None)] * 3
+                idx[a] = 0
+                sh[tuple(idx)] = False
+        node |= sh
+        node_reg = np.where(sh, rg, node_reg)
+    ijk = np.argwhere(node).astype(np.int64)  # C order
+    region = node_reg[node]
+    node_origin = lo.astype(np.float64).copy()
+    if pa is not None:
+        node_origin[pa] += 0.5 * h
+    return regular_lattice(ijk, ndims, node_origin, h, region=region, plane_axis=pa,
+                           boundary="cells", fraction=fr)
+
+
 def build_lattice(mesh: SceneMesh, particle_size_m: float, boundary: str = "paper") -> Lattice:
     """The default DLSM lattice of a scene: regular simple cubic (18 neighbours), clipped by the
     scene's tetrahedral mesh.
@@ -496,9 +589,8 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float, boundary: str = "pape
     The grid of cells of size h = ``particle_size_m`` starts at the mesh's bounding-box minimum.
     boundary "paper": a particle sits at every cell centre inside a tetrahedron (first
     containing tetrahedron wins), represents the volume h^3 and takes that tetrahedron's region
-    tag. "cells": a particle sits at every grid node inside (or on) the solid, and the solid is
-    the union of the grid cubes with all eight corners inside (:func:`regular_lattice`); a
-    plane slice's periodic axis keeps the cells' count of nodes, so its period is unchanged. Sets: one per 3-D group
+    tag. "cells": the node lattice of the grid cubes the solid covers, each with its solid
+    fraction (:func:`_cut_node_lattice`). Sets: one per 3-D group
     (particles of that region); one per 2-D group (the boundary particles nearest to the group's
     triangles, sampled finer than h, each with its tributary area, m^2 — the areas sum to the
     group's area exactly — and the area-weighted outward normal); one per monitoring line
@@ -520,25 +612,18 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float, boundary: str = "pape
     n_cells = dims[0] * dims[1] * dims[2]
     if n_cells > 400_000_000:
         raise InputError(f"--size {h} m gives a grid of {n_cells} cells for scene {mesh.name}: too fine")
-    origin = lo.astype(np.float64)
-    if boundary == "cells":  # nodes: the centres of a grid shifted by -h/2, one more per axis
-        dims = tuple(d if a == mesh.plane_axis else d + 1 for a, d in enumerate(dims))
-        origin = origin - 0.5 * h
-        if mesh.plane_axis is not None:  # the slice's nodes at its cells' centres
-            origin[mesh.plane_axis] += 0.5 * h
-    owner = rasterise_tets(np.ascontiguousarray(mesh.points, dtype=np.float64),
-                           np.ascontiguousarray(mesh.tetra, dtype=np.int64),
-                           origin, h, dims[0], dims[1], dims[2], 1e-9)
-    cells = np.nonzero(owner >= 0)[0]
-    if cells.size == 0:
-        raise InputError(f"scene {mesh.name}: particle size {h} m leaves no particle inside the solid")
-    ijk = np.stack(np.unravel_index(cells, dims), axis=1).astype(np.int64)
-    region = mesh.cell_tags[owner[cells]].astype(np.int32)
-    lat = regular_lattice(ijk, dims, origin + (0.5 * h if boundary == "cells" else 0.0), h,
-                          region=region, plane_axis=mesh.plane_axis, boundary=boundary)
-    if lat.n_particles == 0:
-        raise InputError(f"scene {mesh.name}: particle size {h} m leaves no whole grid cube inside the solid")
-
+    if boundary == "cells":
+        lat = _cut_node_lattice(mesh, lo, dims, h)
+    else:
+        owner = rasterise_tets(np.ascontiguousarray(mesh.points, dtype=np.float64),
+                               np.ascontiguousarray(mesh.tetra, dtype=np.int64),
+                               lo.astype(np.float64), h, dims[0], dims[1], dims[2], 1e-9)
+        cells = np.nonzero(owner >= 0)[0]
+        if cells.size == 0:
+            raise InputError(f"scene {mesh.name}: particle size {h} m leaves no particle inside the solid")
+        ijk = np.stack(np.unravel_index(cells, dims), axis=1).astype(np.int64)
+        region = mesh.cell_tags[owner[cells]].astype(np.int32)
+        lat = regular_lattice(ijk, dims, lo, h, region=region, plane_axis=mesh.plane_axis)
     for gname, (dim, tag) in mesh.groups.items():
         if dim == 3:
             lat.sets[gname] = np.nonzero(lat.region == tag)[0].astype(np.int64)

@@ -57,6 +57,27 @@ def reaction(force: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return -np.asarray(force)[idx].sum(axis=0)
 
 
+def tributary_centroid(lattice: Lattice) -> np.ndarray:
+    """(N, 3) the centroid of each particle's share of the solid (m): its position on the
+    paper's lattice; on a node lattice the fraction-weighted mean of the centres of its cubes'
+    octants at it (x_p - (h/4) s over its cubes), which lies inside the solid for a particle on
+    or beyond the surface. A particle's stress is its share's mean: read it there."""
+    if lattice.cells.shape[0] == 0:
+        return lattice.x0.copy()
+    s = np.array(list(np.ndindex(2, 2, 2)), dtype=float) * 2.0 - 1.0
+    c = lattice.pcell
+    phi = np.where(c >= 0, lattice.cell_fraction[np.maximum(c, 0)], 0.0)  # (N, 8)
+    off = -0.25 * lattice.spacing * (phi @ s) / np.maximum(phi.sum(axis=1), 1e-300)[:, None]
+    return lattice.x0 + off
+
+
+def surface_extrapolation(s_near: float, v_near: float, s_next: float, v_next: float,
+                          s_surface: float) -> float:
+    """The value at a surface point s_surface (along a line) from two samples (s, v) inside,
+    linearly: second order for a smooth field (the error ~ curvature x distance^2)."""
+    return v_near + (v_near - v_next) * (s_surface - s_near) / (s_near - s_next)
+
+
 @dataclass
 class LineSample:
     """Particle values near a straight line: s (m) arclength of each particle's projection,

@@ -58,8 +58,9 @@ def particle_pass(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.nda
     ccode, ctab = st.entry_geometry()
     tens, vforce = st.volumetric_work()
     if st.volumetric and st.cubes:
-        step.cube_force(st.lattice.pcell, st.cell_alive, st.cell_p if cell_p is None else cell_p,
-                        float(st.lattice.spacing), vforce, vscale, pvol)
+        step.cube_force(st.lattice.pcell, st.cell_alive, st.lattice.cell_fraction,
+                        st.cell_p if cell_p is None else cell_p, float(st.lattice.spacing), vforce,
+                        vscale, pvol)
     elif st.volumetric:
         step.volumetric_force(st.nbr_ptr, st.nbr_idx, ccode, ctab, st.ainv, st.volume, pvol,
                               tens, vforce, vscale)
@@ -233,8 +234,8 @@ def volumetric_stiffness(st: State) -> np.ndarray:
     out = np.zeros(st.n_particles)
     if st.volumetric and st.cubes:
         lat = st.lattice
-        diagnostics.cube_stiffness(lat.pcell, st.cell_alive, lat.cells, st.kv_p,
-                                   float(lat.spacing), out)
+        diagnostics.cube_stiffness(lat.pcell, st.cell_alive, lat.cell_fraction, lat.cells,
+                                   st.kv_p, float(lat.spacing), out)
     elif st.volumetric:
         ccode, ctab = st.entry_geometry()
         diagnostics.volumetric_stiffness(st.nbr_ptr, st.nbr_idx, ccode, ctab, st.ainv,
@@ -281,7 +282,8 @@ def stored_energy(st: State) -> float:
     e = float(diagnostics.bond_energy(st.bond_i, st.bond_j, st.bond_state, st.kn_p, st.ks_p,
                                       st.bond_w, st.bforce))
     if st.volumetric and st.cubes:
-        e += float(diagnostics.cube_energy(st.lattice.cells, st.cell_alive, st.kv_p, st.cell_p,
+        e += float(diagnostics.cube_energy(st.lattice.cells, st.cell_alive,
+                                           st.lattice.cell_fraction, st.kv_p, st.cell_p,
                                            float(st.lattice.spacing)))
     elif st.volumetric:
         e += float(diagnostics.volumetric_energy(st.volume, st.kv_p, st.pvol, st.active))

@@ -127,25 +127,17 @@ def surface_tables(st) -> SurfaceTables:
     return SurfaceTables(code, a, b, tangent_to, inner_row.astype(np.int64), cols[ok], inner_count)
 
 
-@lru_cache(maxsize=4096)
-def _share_of_weights(key: int, h: float) -> tuple[np.ndarray, np.ndarray]:
-    # key: base-5 digits 4 w_d of the 18 stencil directions, times 9, plus the cubes at the
-    # particle (its volume cubes / 8 h^3)
-    cubes, rest = key % 9, key // 9
-    w = np.array([(rest // 5 ** d) % 5 for d in range(STENCIL.shape[0])]) / 4.0
-    v = cubes / 8.0
-    return stress_share(STENCIL, h, v * h ** 3, v - w)
-
-
 def _cube_surface_tables(st) -> SurfaceTables:
     """A node lattice's read-out share: Eq. 24 over a particle's bonds of weight w_d (its
-    cubes' share) and volume V' = (cubes / 8) h^3 reads uniform strain exactly inside and on
+    cubes' share) and volume V' (its cubes' eighths) reads uniform strain exactly inside and on
     faces, but at edges and corners the bonds of one diagonal of a face lack their mirror and
-    the particle reads a shear stress that is not there. Each stencil direction d is given the
-    share (V'/h^3 - w_d) under the particle's own strain, so that every particle reads
-    sum_d 1/(2 h^3) l^2 (...): the bulk stress, exactly, for uniform strain; zero where the
-    stencil is the bulk's (w_d = 1, V' = h^3), and on flat faces where the mirrored bonds
-    cancel. Broken bonds count as w_d = 0, as missing bonds do in the paper's lattice."""
+    the particle reads a shear stress that is not there (and where the solid cuts cubes, the
+    weights are fractions). Each stencil direction d is given the share (V'/h^3 - w_d) under
+    the particle's own strain, so that every particle reads sum_d 1/(2 h^3) l^2 (...): the bulk
+    stress, exactly, for uniform strain; zero where the stencil is the bulk's (w_d = 1,
+    V' = h^3), and on flat faces where the mirrored bonds cancel. Broken bonds count as w_d = 0,
+    as missing bonds do in the paper's lattice. Particles with the same coefficients share a
+    table row."""
     lat = st.lattice
     h = float(lat.spacing)
     N = st.n_particles
@@ -156,19 +148,19 @@ def _cube_surface_tables(st) -> SurfaceTables:
     lookup = np.full(27, -1, dtype=np.int64)
     lookup[_bit(STENCIL)] = np.arange(STENCIL.shape[0])
     d = lookup[_bit(off)]
-    q = np.rint(4.0 * st.bond_w[np.asarray(st.nbr_bond, dtype=np.int64)]).astype(np.int64)
-    digit = np.where(live & (d >= 0), q * 5 ** np.maximum(d, 0), 0)
-    key = np.bincount(rows, weights=digit, minlength=N).astype(np.int64)
-    cubes = np.rint(8.0 * lat.volume / h ** 3).astype(np.int64)
-    key = key * 9 + cubes
-    bulk = (4 * sum(5 ** k for k in range(STENCIL.shape[0]))) * 9 + 8
-    surf = key != bulk
-    uniq, inv = np.unique(key[surf], return_inverse=True)
+    ok = live & (d >= 0)
+    w = np.zeros((N, STENCIL.shape[0]))
+    w[rows[ok], d[ok]] = st.bond_w[np.asarray(st.nbr_bond, dtype=np.int64)[ok]]
+    v = st.volume / h ** 3
+    coef = v[:, None] - w
+    surf = np.any(np.abs(coef) > 1e-12, axis=1) & (v > 0)
+    key = np.round(np.column_stack([coef[surf], v[surf]]), 12)
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
     code = np.zeros(N, dtype=np.int32)
-    code[surf] = 1 + inv.astype(np.int32)
-    a = np.zeros((uniq.size + 1, 6, 6))
-    b = np.zeros((uniq.size + 1, 6, 6))
-    for t, k in enumerate(uniq, start=1):
-        a[t], b[t] = _share_of_weights(int(k), h)
+    code[surf] = 1 + inv.reshape(-1).astype(np.int32)
+    a = np.zeros((uniq.shape[0] + 1, 6, 6))
+    b = np.zeros((uniq.shape[0] + 1, 6, 6))
+    for t, row in enumerate(uniq, start=1):
+        a[t], b[t] = stress_share(STENCIL, h, row[-1] * h ** 3, row[:-1])
     none = np.zeros(0, dtype=np.int64)
     return SurfaceTables(code, a, b, none, none, none, np.zeros(0))

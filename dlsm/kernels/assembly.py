@@ -165,10 +165,10 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
 
 
 @numba.njit(inline="always", **JIT)
-def _cube_rows(i, pcell, alive, cells, kv_p, h, cols, lo, hi, base, vals):
+def _cube_rows(i, pcell, alive, frac, cells, kv_p, h, cols, lo, hi, base, vals):
     """Add particle i's block row of the cubes' volumetric stiffness: per live cube c at i
-    (corner a), K_c h / 16 s_a s_b^T to the block of each corner b (the Hessian of
-    1/2 K_c h^3 div_c^2, div_c = sum_b s_b . u_b / (4 h); the two-hop pattern holds every
+    (corner a), phi_c K_c h / 16 s_a s_b^T to the block of each corner b (the Hessian of
+    1/2 phi_c K_c h^3 div_c^2, phi_c its solid fraction, div_c = sum_b s_b . u_b / (4 h); the two-hop pattern holds every
     corner of a live cube)."""
     cnt = hi - lo
     for a in range(8):
@@ -178,7 +178,7 @@ def _cube_rows(i, pcell, alive, cells, kv_p, h, cols, lo, hi, base, vals):
         K = 0.0
         for b in range(8):
             K += kv_p[cells[c, b]]
-        coef = 0.125 * K * h / 16.0
+        coef = 0.125 * K * h / 16.0 * frac[c]
         if coef == 0.0:
             continue
         sa0, sa1, sa2 = corner_sign(a)
@@ -227,7 +227,7 @@ def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
 
 @numba.njit(parallel=True, **JIT)
 def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, volume, kv_p,
-                     volumetric, pcell, alive, cells, spacing, ptr, cols, fixed, unit, vals):
+                     volumetric, pcell, alive, frac, cells, spacing, ptr, cols, fixed, unit, vals):
     """Values of K (N/m) in the scalar CSR layout of stiffness_scalar_pattern: f_int = -K u is
     the total-form force of bond_forces + particle_update (Eqs. 11-20) for displacements u.
 
@@ -290,7 +290,7 @@ def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, vol
                             vals[base + 3 * a * cnt + 3 * pq + b] -= cab
                             vals[base + 3 * a * cnt + 3 * pp + b] += cab
         if volumetric and pcell.shape[0]:
-            _cube_rows(i, pcell, alive, cells, kv_p, spacing, cols, lo, hi, base, vals)
+            _cube_rows(i, pcell, alive, frac, cells, kv_p, spacing, cols, lo, hi, base, vals)
         elif volumetric:
             _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base,
                              vals)

@@ -61,10 +61,11 @@ def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, work
 
 
 @numba.njit(parallel=True, **JIT)
-def cube_stiffness(pcell, alive, cells, kv_p, h, out):
+def cube_stiffness(pcell, alive, frac, cells, kv_p, h, out):
     """out[k] = row k's absolute sum (Gershgorin) of the cubes' volumetric stiffness
-    sum_c K_c h^3 g_c g_c^T (g_c = d div_c / du, entries s / (4 h)): 24 K_c h / 16 per live
-    cube at k (N/m), K_c the mean K_v of the cube's corners."""
+    sum_c phi_c K_c h^3 g_c g_c^T (g_c = d div_c / du, entries s / (4 h)): 24 phi_c K_c h / 16
+    per live cube at k (N/m), K_c the mean K_v of the cube's corners, phi_c its solid
+    fraction."""
     for k in prange(pcell.shape[0]):
         r = 0.0
         for a in range(8):
@@ -74,14 +75,14 @@ def cube_stiffness(pcell, alive, cells, kv_p, h, out):
             K = 0.0
             for b in range(8):
                 K += kv_p[cells[c, b]]
-            r += 1.5 * h * 0.125 * K
+            r += 1.5 * h * 0.125 * K * frac[c]
         out[k] = r
 
 
 @numba.njit(**JIT)
-def cube_energy(cells, alive, kv_p, cell_p, h):
-    """sum over live cubes with K_c > 0 of h^3 P_c^2 / (2 K_c) (J), the cubes' volumetric
-    energy 1/2 K_c h^3 div_c^2 for constant K_c."""
+def cube_energy(cells, alive, frac, kv_p, cell_p, h):
+    """sum over live cubes with K_c > 0 of phi_c h^3 P_c^2 / (2 K_c) (J), the cubes' volumetric
+    energy 1/2 phi_c K_c h^3 div_c^2 for constant K_c."""
     e = 0.0
     for c in range(cells.shape[0]):
         if not alive[c]:
@@ -91,7 +92,7 @@ def cube_energy(cells, alive, kv_p, cell_p, h):
             K += kv_p[cells[c, b]]
         K *= 0.125
         if K > 0.0:
-            e += 0.5 * h ** 3 * cell_p[c] * cell_p[c] / K
+            e += 0.5 * frac[c] * h ** 3 * cell_p[c] * cell_p[c] / K
     return e
 
 

@@ -572,12 +572,13 @@ def cube_pressure(cells, alive, kv_p, field, h, scale, incremental, cell_p):
 
 
 @numba.njit(parallel=True, **JIT)
-def cube_force(pcell, alive, cell_p, h, vforce, vscale, pvol):
-    """vforce[p] = -(h^2 / 4) sum over p's live cubes of P_c s_(p,c) (N), the force of the
-    volumetric energy sum_c 1/2 K_c h^3 div_c^2 (uniform P gives a trilinear element's
-    consistent nodal forces, so a surface particle balances its tributary traction exactly);
-    vscale[p] the terms' 1-norm (N); pvol[p] = the mean P_c of p's live cubes (Pa, 0 without
-    any), the particle's volumetric stress."""
+def cube_force(pcell, alive, frac, cell_p, h, vforce, vscale, pvol):
+    """vforce[p] = -(h^2 / 4) sum over p's live cubes of phi_c P_c s_(p,c) (N), the force of the
+    volumetric energy sum_c 1/2 phi_c K_c h^3 div_c^2 (phi_c = frac[c], the cube's solid
+    fraction; uniform P on whole cubes gives a trilinear element's consistent nodal forces, so a
+    surface particle balances its tributary traction exactly); vscale[p] the terms' 1-norm (N);
+    pvol[p] = the phi-weighted mean P_c of p's live cubes (Pa, 0 without any), the particle's
+    volumetric stress."""
     w = 0.25 * h * h
     for p in prange(pcell.shape[0]):
         f0 = 0.0
@@ -585,21 +586,22 @@ def cube_force(pcell, alive, cell_p, h, vforce, vscale, pvol):
         f2 = 0.0
         m = 0.0
         sp = 0.0
-        nc = 0
+        sw = 0.0
         for a in range(8):
             c = pcell[p, a]
             if c < 0 or not alive[c]:
                 continue
+            phi = frac[c]
             P = cell_p[c]
             sx, sy, sz = corner_sign(a)
-            f0 -= w * P * sx
-            f1 -= w * P * sy
-            f2 -= w * P * sz
-            m += 3.0 * w * abs(P)
-            sp += P
-            nc += 1
+            f0 -= w * phi * P * sx
+            f1 -= w * phi * P * sy
+            f2 -= w * phi * P * sz
+            m += 3.0 * w * phi * abs(P)
+            sp += phi * P
+            sw += phi
         vforce[p, 0] = f0
         vforce[p, 1] = f1
         vforce[p, 2] = f2
         vscale[p] = m
-        pvol[p] = sp / nc if nc else 0.0
+        pvol[p] = sp / sw if sw > 0.0 else 0.0

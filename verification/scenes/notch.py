@@ -5,11 +5,17 @@ R = 20 mm in the edge y = 100 mm at x = 100 mm; 1 MPa in +x on x = 200 mm; u_x =
 (0, 0, 10 mm), u_z = 0 at (0, 0, 0). E = 30 GPa, nu = 0.3, rho = 2450 kg/m3. Nothing can break
 (no fracture check), nothing is non-linear (no DC update).
 
-DLSM samples: the particles whose cells the line x = 100 mm, z = 5 mm crosses, averaged per row
-(the line runs along cell faces, so each row's value is the mean of the cells either side, a
-second-order estimate on the line). FEM (P2) is sampled at the same points. The "root" values
-are those of the row nearest the notch root, y = 80 mm - h/2, for both methods; the FEM value at
-the geometric root is reported as ``fem_sxx_notch_root_pa``.
+The lattice: the node lattice with cut cubes (dlsm.lattice.build_lattice boundary "cells"):
+particles on the grid's nodes, each grid cube with the fraction of its volume inside the plate
+(the notch's arc cuts them), its springs and volume scaled by it; uniform strain is an exact
+equilibrium on whole cubes, so the plate's faces carry no boundary layer.
+
+DLSM samples: the particles on the line x = 100 mm, z = 5 mm, averaged per row. A particle's
+stress is the mean over its share of the solid, so each row is read at its particles'
+tributary centroid (measure.tributary_centroid: the node itself inside, ~h/4 under the surface
+at the root); the root value is that of the notch root's surface point y = 80 mm, extrapolated
+linearly from the last two rows' centroids (measure.surface_extrapolation, second order). FEM
+(P2) is sampled at the rows' points, the root at y = 80 mm (``fem_sxx_notch_root_pa``).
 
 Both DLSM solvers (see :func:`runs`): the explicit solver, the paper's reference, runs the
 sizes it can afford at the level; the implicit solver (one sparse solve of the same force
@@ -18,14 +24,12 @@ function) runs those and finer ones. The metrics come from the finest lattice of
 solved, that the implicit answer is the explicit one to the relaxation tolerance. The
 convergence rows and the speed-accuracy plot show both solvers and the FEM mesh sweep.
 
-What limits the accuracy (measured): along most of the line, the lattice's free-surface
-boundary layer (under uniform strain the edge and corner particles of the 10 mm thick plate
-carry a residual force, which overloads the interior by 2-5 %); at the notch root, the
-staircase: cells of size h approximate the R = 20 mm arc by a flat bottom of width about
-2 sqrt(R h) ended by re-entrant steps, which converges only like sqrt(h). Measured at quick
-(FEM notch mesh 0.5 mm): 24 % (5 mm), 10.3-10.6 % (2.5 mm), 7.5 % (1.67 mm); at full
-(implicit): 6.0 % (1.0 mm, 21 s) and 6.2 % (0.5 mm, 1.55e6 particles, 194 s and 16 GB against
-the FEM's 12 s): the max-norm error near a staircase boundary stops falling there.
+What limits the accuracy (measured, docs/measurements.md "the node lattice"): the root, where
+the cut cubes' scaled springs stand for the arc's shape: 8.3 / 5.3 / 3.3 % at the root particle
+itself (2.5 / 1.67 / 1.25 mm), 4.0 / 2.0 / 0.45 % extrapolated to the surface; along the rest
+of the line about 1 %. The paper's lattice (particles at cell centres, whole cells) had the
+staircase (converging like sqrt(h)) and the free faces' boundary layer: 10.6 % at 2.5 mm,
+7.5 % at 1.67 mm, 6.0-6.2 % at 1 and 0.5 mm.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ import time
 
 import numpy as np
 
+from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notch_plate
 from dlsm.lattice import build_lattice
@@ -56,23 +61,23 @@ IMPLICIT = {"test": (), "quick": (0.005, 0.0025, 0.01 / 6), "full": (0.002, 0.00
 FEM_NOTCH = {"test": (0.001,), "quick": (0.002, 0.001, 0.0005), "full": (0.002, 0.001, 0.0005)}
 
 
+RELAXATION_SXX = 0.003  # what the explicit relaxation leaves in sigma_xx (AGREEMENT, measured)
+
+
 def tolerances(level: str) -> dict[str, Tolerance]:
-    """8 % at quick and full, the accuracy required of the lattice of 10/6 mm (quick's finest,
-    which the implicit solver affords). A level whose finest lattice is coarser (test: 2.5 mm)
-    gets that target carried to its size h by the error's fastest-growing term, which is first
-    order: the free-surface boundary layer (~0.45/n, n = t/h particles through the t = 10 mm
-    plate). The staircase notch converges like sqrt(h) and the P2 FEM (second order in its
-    mesh, 1 mm at the notch at test) faster, so both grow slower than h: 8 % x (2.5 / 1.67)
-    = 12 % at test."""
+    """3 % at quick and full (the surface value at the root converges at first order on the cut
+    node lattice: 2.0 % measured at 1.67 mm, quick's finest), carried to a coarser level's
+    finest h as h: 3 % x (2.5 / 1.67) = 4.5 % at test (4.0 % measured at 2.5 mm, implicit);
+    plus what the explicit relaxation leaves (RELAXATION_SXX)."""
     scale = max(1.0, min(EXPLICIT[level] + IMPLICIT[level]) / min(IMPLICIT["quick"]))
-    limit = 0.08 * scale
-    why = ("staircase notch (cells of size h on R = 20 mm) and the lattice's boundary layer: "
-           "the required 8 %" + (f", carried to this level's h as h (first order, the boundary "
-                                 f"layer's rate): x {scale:.3g}" if scale > 1 else ""))
+    limit = 0.03 * scale + RELAXATION_SXX
+    why = ("the cut cubes at the notch root (their scaled springs stand for the arc's shape), "
+           "first order in h: 2.0 % measured at 1.67 mm, 3 %" + (
+               f" carried to this level's h as h (x {scale:.3g})" if scale > 1 else "")
+           + ", plus the explicit relaxation's 0.3 %")
     return {"sxx_rel_error_max": Tolerance(limit, why),
-            "sxx_root_rel_error": Tolerance((0.08 + 0.02) * scale, "the root row sits in the "
-                                            "steepest gradient, where the staircase error is "
-                                            "largest" + (f"; x {scale:.3g} as above" if scale > 1 else ""))}
+            "sxx_root_rel_error": Tolerance(limit, "the root's surface value (the line's largest "
+                                            "error): as above")}
 
 
 # explicit relaxation stops at an unbalanced-force ratio of 1e-5; the plate's slow bending modes
@@ -97,20 +102,24 @@ def notch_conditions(lat) -> Conditions:
 def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints) -> dict:
     """sigma_xx (Pa) per particle row along the monitoring line, and run figures."""
     t0 = time.perf_counter()
-    lat = build_lattice(scene, h)
-    # the paper's lattice (Eqs. 12, 20; k_s < 0 at nu 0.3): linear elastic, one modulus and no
-    # fracture, where it is stable (docs/measurements.md: uniform-stiffness limits), and the
-    # paper's own model of its own scene; the volumetric lattice's surface layer reads the notch
-    # line 0.8 % higher at quick (docs/measurements.md, per-scene accuracy)
+    lat = build_lattice(scene, h, boundary="cells")
+    # the paper's springs (Eqs. 12, 20; k_s < 0 at nu 0.3): linear elastic, one modulus and no
+    # fracture, where they are stable (docs/measurements.md: uniform-stiffness limits), the
+    # paper's own model of its own scene
     st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings(shear_model="paper"))
     res = solve_linear(st, notch_conditions(lat), solver,
                        **ck(f"h{h * 1e3:.4g}mm" + ("" if solver == "explicit" else "_implicit")))
     idx = lat.sets["monitor"]
     y = lat.x0[idx, 1]
-    rows = np.unique(np.round(y / (0.5 * h)).astype(np.int64))
-    ys = np.array([np.mean(y[np.round(y / (0.5 * h)).astype(np.int64) == r]) for r in rows])
-    sxx = np.array([np.mean(st.stress[idx[np.round(y / (0.5 * h)).astype(np.int64) == r], 0])
-                    for r in rows])
+    row = np.round(y / (0.5 * h)).astype(np.int64)
+    rows = np.unique(row)
+    yc = measure.tributary_centroid(lat)[idx, 1]
+    ys = np.array([np.mean(yc[row == r]) for r in rows])
+    sxx = np.array([np.mean(st.stress[idx[row == r], 0]) for r in rows])
+    top = float(np.max(scene.lines["monitor"][:, 1]))  # the line ends at the notch root
+    if ys.size >= 2 and ys[-1] < top - 1e-9 * h:  # the root row read under the surface
+        sxx[-1] = measure.surface_extrapolation(ys[-1], sxx[-1], ys[-2], sxx[-2], top)
+        ys[-1] = top
     return {"size_m": h, "y": ys, "sxx": sxx, "particles": lat.n_particles, "bonds": lat.n_bonds,
             "steps": res.steps, "wall_s": time.perf_counter() - t0, "state": st, "solver": solver}
 

@@ -139,8 +139,8 @@ TOLERANCES = tolerances("quick")
 # the explicit run's own convergence tolerance (metric: the excess, so the limit is 0)
 AGREEMENT = Tolerance(0.0, "implicit and explicit solve the same cube: their q_rms_rel and their "
                       "q curves (RMS over q_f) may differ by at most the explicit run's own "
-                      "convergence tolerance (its last particle-size step plus its increment "
-                      "spread, both measured in this run)")
+                      "convergence tolerance (its last particle-size step, its increment "
+                      "spread and its relaxation error, all measured in this run)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -386,14 +386,24 @@ def _size_study(ctx: RunContext, lv: Level, params: DCParams, settings: DCSettin
     inc = [r["error"] for r in conv if r["study"] == "increments" and r["method"] == "dlsm-explicit"
            and r["sigma3_kpa"] == s3]
     inc_spread = max(abs(e - qe) for e in inc) if inc else float("nan")
-    # both are errors of the explicit answer (particle size, increments): their sum bounds it
-    own_tol = float(np.nansum([size_step, inc_spread]))
+    # the relaxation's own error: the main explicit cube relaxed ten times tighter (on the node
+    # lattice the particle-size and increment errors are ~1e-3 of q_f, where the relaxation's
+    # 1e-4 of the forces is no longer negligible)
+    tight = dlsm_triaxial(params, settings, s3, lv.n, SIDE_M, targets, "explicit", lv.n_consol,
+                          lv.tol / 10)
+    relax = curve_difference(params, settings, s3, main["explicit"], tight)["q_curve_rms_diff_rel"]
+    _log(f"explicit relaxation error (n = {lv.n}, {s3:g} kPa, tol {lv.tol:g} vs {lv.tol / 10:g}): "
+         f"{relax:.2e} of q_f ({tight['wall_s']:.1f} s)")
+    # all are errors of the explicit answer (particle size, increments, relaxation): their sum
+    # bounds it
+    own_tol = float(np.nansum([size_step, inc_spread, relax]))
     diff = curve_difference(params, settings, s3, main["implicit"], main["explicit"])
     agree = {"sigma3_kpa": s3, "particles_across": lv.n,
              "q_rms_rel_explicit": qe, "q_rms_rel_implicit": qi,
              "q_rms_rel_rel_diff": abs(qi - qe) / qe, "ev_rms_explicit": eve, "ev_rms_implicit": evi,
              **diff, "explicit_size_step_q_rms_rel": size_step,
-             "explicit_increment_spread_q_rms_rel": inc_spread, "explicit_convergence_tol": own_tol,
+             "explicit_increment_spread_q_rms_rel": inc_spread, "explicit_relaxation_q_rms_rel": relax,
+             "explicit_convergence_tol": own_tol,
              "within_explicit_tolerance": bool(abs(qi - qe) <= own_tol
                                                and diff["q_curve_rms_diff_rel"] <= own_tol),
              "wall_s_explicit": main["explicit"]["wall_s"], "wall_s_implicit": main["implicit"]["wall_s"]}

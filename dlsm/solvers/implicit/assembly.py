@@ -122,7 +122,8 @@ def stiffness_values(st, pat: Pattern, fixed: np.ndarray | None = None, unit: fl
     lat = st.lattice
     assembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, st.cgeo, st.ainv,
                               st.kn_p, st.ks_p, st.volume, st.kv_p, st.volumetric, lat.pcell,
-                              st.cell_alive, lat.cells, float(lat.spacing), pat.ptr, pat.cols, fx,
+                              st.cell_alive, lat.cell_fraction, lat.cells, float(lat.spacing),
+                              pat.ptr, pat.cols, fx,
                               float(unit), vals)
     return vals
 

@@ -215,7 +215,8 @@ class LinearSystem:
             lat = st.lattice
             kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, st.cgeo,
                                        st.ainv, kn, ks, st.volume, kv, st.volumetric, lat.pcell,
-                                       st.cell_alive, lat.cells, float(lat.spacing), pat.ptr,
+                                       st.cell_alive, lat.cell_fraction, lat.cells,
+                                       float(lat.spacing), pat.ptr,
                                        pat.cols, fx, unit, out)
 
         self._compact(st, pat, values, st.ks_p)
