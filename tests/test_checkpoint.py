@@ -262,19 +262,19 @@ def test_resume_without_a_checkpoint_starts_afresh(tmp_path, reference):
 
 def test_node_lattice_checkpoint_carries_its_cubes(tmp_path):
     # a node lattice's bond weights, cubes and cube pressures travel with the checkpoint, and
-    # the rebuilt state steps on bit for bit (the volumetric model: DC with nu up to 0.49)
+    # the rebuilt state steps on bit for bit (the volumetric model: nu 0.45)
     from dlsm.conditions import Conditions
     from dlsm.lattice import cubic_box_lattice
-    from dlsm.material.duncan_chang import TABLE1, DCSettings
-    from dlsm.material.models import DCMaterial
+    from dlsm.material.models import ElasticMaterial
     from dlsm.state import EngineSettings, new_state
 
     lat = cubic_box_lattice((4, 4, 4), 1e-3, boundary="cells")
-    st = new_state(lat, DCMaterial(TABLE1["I"], DCSettings(nu_cap=0.49)), 2000.0, EngineSettings())
+    st = new_state(lat, ElasticMaterial(1e7, 0.45), 2000.0, EngineSettings())
     c = Conditions(lat)
     c.fix("z0")
     c.pressure("z1", 2e5)
     c.apply(st)
+    ex.set_time_step(st)
     ex.advance(st, 30)
     assert st.cubes and np.any(st.cell_p != 0.0)
     path = ckp.save_checkpoint(tmp_path / "n.npz", st, c, None, 0)

@@ -270,3 +270,51 @@ def test_non_finite_state_stops_the_run_naming_step_increment_particle(quantity,
     assert "\n" not in msg
     assert msg == f"step {st.steps}, increment 2 'layer 3': {label}"
     assert st.steps == 400 + 100 + 100  # found at the end of the chunk it appeared in
+
+
+def cut_lattice():
+    """A 5^3 node lattice whose corner cubes are cut: fractions from 0.05 (the smallest the
+    lattice keeps from a mesh) to 1, a few cubes left out entirely."""
+    from dlsm.lattice import regular_lattice
+
+    dims = (5, 5, 5)
+    ijk = np.indices(dims, dtype=np.int64).reshape(3, -1).T
+    frac = np.zeros(dims)
+    o = np.indices((4, 4, 4)).sum(axis=0)  # cubes beyond the plane i + j + k = 6 are cut
+    frac[:4, :4, :4] = np.clip(1.0 - 0.2 * (o - 5), 0.0, 1.0)
+    frac[frac < 0.05] = 0.0
+    frac[3, 3, 2] = 0.05
+    return regular_lattice(ijk, dims, np.zeros(3), H, boundary="cells", fraction=frac)
+
+
+def test_cut_cubes_of_small_fraction_keep_the_lattice_stable():
+    # every term stays positive semi-definite when cubes carry fractions down to 0.05: the
+    # free lattice's linearised stiffness has the 6 rigid modes and no negative eigenvalue,
+    # at nu 0.45 (the per-cube volumetric energy carries most of the bulk stiffness)
+    from dlsm import operations as ops
+
+    lat = cut_lattice()
+    assert lat.cell_fraction.min() == pytest.approx(0.05) and lat.cell_fraction.max() == 1.0
+    st = new_state(lat, ElasticMaterial(E, 0.45), 1000.0, EngineSettings(form="total"))
+    K = ops.dense_stiffness(st)
+    lam = np.linalg.eigvalsh(0.5 * (K + K.T))
+    assert np.abs(K - K.T).max() < 1e-12 * np.abs(K).max()  # k_s = 0 above 1/4: an energy
+    assert lam[0] > -1e-12 * lam[-1]
+    assert lam[5] < 1e-12 * lam[-1] < lam[6]
+
+
+def test_cut_cubes_vibrate_stably_at_0_9_of_the_critical_step():
+    # the critical step's bound scales with the fractions as the masses do: an undamped cut
+    # lattice with random velocities keeps its energy bounded at 0.9 of it
+    lat = cut_lattice()
+    st = new_state(lat, ElasticMaterial(E, 0.45), 1000.0, EngineSettings(chi=0.0, dt_safety=0.9))
+    st.v[:] = np.random.default_rng(1).normal(scale=1e-3, size=st.v.shape)
+    ex.set_time_step(st)
+    energy = []
+    ex.dynamic(st, Conditions(lat), 3000, every=10, progress=False,
+               callback=lambda s: energy.append(ex.total_energy(s)))
+    e = np.array(energy) / energy[0]
+    # as for the whole cube above: O((omega dt)^2) oscillation of the measured energy, where an
+    # unstable mode would grow by orders of magnitude in 3000 steps
+    assert np.all(np.isfinite(e))
+    assert e.max() < 1.10 and e.min() > 0.90

@@ -49,6 +49,9 @@ def test_notch_dlsm_follows_fem_along_the_line(tmp_path):
     rows = np.loadtxt(tmp_path / "notch" / "test" / "notch_line.csv", delimiter=",", skiprows=1)
     h = rows[0, 0]
     assert np.all(np.isfinite(rows)) and np.all(rows[:, 0] == h)
-    assert rows.shape[0] == round(0.08 / h)  # one row per cell from y = 0 to the root at 80 mm
+    # one row per node row from y = 0 to the root's surface point at 80 mm (the node lattice);
+    # each read at its tributary centroid: h/4 inside the bottom face, the root at its surface
+    assert rows.shape[0] == round(0.08 / h) + 1
+    assert rows[0, 1] == pytest.approx(h / 4, rel=1e-9) and rows[-1, 1] == pytest.approx(0.08, rel=1e-12)
     # sigma_xx rises monotonically towards the notch in the FEM reference
     assert np.all(np.diff(rows[:, 3]) > 0)
