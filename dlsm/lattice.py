@@ -525,7 +525,9 @@ def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int
     with the fraction of its volume inside the solid (CUT_SAMPLES^3 sub-cube centres tested
     against the tetrahedra), the cubes above CUT_FRACTION_MIN kept with all their corners as
     particles (some lie outside the solid: they carry the cut cube's share). A particle takes
-    the region of its first cube (corner order), a cube that of its first inside sample. A
+    the region of its last cube in corner order (the one below it: the nodes on an interface
+    of layers belong to the lower, as a finite element's nodes are placed with it), a cube
+    that of its first inside sample. A
     plane slice's periodic axis keeps the cells' count of nodes (its period), and its cubes the
     fraction of the slice's section."""
     from dlsm.geometry.raster import rasterise_tets
@@ -562,7 +564,7 @@ def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int
     # particles: the corners of the kept cubes, each with its first cube's region
     node = np.zeros(ndims, dtype=bool)
     node_reg = np.zeros(ndims, dtype=np.int32)
-    for c in reversed(list(np.ndindex(2, 2, 2))):  # corner 0 last: its region wins
+    for c in np.ndindex(2, 2, 2):  # corner 7 last: the cube below wins (a layer's top nodes)
         keep = fr > 0
         sh = np.roll(keep, shift=c, axis=(0, 1, 2))
         rg = np.roll(reg, shift=c, axis=(0, 1, 2))

@@ -309,9 +309,40 @@ class State:
             w = self.__dict__["_volumetric_work"] = (np.zeros((n, 6)), np.zeros((n, 3)))
         return w
 
+    def _follow_placed_cubes(self) -> None:
+        """A node lattice in staged construction: its cubes count from their placement (all 8
+        corners placed), so a layer's temporary top is a surface: the bonds' weights, the
+        particles' volumes and masses (and inertial masses) are those of the placed cubes.
+        Once everything is placed they are the lattice's own."""
+        lat = self.lattice
+        placed = np.all(self.active[lat.cells], axis=1)
+        cubes = np.empty(self.n_particles)
+        step.placed_cube_shares(self.bond_i, self.bond_j, lat.l0, float(lat.spacing), lat.pcell,
+                                lat.cells, lat.cell_fraction, placed, self.bond_w, cubes)
+        vol = cubes * (float(lat.spacing) ** 3 / 8.0)
+        has = vol > 0.0
+        rho = self.density
+        old = self.mass.copy()
+        self.volume[has] = vol[has]
+        self.volume[~has] = lat.volume[~has]  # unplaced (or cubeless) particles: the lattice's own
+        self.mass[:] = rho * self.volume
+        scale = np.divide(self.mass, old, out=np.ones_like(old), where=old > 0)
+        self.m_inert *= scale
+
+    @property
+    def density(self) -> np.ndarray:
+        """(N,) kg/m^3: each particle's mass over its volume (constant: both follow the
+        placed cubes of a node lattice)."""
+        d = self.__dict__.get("_density")
+        if d is None:
+            d = self.__dict__["_density"] = self.mass / self.volume
+        return d
+
     def refresh_geometry(self) -> None:
         """After breakage/activation: every particle's inverse least-squares matrix, cgeo, the
         surface tables and the live entry codes (updated in place, the tables replaced)."""
+        if self.lattice.cells.shape[0]:  # weights and volumes first: the surface tables read them
+            self._follow_placed_cubes()
         step.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
                              self.bond_state, self.cgeo)
         step.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)

@@ -30,7 +30,7 @@ def test_dam_settlement_test_level(tmp_path):
     res = run_scene("dam-settlement", "test", data=None, options={}, solver="implicit", results=tmp_path)
     # the contract's metrics within the scene's tolerances (each with its physical reason)
     for name, ok in res.checks.items():
-        assert ok, f"{name} = {res.metrics.get(name)} > {scene.TOLERANCES[name].limit}"
+        assert ok, f"{name} = {res.metrics.get(name)} > {res.tolerances[name].limit}"
     assert res.passed and res.metrics["dlsm_converged"]
     m = res.metrics
     out = tmp_path / "dam-settlement" / "test"
@@ -42,11 +42,10 @@ def test_dam_settlement_test_level(tmp_path):
     for tag, elastic, w in (("le", True, m["le_fem_settlement_max_m"]), ("dc", False, m["fem_settlement_max_m"])):
         w_coarse = float(np.max(-scene.fem_at(scene.fem_run(coarse, elastic), _rows_xy(out, tag), 1)))
         fem_err[tag] = abs(w - w_coarse) / ((coarse / mesh) ** 2 - 1) / w
-    # The linear-elastic twin isolates the lattice. Its foundation row (fixed) sits at y = h/2,
-    # so the lattice's column is h/2 shorter than the FEM's: the staged settlement profile
-    # ~ z (H - z) becomes ~ (z - h/2) (H - z), h/H less at mid-height, the peak. With the FEM's
-    # own error that bounds the twin's peak error (the lattice's softening at the slopes
-    # only offsets it).
+    # The linear-elastic twin isolates the lattice. The node lattice's column is the FEM's
+    # (foundation nodes on y = 0, whole cubes exact); what it gets wrong is first order in h at
+    # its cut slopes and at each layer's temporary top, bounded by h/H at the peak (measured 2.2 %
+    # at h/H = 5 %, 1.2 % at 3.3 %), plus the FEM's own error.
     h, H = scene.PARTICLES["test"][-1], dam_settlement(mesh_size_m=coarse).meta["height_m"]
     assert m["le_settlement_max_rel_error"] <= h / H + fem_err["le"]
     # the DC reference is fine enough to judge the lattice: its own error is below the one
@@ -68,7 +67,11 @@ def test_dam_settlement_test_level(tmp_path):
             rows = list(csv.DictReader(fh))
         assert {r["line"] for r in rows} == {"vertical_1", "vertical_2", "horizontal_1"}
         assert len(rows) > 30
-        assert all(math.isfinite(float(r["dlsm_u_m"])) and math.isfinite(float(r["fem_u_m"])) for r in rows)
+        assert all(math.isfinite(float(r["dlsm_u_m"])) for r in rows)
+        # a row without a FEM value is one whose tributary centroid lies outside the solid
+        # (a cut cube's corner at a line's end), as many as the comparison left out
+        missing = sum(not math.isfinite(float(r["fem_u_m"])) for r in rows)
+        assert missing == m[("le_" if tag == "le" else "") + "rows_outside_solid"] <= 2
         # settlement is downward on the vertical lines at every row above the fixed foundation row
         vert = [r for r in rows if r["line"] != "horizontal_1" and float(r["y_m"]) > 3.0]
         assert all(float(r["dlsm_u_m"]) < 0 and float(r["fem_u_m"]) < 0 for r in vert)

@@ -80,6 +80,34 @@ def csr_geometry(nbr_ptr, nbr_idx, nbr_bond, bgeo, bond_state, cgeo):
             for c in range(4):
                 cgeo[k, c] = sg * bgeo[b, c]
 
+@numba.njit(parallel=True, **JIT)
+def placed_cube_shares(bond_i, bond_j, l0, h, pcell, cells, frac, placed, bw, cubes):
+    """A node lattice under staged construction: bw[b] = the sum of the fractions of the placed
+    cubes holding bond b over the cubes holding it inside the solid (4 for an axial bond, 2 for
+    a face diagonal); cubes[p] = the sum of the fractions of the placed cubes at p (its volume
+    is cubes / 8 h^3). A cube is placed when its 8 corners are."""
+    for b in prange(bond_i.shape[0]):
+        i = bond_i[b]
+        j = bond_j[b]
+        s = 0.0
+        for a in range(8):
+            c = pcell[i, a]
+            if c < 0 or not placed[c]:
+                continue
+            for q in range(8):
+                if cells[c, q] == j:
+                    s += frac[c]
+                    break
+        bw[b] = s / (4.0 if l0[b] < 1.2 * h else 2.0)
+    for p in prange(pcell.shape[0]):
+        s = 0.0
+        for a in range(8):
+            c = pcell[p, a]
+            if c >= 0 and placed[c]:
+                s += frac[c]
+        cubes[p] = s
+
+
 @numba.njit(**JIT)
 def geometry_table(bgeo_bits, max_rows, btab_bits, bcode):
     """Distinct rows of bgeo (compared bit for bit, as uint64 views) into btab_bits[:T] and

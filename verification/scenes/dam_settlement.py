@@ -20,10 +20,16 @@ placement, as a settlement gauge installed when the fill reaches it does. DLSM: 
 (explicit damped relaxation, or the implicit tangent driver). FEM: reference_fem.staged
 (incremental DC, mid-increment steps with equilibrium correction).
 
+Lattice: the node lattice with cut cubes (dlsm.lattice.build_lattice boundary "cells"): the
+slopes conform (each grid cube keeps its solid fraction), a layer's nodes on its top interface are
+placed with it (as the FEM's interface nodes are), and a cube counts from its placement (all its
+corners placed), so a layer's temporary top is a surface.
+
 Outputs (Fig. 15): settlement (-u_y) along vertical_1, vertical_2 and horizontal displacement u_x
 along horizontal_1 after the last stage. DLSM values are per particle row of each line's set
-(the mean of the particles of the row); the FEM is sampled at the same points (x, y of the rows,
-z = mid-slice). A linear-elastic twin of the run (same lattice, same FEM mesh) separates the
+(the mean of the particles of the row); the FEM is sampled at the rows' tributary centroids
+(z = mid-slice); a row whose centroid lies outside the solid has no FEM value and is counted in
+``rows_outside_solid``. A linear-elastic twin of the run (same lattice, same FEM mesh) separates the
 lattice's error from the DC model's; the closed form of a laterally confined column
 (reference_fem.staged.oedometer_settlement_m) is drawn on the LE plot for orientation only (the
 dam is not a confined column).
@@ -43,6 +49,7 @@ import time
 
 import numpy as np
 
+from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import dam_settlement
 from dlsm.lattice import build_lattice
@@ -89,20 +96,24 @@ SLICE_PARTICLES = {"test": 3, "quick": 3, "full": 3}
 N_SUB = {"explicit": 1, "implicit": 2}
 FEM_N_SUB = 4
 
-TOLERANCES = {
-    "settlement_max_rel_error": Tolerance(
-        0.15, "15 % at quick: 3 particles per 4.5 m layer (the foundation row sits "
-        "h/2 above the base, a boundary layer of h), staircase slopes, and the DC tangent's "
-        "sensitivity near failure (E_t ~ (1 - R_f q/q_f)^2 with S near 0.9 at mid-height) "
-        "amplify the lattice's stress error (the slice itself is periodic: no z-face error)"),
-    "settlement_profile_rms_rel": Tolerance(
-        0.15, "the same sources along the whole profile; the base boundary layer (foundation "
-        "particles at y = h/2) shifts the near-base profile by about h/2 times its gradient"),
-    "horizontal_profile_rms_rel": Tolerance(
-        0.15, "the same sources; u_x is the small antisymmetric part of the field, set by the "
-        "near-failure slopes where E_t ~ (1 - S)^2 amplifies a stress error d to about "
-        "2 d S/(1 - S) in E_t, so it gets the settlement profile's bar, not a tighter one"),
-}
+def tolerances(level: str) -> dict[str, Tolerance]:
+    """h/H at the level's finest lattice (3.3 % at quick, 5 % at test, 1.1 % at full): on the node
+    lattice with cut cubes the dam's whole cubes carry uniform strain exactly, and what is left
+    is first order in h at the cut slopes and at each layer's temporary top (measured at the
+    peak: 1.1 % at h/H = 5 %, 0.6 % at 3.3 %; the linear-elastic twin 2.2 % and 1.2 %)."""
+    h = PARTICLES[level][-1]
+    lim = round(h / 45.0, 4)
+    why = (f"h/H = {h:g}/45 m: the cut slopes and the layers' temporary tops, first order in h "
+           "(docs/measurements.md, the node lattice)")
+    return {
+        "settlement_max_rel_error": Tolerance(lim, why),
+        "settlement_profile_rms_rel": Tolerance(lim, why + ", along the whole profile"),
+        "horizontal_profile_rms_rel": Tolerance(lim, why + "; u_x, the small antisymmetric part "
+                                                "of the field, gets the settlement's bar"),
+    }
+
+
+TOLERANCES = tolerances("quick")
 
 
 # both solvers solve the same lattice: their peak settlements may differ by no more than the
@@ -126,20 +137,22 @@ def _rows(lat, name: str, along: int, below_y: float | None = None) -> tuple[np.
     h = lat.spacing
     if below_y is not None:
         idx = idx[lat.x0[idx, 1] <= below_y + 1e-9 * h]
-    key = np.round(lat.x0[idx, along] / h - 0.5).astype(np.int64)
+    c = lat.x0[idx, along]
+    key = np.round((c - c.min()) / h).astype(np.int64)  # rows lie h apart on either lattice
     groups = [idx[key == k] for k in np.unique(key)]
     return np.array([lat.x0[g, along].mean() for g in groups]), groups
 
 
 LINES = {"vertical_1": (1, 1), "vertical_2": (1, 1), "horizontal_1": (0, 0)}  # name: (along, component)
 # horizontal_1 lies at half height, H/2 = 22.5 m: the interface of layers 5 and 6, where the
-# displacement since placement has two values (layer 6 counts from its own placement). Where
-# the line falls on a cell face (h = 1.5, 0.75, 0.5 m: 22.5/h whole) its particle set holds the
-# rows on both sides, and their mean mixed the two; the line samples the row below (layer 5,
-# which holds the interface, as the FEM's interface nodes are placed with layer 5). Measured
-# (implicit, against the 1.5 m FEM): horizontal_profile_rms_rel with both rows 4.6 / 0.58 /
-# 6.8 / 6.5 % at h = 1.5 / 1.0 (one row on the line) / 0.75 / 0.5 m.
+# displacement since placement has two values (layer 6 counts from its own placement). On the
+# paper's lattice the line fell on a cell face (h = 1.5, 0.75, 0.5 m: 22.5/h whole) and its set
+# held the rows on both sides, whose mean mixed the two (horizontal_profile_rms_rel 4.6 / 0.58 /
+# 6.8 / 6.5 % at h = 1.5 / 1.0 / 0.75 / 0.5 m); the line samples the row at or below it (layer
+# 5, which holds the interface, as the FEM's interface nodes are placed with layer 5). On the
+# node lattice that row is the interface's own nodes.
 ON_INTERFACE = ("horizontal_1",)
+BOUNDARY = "cells"  # dlsm.lattice.build_lattice: the node lattice with cut cubes
 
 
 def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints = no_checkpoints,
@@ -148,7 +161,9 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
     load increments per layer (default N_SUB[solver]); per-row profiles of the lines (m)."""
     t0 = time.perf_counter()
     scene = dam_settlement(particle_size_m=h, mesh_size_m=max(h, 3.0), thickness_m=n_slice * h)
-    lat = build_lattice(scene, h)
+    # the node lattice with cut cubes: the slopes conform, a layer's nodes on its top interface
+    # are placed with it (as a finite element's), and its cubes count from their placement
+    lat = build_lattice(scene, h, boundary=BOUNDARY)
     mat = ElasticMaterial(E_LE_PA, NU_LE) if elastic else DCMaterial(MATERIAL, DC_SETTINGS)
     st = new_state(lat, mat, RHO, EngineSettings(), active=np.zeros(lat.n_particles, bool))
     cond = Conditions(lat)
@@ -167,10 +182,11 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
     hist = solve(st, cond, incs, solver, explicit_settings=qs,
                  implicit_settings=implicit.ImplicitSettings(tol=1e-5), **ck(tag))
     prof = {}
+    cen = measure.tributary_centroid(lat)  # where each particle's displacement is read
     for name, (along, comp) in LINES.items():
         y_line = float(scene.lines[name][0, 1]) if name in ON_INTERFACE else None
         s, groups = _rows(lat, name, along, y_line)
-        prof[name] = {"s": s, "xy": np.array([lat.x0[g, :2].mean(axis=0) for g in groups]),
+        prof[name] = {"s": s, "xy": np.array([cen[g, :2].mean(axis=0) for g in groups]),
                       "u": np.array([st.u[g, comp].mean() for g in groups])}
     return {"size_m": h, "profiles": prof, "particles": lat.n_particles, "bonds": lat.n_bonds,
             "steps": int(sum(hist.steps)), "converged": all(hist.converged),
@@ -228,15 +244,21 @@ def fem_at(fem: dict, xy: np.ndarray, comp: int) -> np.ndarray:
 
 
 def compare(dl: dict, fem: dict) -> dict:
-    """The contract's metrics of one DLSM run against one FEM run, sampled at the DLSM rows."""
+    """The contract's metrics of one DLSM run against one FEM run, sampled at the DLSM rows
+    (their tributary centroids). A row whose centroid lies outside the solid (a cut cube's
+    corner beyond a slope, at the end of a line) has no FEM value: it is left out of the
+    comparison and counted (``rows_outside_solid``)."""
     f = {n: fem_at(fem, dl["profiles"][n]["xy"], c) for n, (_, c) in LINES.items()}
+    ok = {n: np.isfinite(v) for n, v in f.items()}
     vert = ("vertical_1", "vertical_2")
-    w_dl = np.concatenate([-dl["profiles"][n]["u"] for n in vert])
-    w_fe = np.concatenate([-f[n] for n in vert])
+    w_dl = np.concatenate([-dl["profiles"][n]["u"][ok[n]] for n in vert])
+    w_fe = np.concatenate([-f[n][ok[n]] for n in vert])
     wmax = np.max(w_fe)
-    ux_dl, ux_fe = dl["profiles"]["horizontal_1"]["u"], f["horizontal_1"]
+    h_ok = ok["horizontal_1"]
+    ux_dl, ux_fe = dl["profiles"]["horizontal_1"]["u"][h_ok], f["horizontal_1"][h_ok]
     return {
         "fem_profiles": f,
+        "rows_outside_solid": int(sum(np.count_nonzero(~v) for v in ok.values())),
         "settlement_max_rel_error": float(abs(np.max(w_dl) - wmax) / wmax),
         "settlement_profile_rms_rel": float(np.sqrt(np.mean((w_dl - w_fe) ** 2)) / wmax),
         "horizontal_profile_rms_rel": float(np.sqrt(np.mean((ux_dl - ux_fe) ** 2)) / np.max(np.abs(ux_fe))),
@@ -366,7 +388,7 @@ def run(ctx: RunContext) -> SceneResult:
         _log(f"implicit vs explicit (h = {e['size_m']:g} m): settlement_max_rel_error {mi:.4f} vs {me:.4f}, "
              f"peaks {diff['settlement_max_rel_diff']:.4f} apart; explicit's own tolerance {own:.4f} "
              f"(size step {size_step:.4f} + both runs' increment error {inc_err:.4f})")
-    tols = dict(TOLERANCES)
+    tols = tolerances(ctx.level)
     if len(by_solver) == 2:
         tols["implicit_vs_explicit_beyond_tolerance"] = AGREEMENT
     last = dls[-1]
