@@ -767,6 +767,10 @@ class LatticeQuality:
     solid_volume_m3: float | None
     volume_ratio: float | None
     n_sets: dict
+    boundary: str = "paper"
+    cubes: int = 0  # the node lattice's grid cubes, and those the surface cuts (fraction < 1)
+    cut_cubes: int = 0
+    cut_fraction_min: float | None = None
 
     def to_dict(self) -> dict:
         from dataclasses import asdict
@@ -787,6 +791,9 @@ class LatticeQuality:
         if self.solid_volume_m3:
             v += f", solid {self.solid_volume_m3:.6g} m^3, ratio {self.volume_ratio:.5f}"
         out.append(v)
+        if self.boundary == "cells":
+            out.append(f"node lattice: {self.cubes} cubes, {self.cut_cubes} cut by the surface"
+                       + (f" (smallest solid fraction {self.cut_fraction_min:.3f})" if self.cut_cubes else ""))
         out.append("sets: " + ", ".join(f"{k} {n}" for k, n in self.n_sets.items()))
         return out
 
@@ -821,4 +828,8 @@ def lattice_quality(lat: Lattice, solid_volume_m3: float | None = None) -> Latti
         solid_volume_m3=solid_volume_m3,
         volume_ratio=(vol / solid_volume_m3) if solid_volume_m3 else None,
         n_sets={k: int(v.size) for k, v in lat.sets.items()},
+        boundary=lat.boundary,
+        cubes=int(lat.cells.shape[0]),
+        cut_cubes=int(np.count_nonzero(lat.cell_fraction < 1.0)),
+        cut_fraction_min=float(lat.cell_fraction.min()) if np.any(lat.cell_fraction < 1.0) else None,
     )

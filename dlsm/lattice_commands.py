@@ -1,6 +1,7 @@
-"""``dlsm lattice SCENE --size H [--plot out.png] [--json] [--export mesh.vtu]``.
+"""``dlsm lattice SCENE --size H [--boundary paper|cells] [--plot out.png] [--json] [--export mesh.vtu]``.
 
-Builds the scene's gmsh model, clips the default lattice by it, prints the lattice quality
+Builds the scene's gmsh model, clips the lattice by it (the paper's, or the node lattice with
+cut cubes), prints the lattice quality
 report (or JSON), and optionally renders the particles coloured by group (pyvista off screen)
 and writes the scene mesh for inspection (.msh / .xdmf / .vtu via meshio).
 """
@@ -22,6 +23,9 @@ def add_lattice_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", help="scene name: " + ", ".join(list(SCENES) + list(ALIASES)))
     parser.add_argument("--size", type=float, required=True, metavar="H",
                         help="particle size h in metres (e.g. 0.001 for the 20 mm cube)")
+    parser.add_argument("--boundary", choices=("paper", "cells"), default="paper",
+                        help="paper: particles at cell centres; cells: the node lattice with cut "
+                             "cubes (docs/model.md, the node lattice)")
     parser.add_argument("--plot", metavar="PNG", help="render the particles coloured by group to this PNG")
     parser.add_argument("--bonds", action="store_true", help="draw the bonds in --plot (small lattices)")
     parser.add_argument("--json", action="store_true", help="print the quality report as JSON")
@@ -43,7 +47,7 @@ def run_lattice(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     mesh = build_scene(args.scene, mesh_size_m=args.mesh_size, particle_size_m=args.size)
     t1 = time.perf_counter()
-    lat = build_lattice(mesh, args.size)
+    lat = build_lattice(mesh, args.size, boundary=args.boundary)
     t2 = time.perf_counter()
     q = lattice_quality(lat, mesh.meta.get("solid_volume_m3"))
     if args.export:

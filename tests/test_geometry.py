@@ -157,3 +157,26 @@ def test_every_scene_builds_with_named_groups(name):
     gap = 2 * h if name.startswith("dam") else h
     assert np.all(lat.x0.min(0) - lo <= gap) and np.all(hi - lat.x0.max(0) <= gap)
     assert set(mesh.groups) <= set(lat.sets)
+
+
+def test_cut_node_lattice_of_a_scene():
+    # the node lattice of the gmsh cube is the node box lattice (no cube is cut); that of the
+    # notch plate keeps every grid cube the plate covers with its solid fraction: its volume is
+    # the solid's to the sampling (8^3 centres per cube: a cut cube's fraction is off by at most
+    # a few 1/512; 1e-3 of the plate), no kept cube below the smallest fraction, and the quality
+    # report counts the cut ones
+    from dlsm.lattice import CUT_FRACTION_MIN, lattice_quality
+
+    cube = build_lattice(triaxial_cube(side_m=0.02), 0.002, boundary="cells")
+    box = cubic_box_lattice((11, 11, 11), 0.002, boundary="cells")
+    for f in ("x0", "bond_i", "bond_j", "bond_weight", "volume", "cells"):
+        assert np.array_equal(getattr(cube, f), getattr(box, f)), f
+    assert np.all(cube.cell_fraction == 1.0)
+    mesh = notch_plate(mesh_size_m=0.006, notch_mesh_size_m=0.002)
+    lat = build_lattice(mesh, 0.005, boundary="cells")
+    q = lattice_quality(lat, mesh.meta.get("solid_volume_m3"))
+    assert q.boundary == "cells" and q.cut_cubes > 0
+    assert CUT_FRACTION_MIN <= q.cut_fraction_min < 1.0
+    assert abs(q.volume_ratio - 1.0) < 1e-3
+    assert np.all((lat.pcell >= 0).sum(axis=1) >= 1)  # every particle is a corner of a kept cube
+    assert any("cut by the surface" in line for line in q.lines())
