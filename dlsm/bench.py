@@ -5,7 +5,9 @@ same process. The DC-DLSM step is everything a quasi-static Duncan-Chang run doe
 least-squares strain rate, incremental normal and shear bond forces, the volumetric stress and
 force, force sum + fabric stress + DC update (principal stresses, E_t, nu_t, k_n, k_s, K_v) +
 damped integration; the same step with nu capped at 1/4 (pair springs only) gives the
-volumetric term's cost. The central-spring
+volumetric term's cost, and the same step on the node lattice (dlsm.lattice, boundary
+"cells": weighted bonds, the volumetric energy per cube, the edge and corner read-out share)
+what its exact boundary costs. The central-spring
 step is the minimal bond kernel (k n.(u_j - u_i)) plus the gathered force sum and integration.
 Figures are bond updates per second: bonds / wall time of one step (median of the timed repeats;
 a DC-DLSM repeat is check_interval steps, one relaxation chunk).
@@ -91,22 +93,23 @@ def estimated_bytes(n: int) -> int:
     return int(BUILD_PEAK_FACTOR * (per_particle * n ** 3 + per_bond * cube_bonds(n)))
 
 
-def _dc_state(n: int, settings=None):
+def _dc_state(n: int, settings=None, boundary: str = "paper"):
     from dlsm.lattice import cubic_box_lattice
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.material.models import DCMaterial
     from dlsm.state import EngineSettings, new_state
 
-    lat = cubic_box_lattice((n, n, n), 1.0e-3)
+    lat = cubic_box_lattice((n, n, n), 1.0e-3, boundary=boundary)
     return new_state(lat, DCMaterial(TABLE1["II"], settings or DCSettings()), 2000.0,
                      EngineSettings())
 
 
-def bench_state(particles: int, settings=None):
+def bench_state(particles: int, settings=None, boundary: str = "paper"):
     """The benched state: a simple-cubic 18-neighbour cube of side round(particles^(1/3)),
     Duncan-Chang rockfill II (``settings``, default DCSettings(): Eq. 10 with nu* 0.42 and the
     cap 0.49, so the volumetric term is on), rollers on x0, y0, z0, 300/300/400 kPa on x1, y1,
-    z1, masses scaled, after 3 loading steps (forces, strains, stresses live). Refused
+    z1, masses scaled, after 3 loading steps (forces, strains, stresses live); ``boundary``:
+    the lattice's (dlsm.lattice.cubic_box_lattice). Refused
     (InputError) when its estimated memory exceeds what is available."""
     from dlsm.conditions import Conditions
     from dlsm.solvers import explicit as ex
@@ -119,7 +122,7 @@ def bench_state(particles: int, settings=None):
         raise InputError(f"--particles {particles}: the {n}^3 cube needs about "
                          f"{need / 2**30:.3g} GiB, {have / 2**30:.3g} GiB are available; "
                          f"give at most about {int(particles * have / need):.3g} particles")
-    st = _dc_state(n, settings)
+    st = _dc_state(n, settings, boundary)
     c = Conditions(st.lattice)
     for a, face in enumerate(("x0", "y0", "z0")):
         c.roller(face, a)
@@ -163,7 +166,8 @@ def _spring_step_time(st, steps: int) -> float:
 def bench(particles: int, steps: int = 5) -> dict:
     """Build the lattice and the steps, time them; returns the figures as a dict. Three steps
     on the same cube: DC-DLSM with the volumetric term (the default material), DC-DLSM with
-    nu capped at 1/4 (no volumetric term: the pair springs alone), central springs."""
+    nu capped at 1/4 (no volumetric term: the pair springs alone), DC-DLSM on the node lattice,
+    central springs."""
     from dlsm.material.duncan_chang import DCSettings
     from dlsm.springs import NU_PAIR_MAX
 
@@ -176,6 +180,10 @@ def bench(particles: int, steps: int = 5) -> dict:
     del st
     pair = bench_state(particles, DCSettings(nu_cap=NU_PAIR_MAX, nu_star=NU_PAIR_MAX))
     t_pair = _dc_step_time(pair, steps)
+    del pair
+    node = bench_state(particles, boundary="cells")
+    t_node = _dc_step_time(node, steps)
+    del node
     B = lat.n_bonds
     return {
         "particles": lat.n_particles,
@@ -185,6 +193,9 @@ def bench(particles: int, steps: int = 5) -> dict:
         "pair_dc_step_bond_updates_per_s": B / t_pair,
         "spring_step_bond_updates_per_s": B / t_sp,
         "volumetric_cost": t_dc / t_pair - 1.0,
+        "node_dc_step_bond_updates_per_s": B / t_node,
+        "node_lattice_cost": t_node / t_dc - 1.0,
+        "node_dc_step_s": t_node,
         "dc_step_s": t_dc,
         "pair_dc_step_s": t_pair,
         "spring_step_s": t_sp,
@@ -196,7 +207,7 @@ def run_bench(args: argparse.Namespace) -> int:
     if args.json:
         keys = ("particles", "bonds", "threads", "dc_step_bond_updates_per_s",
                 "pair_dc_step_bond_updates_per_s", "spring_step_bond_updates_per_s",
-                "volumetric_cost")
+                "volumetric_cost", "node_dc_step_bond_updates_per_s", "node_lattice_cost")
         print(json.dumps({k: res[k] for k in keys}))
     else:
         print(f"lattice: {res['particles']} particles, {res['bonds']} bonds, "
@@ -206,6 +217,9 @@ def run_bench(args: argparse.Namespace) -> int:
         print(f"DC-DLSM, nu <= 1/4:  {res['pair_dc_step_s'] * 1e3:8.2f} ms  "
               f"{res['pair_dc_step_bond_updates_per_s']:.3e} bond updates/s  "
               f"(the volumetric term costs {100 * res['volumetric_cost']:.0f} % of it)")
+        print(f"DC-DLSM, node lattice: {res['node_dc_step_s'] * 1e3:6.2f} ms  "
+              f"{res['node_dc_step_bond_updates_per_s']:.3e} bond updates/s  "
+              f"(its exact boundary costs {100 * res['node_lattice_cost']:.0f} % of the DC step)")
         print(f"central-spring step: {res['spring_step_s'] * 1e3:8.2f} ms  "
               f"{res['spring_step_bond_updates_per_s']:.3e} bond updates/s")
         print(f"ratio: {res['spring_step_bond_updates_per_s'] / res['dc_step_bond_updates_per_s']:.2f}")
