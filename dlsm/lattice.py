@@ -149,6 +149,22 @@ def regular_bonds(ijk: np.ndarray, dims: tuple[int, int, int],
     return p.astype(np.int64), nbr[p, k], k.astype(np.int64)
 
 
+def _corner_view(grid: np.ndarray, c: tuple[int, int, int], periodic_axis: int | None,
+                 fill) -> np.ndarray:
+    """grid at node o + c for every cube origin o (a grid of nodes read at a cube's corner c):
+    rolled by -c, with ``fill`` past the last node of an axis that does not wrap."""
+    g = grid
+    for a in range(3):
+        if c[a]:
+            g = np.roll(g, -1, axis=a)
+            if a != periodic_axis:  # no cube beyond the last node
+                idx = [slice(None)] * 3
+                idx[a] = -1
+                g = g.copy()
+                g[tuple(idx)] = fill
+    return g
+
+
 def cube_solid(ijk: np.ndarray, dims: tuple[int, int, int],
                periodic_axis: int | None = None) -> np.ndarray:
     """(dims) bool: the grid cubes (by origin node) whose 8 corners are all in ``ijk``."""
@@ -157,16 +173,7 @@ def cube_solid(ijk: np.ndarray, dims: tuple[int, int, int],
     occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
     ok = np.ones(dims, dtype=bool)
     for c in np.ndindex(2, 2, 2):
-        sh = occ
-        for a in range(3):
-            if c[a]:
-                sh = np.roll(sh, -1, axis=a)
-                if a != periodic_axis:  # no cube beyond the last node
-                    idx = [slice(None)] * 3
-                    idx[a] = -1
-                    sh = sh.copy()
-                    sh[tuple(idx)] = False
-        ok &= sh
+        ok &= _corner_view(occ, c, periodic_axis, False)
     return ok
 
 
@@ -228,19 +235,8 @@ def cube_tables(ijk: np.ndarray, dims: tuple[int, int, int], periodic_axis: int 
     n = ijk.shape[0]
     grid = np.full(dims, -1, dtype=np.int64)
     grid[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.arange(n)
-    corners = []
-    for c in np.ndindex(2, 2, 2):
-        g = grid
-        for a in range(3):
-            if c[a]:
-                g = np.roll(g, -1, axis=a)
-                if a != periodic_axis:  # no cube beyond the last node
-                    idx = [slice(None)] * 3
-                    idx[a] = -1
-                    g = g.copy()
-                    g[tuple(idx)] = -1
-        corners.append(g.reshape(-1))
-    allc = np.stack(corners, axis=1)
+    allc = np.stack([_corner_view(grid, c, periodic_axis, -1).reshape(-1)
+                     for c in np.ndindex(2, 2, 2)], axis=1)
     keep = np.all(allc >= 0, axis=1)
     frac = np.ones(allc.shape[0]) if fraction is None else np.asarray(fraction, dtype=float).reshape(-1)
     keep &= frac > 0.0

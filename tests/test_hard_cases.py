@@ -33,18 +33,23 @@ def vibrating_cube(dt_safety: float):
     return lat, st
 
 
-def test_time_step_at_0_9_of_critical_keeps_the_energy_bounded():
-    lat, st = vibrating_cube(0.9)
-    assert st.dt == pytest.approx(0.9 * ex.critical_dt(st), rel=1e-15)
+def assert_energy_bounded(st, lat) -> None:
+    """3000 undamped steps keep the total energy within 10 % of its start: leapfrog conserves a
+    shadow energy, and the measured one (mean of the half-step velocities) oscillates by
+    O((omega dt)^2) around it (1.5 % measured on the cube); an unstable mode would grow by
+    orders of magnitude over 3000 steps."""
     energy = []
     ex.dynamic(st, Conditions(lat), 3000, every=10, progress=False,
                callback=lambda s: energy.append(ex.total_energy(s)))
     e = np.array(energy) / energy[0]
-    # leapfrog conserves a shadow energy; the measured one (mean of the half-step velocities)
-    # oscillates by O((omega dt)^2) around it, measured 1.5 % here. An unstable mode would
-    # grow by orders of magnitude over 3000 steps: 10 % separates the two.
     assert np.all(np.isfinite(e))
     assert e.max() < 1.10 and e.min() > 0.90
+
+
+def test_time_step_at_0_9_of_critical_keeps_the_energy_bounded():
+    lat, st = vibrating_cube(0.9)
+    assert st.dt == pytest.approx(0.9 * ex.critical_dt(st), rel=1e-15)
+    assert_energy_bounded(st, lat)
 
 
 def test_time_step_at_1_1_of_critical_is_refused_with_one_line():
@@ -310,11 +315,4 @@ def test_cut_cubes_vibrate_stably_at_0_9_of_the_critical_step():
     st = new_state(lat, ElasticMaterial(E, 0.45), 1000.0, EngineSettings(chi=0.0, dt_safety=0.9))
     st.v[:] = np.random.default_rng(1).normal(scale=1e-3, size=st.v.shape)
     ex.set_time_step(st)
-    energy = []
-    ex.dynamic(st, Conditions(lat), 3000, every=10, progress=False,
-               callback=lambda s: energy.append(ex.total_energy(s)))
-    e = np.array(energy) / energy[0]
-    # as for the whole cube above: O((omega dt)^2) oscillation of the measured energy, where an
-    # unstable mode would grow by orders of magnitude in 3000 steps
-    assert np.all(np.isfinite(e))
-    assert e.max() < 1.10 and e.min() > 0.90
+    assert_energy_bounded(st, lat)

@@ -47,3 +47,12 @@ def bond_vector(tab, r):
 def corner_sign(a):
     """The sign vector s = 2 c - 1 of cube corner a = 4 c_x + 2 c_y + c_z (Lattice.cells)."""
     return 2.0 * (a >> 2) - 1.0, 2.0 * ((a >> 1) & 1) - 1.0, 2.0 * (a & 1) - 1.0
+
+
+@numba.njit(inline="always", **JIT)
+def cube_modulus(cells, c, kv_p):
+    """K_c (Pa): the mean volumetric modulus K_v of cube c's eight corners (Lattice.cells)."""
+    K = 0.0
+    for b in range(8):
+        K += kv_p[cells[c, b]]
+    return 0.125 * K

@@ -14,7 +14,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from dlsm.kernels import JIT, bond_vector, corner_sign, sym_mul
+from dlsm.kernels import JIT, bond_vector, corner_sign, cube_modulus, sym_mul
 
 
 @numba.njit(**JIT)
@@ -175,10 +175,7 @@ def _cube_rows(i, pcell, alive, frac, cells, kv_p, h, cols, lo, hi, base, vals):
         c = pcell[i, a]
         if c < 0 or not alive[c]:
             continue
-        K = 0.0
-        for b in range(8):
-            K += kv_p[cells[c, b]]
-        coef = 0.125 * K * h / 16.0 * frac[c]
+        coef = cube_modulus(cells, c, kv_p) * h / 16.0 * frac[c]
         if coef == 0.0:
             continue
         sa0, sa1, sa2 = corner_sign(a)

@@ -10,7 +10,7 @@ import numpy as np
 from numba import prange
 
 from dlsm.bonds import BOND_ACTIVE
-from dlsm.kernels import JIT, bond_vector, sym_mul
+from dlsm.kernels import JIT, bond_vector, cube_modulus, sym_mul
 from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_kpa
 
 
@@ -72,10 +72,7 @@ def cube_stiffness(pcell, alive, frac, cells, kv_p, h, out):
             c = pcell[k, a]
             if c < 0 or not alive[c]:
                 continue
-            K = 0.0
-            for b in range(8):
-                K += kv_p[cells[c, b]]
-            r += 1.5 * h * 0.125 * K * frac[c]
+            r += 1.5 * h * cube_modulus(cells, c, kv_p) * frac[c]
         out[k] = r
 
 
@@ -87,10 +84,7 @@ def cube_energy(cells, alive, frac, kv_p, cell_p, h):
     for c in range(cells.shape[0]):
         if not alive[c]:
             continue
-        K = 0.0
-        for b in range(8):
-            K += kv_p[cells[c, b]]
-        K *= 0.125
+        K = cube_modulus(cells, c, kv_p)
         if K > 0.0:
             e += 0.5 * frac[c] * h ** 3 * cell_p[c] * cell_p[c] / K
     return e
