@@ -180,3 +180,28 @@ def test_cut_node_lattice_of_a_scene():
     assert abs(q.volume_ratio - 1.0) < 1e-3
     assert np.all((lat.pcell >= 0).sum(axis=1) >= 1)  # every particle is a corner of a kept cube
     assert any("cut by the surface" in line for line in q.lines())
+
+
+def test_crack_picture_from_a_script_without_a_main_guard(tmp_path):
+    # the renderer runs in its own interpreter without re-importing the caller's script: a
+    # script with no __main__ guard runs once (a multiprocessing "spawn" child re-ran it and
+    # hung) and the picture's pixels are not all one colour (something was drawn)
+    import subprocess
+    import sys
+
+    script = tmp_path / "user.py"
+    png = tmp_path / "cracks.png"
+    script.write_text(
+        "import numpy as np\n"
+        "from dlsm.lattice import cubic_box_lattice\n"
+        "from dlsm.geometry.plot import plot_cracks\n"
+        "lat = cubic_box_lattice((4, 4, 4), 0.01)\n"
+        "b = np.zeros(lat.n_bonds, bool); b[:5] = True\n"
+        f"print('written', plot_cracks(lat, b, np.zeros((lat.n_particles, 3)), {str(png)!r}, 'check'))\n")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == ["written True"]
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(png)
+    assert img.reshape(-1, img.shape[-1]).std(axis=0).max() > 0.01

@@ -111,22 +111,43 @@ def plot_cracks(lat: Lattice, bond_broken: np.ndarray, u: np.ndarray, path: str,
     (0: undeformed positions); view: "isometric" or the axis to look along ("x", "y", "z";
     a plane slice is always seen along its plane axis).
 
-    The picture is rendered in a fresh process: VTK's off-screen context was measured to abort
-    (std::bad_alloc) in a process that had run dolfinx before. Returns whether it was written
-    (a failed render is a warning, never a failed run)."""
-    import multiprocessing as mp
+    The picture is rendered in a fresh interpreter (``python -c``, the arrays passed in a
+    temporary .npz): VTK's off-screen context was measured to abort (std::bad_alloc) in a
+    process that had run dolfinx before, and a multiprocessing "spawn" child re-imports the
+    caller's main script, which hangs a script without a ``__main__`` guard. Returns whether it
+    was written (a failed render is a warning, never a failed run)."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
     import warnings
+    from pathlib import Path
 
     x = lat.x0 + magnify * np.asarray(u)
-    args = (x, lat.bond_i, lat.bond_j, np.asarray(bond_broken, dtype=bool), float(lat.spacing),
-            lat.plane_axis, str(path), title, view, tuple(window_size))
-    proc = mp.get_context("spawn").Process(target=_render_cracks, args=args)
-    proc.start()
-    proc.join()
-    if proc.exitcode != 0:
-        warnings.warn(f"{path}: the crack picture could not be rendered (exit {proc.exitcode})")
+    meta = {"spacing": float(lat.spacing), "plane_axis": lat.plane_axis, "path": str(path),
+            "title": title, "view": view, "window_size": list(window_size)}
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "cracks.npz"
+        np.savez(data, x=x, bond_i=lat.bond_i, bond_j=lat.bond_j,
+                 bond_broken=np.asarray(bond_broken, dtype=bool), meta=json.dumps(meta))
+        code = "import sys; from dlsm.geometry.plot import _render_cracks_file; _render_cracks_file(sys.argv[1])"
+        proc = subprocess.run([sys.executable, "-c", code, str(data)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        warnings.warn(f"{path}: the crack picture could not be rendered (exit {proc.returncode}: "
+                      f"{proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else 'no message'})")
         return False
     return True
+
+
+def _render_cracks_file(data: str) -> None:
+    """The renderer's entry in its own interpreter: :func:`_render_cracks` on a .npz of
+    :func:`plot_cracks`."""
+    import json
+
+    with np.load(data, allow_pickle=False) as z:
+        m = json.loads(str(z["meta"]))
+        _render_cracks(z["x"], z["bond_i"], z["bond_j"], z["bond_broken"], m["spacing"],
+                       m["plane_axis"], m["path"], m["title"], m["view"], tuple(m["window_size"]))
 
 
 def _render_cracks(x, bond_i, bond_j, bond_broken, spacing, plane_axis, path, title, view,
