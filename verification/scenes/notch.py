@@ -44,6 +44,7 @@ from dlsm.geometry.scenes import notch_plate
 from dlsm.lattice import build_lattice
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
+from verification.convergence import observed_order
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from verification.statics import solve_linear
@@ -178,6 +179,15 @@ def run(ctx: RunContext) -> SceneResult:
         "implicit_sxx_rel_error_max_by_size": {f"{d['size_m']:.4g}": d["err_max"] for d in dl
                                                if d["solver"] == "implicit"},
     }
+    # observed orders per solver over its sizes (max over the line, and the root's surface value)
+    metrics["dlsm_observed_order_by_solver"] = {
+        sv: observed_order([d["size_m"] for d in dl if d["solver"] == sv],
+                           [d["err_max"] for d in dl if d["solver"] == sv])
+        for sv in dict.fromkeys(d["solver"] for d in dl)}
+    metrics["dlsm_root_observed_order_by_solver"] = {
+        sv: observed_order([d["size_m"] for d in dl if d["solver"] == sv],
+                           [d["err_root"] for d in dl if d["solver"] == sv])
+        for sv in dict.fromkeys(d["solver"] for d in dl)}
     if twins:  # the same lattices solved by both solvers: the implicit answer is the explicit one
         metrics["implicit_vs_explicit_sxx_max_rel"] = max(
             float(np.max(np.abs(a["sxx"] - b["sxx"])) / np.max(np.abs(a["fem"]))) for a, b in twins)
