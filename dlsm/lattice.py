@@ -302,7 +302,8 @@ def regular_lattice(
     l0 = np.sqrt(np.einsum("ij,ij->i", d, d))
     n0 = d / l0[:, None]
     volume = np.full(n, h**3, dtype=np.float64) if weight is None else cubes * (h**3 / 8.0)
-    alpha3d = float(np.sum(l0**2) / np.sum(volume)) if n else 0.0  # Eq. 13
+    wl2 = l0**2 if weight is None else weight * l0**2
+    alpha3d = float(np.sum(wl2) / np.sum(volume)) if n else 0.0  # Eq. 13 (weighted bonds)
     ptr, idx, bond = csr_neighbours(n, bi, bj)
     tables = (cube_tables(ijk, dims, plane_axis, fraction) if boundary == "cells"
               else (None, None, None))

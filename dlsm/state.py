@@ -359,10 +359,12 @@ class State:
 
 def bulk_alpha3d(lattice: Lattice) -> float:
     """Eq. 13 for a fully coordinated particle: mean over the particles with the lattice's
-    largest bond count of sum over their bonds of l0^2 / (2 V'), 1/m."""
+    largest bond count of sum over their bonds of w l0^2 / (2 V'), 1/m (w the bond's weight: 1
+    on the paper's lattice; on the node lattice every particle's own sum is the bulk value)."""
     s = np.zeros(lattice.n_particles)
-    np.add.at(s, lattice.bond_i, lattice.l0 ** 2)
-    np.add.at(s, lattice.bond_j, lattice.l0 ** 2)
+    wl2 = lattice.bond_weight * lattice.l0 ** 2
+    np.add.at(s, lattice.bond_i, wl2)
+    np.add.at(s, lattice.bond_j, wl2)
     deg = np.diff(lattice.nbr_ptr)
     full = deg == deg.max()
     return float(np.mean(s[full] / (2.0 * lattice.volume[full])))

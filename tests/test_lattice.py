@@ -105,3 +105,15 @@ def test_lattice_command_json_and_errors(capsys, tmp_path):
         run_lattice(p.parse_args(["no_such_scene", "--size", "0.01"]))
     with pytest.raises(InputError):
         run_lattice(p.parse_args(["triaxial_cube", "--size", "-1"]))
+
+
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_node_lattice_alpha3d_as_printed_is_the_bulk_value(n):
+    # Eq. 13 over the finite model, with each bond weighted by its cubes' share and each
+    # particle's volume its cubes' eighths: every cube contributes the bulk lattice's sum, so
+    # the printed alpha_3D is 15/h at any size (the paper's lattice: smaller, 10.08/h at 5^3)
+    from dlsm.state import bulk_alpha3d
+
+    lat = cubic_box_lattice((n, n, n), 0.01, boundary="cells")
+    assert lat.alpha3d == pytest.approx(15.0 / 0.01, rel=1e-12)
+    assert bulk_alpha3d(lat) == pytest.approx(15.0 / 0.01, rel=1e-12)
