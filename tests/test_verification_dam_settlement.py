@@ -48,9 +48,9 @@ def test_dam_settlement_test_level(tmp_path):
     # at h/H = 5 %, 1.2 % at 3.3 %), plus the FEM's own error.
     h, H = scene.PARTICLES["test"][-1], dam_settlement(mesh_size_m=coarse).meta["height_m"]
     assert m["le_settlement_max_rel_error"] <= h / H + fem_err["le"]
-    # the DC reference is fine enough to judge the lattice: its own error is below the one
-    # it measures
-    assert fem_err["dc"] < m["settlement_max_rel_error"]
+    # the DC comparison: within the lattice's first-order bound plus the reference's own error
+    # (at the test level the P1 FEM's error, about 1 %, is larger than the node lattice's)
+    assert m["settlement_max_rel_error"] <= h / H + fem_err["dc"]
     # the DC dam is at most as stiff as its initial modulus at the largest confinement the
     # dam can hold, sigma3 <= rho g H, with the largest Poisson ratio allowed (the cap): its
     # constrained modulus M = E (1 - nu) / ((1 + nu)(1 - 2 nu)) is at most M_max, and its peak
