@@ -100,7 +100,8 @@ def tolerances(level: str) -> dict[str, Tolerance]:
     """h/H at the level's finest lattice (3.3 % at quick, 5 % at test, 1.1 % at full): on the node
     lattice with cut cubes the dam's whole cubes carry uniform strain exactly, and what is left
     is first order in h at the cut slopes and at each layer's temporary top (measured at the
-    peak: 1.1 % at h/H = 5 %, 0.6 % at 3.3 %; the linear-elastic twin 2.2 % and 1.2 %)."""
+    peak, explicit / implicit: 3.9 / 3.4 % at h/H = 10 %, 1.8 / 1.2 % at 5 %, 1.2 / 0.6 % at
+    3.3 %)."""
     h = PARTICLES[level][-1]
     lim = round(h / 45.0, 4)
     why = (f"h/H = {h:g}/45 m: the cut slopes and the layers' temporary tops, first order in h "
