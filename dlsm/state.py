@@ -315,6 +315,10 @@ class State:
         particles' volumes and masses (and inertial masses) are those of the placed cubes.
         Once everything is placed they are the lattice's own."""
         lat = self.lattice
+        n_active = int(np.count_nonzero(self.active))
+        if self.__dict__.get("_placed_count") == n_active:  # placement only adds: unchanged
+            return
+        self.__dict__["_placed_count"] = n_active
         placed = np.all(self.active[lat.cells], axis=1)
         cubes = np.empty(self.n_particles)
         step.placed_cube_shares(self.bond_i, self.bond_j, lat.l0, float(lat.spacing), lat.pcell,
