@@ -345,7 +345,7 @@ class State:
     def refresh_geometry(self) -> None:
         """After breakage/activation: every particle's inverse least-squares matrix, cgeo, the
         surface tables and the live entry codes (updated in place, the tables replaced)."""
-        if self.lattice.cells.shape[0]:  # weights and volumes first: the surface tables read them
+        if self.cubes:  # weights and volumes first: the surface tables read them
             self._follow_placed_cubes()
         step.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
                              self.bond_state, self.cgeo)
