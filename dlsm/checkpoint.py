@@ -38,8 +38,8 @@ from dlsm.conditions import Conditions, Load
 from dlsm.errors import InputError
 from dlsm.io import atomic_write
 from dlsm.lattice import Lattice
-from dlsm.material.duncan_chang import DCParams, DCSettings
-from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.material.duncan_chang import N_PACKED, DCParams, DCSettings
+from dlsm.material.models import DCMaterial, ElasticMaterial, Zoned
 from dlsm.state import EngineSettings, State
 
 FORMAT = "dlsm-checkpoint-2"  # 2: the volumetric term (kv_p, pvol, vscale)
@@ -72,12 +72,17 @@ def material_to_dict(material) -> dict:
     if isinstance(material, DCMaterial):
         return {"type": "duncan-chang", "params": dataclasses.asdict(material.params),
                 "settings": dataclasses.asdict(material.settings)}
+    if isinstance(material, Zoned):
+        return {"type": "zoned", "groups": list(material.groups),
+                "materials": [material_to_dict(m) for m in material.materials]}
     raise InputError(f"checkpoint: cannot store material {material!r}")
 
 
 def material_from_dict(d: dict):
     if d["type"] == "elastic":
         return ElasticMaterial(d["E_pa"], d["nu"])
+    if d["type"] == "zoned":
+        return Zoned(tuple(d["groups"]), tuple(material_from_dict(m) for m in d["materials"]))
     return DCMaterial(DCParams(**d["params"]), DCSettings(**d["settings"]))
 
 
@@ -213,6 +218,10 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     kw = {k[len("state."):]: v for k, v in a.items() if k.startswith("state.")}
     kw.setdefault("bond_w", lat.bond_weight)  # written before bond weights: all 1
     kw.setdefault("cell_p", np.zeros(lat.cells.shape[0]))
+    kw.setdefault("zone", np.zeros(lat.n_particles, dtype=np.int32))  # written before zones
+    kw["packed"] = np.atleast_2d(kw["packed"])
+    if kw["packed"].shape[1] < N_PACKED:  # written before the elastic-zone slots: a DC row
+        kw["packed"] = np.pad(kw["packed"], ((0, 0), (0, N_PACKED - kw["packed"].shape[1])))
     for name in _STATE_SCALARS:
         v = a[f"scalar.{name}"]
         kw[name] = int(v) if name == "steps" else float(v)

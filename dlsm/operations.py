@@ -67,7 +67,7 @@ def particle_pass(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.nda
     step.particle_update(
         st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, bforce, fext, st.volume, st.active,
         st.dof_fixed, st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface,
-        do_stress, do_dc, do_integrate, st.packed, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
+        do_stress, do_dc, do_integrate, st.packed, st.zone, float(st.alpha3d), st.E_t, st.nu_t, st.kn_p,
         st.ks_p, st.dc_flags, st.volumetric, vforce, pvol, st.kv_p)
     if do_dc and st.is_dc:
         surface_tangent(st)  # a surface particle's tangent from its interior neighbours

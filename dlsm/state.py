@@ -17,8 +17,8 @@ from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN, BOND_INACTIVE
 from dlsm.kernels import step
 from dlsm.errors import InputError
 from dlsm.lattice import Lattice
-from dlsm.material.duncan_chang import N_PACKED, pack
-from dlsm.material.models import DCMaterial, ElasticMaterial, Material
+from dlsm.material.duncan_chang import pack, pack_elastic
+from dlsm.material.models import DCMaterial, ElasticMaterial, Material, Zoned, has_dc, top_nu, zones
 from dlsm.operations import update_stress_and_tangent
 from dlsm.springs import NU_PAIR_MAX, particle_constants
 from dlsm.surface import SurfaceTables, surface_tables
@@ -121,6 +121,8 @@ class State:
     dlsm.operations.release_broken, 2 after it; un_ref (B,) normal deformation at placement, m; un_star (B,) m.
     surface_stress (N,6) Pa, the Eq. 24 share of the stencil bonds a surface particle lacks
     under its own strain, included in stress (dlsm.surface; zero inside the solid).
+    packed (M, N_PACKED): each zone's material for the DC update (dlsm.material.duncan_chang.pack;
+    pack_elastic for an elastic zone); zone (N,) int32 each particle's row of it.
     alpha3d: the alpha_3D the springs use (1/m, see EngineSettings.alpha_mode);
     time (s), steps (int), dt (s); mass_scaling: largest m_inert / m of the last scaling.
     """
@@ -129,6 +131,7 @@ class State:
     material: Material
     settings: EngineSettings
     packed: np.ndarray
+    zone: np.ndarray
     u: np.ndarray
     v: np.ndarray
     force: np.ndarray
@@ -184,15 +187,14 @@ class State:
 
     @property
     def is_dc(self) -> bool:
-        return isinstance(self.material, DCMaterial)
+        """Whether any zone is Duncan-Chang (the tangent follows the stress)."""
+        return has_dc(self.material)
 
     @property
     def volumetric(self) -> bool:
         """Whether the volumetric term can carry stiffness: shear_model "volumetric" and a
         material whose nu can exceed 1/4 (elastic nu, or the DC cap)."""
-        m = self.material
-        top = m.nu if isinstance(m, ElasticMaterial) else m.settings.nu_cap
-        return self.settings.shear_model == "volumetric" and top > NU_PAIR_MAX
+        return self.settings.shear_model == "volumetric" and top_nu(self.material) > NU_PAIR_MAX
 
     @property
     def surface(self) -> SurfaceTables:
@@ -374,19 +376,43 @@ def bulk_alpha3d(lattice: Lattice) -> float:
     return float(np.mean(s[full] / (2.0 * lattice.volume[full])))
 
 
-def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
+def zone_of_particles(lattice: Lattice, material: Material) -> np.ndarray:
+    """(N,) int32: each particle's zone (row of :func:`zones`); a Zoned material's groups must
+    be particle sets (regions) of the lattice that together hold every particle."""
+    N = lattice.n_particles
+    if not isinstance(material, Zoned):
+        return np.zeros(N, dtype=np.int32)
+    zone = np.full(N, -1, dtype=np.int32)
+    for k, g in enumerate(material.groups):
+        if g not in lattice.sets:
+            raise InputError(f"zoned material: no region {g!r} in the lattice (have "
+                             f"{sorted(lattice.sets)})")
+        idx = lattice.sets[g]
+        zone[idx[zone[idx] < 0]] = k
+    if np.any(zone < 0):
+        raise InputError(f"zoned material: {int(np.count_nonzero(zone < 0))} particles lie in "
+                         f"none of the groups {list(material.groups)}")
+    return zone
+
+
+def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.ndarray,
               settings: EngineSettings = EngineSettings(), active: np.ndarray | None = None) -> State:
     """A state at rest (u = v = 0, no forces) on ``lattice``.
 
-    density_kg_m3: mass of particle i = density * V'_i. active: (N,) bool, particles placed at the
-    start (default all); bonds to unplaced particles wait (staged construction)."""
-    if not (density_kg_m3 > 0 and np.isfinite(density_kg_m3)):
-        raise InputError(f"state: density_kg_m3 must be > 0, got {density_kg_m3}")
-    if settings.form == "total" and isinstance(material, DCMaterial):
-        raise InputError("engine settings: form='total' is for linear elastic materials only "
-                         "(Duncan-Chang needs the incremental form)")
+    material: one material, or :class:`dlsm.material.models.Zoned` (one per region).
+    density_kg_m3: a number or (N,) per particle; mass of particle i = density_i * V'_i.
+    active: (N,) bool, particles placed at the start (default all); bonds to unplaced particles
+    wait (staged construction)."""
     N = lattice.n_particles
     B = lattice.n_bonds
+    rho = np.broadcast_to(np.asarray(density_kg_m3, dtype=float), (N,))
+    if not np.all(np.isfinite(rho) & (rho > 0)):
+        raise InputError(f"state: density_kg_m3 must be > 0, got {np.min(rho) if rho.size else rho}")
+    dc = has_dc(material)
+    if settings.form == "total" and dc:
+        raise InputError("engine settings: form='total' is for linear elastic materials only "
+                         "(Duncan-Chang needs the incremental form)")
+    zone = zone_of_particles(lattice, material)
     # 32-bit indices halve the index traffic of the gathers (the hot loops are memory bound)
     idx_t = np.int32 if max(N, 2 * B) < 2**31 - 1 else np.int64
     bi = np.ascontiguousarray(lattice.bond_i, dtype=idx_t)
@@ -394,35 +420,34 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
     act = np.ones(N, dtype=np.bool_) if active is None else np.asarray(active, dtype=np.bool_).copy()
     bstate = np.where(act[bi] & act[bj], BOND_ACTIVE, BOND_INACTIVE).astype(np.int8)
     alpha = bulk_alpha3d(lattice) if settings.alpha_mode == "bulk" else float(lattice.alpha3d)
-    mass = density_kg_m3 * np.asarray(lattice.volume, dtype=float)
+    mass = rho * np.asarray(lattice.volume, dtype=float)
     E = np.zeros(N)
     nu = np.zeros(N)
-    if isinstance(material, ElasticMaterial):
-        top_nu = material.nu
-        E[:] = material.E_pa
-        nu[:] = material.nu
-        kn, ks, kv = particle_constants(material.E_pa, material.nu, alpha,
-                                        settings.shear_model == "volumetric")
-        kn_p = np.full(N, kn)
-        ks_p = np.full(N, ks)
-        kv_p = np.full(N, kv)
-        packed = np.zeros(N_PACKED)
-    elif isinstance(material, DCMaterial):
-        top_nu = material.settings.nu_cap
-        packed = pack(material.params, material.settings)
-        kn_p = np.zeros(N)
-        ks_p = np.zeros(N)
-        kv_p = np.zeros(N)
-    else:
-        raise InputError(f"state: unknown material {material!r}")
-    if settings.shear_model == "paper" and top_nu > NU_PAIR_MAX and (
-            settings.fracture or isinstance(material, DCMaterial)):
-        sys.stderr.write(f"dlsm: warning: shear_model 'paper' with nu up to {top_nu} > "
+    kn_p = np.zeros(N)
+    ks_p = np.zeros(N)
+    kv_p = np.zeros(N)
+    rows = []
+    for k, m in enumerate(zones(material)):
+        mine = zone == k
+        if isinstance(m, ElasticMaterial):
+            E[mine] = m.E_pa
+            nu[mine] = m.nu
+            kn_p[mine], ks_p[mine], kv_p[mine] = particle_constants(
+                m.E_pa, m.nu, alpha, settings.shear_model == "volumetric")
+            rows.append(pack_elastic(m.E_pa, m.nu))
+        elif isinstance(m, DCMaterial):
+            rows.append(pack(m.params, m.settings))  # E, k: from the first DC update below
+        else:
+            raise InputError(f"state: unknown material {m!r}")
+    packed = np.ascontiguousarray(np.stack(rows))
+    if settings.shear_model == "paper" and top_nu(material) > NU_PAIR_MAX and (
+            settings.fracture or dc):
+        sys.stderr.write(f"dlsm: warning: shear_model 'paper' with nu up to {top_nu(material)} > "
                          f"{NU_PAIR_MAX}: negative shear springs (Eq. 20) make the lattice "
                          "unstable under stiffness contrast or with broken bonds\n")
     un_star = np.full(B, np.inf if settings.un_star_m is None else float(settings.un_star_m))
     st = State(
-        lattice=lattice, material=material, settings=settings, packed=packed,
+        lattice=lattice, material=material, settings=settings, packed=packed, zone=zone,
         u=np.zeros((N, 3)), v=np.zeros((N, 3)), force=np.zeros((N, 3)), fext=np.zeros((N, 3)),
         mass=mass, m_inert=mass.copy(), volume=np.ascontiguousarray(lattice.volume, dtype=float),
         strain=np.zeros((N, 6)), stress=np.zeros((N, 6)), E_t=E, nu_t=nu, kn_p=kn_p, ks_p=ks_p,
@@ -440,6 +465,6 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float,
         surface_stress=np.zeros((N, 6)),
     )
     st.refresh_geometry()
-    if isinstance(material, DCMaterial):
+    if dc:
         update_stress_and_tangent(st, dc=True)
     return st

@@ -398,7 +398,7 @@ def volumetric_force(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, pvol, tens, vf
 @numba.njit(parallel=True, **JIT)
 def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volume,
                     active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
-                    surface, do_stress, do_dc, do_integrate, packed, alpha3d, E_t, nu_t,
+                    surface, do_stress, do_dc, do_integrate, packed, zone, alpha3d, E_t, nu_t,
                     kn_p, ks_p, dc_flags, volumetric, vforce, pvol, kv_p):
     """Per particle, with the live entry geometry ctab[ccode[k]] = (s n, s l0)
     (State.entry_geometry; bonds that are not active are skipped). For each particle i
@@ -476,8 +476,8 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
             stress[i, 4] = 0.5 * c * s12 + surface[i, 4]
             stress[i, 5] = 0.5 * c * s02 + surface[i, 5]
             if active[i] and do_dc:
-                _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, kv_p, dc_flags,
-                           volumetric)
+                _dc_update(i, stress, packed[zone[i]], alpha3d, E_t, nu_t, kn_p, ks_p, kv_p,
+                           dc_flags, volumetric)
         else:
             for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
                 g = ccode[k]

@@ -197,7 +197,9 @@ P_SIGMA3_FLOOR = 14  # kPa
 P_NU_CAP = 15
 P_NU_MIN = 16
 P_S_MAX = 17
-N_PACKED = 18
+P_ELASTIC_E = 18  # kPa: > 0 marks a linear elastic zone in a Duncan-Chang run (constant tangent)
+P_ELASTIC_NU = 19
+N_PACKED = 20
 
 
 def pack(params: DCParams, settings: DCSettings = DCSettings()) -> np.ndarray:
@@ -222,6 +224,17 @@ def pack(params: DCParams, settings: DCSettings = DCSettings()) -> np.ndarray:
     p[P_NU_CAP] = settings.nu_cap
     p[P_NU_MIN] = settings.nu_min
     p[P_S_MAX] = settings.stress_level_max
+    p[P_ELASTIC_E] = 0.0
+    p[P_ELASTIC_NU] = 0.0
+    return p
+
+
+def pack_elastic(E_pa: float, nu: float) -> np.ndarray:
+    """The packed vector of a linear elastic zone: :func:`dc_tangent` returns (E, nu) at any
+    stress (a stiff foundation under a Duncan-Chang fill)."""
+    p = np.zeros(N_PACKED, dtype=np.float64)  # only the two elastic slots are read
+    p[P_ELASTIC_E] = float(E_pa) / 1000.0
+    p[P_ELASTIC_NU] = float(nu)
     return p
 
 
@@ -244,6 +257,8 @@ def dc_tangent(sigma1_kpa: float, sigma3_kpa: float, packed: np.ndarray) -> tupl
     Returns (E_t in kPa, nu (nu_t, or nu' of Eq. 10 when modified), flags bitmask of FLAG_*).
     Finite input always gives finite output.
     """
+    if packed[P_ELASTIC_E] > 0.0:  # a linear elastic zone
+        return packed[P_ELASTIC_E], packed[P_ELASTIC_NU], 0
     flags = 0
     pa = packed[P_PA]
     s3 = sigma3_kpa

@@ -41,4 +41,39 @@ class DCMaterial:
     settings: DCSettings = DCSettings()
 
 
-Material = ElasticMaterial | DCMaterial
+
+@dataclass(frozen=True)
+class Zoned:
+    """Different materials in one body: ``materials[k]`` fills the region (3-D physical group)
+    ``groups[k]``: the particles of that set (DLSM), the cells of that group (FEM). Elastic and
+    Duncan-Chang zones may be mixed (a stiff foundation under a DC fill)."""
+
+    groups: tuple[str, ...]
+    materials: tuple[ElasticMaterial | DCMaterial, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.groups) != len(self.materials) or not self.groups:
+            raise InputError("zoned material: one material per group, at least one")
+        if len(set(self.groups)) != len(self.groups):
+            raise InputError(f"zoned material: a group named twice in {list(self.groups)}")
+        for m in self.materials:
+            if not isinstance(m, (ElasticMaterial, DCMaterial)):
+                raise InputError(f"zoned material: a zone must be elastic or Duncan-Chang, got {m!r}")
+
+
+Material = ElasticMaterial | DCMaterial | Zoned
+
+
+def zones(material: Material) -> tuple[ElasticMaterial | DCMaterial, ...]:
+    """The materials of a body, one per zone (one for a single material)."""
+    return material.materials if isinstance(material, Zoned) else (material,)
+
+
+def has_dc(material: Material) -> bool:
+    """Whether any zone is Duncan-Chang (the state needs the incremental DC update)."""
+    return any(isinstance(m, DCMaterial) for m in zones(material))
+
+
+def top_nu(material: Material) -> float:
+    """The largest Poisson ratio any zone can reach (elastic nu, or the DC cap)."""
+    return max(m.nu if isinstance(m, ElasticMaterial) else m.settings.nu_cap for m in zones(material))

@@ -19,7 +19,7 @@ import numpy as np
 from dlsm import operations as ops
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
-from dlsm.material.models import ElasticMaterial
+from dlsm.material.models import ElasticMaterial, zones
 from dlsm.solvers.run import (History, Increment, Interrupts, Progress, RunCheckpoint,
                               check_run_arguments, place_and_check, run_id)
 from dlsm.state import NU_STABLE_MAX, State
@@ -78,13 +78,13 @@ def check_material(st: State) -> None:
     nu = 0.45 its 18-neighbour simple-cubic lattice has growing modes (negative real eigenvalues
     of its stiffness) and any run diverges. We refuse rather than cap: capping would silently
     run a different material. The volumetric model is stable for any nu < 0.5."""
-    m = st.material
-    if (st.settings.shear_model == "paper" and isinstance(m, ElasticMaterial)
-            and m.nu > NU_STABLE_MAX):
-        raise InputError(
-            f"elastic material: nu = {m.nu} exceeds the paper lattice's stability limit "
-            f"{NU_STABLE_MAX} (unstable modes from 0.45); use nu <= {NU_STABLE_MAX} or "
-            "shear_model 'volumetric'")
+    for m in zones(st.material):
+        if (st.settings.shear_model == "paper" and isinstance(m, ElasticMaterial)
+                and m.nu > NU_STABLE_MAX):
+            raise InputError(
+                f"elastic material: nu = {m.nu} exceeds the paper lattice's stability limit "
+                f"{NU_STABLE_MAX} (unstable modes from 0.45); use nu <= {NU_STABLE_MAX} or "
+                "shear_model 'volumetric'")
 
 
 _AXES = "xyz"
