@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dlsm.material.duncan_chang import DCParams, DCSettings, principal_material_kpa, tangent_moduli
+from dlsm.material.models import DCMaterial, ElasticMaterial
 from reference_fem.elastic import Fixed, SolverSettings, Traction
 from reference_fem.mesh import FEMMesh, to_fem_mesh
 from reference_fem.quadrature import QuadratureModel
@@ -61,6 +62,14 @@ class DCIncrementalModel:
         self.tangent_shift_kpa = np.zeros(n)
         self.flags = 0
         self.u_total = None
+        self.zone_materials: tuple | None = None  # set_zones: one material per zone
+        self.zone = np.zeros(n, dtype=np.int64)
+
+    def set_zones(self, materials: tuple, zone_of_cell: np.ndarray) -> None:
+        """Per-zone materials (dlsm.material.models: elastic or Duncan-Chang, one per zone) and
+        each owned cell's zone, (n_owned,) int: an elastic zone keeps its (E, nu) at any stress."""
+        self.zone_materials = tuple(materials)
+        self.zone = np.asarray(zone_of_cell, dtype=np.int64)[self.model.cell_of_point]
 
     @property
     def active(self) -> np.ndarray:
@@ -77,11 +86,20 @@ class DCIncrementalModel:
         s1, s3 = principal_material_kpa(sigma_pa)
         s1 = s1 + self.tangent_shift_kpa
         s3 = s3 + self.tangent_shift_kpa
-        tm = tangent_moduli(s1, s3, self.params, self.settings)
-        self.flags |= int(np.bitwise_or.reduce(tm.flags[self._active])) if self._active.any() else 0
-        E = tm.E_t_kpa * 1.0e3
+        zone_materials = self.zone_materials or (DCMaterial(self.params, self.settings),)
+        E = np.empty(s1.shape)
+        nu = np.empty(s1.shape)
+        flags = np.zeros(s1.shape, dtype=np.int64)
+        for k, mat in enumerate(zone_materials):
+            sel = self.zone == k
+            if isinstance(mat, ElasticMaterial):
+                E[sel], nu[sel] = mat.E_pa, mat.nu
+                continue
+            tm = tangent_moduli(s1[sel], s3[sel], mat.params, mat.settings)
+            E[sel], nu[sel], flags[sel] = tm.E_t_kpa * 1.0e3, tm.nu_t, tm.flags
+        self.flags |= int(np.bitwise_or.reduce(flags[self._active])) if self._active.any() else 0
         E = np.where(self._active, E, self.inactive_factor * E)
-        return E, tm.nu_t
+        return E, nu
 
     def _solve_with(self, E, nu, bcs):
         self.model.set_material(E, nu)

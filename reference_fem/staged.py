@@ -26,7 +26,7 @@ from petsc4py import PETSc
 import dolfinx.fem
 
 from dlsm.geometry.mesh import SceneMesh
-from dlsm.material.models import DCMaterial, Material
+from dlsm.material.models import DCMaterial, Material, Zoned, has_dc, zones
 from reference_fem import compat
 from reference_fem.elastic import ElasticModel, Fixed, SolverSettings
 from reference_fem.mesh import FEMMesh, to_fem_mesh
@@ -59,6 +59,33 @@ def _cell_region(fm: FEMMesh) -> np.ndarray:
     return np.asarray(fm.scene.cell_tags)[fm.scene_cell[:n]]
 
 
+def cell_zones(fm: FEMMesh, material: Material) -> np.ndarray:
+    """(n_owned,) int: each owned cell's zone (row of dlsm.material.models.zones); a Zoned
+    material's groups must be 3-D groups of the mesh that hold every cell."""
+    region = _cell_region(fm)
+    if not isinstance(material, Zoned):
+        return np.zeros(region.shape, dtype=np.int64)
+    zone = np.full(region.shape, -1, dtype=np.int64)
+    for k, g in enumerate(material.groups):
+        zone[(region == fm.tag(g, 3)) & (zone < 0)] = k
+    if np.any(zone < 0):
+        raise ValueError(f"zoned material: cells outside the groups {list(material.groups)}")
+    return zone
+
+
+def cell_density(fm: FEMMesh, rho_kg_m3: float | dict[str, float]) -> np.ndarray:
+    """(n_owned,) kg/m^3: one density, or one per 3-D group (every cell's group named)."""
+    region = _cell_region(fm)
+    if not isinstance(rho_kg_m3, dict):
+        return np.full(region.shape, float(rho_kg_m3))
+    rho = np.full(region.shape, np.nan)
+    for g, r in rho_kg_m3.items():
+        rho[region == fm.tag(g, 3)] = float(r)
+    if np.any(np.isnan(rho)):
+        raise ValueError(f"density: cells outside the groups {sorted(rho_kg_m3)}")
+    return rho
+
+
 def _placed_blocks(model: ElasticModel, active: np.ndarray):
     """Indicator Function in V: 1 at dofs of nodes touching an active cell (any rank), else 0."""
     ind = dolfinx.fem.Function(model.V)
@@ -79,7 +106,7 @@ def solve_staged(
     scene: SceneMesh,
     stages: list[list[str]],
     material: Material,
-    rho_kg_m3: float,
+    rho_kg_m3: float | dict[str, float],
     fixed: list,
     degree: int = 1,
     n_sub: int = 4,
@@ -105,19 +132,26 @@ def solve_staged(
     fm = to_fem_mesh(scene, comm)
     region = _cell_region(fm)
     stage_tags = [[fm.tag(r, 3) for r in st] for st in stages]
-    is_dc = isinstance(material, DCMaterial)
+    mats = zones(material)
+    zone = cell_zones(fm, material)
+    rho = cell_density(fm, rho_kg_m3)
+    is_dc = has_dc(material)
     if is_dc:
         from reference_fem.duncan_chang import DCIncrementalModel
 
-        dc = DCIncrementalModel(fm, material.params, material.settings, solver, inactive_factor, degree)
+        first = next(m for m in mats if isinstance(m, DCMaterial))
+        dc = DCIncrementalModel(fm, first.params, first.settings, solver, inactive_factor, degree)
+        dc.set_zones(mats, zone)
         model = dc.model
         dc.tangent_shift_kpa[:] = initial_pressure_kpa
     else:
         model = ElasticModel(fm, degree, solver)
+        E_zone = np.array([m.E_pa for m in mats])[zone]
+        nu_zone = np.array([m.nu for m in mats])[zone]
     if up_axis is None:
         up_axis = 1 if scene.plane_axis == 2 else 2
     b = np.zeros(3)
-    b[up_axis] = -rho_kg_m3 * G_M_S2
+    b[up_axis] = -G_M_S2  # times each cell's density (the body weights below)
     model.set_body_force(b)
     base_bcs = model.dirichlet(list(fixed))
     u_total = dolfinx.fem.Function(model.V)
@@ -138,13 +172,13 @@ def solve_staged(
             dc.u_total = u_total
             for k in range(1, n_sub + 1):
                 w = np.where(new, k / n_sub, active.astype(float))
-                model.set_body_weight(w)
+                model.set_body_weight(w * rho)
                 dc.increment(bcs)
             sigma = dc.cell_stress()
         else:
-            E = np.where(active, material.E_pa, inactive_factor * material.E_pa)
-            model.set_material(E, material.nu)
-            model.set_body_weight(new.astype(float))  # superposition: only the new weight
+            E = np.where(active, E_zone, inactive_factor * E_zone)
+            model.set_material(E, nu_zone)
+            model.set_body_weight(new * rho)  # superposition: only the new weight
             model.set_sigma0(np.zeros((model.n_owned, 3, 3)))
             du = model.solve(bcs)
             u_total.x.array[:] += du.x.array
