@@ -18,6 +18,7 @@ Choices (where the paper is silent):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -102,9 +103,22 @@ def _placed_blocks(model: ElasticModel, active: np.ndarray):
     return ind, np.nonzero(arr[0::3] == 0.0)[0]
 
 
+@dataclass
+class Loading:
+    """What follows the stages: tractions (reference_fem.elastic.Traction, at full value),
+    prescribed displacements (Fixed with ``values_m``, full value), a body acceleration
+    (m/s^2, 3 components, times each cell's density), all ramped in ``increments`` equal steps
+    (one exact solve when every zone is linear elastic)."""
+
+    tractions: list = field(default_factory=list)
+    prescribed: list = field(default_factory=list)
+    acceleration_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    increments: int = 1
+
+
 def solve_staged(
     scene: SceneMesh,
-    stages: list[list[str]],
+    stages: list[list[str]] | np.ndarray | Callable,
     material: Material,
     rho_kg_m3: float | dict[str, float],
     fixed: list,
@@ -117,10 +131,14 @@ def solve_staged(
     solver: SolverSettings = SolverSettings(),
     line_names: list[str] | None = None,
     up_axis: int | None = None,
+    g_m_s2: float = G_M_S2,
+    loading: Loading | None = None,
 ) -> StagedResult:
-    """Build ``scene`` stage by stage (``stages[k]`` = region names placed at stage k) under
-    self-weight; ``fixed`` = Dirichlet conditions (foundation, side rollers). Returns the
-    displacement since placement along the scene's lines after each stage. Gravity acts along
+    """Build ``scene`` stage by stage under self-weight (g ``g_m_s2``), then apply ``loading``.
+    ``stages``: ``stages[k]`` = region names placed at stage k, or a function (cell midpoints
+    (n, 3), cell region tags (n,)) -> each owned cell's stage index. ``fixed`` = Dirichlet
+    conditions (foundation, side rollers). Returns the displacement since placement along the
+    scene's lines after each stage (and after the loading, a last record). Gravity acts along
     -``up_axis``: default 1 (y) for a plane slice whose plane_axis is 2 (the dam), else 2 (z).
     ``degree``: displacement degree, 1 or 2, for either material (P2 for nu near 0.5: P1 locks)."""
     import time
@@ -131,7 +149,6 @@ def solve_staged(
     comm = MPI.COMM_WORLD if comm is None else comm
     fm = to_fem_mesh(scene, comm)
     region = _cell_region(fm)
-    stage_tags = [[fm.tag(r, 3) for r in st] for st in stages]
     mats = zones(material)
     zone = cell_zones(fm, material)
     rho = cell_density(fm, rho_kg_m3)
@@ -151,8 +168,14 @@ def solve_staged(
     if up_axis is None:
         up_axis = 1 if scene.plane_axis == 2 else 2
     b = np.zeros(3)
-    b[up_axis] = -G_M_S2  # times each cell's density (the body weights below)
+    b[up_axis] = -g_m_s2  # times each cell's density (the body weights below)
     model.set_body_force(b)
+    if callable(stages):
+        cell_stage = np.asarray(stages(model.cell_midpoints(), region), dtype=np.int64)
+        stage_masks = [cell_stage == k for k in range(int(comm.allreduce(cell_stage.max(), op=MPI.MAX)) + 1)]
+        stages = [[f"stage_{k + 1}"] for k in range(len(stage_masks))]
+    else:
+        stage_masks = [np.isin(region, [fm.tag(r, 3) for r in st]) for st in stages]
     base_bcs = model.dirichlet(list(fixed))
     u_total = dolfinx.fem.Function(model.V)
     sigma = np.zeros((model.n_owned, 3, 3))
@@ -162,8 +185,16 @@ def solve_staged(
         if line_names is None or name in line_names:
             pts = line_points(ends[0], ends[1], n_line)
             lines[name] = {"points": pts, "s_m": np.linalg.norm(pts - pts[0], axis=1), "u_m": []}
-    for tags in stage_tags:
-        new = np.isin(region, tags) & ~active
+
+    def record(ind):
+        for rec in lines.values():
+            u = eval_function(fm, u_total, rec["points"])
+            placed = eval_function(fm, ind, rec["points"])[:, 0] > 1.0 - 1e-9
+            u[~placed] = np.nan
+            rec["u_m"].append(u)
+
+    for mask in stage_masks:
+        new = mask & ~active
         active = active | new
         ind, free_blocks = _placed_blocks(model, active)
         bcs = base_bcs + model.blocks_bc(free_blocks)
@@ -185,11 +216,10 @@ def solve_staged(
             u_total.x.scatter_forward()
             dsig = model.cell_stress(du)
             sigma = sigma + dsig * active[:, None, None]
-        for rec in lines.values():
-            u = eval_function(fm, u_total, rec["points"])
-            placed = eval_function(fm, ind, rec["points"])[:, 0] > 1.0 - 1e-9
-            u[~placed] = np.nan
-            rec["u_m"].append(u)
+        record(ind)
+    if loading is not None:
+        sigma = _load(model, dc if is_dc else None, loading, bcs, b, rho, active, sigma, u_total)
+        record(ind)
     for rec in lines.values():
         rec["u_m"] = np.array(rec["u_m"])
     extra = {"degree": degree}
@@ -198,6 +228,32 @@ def solve_staged(
     return StagedResult(stages, lines, sigma, model.cell_midpoints(), model.num_dofs(),
                         int(comm.allreduce(dc.flags, op=MPI.BOR)) if is_dc else 0, fm, u_total, extra,
                         time.perf_counter() - t0)
+
+
+def _load(model: ElasticModel, dc, loading: Loading, bcs: list, b: np.ndarray, rho: np.ndarray,
+          active: np.ndarray, sigma: np.ndarray, u_total) -> np.ndarray:
+    """The loading phase after the stages (see :class:`Loading`); returns the cell stress."""
+    for tr in loading.tractions:
+        model.add_traction(tr)
+    n = loading.increments if dc is not None else 1  # linear: one exact solve
+    presc = [Fixed(f.group, f.components, tuple(v / n for v in f.values_m)) for f in loading.prescribed]
+    bcs = bcs + model.dirichlet(presc)
+    acc = np.asarray(loading.acceleration_m_s2, float)
+    if dc is not None:
+        for k in range(1, n + 1):
+            for i, tr in enumerate(loading.tractions):
+                model.set_traction(i, np.asarray(tr.traction_pa) * k / n, tr.pressure_pa * k / n)
+            model.set_body_force(b + acc * k / n)
+            model.set_body_weight(rho * active)
+            dc.increment(bcs)
+        return dc.cell_stress()
+    model.set_body_force(acc)  # superposition: only the added loads
+    model.set_body_weight(rho * active)
+    model.set_sigma0(np.zeros((model.n_owned, 3, 3)))
+    du = model.solve(bcs)
+    u_total.x.array[:] += du.x.array
+    u_total.x.scatter_forward()
+    return sigma + model.cell_stress(du) * active[:, None, None]
 
 
 def oedometer_settlement_m(z_m: np.ndarray, height_m: float, n_layers: int, unit_weight_n_m3: float,
