@@ -17,6 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fit": ("dlsm.material.commands", "fit Duncan-Chang parameters to triaxial curves (CSV)"),
     "predict": ("dlsm.material.commands", "predict drained triaxial curves from fitted parameters"),
     "lattice": ("dlsm.lattice_commands", "build a scene's lattice, report its quality, render it"),
+    "run": ("verification.problem_run", "run a problem file (TOML) by the DLSM, and with --fem by the FEM"),
     "bench": ("dlsm.bench", "time the DC-DLSM step against a plain central-spring step"),
 }
 

@@ -134,7 +134,7 @@ def write_report(results: Path, level: str, out: Path) -> Path:
     md_name, html_name = report_names(level)
     (out / md_name).write_text("\n".join(md) + "\n")
     html_path = out / html_name
-    html_path.write_text(_markdown_to_html("\n".join(md)))
+    html_path.write_text(markdown_to_html("\n".join(md)))
     return html_path
 
 
@@ -159,7 +159,7 @@ def _cost_markdown(results: Path, level: str, fig_dir: Path, out: Path) -> list[
     return lines + [""]
 
 
-def _markdown_to_html(md: str) -> str:
+def markdown_to_html(md: str) -> str:
     """The small Markdown subset the report uses (headings, tables, images, bullets)."""
     body, in_table = [], False
     for line in md.splitlines():

@@ -58,18 +58,20 @@ def _slice(problem: Problem, mesh_size: float, thickness: float) -> SceneMesh:
         edges = [lo[1] - 1.0] + cuts + [hi[1] + 1.0]
         bands = [(3, occ.addBox(lo[0] - 1.0, a, -1.0, hi[0] - lo[0] + 2.0, b - a, thickness + 2.0))
                  for a, b in zip(edges[:-1], edges[1:])] if cuts else []
-        if bands:
-            occ.fragment(vols, bands)
-        elif len(vols) > 1:
-            occ.fragment(vols[:1], vols[1:])
-        occ.synchronize()
         owner: dict[int, list[int]] = {}
-        drop = []
-        for _, v in gmsh.model.getEntities(3):
-            c = occ.getCenterOfMass(3, v)
-            inside_z = -tol < c[2] < thickness + tol
-            k = next((i for i, p in enumerate(polys) if inside_z and _inside(p, c[0], c[1])), None)
-            (drop.append((3, v)) if k is None else owner.setdefault(k, []).append(v))
+        if bands or len(vols) > 1:  # conforming pieces; each region's pieces from the fragment map
+            _, pieces = occ.fragment(vols[:1], vols[1:] + bands)
+            taken: set[int] = set()
+            for k in range(len(vols)):
+                for _, v in pieces[k]:
+                    if v not in taken:  # overlapping regions: the earlier one holds the overlap
+                        owner.setdefault(k, []).append(v)
+                        taken.add(v)
+            occ.synchronize()
+            drop = [(3, v) for _, v in gmsh.model.getEntities(3) if v not in taken]
+        else:
+            occ.synchronize()
+            owner, drop = {0: [vols[0][1]]}, []
         if drop:
             occ.remove(drop, recursive=True)
             occ.synchronize()

@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.material.models import DCMaterial, ElasticMaterial, Material, Zoned
 
 AXES = {"x": 0, "y": 1, "z": 2}
 LEVELS = ("test", "quick", "full")
@@ -133,6 +133,17 @@ class Problem:
     def gravity(self) -> float:
         """g (m/s^2) of the gravity load, 0 without one."""
         return next((float(ld.value[0]) for ld in self.loads if ld.kind == "gravity"), 0.0)
+
+    def material(self) -> Material:
+        """One material, or :class:`Zoned` over every group the problem names (both methods
+        take this)."""
+        groups = [g for m in self.materials for g in m.groups]
+        mats = [m.material for m in self.materials for _ in m.groups]
+        return mats[0] if len(groups) == 1 else Zoned(tuple(groups), tuple(mats))
+
+    def density(self) -> dict[str, float]:
+        """3-D group -> density, kg/m^3."""
+        return {g: m.density_kg_m3 for m in self.materials for g in m.groups}
 
     def material_of(self, group: str) -> MaterialZone:
         for m in self.materials:
