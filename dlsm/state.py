@@ -378,7 +378,10 @@ def bulk_alpha3d(lattice: Lattice) -> float:
 
 def zone_of_particles(lattice: Lattice, material: Material) -> np.ndarray:
     """(N,) int32: each particle's zone (row of :func:`zones`); a Zoned material's groups must
-    be particle sets (regions) of the lattice that together hold every particle."""
+    be particle sets (regions) of the lattice that together hold every particle. On a node
+    lattice the nodes on a material interface take the softest material of their cubes' corners:
+    a bond then carries the material of the cubes it lies in on the soft side, and the stiff
+    side's cubes next to the interface are the softened ones (they carry the least strain)."""
     N = lattice.n_particles
     if not isinstance(material, Zoned):
         return np.zeros(N, dtype=np.int32)
@@ -392,7 +395,20 @@ def zone_of_particles(lattice: Lattice, material: Material) -> np.ndarray:
     if np.any(zone < 0):
         raise InputError(f"zoned material: {int(np.count_nonzero(zone < 0))} particles lie in "
                          f"none of the groups {list(material.groups)}")
+    if lattice.cells.shape[0]:  # node lattice: a node where materials meet takes the softest
+        stiff = np.array([reference_modulus_pa(m) for m in material.materials])
+        corner = stiff[zone][lattice.cells]  # (C, 8)
+        soft = np.take_along_axis(zone[lattice.cells], np.argmin(corner, axis=1)[:, None], 1)[:, 0]
+        has = lattice.pcell >= 0
+        cand = np.where(has, soft[np.maximum(lattice.pcell, 0)], zone[:, None])  # (N, 8)
+        zone = np.take_along_axis(cand, np.argmin(np.where(has, stiff[cand], np.inf), axis=1)[:, None],
+                                  1)[:, 0].astype(np.int32)
     return zone
+
+
+def reference_modulus_pa(m: ElasticMaterial | DCMaterial) -> float:
+    """A zone's stiffness for choosing between zones: E, or a Duncan-Chang E_i at sigma3 = p_a."""
+    return m.E_pa if isinstance(m, ElasticMaterial) else m.params.K * m.params.pa_kpa * 1e3
 
 
 def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.ndarray,
