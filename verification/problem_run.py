@@ -45,9 +45,13 @@ def compare_lines(dl: dict, fem) -> dict:
     from reference_fem.sampling import eval_function
 
     res = fem.result
+    pa = fem.mesh.plane_axis
     out = {}
     for name, rows in dl.items():
-        u_fe = eval_function(res.fm, res.u, rows["x"])
+        x = rows["x"].copy()
+        if pa is not None:  # a slice: the FEM's own mid-plane (its thickness is one element)
+            x[:, pa] = 0.5 * float(fem.mesh.meta.get("thickness_m", 0.0))
+        u_fe = eval_function(res.fm, res.u, x)
         ok = np.all(np.isfinite(u_fe), axis=1)
         if not np.any(ok):
             continue
