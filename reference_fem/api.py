@@ -17,10 +17,8 @@ from reference_fem.elastic import (
 )
 from reference_fem.mesh import FEMMesh, to_fem_mesh
 from reference_fem.sampling import eval_function, line_points, sample_lines
+from dlsm.problem import notch_material_and_traction
 
-NOTCH_E_PA = 30.0e9
-NOTCH_NU = 0.3
-NOTCH_TRACTION_PA = 1.0e6
 
 
 @dataclass
@@ -51,12 +49,12 @@ def _comm(comm):
     return comm
 
 
-def notch_plate_conditions(scene: SceneMesh) -> tuple[list, list]:
+def notch_plate_conditions(scene: SceneMesh, traction_pa=(1.0e6, 0.0, 0.0)) -> tuple[list, list]:
     """The pinned-down notch plate set-up (docs/model.md): u_x = 0 on "left", u_y = 0 at (0,0,0) and
-    (0,0,t), u_z = 0 at (0,0,0); 1 MPa in +x on "right"."""
+    (0,0,t), u_z = 0 at (0,0,0); the traction (the problem's 1 MPa in +x) on "right"."""
     t = float(scene.meta.get("thickness_m", 0.01))
     fixed = [Fixed("left", (0,)), PointFixed((0.0, 0.0, 0.0), (1, 2)), PointFixed((0.0, 0.0, t), (1,))]
-    tractions = [Traction("right", (NOTCH_TRACTION_PA, 0.0, 0.0))]
+    tractions = [Traction("right", tuple(traction_pa))]
     return fixed, tractions
 
 
@@ -69,8 +67,10 @@ def solve_notch_plate(
     n_line: int = 81,
     scene: SceneMesh | None = None,
     sample_points_m: np.ndarray | None = None,
+    problem=None,
 ) -> SceneSolution:
-    """Linear-elastic notch plate (E = 30 GPa, nu = 0.3) on dlsm.geometry's notch_plate mesh.
+    """Linear-elastic notch plate on dlsm.geometry's notch_plate mesh; E, nu and the traction
+    from the notch problem's one definition (:func:`notch_material_and_traction`, ``problem``).
 
     ``extra``: "root_sxx_pa" sigma_xx at the notch root (0.1, 0.08, t/2), "root_sxx_mean_pa" its
     mean over 9 points of the root generator (z = 0.1t..0.9t), "line_sxx_pa" sigma_xx along
@@ -86,8 +86,9 @@ def solve_notch_plate(
         scene = notch_plate(mesh_size_m=mesh_size_m, notch_mesh_size_m=notch_mesh_size_m)
     fm = to_fem_mesh(scene, comm)
     t_mesh = time.perf_counter() - t0
-    fixed, tractions = notch_plate_conditions(scene)
-    sol = solve_elastic(fm, NOTCH_E_PA, NOTCH_NU, fixed, tractions, degree=degree, settings=settings)
+    E, nu, traction = notch_material_and_traction(problem)
+    fixed, tractions = notch_plate_conditions(scene, traction)
+    sol = solve_elastic(fm, E, nu, fixed, tractions, degree=degree, settings=settings)
     m = sol.model
     sxx = interpolate_expression(m, m.stress(sol.u)[0, 0], "DG", max(degree - 1, 0))
     L = float(scene.meta.get("length_m", 0.2))

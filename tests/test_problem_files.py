@@ -131,3 +131,34 @@ def test_problem_file_paths_resolve_relative_to_the_file(tmp_path, monkeypatch):
     p = read_problem(EMBANKMENT)
     assert [m.source for m in p.materials][1:] == ["fitted from shell_karlsruhe_fine_sand.csv",
                                                    "parameters from core_parameters.json"]
+
+
+def test_notch_is_defined_once(tmp_path):
+    """Change E (and the traction) in the notch's problem file: the DLSM scene and the FEM
+    reference both follow. Linear elasticity with a traction load: doubling E halves every
+    displacement, doubling the traction doubles the stress, in each method to its solver's
+    tolerance (the DLSM's implicit solve 1e-5 of the forces, the FEM's CG 1e-10)."""
+    from dlsm.geometry.scenes import notch_plate
+    from dlsm.problem import PAPER
+    from reference_fem.api import solve_notch_plate
+    from verification.scenes import notch
+
+    text = (PAPER / "notch.toml").read_text()
+    assert "E = 30.0e9" in text and "value = [1.0e6, 0.0, 0.0]" in text
+    f = tmp_path / "notch.toml"
+    f.write_text(text.replace("E = 30.0e9", "E = 60.0e9").replace("[1.0e6, 0.0", "[2.0e6, 0.0"))
+    changed = read_problem(f)
+    scene = notch_plate(mesh_size_m=0.008, notch_mesh_size_m=0.004)
+    runs = [notch.dlsm_profile(scene, 0.005, "implicit", problem=p) for p in (notch.PROBLEM, changed)]
+    u0, u1 = (r["state"].u for r in runs)
+    # displacement: x E/E0 = 1/2 from E, x 2 from the traction: the same displacement
+    assert np.max(np.abs(u1 - u0)) <= 1e-4 * np.max(np.abs(u0))
+    assert np.allclose(runs[1]["sxx"], 2.0 * runs[0]["sxx"], rtol=1e-4)
+    pt = np.array([[0.2, 0.05, 0.005]])
+    fem = [solve_notch_plate(0.008, 0.004, degree=1, scene=scene, sample_points_m=pt, problem=p)
+           for p in (notch.PROBLEM, changed)]
+    from reference_fem.api import sample_points
+
+    d0, d1 = (sample_points(s, pt)[0, 0] for s in fem)
+    assert abs(d1 - d0) <= 1e-6 * abs(d0)
+    assert np.isclose(fem[1].extra["points_sxx_pa"][0], 2.0 * fem[0].extra["points_sxx_pa"][0], rtol=1e-6)

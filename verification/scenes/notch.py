@@ -43,7 +43,7 @@ from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notch_plate
 from dlsm.lattice import build_lattice
 from dlsm.state import EngineSettings, new_state
-from dlsm.material.models import ElasticMaterial
+from dlsm.problem import notch_material_and_traction, paper_problem
 from verification.convergence import observed_order
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
@@ -51,7 +51,8 @@ from verification.statics import solve_linear
 
 NAME = "notch"
 DESCRIPTION = "notch plate, linear elastic: sigma_xx on the monitoring line, DLSM against FEM"
-E_PA, NU, RHO, TRACTION_PA = 30.0e9, 0.3, 2450.0, 1.0e6
+# E, nu, density and traction: the notch problem's one definition, which the FEM reads too
+PROBLEM = paper_problem("notch")
 # particle sizes (m), coarse to fine, per solver. 5 mm leaves two particles through the 10 mm
 # thickness (all surface particles): the coarse point of the convergence study only. The
 # explicit solver (the paper's reference) runs the sizes it can afford at the level; the
@@ -90,25 +91,27 @@ AGREEMENT = Tolerance(0.01, "the explicit run's own relaxation error (unbalanced
 TOLERANCES = tolerances("quick")
 
 
-def notch_conditions(lat) -> Conditions:
+def notch_conditions(lat, problem=PROBLEM) -> Conditions:
     """The plate's restraints and its traction on the right face (module docstring)."""
     cond = Conditions(lat)
     cond.roller("left", 0)
     cond.fix("pin_origin", (1, 2))  # the particles nearest the point restraints
     cond.fix("pin_top", (1,))
-    cond.traction("right", (TRACTION_PA, 0.0, 0.0))
+    cond.traction("right", notch_material_and_traction(problem)[2])
     return cond
 
 
-def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints) -> dict:
+def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints,
+                 problem=PROBLEM) -> dict:
     """sigma_xx (Pa) per particle row along the monitoring line, and run figures."""
     t0 = time.perf_counter()
     lat = build_lattice(scene, h, boundary="cells")
     # the paper's springs (Eqs. 12, 20; k_s < 0 at nu 0.3): linear elastic, one modulus and no
     # fracture, where they are stable (docs/measurements.md: uniform-stiffness limits), the
     # paper's own model of its own scene
-    st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings(shear_model="paper"))
-    res = solve_linear(st, notch_conditions(lat), solver,
+    st = new_state(lat, problem.material(), problem.materials[0].density_kg_m3,
+                   EngineSettings(shear_model="paper"))
+    res = solve_linear(st, notch_conditions(lat, problem), solver,
                        **ck(f"h{h * 1e3:.4g}mm" + ("" if solver == "explicit" else "_implicit")))
     idx = lat.sets["monitor"]
     y = lat.x0[idx, 1]
