@@ -45,7 +45,7 @@ def _face_box(lo: np.ndarray, hi: np.ndarray, axis: int, side: int) -> tuple[np.
     return flo, fhi
 
 
-def _box_face_groups(gmsh, lo: np.ndarray, hi: np.ndarray, names: dict[str, tuple[int, int]],
+def box_face_groups(gmsh, lo: np.ndarray, hi: np.ndarray, names: dict[str, tuple[int, int]],
                      tag0: int, tol: float) -> dict[str, int]:
     """Physical 2-D groups for box-aligned planar faces: name -> (axis, side 0/1)."""
     surfaces = [s for _, s in gmsh.model.getEntities(2)]
@@ -76,7 +76,7 @@ def triaxial_cube(side_m: float = 0.02, mesh_size_m: float | None = None) -> Sce
         gmsh.model.occ.synchronize()
         gmsh.model.addPhysicalGroup(3, [vol], REGION_TAG0)
         gmsh.model.setPhysicalName(3, REGION_TAG0, "solid")
-        _box_face_groups(gmsh, np.zeros(3), np.full(3, side), BOX_FACES, FACE_TAG0, 1e-4 * side)
+        box_face_groups(gmsh, np.zeros(3), np.full(3, side), BOX_FACES, FACE_TAG0, 1e-4 * side)
         _mesh_3d(gmsh, h)
         return extract_scene_mesh(
             "triaxial_cube",

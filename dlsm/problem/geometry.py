@@ -103,7 +103,7 @@ def _slice(problem: Problem, mesh_size: float, thickness: float) -> SceneMesh:
 
 
 def _box(problem: Problem, mesh_size: float) -> SceneMesh:
-    from dlsm.geometry.scenes import BOX_FACES, _box_face_groups
+    from dlsm.geometry.scenes import BOX_FACES, box_face_groups
 
     size = np.array(problem.geometry.size, dtype=float)
     with gmsh_session(problem.name) as gmsh:
@@ -111,7 +111,7 @@ def _box(problem: Problem, mesh_size: float) -> SceneMesh:
         gmsh.model.occ.synchronize()
         gmsh.model.addPhysicalGroup(3, [vol], 1)
         gmsh.model.setPhysicalName(3, 1, "solid")
-        _box_face_groups(gmsh, np.zeros(3), size, BOX_FACES, 101, 1e-6 * size.max())
+        box_face_groups(gmsh, np.zeros(3), size, BOX_FACES, 101, 1e-6 * size.max())
         gmsh.option.setNumber("Mesh.MeshSizeMax", mesh_size)
         gmsh.model.mesh.generate(3)
         return extract_scene_mesh(problem.name, meta={"size_m": size.tolist()})
