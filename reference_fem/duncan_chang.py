@@ -53,8 +53,6 @@ class DCIncrementalModel:
                  solver: SolverSettings = SolverSettings(), inactive_factor: float = 1e-9,
                  degree: int = 1):
         self.model = QuadratureModel(fm, degree, solver)
-        self.params = params
-        self.settings = settings
         n = self.model.n_points
         self.sigma = np.zeros((n, 3, 3))
         self.active = np.ones(self.model.n_owned, bool)
@@ -62,7 +60,7 @@ class DCIncrementalModel:
         self.tangent_shift_kpa = np.zeros(n)
         self.flags = 0
         self.u_total = None
-        self.zone_materials: tuple | None = None  # set_zones: one material per zone
+        self.zone_materials: tuple = (DCMaterial(params, settings),)  # one per zone (set_zones)
         self.zone = np.zeros(n, dtype=np.int64)
 
     def set_zones(self, materials: tuple, zone_of_cell: np.ndarray) -> None:
@@ -86,11 +84,10 @@ class DCIncrementalModel:
         s1, s3 = principal_material_kpa(sigma_pa)
         s1 = s1 + self.tangent_shift_kpa
         s3 = s3 + self.tangent_shift_kpa
-        zone_materials = self.zone_materials or (DCMaterial(self.params, self.settings),)
         E = np.empty(s1.shape)
         nu = np.empty(s1.shape)
         flags = np.zeros(s1.shape, dtype=np.int64)
-        for k, mat in enumerate(zone_materials):
+        for k, mat in enumerate(self.zone_materials):
             sel = self.zone == k
             if isinstance(mat, ElasticMaterial):
                 E[sel], nu[sel] = mat.E_pa, mat.nu

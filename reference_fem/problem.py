@@ -45,7 +45,7 @@ def loading(problem: Problem, fraction: float = 1.0) -> Loading:
         elif ld.kind == "pressure":
             tr.append(Traction(ld.group, pressure_pa=fraction * ld.value[0]))
         elif ld.kind == "acceleration":
-            acc[ld.axis] += fraction * ld.value[0] * (problem.gravity or 9.81)
+            acc[ld.axis] += fraction * ld.value[0] * problem.g_pseudo_static
     presc = [Fixed(r.group, tuple(r.displacement_m), tuple(fraction * v for v in r.displacement_m.values()))
              for r in problem.restraints if r.displacement_m]
     n = 1 if fraction < 1.0 else problem.load_increments
@@ -60,12 +60,10 @@ def run(problem: Problem, level: str, comm=None, fem_sub: int = 4) -> FEMRun:
     fixed = [Fixed(r.group, r.fixed) for r in problem.restraints if r.fixed]
     first_only = problem.fracture
     frac = 1.0 / problem.load_increments if first_only else 1.0
-    has_loading = any(ld.kind != "gravity" for ld in problem.loads) or any(
-        r.displacement_m for r in problem.restraints)
     res = solve_staged(
         mesh, lambda x, region: cell_stage(problem, mesh, x, region), problem.material(),
         problem.density(), fixed,
         degree=problem.sizes.fem_degree, n_sub=fem_sub, comm=comm,
         solver=SolverSettings(), up_axis=problem.vertical, g_m_s2=problem.gravity,
-        loading=loading(problem, frac) if has_loading else None)
+        loading=loading(problem, frac) if problem.has_loading else None)
     return FEMRun(problem, level, res, mesh, time.perf_counter() - t0, first_only)

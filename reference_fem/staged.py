@@ -118,7 +118,7 @@ class Loading:
 
 def solve_staged(
     scene: SceneMesh,
-    stages: list[list[str]] | np.ndarray | Callable,
+    stages: list[list[str]] | Callable,
     material: Material,
     rho_kg_m3: float | dict[str, float],
     fixed: list,
@@ -239,16 +239,15 @@ def _load(model: ElasticModel, dc, loading: Loading, bcs: list, b: np.ndarray, r
     presc = [Fixed(f.group, f.components, tuple(v / n for v in f.values_m)) for f in loading.prescribed]
     bcs = bcs + model.dirichlet(presc)
     acc = np.asarray(loading.acceleration_m_s2, float)
+    model.set_body_weight(rho * active)  # every cell is placed: its whole weight
     if dc is not None:
         for k in range(1, n + 1):
             for i, tr in enumerate(loading.tractions):
                 model.set_traction(i, np.asarray(tr.traction_pa) * k / n, tr.pressure_pa * k / n)
             model.set_body_force(b + acc * k / n)
-            model.set_body_weight(rho * active)
             dc.increment(bcs)
         return dc.cell_stress()
     model.set_body_force(acc)  # superposition: only the added loads
-    model.set_body_weight(rho * active)
     model.set_sigma0(np.zeros((model.n_owned, 3, 3)))
     du = model.solve(bcs)
     u_total.x.array[:] += du.x.array

@@ -32,7 +32,7 @@ def test_embankment_by_both_methods(tmp_path):
     """The zoned, staged embankment (shell fitted from the measured CSV on reading): DLSM and
     FEM within h/H = 2.5/10 on every line. The lattice's error is first order in h at the
     slopes and the layers' temporary tops (the dam scene measures it); at test a layer is one
-    particle thick. (At quick, h/H = 5 %, it is 0.07-1.2 % at the peaks: docs/problem_files.md.)"""
+    particle thick. (At quick, h/H = 5 %, it is 0.05-1.2 % at the peaks: docs/problem_files.md.)"""
     s = _run(tmp_path, EMBANKMENT, "--fem")
     assert s["dlsm"]["converged"]
     assert "fitted from shell_karlsruhe_fine_sand.csv" in [m["source"] for m in s["materials"]]

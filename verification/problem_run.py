@@ -111,7 +111,7 @@ def _plots(out: Path, run, cmp: dict, fem) -> list[str]:
     h = run.history
     for r in run.problem.restraints:
         for c in r.displacement_m:
-            u = -np.array([m[c] for m in h.mean_u[r.group]]) * 1e3
+            u = np.array([m[c] for m in h.mean_u[r.group]]) * 1e3
             f = np.array([f[c] for f in h.reaction[r.group]]) / 1e3
             fn = f"load_displacement_{r.group}_{'xyz'[c]}.png"
             line_plot(out / fn, [{"x": np.abs(u), "y": np.abs(f), "fmt": "o-", "label": "DLSM"}],

@@ -116,13 +116,13 @@ def build(problem: Problem, level: str) -> tuple[State, Conditions, list[Increme
             cond.pressure(ld.group, ld.value[0], name)
         elif ld.kind == "acceleration":
             a = np.zeros(3)
-            a[ld.axis] = ld.value[0] * (g if g > 0 else 9.81)
+            a[ld.axis] = ld.value[0] * problem.g_pseudo_static
             cond.body_acceleration(a, name)
         else:
             continue
         cond.factors[name] = 0.0
         ramped.append(name)
-    if ramped or controls:
+    if problem.has_loading:
         n = problem.load_increments
         incs += [Increment(factors={k: j / n for k in ramped},
                            displacements_m={k: v * j / n for k, v in controls.items()},
@@ -132,13 +132,14 @@ def build(problem: Problem, level: str) -> tuple[State, Conditions, list[Increme
     return st, cond, incs, measured, mesh
 
 
-def line_rows(lat: Lattice, u: np.ndarray, a: np.ndarray, b: np.ndarray, idx: np.ndarray) -> dict[str, np.ndarray]:
+def line_rows(lat: Lattice, cen: np.ndarray, u: np.ndarray, a: np.ndarray, b: np.ndarray,
+              idx: np.ndarray) -> dict[str, np.ndarray]:
     """A line's particle set as rows across it: the coordinate s along a -> b (m), where each
-    row is read (its particles' tributary centroids' mean) and its mean displacement."""
+    row is read (the mean of its particles' tributary centroids ``cen``,
+    measure.tributary_centroid) and its mean displacement."""
     t = (b - a) / np.linalg.norm(b - a)
     s = (lat.x0[idx] - a) @ t
     key = np.round((s - s.min()) / lat.spacing).astype(np.int64)
-    cen = measure.tributary_centroid(lat)
     rows = [idx[key == k] for k in np.unique(key)]
     x = np.array([cen[r].mean(axis=0) for r in rows])
     return {"s": (x - a) @ t, "x": x, "u": np.array([u[r].mean(axis=0) for r in rows])}
@@ -153,12 +154,14 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
     qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=100_000,
                                       ramp_steps=explicit.ramp_for(lat, axis=problem.vertical))
 
+    cen = measure.tributary_centroid(lat)  # where each particle is read (the lattice's own)
+
     def read_lines() -> dict[str, dict[str, np.ndarray]]:
-        return {name: line_rows(lat, st.u, ends[0], ends[1], lat.sets[name])
+        return {name: line_rows(lat, cen, st.u, ends[0], ends[1], lat.sets[name])
                 for name, ends in mesh.lines.items() if lat.sets[name].size}
 
     # a fracture problem stops after the loading's first increment to read the lines there
-    n_load = sum(1 for inc in incs if inc.label.startswith("loading"))
+    n_load = problem.load_increments if problem.has_loading else 0
     split = len(incs) - n_load + 1 if problem.fracture and n_load > 1 else len(incs)
     hist = History()
     first: dict = {}
@@ -170,13 +173,7 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
                   implicit_settings=implicit.ImplicitSettings(tol=1e-5), measure_sets=measured,
                   progress=progress, checkpoint_path=ck,
                   checkpoint_every_steps=2000 if ck else 0, resume=resume)
-        for k, v in vars(h).items():
-            old = getattr(hist, k)
-            if isinstance(v, dict):
-                for name, vals in v.items():
-                    old.setdefault(name, []).extend(vals)
-            else:
-                old.extend(v)
+        hist.extend(h)
         if part == 0 and split < len(incs):
             first = read_lines()
     out = LatticeRun(problem, level, st, cond, hist, mesh, measured, time.perf_counter() - t0)

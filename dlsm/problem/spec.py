@@ -14,6 +14,7 @@ from pathlib import Path
 from dlsm.material.models import DCMaterial, ElasticMaterial, Material, Zoned
 
 AXES = {"x": 0, "y": 1, "z": 2}
+G_STANDARD = 9.81  # m/s^2
 LEVELS = ("test", "quick", "full")
 
 
@@ -133,6 +134,18 @@ class Problem:
     def gravity(self) -> float:
         """g (m/s^2) of the gravity load, 0 without one."""
         return next((float(ld.value[0]) for ld in self.loads if ld.kind == "gravity"), 0.0)
+
+    @property
+    def g_pseudo_static(self) -> float:
+        """g (m/s^2) that a pseudo-static coefficient multiplies: the gravity load's, else 9.81."""
+        return self.gravity or G_STANDARD
+
+    @property
+    def has_loading(self) -> bool:
+        """Whether a loading phase follows the stages (a load other than gravity, or a prescribed
+        displacement)."""
+        return (any(ld.kind != "gravity" for ld in self.loads)
+                or any(r.displacement_m for r in self.restraints))
 
     def material(self) -> Material:
         """One material, or :class:`Zoned` over every group the problem names (both methods

@@ -75,6 +75,16 @@ class History:
             self.reaction.setdefault(name, []).append(-st.force[idx].sum(axis=0))
             self.applied.setdefault(name, []).append(st.fext[idx].sum(axis=0))
 
+    def extend(self, other: "History") -> None:
+        """Append another run's increments (a run continued by a second solve)."""
+        for k, v in vars(other).items():
+            mine = getattr(self, k)
+            if isinstance(v, dict):
+                for name, vals in v.items():
+                    mine.setdefault(name, []).extend(vals)
+            else:
+                mine.extend(v)
+
     def arrays(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """(mean displacement (n_inc, 3), reaction (n_inc, 3)) of a measured set."""
         return np.array(self.mean_u[name]), np.array(self.reaction[name])

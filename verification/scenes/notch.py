@@ -148,7 +148,8 @@ def run(ctx: RunContext) -> SceneResult:
         t0 = time.perf_counter()
         pts = [np.column_stack([np.full(d["y"].size, x_line), d["y"], np.full(d["y"].size, z_line)])
                for d in dl]
-        sol = solve_notch_plate(notch_mesh_size_m=hn, sample_points_m=np.concatenate(pts))
+        sol = solve_notch_plate(notch_mesh_size_m=hn, sample_points_m=np.concatenate(pts),
+                                problem=PROBLEM)
         fem.append({"size_m": hn, "sol": sol, "wall_s": time.perf_counter() - t0})
     ref = fem[-1]["sol"]
     sxx_ref = ref.extra["points_sxx_pa"]
