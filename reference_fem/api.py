@@ -17,7 +17,7 @@ from reference_fem.elastic import (
 )
 from reference_fem.mesh import FEMMesh, to_fem_mesh
 from reference_fem.sampling import eval_function, line_points, sample_lines
-from dlsm.problem import notch_material_and_traction
+from dlsm.problem import notch_material_and_traction, paper_problem
 
 
 
@@ -49,13 +49,13 @@ def _comm(comm):
     return comm
 
 
-def notch_plate_conditions(scene: SceneMesh, traction_pa=(1.0e6, 0.0, 0.0)) -> tuple[list, list]:
-    """The pinned-down notch plate set-up (docs/model.md): u_x = 0 on "left", u_y = 0 at (0,0,0) and
-    (0,0,t), u_z = 0 at (0,0,0); the traction (the problem's 1 MPa in +x) on "right"."""
-    t = float(scene.meta.get("thickness_m", 0.01))
-    fixed = [Fixed("left", (0,)), PointFixed((0.0, 0.0, 0.0), (1, 2)), PointFixed((0.0, 0.0, t), (1,))]
-    tractions = [Traction("right", tuple(traction_pa))]
-    return fixed, tractions
+def notch_plate_conditions(problem=None) -> tuple[list, list]:
+    """The notch plate's restraints (u_x = 0 on "left" and its point restraints, docs/model.md)
+    and its traction on "right", from the notch problem's one definition."""
+    from reference_fem.problem import fixed_conditions
+
+    problem = paper_problem("notch") if problem is None else problem
+    return fixed_conditions(problem), [Traction("right", notch_material_and_traction(problem)[2])]
 
 
 def solve_notch_plate(
@@ -86,8 +86,8 @@ def solve_notch_plate(
         scene = notch_plate(mesh_size_m=mesh_size_m, notch_mesh_size_m=notch_mesh_size_m)
     fm = to_fem_mesh(scene, comm)
     t_mesh = time.perf_counter() - t0
-    E, nu, traction = notch_material_and_traction(problem)
-    fixed, tractions = notch_plate_conditions(scene, traction)
+    E, nu, _ = notch_material_and_traction(problem)
+    fixed, tractions = notch_plate_conditions(problem)
     sol = solve_elastic(fm, E, nu, fixed, tractions, degree=degree, settings=settings)
     m = sol.model
     sxx = interpolate_expression(m, m.stress(sol.u)[0, 0], "DG", max(degree - 1, 0))

@@ -18,7 +18,7 @@ import numpy as np
 from dlsm.geometry.mesh import SceneMesh
 from dlsm.problem.geometry import build_geometry, cell_stage
 from dlsm.problem.spec import Problem
-from reference_fem.elastic import Fixed, SolverSettings, Traction
+from reference_fem.elastic import Fixed, PointFixed, SolverSettings, Traction
 from reference_fem.staged import Loading, StagedResult, solve_staged
 
 
@@ -34,6 +34,12 @@ class FEMRun:
     mesh: SceneMesh
     wall_s: float
     first_increment_only: bool
+
+
+def fixed_conditions(problem: Problem) -> list[Fixed | PointFixed]:
+    """The problem's zero-displacement restraints: face groups and points."""
+    return [PointFixed(r.point, r.fixed) if r.point is not None else Fixed(r.group, r.fixed)
+            for r in problem.restraints if r.fixed]
 
 
 def loading(problem: Problem, fraction: float = 1.0) -> Loading:
@@ -57,7 +63,7 @@ def run(problem: Problem, level: str, comm=None, fem_sub: int = 4) -> FEMRun:
     increment only (linear up to the first break: what a continuum without fracture can check)."""
     t0 = time.perf_counter()
     mesh = build_geometry(problem, problem.sizes.mesh_m[level])
-    fixed = [Fixed(r.group, r.fixed) for r in problem.restraints if r.fixed]
+    fixed = fixed_conditions(problem)
     first_only = problem.fracture
     frac = 1.0 / problem.load_increments if first_only else 1.0
     res = solve_staged(

@@ -133,9 +133,8 @@ def notch_plate(
     Groups: region "solid"; faces "left" (x = 0, roller u_x = 0), "right" (x = length, traction
     1 MPa in +x), "notch" (the notch's half-cylinder), "bottom" (y = 0), "top" (y = width, both
     sides of the notch), "back" (z = 0), "front" (z = thickness). Line "monitor" from
-    (L/2, 0, t/2) to the notch root (L/2, W - R, t/2). ``meta["points"]``: the point restraints
-    "pin_origin" (0, 0, 0): u_y = u_z = 0 and "pin_top" (0, 0, t): u_y = 0 (in
-    ``meta["point_restraints"]``). A 3-D plate (plane_axis None): the load is in-plane, and
+    (L/2, 0, t/2) to the notch root (L/2, W - R, t/2). ``meta["points"]``: "pin_origin" (0, 0, 0)
+    and "pin_top" (0, 0, t), where the notch problem's point restraints act. A 3-D plate (plane_axis None): the load is in-plane, and
     plane stress is what the 3-D solid gives. Tetrahedra: ``mesh_size_m`` far from the notch,
     graded linearly down to ``notch_mesh_size_m`` on it.
     """
@@ -170,8 +169,6 @@ def notch_plate(
                 "notch_centre_m": [L / 2, W, 0.0], "mesh_size_m": hmax, "notch_mesh_size_m": hmin,
                 "solid_volume_m3": (L * W - 0.5 * np.pi * R**2) * t,
                 "points": {"pin_origin": [0.0, 0.0, 0.0], "pin_top": [0.0, 0.0, t]},
-                "point_restraints": {"pin_origin": ["uy", "uz"], "pin_top": ["uy"]},
-                "load": {"face": "right", "traction_pa": [1.0e6, 0.0, 0.0]},
                 "axes": "x along length, y across width, z through thickness",
             },
         )

@@ -210,6 +210,9 @@ def cell_stage(problem: Problem, mesh: SceneMesh, centroids: np.ndarray, region_
     return stage
 
 
+POINT_TOL_M = 1e-7  # a point restraint's distance to its mesh vertex (reference_fem PointFixed)
+
+
 def check_groups(problem: Problem, mesh: SceneMesh) -> None:
     """Every group the problem names exists with the right dimension; every region has a
     material; the stages place every cell."""
@@ -231,7 +234,14 @@ def check_groups(problem: Problem, mesh: SceneMesh) -> None:
         except KeyError:
             raise InputError(f"material: region {g!r} has no material", path=src) from None
     for i, r in enumerate(problem.restraints):
-        need(r.group, 2, f"restraint[{i + 1}].group")
+        if r.point is None:
+            need(r.group, 2, f"restraint[{i + 1}].group")
+            continue
+        d = float(np.min(np.linalg.norm(mesh.points - np.asarray(r.point), axis=1)))
+        if d > POINT_TOL_M:  # the FEM holds a mesh vertex: the point must be one
+            raise InputError(f"restraint[{i + 1}].point: no mesh vertex at {list(r.point)} (the "
+                             f"nearest is {d:.3g} m away); put a point restraint on a corner of "
+                             "the geometry", path=src)
     for i, ld in enumerate(problem.loads):
         if ld.kind in ("traction", "pressure"):
             need(ld.group, 2, f"load[{i + 1}].group")

@@ -56,6 +56,24 @@ def _per_particle(lat: Lattice, problem: Problem, attr: str, missing: float) -> 
     return out
 
 
+def restrain(cond: Conditions, problem: Problem) -> dict[str, float]:
+    """Apply the problem's restraints to ``cond``: fixed components of face groups, point
+    restraints at the particle nearest each point, and a displacement control per prescribed
+    component (returned: control name -> full displacement, m)."""
+    lat = cond.lattice
+    controls: dict[str, float] = {}
+    for r in problem.restraints:
+        if r.point is not None:
+            cond.fix_particles([int(np.argmin(np.linalg.norm(lat.x0 - np.asarray(r.point), axis=1)))], r.fixed)
+        elif r.fixed:
+            cond.fix(r.group, r.fixed)
+        for c, value in r.displacement_m.items():
+            name = f"{r.group}:{'xyz'[c]}"
+            cond.displacement_control(name, r.group, c)
+            controls[name] = value
+    return controls
+
+
 def particle_stage(problem: Problem, mesh: SceneMesh, lat: Lattice) -> np.ndarray:
     """(N,) each particle's stage; InputError if the stages leave particles unplaced."""
     st = cell_stage(problem, mesh, lat.x0, lat.region)
@@ -85,14 +103,7 @@ def build(problem: Problem, level: str) -> tuple[State, Conditions, list[Increme
     cond = Conditions(lat)
     if mesh.plane_axis is not None:
         cond.fix_particles(np.arange(lat.n_particles), (mesh.plane_axis,))
-    controls: dict[str, float] = {}
-    for r in problem.restraints:
-        if r.fixed:
-            cond.fix(r.group, r.fixed)
-        for c, value in r.displacement_m.items():
-            name = f"{r.group}:{'xyz'[c]}"
-            cond.displacement_control(name, r.group, c)
-            controls[name] = value
+    controls = restrain(cond, problem)
     g = problem.gravity
     incs: list[Increment] = []
     for k in range(n_stages):
@@ -127,7 +138,7 @@ def build(problem: Problem, level: str) -> tuple[State, Conditions, list[Increme
         incs += [Increment(factors={k: j / n for k in ramped},
                            displacements_m={k: v * j / n for k, v in controls.items()},
                            label=f"loading ({j}/{n})") for j in range(1, n + 1)]
-    measured = sorted({r.group for r in problem.restraints}
+    measured = sorted({r.group for r in problem.restraints if r.group}
                       | {ld.group for ld in problem.loads if ld.group})
     return st, cond, incs, measured, mesh
 

@@ -185,12 +185,14 @@ def _material(t: _Table, base: Path) -> MaterialZone:
         nu = t.number("nu", 0.0, 0.4999, unit="")
         mat: ElasticMaterial | DCMaterial = ElasticMaterial(E, nu)
     elif model == "duncan-chang":
-        has_csv, has_json = t.has("triaxial"), t.has("parameters")
-        if has_csv == has_json:
-            raise t.fail("triaxial", "a duncan-chang material needs its data: one of triaxial "
-                         "(a CSV of drained tests, fitted on reading) or parameters (a JSON)")
+        given = [k for k in ("triaxial", "parameters", "table1") if t.has(k)]
+        if len(given) != 1:
+            raise t.fail("triaxial", "a duncan-chang material needs its data, one of: triaxial "
+                         "(a CSV of drained tests, fitted on reading), parameters (a JSON file or "
+                         "an inline table) or table1 (the paper's rockfill I, II or III)"
+                         + (f"; got {', '.join(given)}" if given else ""))
         settings = _dc_settings(t)
-        if has_csv:
+        if given[0] == "triaxial":
             from dlsm.material.calibration import fit_dc
             from dlsm.material.triaxial_data import parse_column_map, read_triaxial_csv
 
@@ -201,6 +203,25 @@ def _material(t: _Table, base: Path) -> MaterialZone:
                                       columns=parse_column_map(cols) if cols else None)
             params = fit_dc(tests, source=str(csv)).params
             source = f"fitted from {csv.name}"
+        elif given[0] == "table1":
+            from dlsm.material.duncan_chang import TABLE1
+
+            name = t.take("table1", str)
+            if name not in TABLE1:
+                raise t.fail("table1", f"must be one of {', '.join(TABLE1)}, got {name!r}")
+            params = TABLE1[name]
+            source = f"the paper's Table 1, rockfill {name}"
+        elif isinstance(t.data["parameters"], dict):
+            from dlsm.material.duncan_chang import PARAM_KEYS, DCParams
+
+            p = t.table("parameters")
+            vals = {k: p.take(k, float) for k in PARAM_KEYS if k != "pa_kpa" or p.has(k)}
+            p.done()
+            try:
+                params = DCParams(**vals)
+            except InputError as exc:
+                raise t.fail("parameters", str(exc)) from None
+            source = "inline parameters"
         else:
             from dlsm.material.commands import load_params
 
@@ -223,6 +244,13 @@ def _components(t: _Table, k: str, v: Any) -> tuple[int, ...]:
 
 
 def _restraint(t: _Table) -> Restraint:
+    if t.has("point"):  # a point restraint: fixed components at one point
+        if t.has("group") or t.has("displacement"):
+            raise t.fail("point", "a point restraint takes point and fix only")
+        point = _point(t, "point", t.take("point", list), (3,))
+        fixed = _components(t, "fix", t.take("fix", list))
+        t.done()
+        return Restraint("", fixed, point=point)
     group = t.take("group", str)
     fixed = _components(t, "fix", t.take("fix", list)) if t.has("fix") else ()
     disp = {}

@@ -67,11 +67,14 @@ class MaterialZone:
 @dataclass(frozen=True)
 class Restraint:
     """Displacement components of a face group: held at zero (``fixed``) or moved to
-    ``displacement_m`` (component -> m) over the loading increments."""
+    ``displacement_m`` (component -> m) over the loading increments. A point restraint
+    (``point`` (x, y, z) m, ``group`` empty) holds ``fixed`` at the particle nearest the point
+    and at the FEM mesh vertex on it."""
 
     group: str
     fixed: tuple[int, ...] = ()
     displacement_m: dict[int, float] = field(default_factory=dict)
+    point: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ from dlsm.geometry.scenes import notch_plate
 from dlsm.lattice import build_lattice
 from dlsm.state import EngineSettings, new_state
 from dlsm.problem import notch_material_and_traction, paper_problem
+from dlsm.problem.lattice_run import restrain
 from verification.convergence import observed_order
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
@@ -94,9 +95,7 @@ TOLERANCES = tolerances("quick")
 def notch_conditions(lat, problem=PROBLEM) -> Conditions:
     """The plate's restraints and its traction on the right face (module docstring)."""
     cond = Conditions(lat)
-    cond.roller("left", 0)
-    cond.fix("pin_origin", (1, 2))  # the particles nearest the point restraints
-    cond.fix("pin_top", (1,))
+    restrain(cond, problem)
     cond.traction("right", notch_material_and_traction(problem)[2])
     return cond
 
