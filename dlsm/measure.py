@@ -71,6 +71,19 @@ def tributary_centroid(lattice: Lattice) -> np.ndarray:
     return lattice.x0 + off
 
 
+def displacement_point(lattice: Lattice) -> np.ndarray:
+    """(N, 3) where a particle's displacement is compared with a field (m): its node when one
+    of its cubes is whole (the node is a corner of a cube inside the solid, and its
+    displacement is the field's there), else its tributary centroid (the nodes of cut cubes
+    only can lie outside the solid)."""
+    if lattice.cells.shape[0] == 0:
+        return lattice.x0.copy()
+    c = lattice.pcell
+    phi = np.where(c >= 0, lattice.cell_fraction[np.maximum(c, 0)], 0.0)  # (N, 8)
+    whole = np.any(phi >= 1.0, axis=1)
+    return np.where(whole[:, None], lattice.x0, tributary_centroid(lattice))
+
+
 def surface_extrapolation(s_near: float, v_near: float, s_next: float, v_next: float,
                           s_surface: float) -> float:
     """The value at a surface point s_surface (along a line) from two samples (s, v) inside,

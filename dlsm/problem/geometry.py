@@ -111,7 +111,7 @@ def _box(problem: Problem, mesh_size: float) -> SceneMesh:
         gmsh.model.occ.synchronize()
         gmsh.model.addPhysicalGroup(3, [vol], 1)
         gmsh.model.setPhysicalName(3, 1, "solid")
-        box_face_groups(gmsh, np.zeros(3), size, BOX_FACES, 101, 1e-6 * size.max())
+        box_face_groups(gmsh, np.zeros(3), size, BOX_FACES, 101, 1e-4 * size.min())  # OCC pads bounding boxes by 1e-7 m
         gmsh.option.setNumber("Mesh.MeshSizeMax", mesh_size)
         gmsh.model.mesh.generate(3)
         return extract_scene_mesh(problem.name, meta={"size_m": size.tolist()})

@@ -74,6 +74,26 @@ def restrain(cond: Conditions, problem: Problem) -> dict[str, float]:
     return controls
 
 
+def apply_loads(cond: Conditions, problem: Problem) -> list[str]:
+    """Add the problem's loads other than gravity to ``cond`` at their full value (factor 1):
+    tractions, pressures, pseudo-static accelerations. Returns their load names."""
+    names = []
+    for i, ld in enumerate(problem.loads):
+        name = f"load_{i + 1}"
+        if ld.kind == "traction":
+            cond.traction(ld.group, ld.value, name)
+        elif ld.kind == "pressure":
+            cond.pressure(ld.group, ld.value[0], name)
+        elif ld.kind == "acceleration":
+            a = np.zeros(3)
+            a[ld.axis] = ld.value[0] * problem.g_pseudo_static
+            cond.body_acceleration(a, name)
+        else:
+            continue
+        names.append(name)
+    return names
+
+
 def particle_stage(problem: Problem, mesh: SceneMesh, lat: Lattice) -> np.ndarray:
     """(N,) each particle's stage; InputError if the stages leave particles unplaced."""
     st = cell_stage(problem, mesh, lat.x0, lat.region)
@@ -118,21 +138,9 @@ def build(problem: Problem, level: str) -> tuple[State, Conditions, list[Increme
                                label=f"{label} ({j}/{n})") for j in range(1, n + 1)]
         else:
             incs.append(Increment(activate=[f"stage_{k + 1}"], label=label))
-    ramped = []
-    for i, ld in enumerate(problem.loads):
-        name = f"load_{i + 1}"
-        if ld.kind == "traction":
-            cond.traction(ld.group, ld.value, name)
-        elif ld.kind == "pressure":
-            cond.pressure(ld.group, ld.value[0], name)
-        elif ld.kind == "acceleration":
-            a = np.zeros(3)
-            a[ld.axis] = ld.value[0] * problem.g_pseudo_static
-            cond.body_acceleration(a, name)
-        else:
-            continue
+    ramped = apply_loads(cond, problem)
+    for name in ramped:  # ramped over the loading increments, after the stages
         cond.factors[name] = 0.0
-        ramped.append(name)
     if problem.has_loading:
         n = problem.load_increments
         incs += [Increment(factors={k: j / n for k in ramped},
@@ -146,8 +154,8 @@ def build(problem: Problem, level: str) -> tuple[State, Conditions, list[Increme
 def line_rows(lat: Lattice, cen: np.ndarray, u: np.ndarray, a: np.ndarray, b: np.ndarray,
               idx: np.ndarray) -> dict[str, np.ndarray]:
     """A line's particle set as rows across it: the coordinate s along a -> b (m), where each
-    row is read (the mean of its particles' tributary centroids ``cen``,
-    measure.tributary_centroid) and its mean displacement."""
+    row is read (the mean of its particles' points ``cen``, measure.displacement_point) and its
+    mean displacement."""
     t = (b - a) / np.linalg.norm(b - a)
     s = (lat.x0[idx] - a) @ t
     key = np.round((s - s.min()) / lat.spacing).astype(np.int64)
@@ -165,7 +173,7 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
     qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=100_000,
                                       ramp_steps=explicit.ramp_for(lat, axis=problem.vertical))
 
-    cen = measure.tributary_centroid(lat)  # where each particle is read (the lattice's own)
+    cen = measure.displacement_point(lat)  # where each particle's displacement is read
 
     def read_lines() -> dict[str, dict[str, np.ndarray]]:
         return {name: line_rows(lat, cen, st.u, ends[0], ends[1], lat.sets[name])

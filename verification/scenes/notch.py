@@ -43,8 +43,8 @@ from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notch_plate
 from dlsm.lattice import build_lattice
 from dlsm.state import EngineSettings, new_state
-from dlsm.problem import notch_material_and_traction, paper_problem
-from dlsm.problem.lattice_run import restrain
+from dlsm.problem import paper_problem
+from dlsm.problem.lattice_run import apply_loads, restrain
 from verification.convergence import observed_order
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
@@ -96,7 +96,7 @@ def notch_conditions(lat, problem=PROBLEM) -> Conditions:
     """The plate's restraints and its traction on the right face (module docstring)."""
     cond = Conditions(lat)
     restrain(cond, problem)
-    cond.traction("right", notch_material_and_traction(problem)[2])
+    apply_loads(cond, problem)
     return cond
 
 

@@ -3,6 +3,7 @@
 Rollers on the faces x0, y0, z0 (each face held along its normal), a pressure on x1; strains
 from mean face displacements over the distance between the outer particle layers (Eqs. 28-30)
 and stress from the support reaction on x0 (Eq. 31). No FEM: the exact answer is the input.
+The set-up is the patch problem's (dlsm/problem/paper/patch.toml).
 The node lattice (dlsm.lattice.cube_lattice) carries uniform stress exactly, so what is left is
 the solve's tolerance; the paper's lattice at the largest n is reported beside it
 (``paper_lattice_E_rel_error``, ``paper_lattice_nu_abs_error``): its boundary layer.
@@ -20,15 +21,20 @@ from dlsm.errors import InputError
 from dlsm.lattice import cube_lattice
 from dlsm.state import NU_STABLE_MAX, EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
+from dlsm.problem import paper_problem
+from dlsm.problem.lattice_run import apply_loads, restrain
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from verification.statics import solve_linear
 
 NAME = "patch"
 DESCRIPTION = "uniaxial cube, linear elastic: apparent E and nu against the input"
-E_PA = 30.0e9
-PRESSURE_PA = 1.0e6
-SIDE_M = 0.02
+# E, nu, density, the pressure, the side and the rollers: the patch problem's one definition
+PROBLEM = paper_problem("patch")
+_ELASTIC = PROBLEM.materials[0]
+E_PA = float(_ELASTIC.material.E_pa)
+PRESSURE_PA = next(ld.value[0] for ld in PROBLEM.loads if ld.kind == "pressure")
+SIDE_M = float(PROBLEM.geometry.size[0])
 # particles across the cube, coarse to fine; the last one gives the metrics
 SIZES = {"test": (10, 20), "quick": (8, 12, 16, 20), "full": (10, 14, 20, 28)}
 
@@ -50,11 +56,10 @@ def apparent(n: int, nu: float, solver: str, ck: Checkpoints = no_checkpoints,
     lat = cube_lattice(n, SIDE_M, boundary)
     h = lat.spacing
     t0 = time.perf_counter()
-    st = new_state(lat, ElasticMaterial(E_PA, nu), 2450.0, EngineSettings())
+    st = new_state(lat, ElasticMaterial(E_PA, nu), _ELASTIC.density_kg_m3, EngineSettings())
     cond = Conditions(lat)
-    for a in range(3):
-        cond.roller(measure.face_pair(a)[0], a)
-    cond.pressure("x1", PRESSURE_PA)
+    restrain(cond, PROBLEM)
+    apply_loads(cond, PROBLEM)
     res = solve_linear(st, cond, solver, measure_sets=["x0"],
                        **ck(f"n{n}" if boundary == BOUNDARY else f"n{n}_{boundary}"))
     eps = measure.face_strains(lat, st.u)  # Eqs. 28-30
@@ -65,7 +70,7 @@ def apparent(n: int, nu: float, solver: str, ck: Checkpoints = no_checkpoints,
 
 
 def run(ctx: RunContext) -> SceneResult:
-    nu = float(ctx.options.get("nu", 0.3))
+    nu = float(ctx.options.get("nu", _ELASTIC.material.nu))
     if not (-0.5 < nu < NU_STABLE_MAX):
         raise InputError(f"--nu {nu}: the default lattice is stable for nu < {NU_STABLE_MAX} "
                          "(measured; docs/measurements.md), give a value below it")
