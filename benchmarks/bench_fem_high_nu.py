@@ -24,13 +24,13 @@ import time
 
 import numpy as np
 
-# the dam-settlement scene's set-up (verification/scenes/dam_settlement.py: RHO, N_LAYERS,
-# MATERIAL, SIGMA3_FLOOR_KPA, FEM_N_SUB, fem_run), repeated here with nu_cap 0.49
-DAM_RHO = 2150.0
-DAM_LAYERS = 10
+from dlsm.problem import paper_problem
+
+# the dam-settlement scene's set-up (its problem dlsm/problem/paper/dam-settlement.toml, and the
+# scene's FEM_N_SUB), run here at other nu caps and rockfills
 DAM_ROCK = "III"
-DAM_FLOOR_KPA = 100.0
 DAM_N_SUB = 4
+DAM_LAYERS = len(paper_problem("dam-settlement").stages)  # 4 line points per layer below
 NU_CAP = 0.49
 
 
@@ -108,18 +108,25 @@ def dam_run(mesh_m: float, degree: int, nu_cap: float = NU_CAP, rock: str = DAM_
     tangent nu at the final stresses (over all quadrature points) and the fraction of points
     within 1e-4 of the cap (Eq. 10 mixes a cap-bound nu_t with nu* by a weight that is tiny but not
     zero far from failure)."""
+    from dataclasses import replace
+
     from dlsm.geometry.scenes import dam_settlement
-    from dlsm.material.duncan_chang import TABLE1, DCSettings
+    from dlsm.material.duncan_chang import TABLE1
     from dlsm.material.models import DCMaterial
     from reference_fem.elastic import Fixed
+    from reference_fem.problem import fixed_conditions
     from reference_fem.staged import solve_staged
 
+    dam = paper_problem("dam-settlement")
+    rockfill = dam.materials[0]
     scene = dam_settlement(mesh_size_m=mesh_m, thickness_m=mesh_m)
-    mat = DCMaterial(TABLE1[rock], DCSettings(sigma3_floor_kpa=DAM_FLOOR_KPA, nu_cap=nu_cap))
-    fixed = [Fixed("foundation"), Fixed("back", (2,)), Fixed("front", (2,))]
+    mat = DCMaterial(TABLE1[rock], replace(rockfill.material.settings, nu_cap=nu_cap))
+    fixed = fixed_conditions(dam) + [Fixed("back", (2,)), Fixed("front", (2,))]
+    layers = [list(s.groups) for s in dam.stages]
     t0, c0 = time.perf_counter(), time.process_time()
-    res = solve_staged(scene, [[f"layer_{k}"] for k in range(1, DAM_LAYERS + 1)], mat, DAM_RHO, fixed,
-                       degree=degree, n_sub=DAM_N_SUB, initial_pressure_kpa=0.0, n_line=4 * DAM_LAYERS + 1)
+    res = solve_staged(scene, layers, mat, rockfill.density_kg_m3, fixed, degree=degree,
+                       n_sub=DAM_N_SUB, initial_pressure_kpa=0.0, n_line=4 * len(layers) + 1,
+                       g_m_s2=dam.gravity)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     from dlsm.material.duncan_chang import principal_material_kpa, tangent_moduli
 

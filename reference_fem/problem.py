@@ -69,7 +69,7 @@ def run(problem: Problem, level: str, comm=None, fem_sub: int = 4) -> FEMRun:
     res = solve_staged(
         mesh, lambda x, region: cell_stage(problem, mesh, x, region), problem.material(),
         problem.density(), fixed,
-        degree=problem.sizes.fem_degree, n_sub=fem_sub, comm=comm,
+        degree=problem.sizes.fem_degree[level], n_sub=fem_sub, comm=comm,
         solver=SolverSettings(), up_axis=problem.vertical, g_m_s2=problem.gravity,
         loading=loading(problem, frac) if problem.has_loading else None)
     return FEMRun(problem, level, res, mesh, time.perf_counter() - t0, first_only)

@@ -103,6 +103,12 @@ def _bad(tmp_path: Path, edit, capsys) -> str:
     (lambda t: t.replace("E = 5.0e8", "E = -5.0e8"), "material[1].E: -5e+08 Pa out of range"),
     (lambda t: t.replace("triaxial = \"shell_karlsruhe_fine_sand.csv\"", "triaxial = \"nothere.csv\""), "material[2].triaxial: no such file"),
     (lambda t: t.replace("[sizes]", "[sizes\n"), "not valid TOML"),
+    (lambda t: t.replace("parameters = \"core_parameters.json\"", "table1 = \"IV\""),
+     "material[3].table1: must be one of I, II, III"),
+    (lambda t: t.replace("parameters = \"core_parameters.json\"", "parameters = { K = 300.0 }"),
+     "material[3].parameters.c_kpa: missing"),
+    (lambda t: t + "\n[[restraint]]\npoint = [1.0, 1.0, 0.0]\nfix = [\"y\"]\n",
+     "point: no mesh vertex at [1.0, 1.0, 0.0]"),
 ])
 def test_bad_problem_file_one_line(tmp_path, capsys, edit, expect):
     assert expect in _bad(tmp_path, edit, capsys)
@@ -162,3 +168,43 @@ def test_notch_is_defined_once(tmp_path):
     d0, d1 = (sample_points(s, pt)[0, 0] for s in fem)
     assert abs(d1 - d0) <= 1e-6 * abs(d0)
     assert np.isclose(fem[1].extra["points_sxx_pa"][0], 2.0 * fem[0].extra["points_sxx_pa"][0], rtol=1e-6)
+
+
+def test_paper_patch_by_its_problem_file(tmp_path):
+    """The patch problem run as a problem file: uniform stress, which the node lattice carries
+    exactly and the P2 FEM represents exactly, so the two agree along the axis to the implicit
+    solve's tolerance (1e-5 of the forces); 1e-3 leaves a hundred times that."""
+    from dlsm.problem import PAPER
+
+    s = _run(tmp_path, PAPER / "patch.toml", "--fem")
+    c = s["comparison"]["axis_x"]
+    assert c["peak_rel_error"] <= 1e-3 and c["rms_rel"] <= 1e-3
+
+
+def test_paper_dam_by_its_problem_file(tmp_path):
+    """The dam-settlement problem run by `dlsm run` (the generic problem pipeline, not the
+    scene's code): DLSM and staged DC FEM within the scene's own tolerance at this particle
+    size, h/H = 2.25/45 (first order in h at the cut slopes and the layers' tops)."""
+    from dlsm.problem import PAPER
+    from verification.scenes import dam_settlement
+
+    s = _run(tmp_path, PAPER / "dam-settlement.toml", "--fem")
+    lim = dam_settlement.tolerances("test")["settlement_max_rel_error"].limit
+    assert lim == pytest.approx(2.25 / 45.0)
+    for name in ("vertical_1", "vertical_2"):
+        c = s["comparison"][name]
+        assert c["peak_rel_error"] <= lim and c["rms_rel"] <= lim, name
+
+
+@pytest.mark.parametrize("name", ["notch", "patch", "triaxial", "large-triaxial", "notched-tension",
+                                  "dam-settlement", "dam-seismic"])
+def test_each_paper_scene_reads_its_problem_file(name):
+    """Each paper scene takes its set-up from its problem file (dlsm/problem/paper/NAME.toml):
+    the scene's PROBLEM is that file's problem, and its material is the file's."""
+    from dlsm.problem import PAPER, paper_problem
+    from verification.registry import available
+
+    scene = available()[name]
+    p = paper_problem(name)
+    assert scene.PROBLEM.source == str(PAPER / f"{name}.toml") and scene.PROBLEM.name == name
+    assert scene.PROBLEM.material() == p.material()

@@ -192,7 +192,7 @@ def run_run(args: argparse.Namespace) -> int:
         "files": files,
     }
     if fem is not None:
-        summary["fem"] = {"dofs": fem.result.dofs, "degree": problem.sizes.fem_degree,
+        summary["fem"] = {"dofs": fem.result.dofs, "degree": problem.sizes.fem_degree[args.level],
                           "wall_s": fem.wall_s, "first_increment_only": fem.first_increment_only,
                           "mesh_size_m": problem.sizes.mesh_m[args.level]}
         summary["comparison"] = {n: {k: v for k, v in c.items() if k != "fem_u_m"} for n, c in cmp.items()}

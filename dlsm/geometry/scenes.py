@@ -431,6 +431,8 @@ SCENES: dict[str, Callable[..., SceneMesh]] = {
     "dam_settlement": dam_settlement,
     "dam_seismic": dam_seismic,
 }
+# the plane-strain slices (plane_axis 2) among them, whose thickness_m a method chooses
+PLANE_SLICES = ("dam_settlement", "dam_seismic")
 
 
 #: the verification suite's scene names -> the geometry they use

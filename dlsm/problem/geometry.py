@@ -169,11 +169,14 @@ def build_geometry(problem: Problem, mesh_size_m: float, particle_size_m: float 
     elif geo.kind == "box":
         mesh = _box(problem, mesh_size_m)
     elif geo.kind == "scene":
-        from dlsm.geometry.scenes import build_scene
+        from dlsm.geometry.scenes import PLANE_SLICES, build_scene
 
+        kw = dict(geo.params)
+        if particle_size_m is None and geo.scene in PLANE_SLICES:
+            kw.setdefault("thickness_m", mesh_size_m)  # the FEM's slice: one element through
         try:
             mesh = build_scene(geo.scene, mesh_size_m=mesh_size_m, particle_size_m=particle_size_m,
-                               **geo.params)
+                               **kw)
         except TypeError as exc:
             raise InputError(f"geometry.params: {exc}", path=problem.source) from None
     else:

@@ -70,6 +70,10 @@ class _Table:
             raise self.fail(k, f"{v:g} {unit} out of range {br}{lo:g}, {hi:g}]".replace("  ", " "))
         return v
 
+    def table_of(self, k: str, v: dict) -> "_Table":
+        """An already taken value ``v`` of key ``k`` read as a table."""
+        return _Table(v, self.key(k), self.path)
+
     def table(self, k: str, default: Any = ...) -> "_Table":
         return _Table(self.take(k, dict, {} if default is not ... else ...), self.key(k), self.path)
 
@@ -154,9 +158,16 @@ def _sizes(t: _Table) -> LevelSizes:
         for level in LEVELS:
             out[k][level] = lv.number(level, 0.0, 1e4, unit="m", open_lo=True)
         lv.done()
-    deg = t.take("fem_degree", int, 2)
-    if deg not in (1, 2):
-        raise t.fail("fem_degree", f"must be 1 or 2, got {deg}")
+    deg = t.take("fem_degree", (int, dict), 2)  # one degree, or one per level
+    if isinstance(deg, int):
+        deg = dict.fromkeys(LEVELS, deg)
+    else:
+        d = t.table_of("fem_degree", deg)
+        deg = {level: d.take(level, int) for level in LEVELS}
+        d.done()
+    for level, k in deg.items():
+        if k not in (1, 2):
+            raise t.fail("fem_degree", f"must be 1 or 2, got {k} ({level})")
     t.done()
     return LevelSizes(out["particle_size"], out["mesh_size"], deg)
 
@@ -179,7 +190,7 @@ def _material(t: _Table, base: Path) -> MaterialZone:
     if not groups or not all(isinstance(g, str) for g in groups):
         raise t.fail("groups", "must be a list of 3-D group names")
     model = t.take("model", str)
-    source = ""
+    source, data_path = "", None
     if model == "elastic":
         E = t.number("E", 0.0, 1e13, unit="Pa", open_lo=True)
         nu = t.number("nu", 0.0, 0.4999, unit="")
@@ -202,7 +213,7 @@ def _material(t: _Table, base: Path) -> MaterialZone:
             tests = read_triaxial_csv(csv, strain_unit=unit,
                                       columns=parse_column_map(cols) if cols else None)
             params = fit_dc(tests, source=str(csv)).params
-            source = f"fitted from {csv.name}"
+            source, data_path = f"fitted from {csv.name}", csv
         elif given[0] == "table1":
             from dlsm.material.duncan_chang import TABLE1
 
@@ -227,14 +238,14 @@ def _material(t: _Table, base: Path) -> MaterialZone:
 
             js = _path(t, "parameters", base, (".json",))
             params = load_params(str(js))
-            source = f"parameters from {js.name}"
+            source, data_path = f"parameters from {js.name}", js
         mat = DCMaterial(params, settings)
     else:
         raise t.fail("model", f"must be elastic or duncan-chang, got {model!r}")
     rho = t.number("density", *DENSITY_RANGE, unit="kg/m^3")
     un_star = t.number("un_star", 0.0, 1.0, default=None, unit="m", open_lo=True)
     t.done()
-    return MaterialZone(tuple(groups), mat, rho, un_star, source)
+    return MaterialZone(tuple(groups), mat, rho, un_star, source, data_path)
 
 
 def _components(t: _Table, k: str, v: Any) -> tuple[int, ...]:

@@ -62,6 +62,7 @@ class MaterialZone:
     density_kg_m3: float
     un_star_m: float | None = None
     source: str = ""
+    data_path: Path | None = None  # the triaxial CSV or parameters JSON it was read from
 
 
 @dataclass(frozen=True)
@@ -102,11 +103,12 @@ class Stage:
 
 @dataclass(frozen=True)
 class LevelSizes:
-    """Particle size (DLSM) and element size (FEM) per level, m."""
+    """Particle size (DLSM) and element size (FEM) per level, m; the FEM's polynomial degree
+    per level."""
 
     particle_m: dict[str, float]
     mesh_m: dict[str, float]
-    fem_degree: int = 2
+    fem_degree: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LEVELS, 2))
 
 
 @dataclass(frozen=True)
@@ -151,11 +153,13 @@ class Problem:
                 or any(r.displacement_m for r in self.restraints))
 
     def material(self) -> Material:
-        """One material, or :class:`Zoned` over every group the problem names (both methods
-        take this)."""
+        """The one material (one [[material]], whatever its groups), or :class:`Zoned` over every
+        group the problem names (both methods take this)."""
+        if len(self.materials) == 1:
+            return self.materials[0].material
         groups = [g for m in self.materials for g in m.groups]
         mats = [m.material for m in self.materials for _ in m.groups]
-        return mats[0] if len(groups) == 1 else Zoned(tuple(groups), tuple(mats))
+        return Zoned(tuple(groups), tuple(mats))
 
     def density(self) -> dict[str, float]:
         """3-D group -> density, kg/m^3."""

@@ -10,7 +10,8 @@ raised to lambda = 0.2, 0.5, 0.8 in turn on top of gravity. One loading path, la
 (a bonded material with breakage is path dependent; the paper's separate runs for each lambda and
 this monotonic path agree as long as nothing breaks before the last lambda).
 
-Material (choice): Duncan-Chang rockfill I (Table 1) as in the paper, with the sigma3 floor
+The problem (material, density, u_n*, restraint, gravity, the largest lambda) is read from its
+one definition, dlsm/problem/paper/dam-seismic.toml. Material (choice): Duncan-Chang rockfill I (Table 1) as in the paper, with the sigma3 floor
 (0.1 p_a) that makes E_i finite where gravity leaves sigma3 near zero (crest, slopes) and in
 tension zones, where DC is soft (E_t falls as q approaches q_f at the floored sigma3). Eq. 10 as
 the paper uses it (nu* = 0.42, nu capped at 0.49), the lattice's volumetric model (dlsm.springs).
@@ -36,10 +37,10 @@ import numpy as np
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import dam_seismic
 from dlsm.lattice import build_lattice
-from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit as ex
 from dlsm.state import EngineSettings, new_state
-from dlsm.material.models import DCMaterial
+from dlsm.problem import paper_problem
+from dlsm.problem.lattice_run import restrain
 from verification.plots import line_plot
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from dlsm.solvers.run import Increment
@@ -47,10 +48,15 @@ from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 
 NAME = "dam-seismic"
 DESCRIPTION = "bonded dam, gravity + pseudo-static 0.2/0.5/0.8 g, DC rockfill I: broken bonds, centre-line displacement"
-UN_STAR_M = 0.02
-RHO = 2000.0
-LAMBDAS = (0.2, 0.5, 0.8)
-DC_SETTINGS = DCSettings()  # Eq. 10 as the paper uses it (nu* 0.42, cap 0.49)
+# material, density, u_n*, restraint, gravity and the largest lambda: the problem's one
+# definition (dlsm/problem/paper/dam-seismic.toml)
+PROBLEM = paper_problem("dam-seismic")
+_ROCKFILL = PROBLEM.materials[0]
+UN_STAR_M = _ROCKFILL.un_star_m
+RHO = _ROCKFILL.density_kg_m3
+_SEISMIC = next(ld for ld in PROBLEM.loads if ld.kind == "acceleration")
+LAMBDAS = (0.2, 0.5, _SEISMIC.value[0])  # the loading path, lambda increasing
+DC_SETTINGS = _ROCKFILL.material.settings  # Eq. 10 as the paper uses it (nu* 0.42, cap 0.49)
 PARTICLE = {"test": 3.0, "quick": 1.5, "full": 0.5}
 # step budget per stage (a collapsing stage stops earlier, at COLLAPSE_FRACTION)
 STAGE_STEPS = {"test": 6000, "quick": 8000, "full": 60000}
@@ -220,13 +226,12 @@ def run(ctx: RunContext) -> SceneResult:
     meta = scene.meta
     H = meta["height_m"]
     lat = build_lattice(scene, h)
-    st = new_state(lat, DCMaterial(TABLE1["I"], DC_SETTINGS), RHO,
-                   EngineSettings(fracture=True, un_star_m=UN_STAR_M))
+    st = new_state(lat, PROBLEM.material(), RHO, EngineSettings(fracture=True, un_star_m=UN_STAR_M))
     cond = Conditions(lat)
-    cond.fix("foundation")
+    restrain(cond, PROBLEM)
     cond.fix_particles(np.arange(lat.n_particles), (2,))  # plane strain: the slice
-    cond.gravity(axis=1)
-    cond.pseudo_static(1.0, axis=0)
+    cond.gravity(PROBLEM.gravity, axis=PROBLEM.vertical)
+    cond.pseudo_static(1.0, axis=_SEISMIC.axis, g_m_s2=PROBLEM.g_pseudo_static)
     cond.factors["gravity"] = 0.0
     cond.factors["seismic"] = 0.0
     crest = int(lat.sets["crest_centre"][0])

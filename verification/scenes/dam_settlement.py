@@ -6,7 +6,8 @@ layer_10), crest 10 m, slopes 1V:1.5H; plane strain slice (plane_axis 2): u_z = 
 particle (DLSM) / on the back and front faces of a one-element-thick slice (FEM, P1: every node
 lies on one of them, so plane strain is exact there too); foundation fixed (all components).
 
-Material: rockfill III of Table 1 (the paper fits it to Fu et al.'s triaxial data, which we do
+The problem (material, density, floor, restraint, gravity, stages) is read from its one
+definition, dlsm/problem/paper/dam-settlement.toml. Material: rockfill III of Table 1 (the paper fits it to Fu et al.'s triaxial data, which we do
 not have: the parameters are taken as printed). Self-weight with rho = 2150 kg/m^3 (compacted
 rockfill, 2100-2200). The paper's "initial pressure of 100 kPa for DC stability": both methods
 use a sigma3 floor of 100 kPa in DCSettings (E_i, q_f and nu_t never see less confinement than
@@ -53,11 +54,12 @@ from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import dam_settlement
 from dlsm.lattice import build_lattice
-from dlsm.material.duncan_chang import TABLE1, DCSettings
 from dlsm.solvers import explicit, implicit
 from dlsm.solvers.solve import solve
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
+from dlsm.problem import paper_problem
+from dlsm.problem.lattice_run import restrain
 from verification.convergence import observed_order
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
@@ -66,12 +68,17 @@ from dlsm.solvers.run import Increment
 NAME = "dam-settlement"
 DESCRIPTION = ("staged 10-layer rockfill dam (DC rockfill III, self-weight): settlement and "
                "horizontal displacement on the monitoring lines, DLSM against the staged DC FEM")
-RHO = 2150.0  # kg/m^3, compacted rockfill
-G = 9.81  # m/s^2
-N_LAYERS = 10
-SIGMA3_FLOOR_KPA = 100.0  # the paper's 100 kPa initial pressure (see the module docstring)
-DC_SETTINGS = DCSettings(sigma3_floor_kpa=SIGMA3_FLOOR_KPA)  # DLSM, FEM alike (nu* 0.42, cap 0.49)
-MATERIAL = TABLE1["III"]
+# the material, density, sigma3 floor, restraint, gravity and stages: the dam problem's one
+# definition (dlsm/problem/paper/dam-settlement.toml), which both methods read here
+PROBLEM = paper_problem("dam-settlement")
+_ROCKFILL = PROBLEM.materials[0]
+RHO = _ROCKFILL.density_kg_m3  # kg/m^3, compacted rockfill
+G = PROBLEM.gravity  # m/s^2
+LAYERS = [stage.groups[0] for stage in PROBLEM.stages]  # placed one by one, bottom up
+N_LAYERS = len(LAYERS)
+DC_SETTINGS = _ROCKFILL.material.settings  # DLSM, FEM alike (nu* 0.42, cap 0.49)
+SIGMA3_FLOOR_KPA = DC_SETTINGS.sigma3_floor_kpa  # the paper's 100 kPa initial pressure (docstring)
+MATERIAL = _ROCKFILL.material.params  # rockfill III of Table 1
 # LE twin: E_i of rockfill III at sigma3 = 200 kPa (K p_a (2 p_a/p_a)^n ~ 110 MPa), nu = 0.3
 E_LE_PA, NU_LE = 110.0e6, 0.3
 # particle sizes (m), coarse to fine (the last gives the metrics); FEM mesh sizes (m)
@@ -168,16 +175,16 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
     mat = ElasticMaterial(E_LE_PA, NU_LE) if elastic else DCMaterial(MATERIAL, DC_SETTINGS)
     st = new_state(lat, mat, RHO, EngineSettings(), active=np.zeros(lat.n_particles, bool))
     cond = Conditions(lat)
-    cond.fix("foundation")
+    restrain(cond, PROBLEM)
     cond.fix_particles(np.arange(lat.n_particles), (2,))  # plane strain: u_z = 0 everywhere
-    for k in range(1, N_LAYERS + 1):
-        cond.body_acceleration((0.0, -G, 0.0), f"weight_{k}", f"layer_{k}")
+    for k, layer in enumerate(LAYERS, 1):
+        cond.body_acceleration((0.0, -G, 0.0), f"weight_{k}", layer)
         cond.factors[f"weight_{k}"] = 0.0
     n_sub = N_SUB[solver] if n_sub is None else n_sub
     sub_tag = "" if n_sub == N_SUB[solver] else f"_sub{n_sub}"
     incs = [Increment(factors={f"weight_{k}": j / n_sub},
-                               activate=[f"layer_{k}"] if j == 1 else [], label=f"layer {k} ({j}/{n_sub})")
-            for k in range(1, N_LAYERS + 1) for j in range(1, n_sub + 1)]
+                      activate=[layer] if j == 1 else [], label=f"layer {k} ({j}/{n_sub})")
+            for k, layer in enumerate(LAYERS, 1) for j in range(1, n_sub + 1)]
     tag = f"{'le' if elastic else 'dc'}_h{h:g}m" + (sub_tag if solver == "explicit" else "_implicit")
     qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000, ramp_steps=explicit.ramp_for(lat, axis=1))
     hist = solve(st, cond, incs, solver, explicit_settings=qs,
@@ -197,14 +204,15 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
 def fem_run(mesh_m: float, elastic: bool, degree: int = 1) -> dict:
     """The staged FEM on a one-element-thick slice (P1 or P2, linear elastic or DC)."""
     from reference_fem.elastic import Fixed
+    from reference_fem.problem import fixed_conditions
     from reference_fem.staged import solve_staged
 
     t0 = time.perf_counter()
     scene = dam_settlement(mesh_size_m=mesh_m, thickness_m=mesh_m)
     mat = ElasticMaterial(E_LE_PA, NU_LE) if elastic else DCMaterial(MATERIAL, DC_SETTINGS)
-    fixed = [Fixed("foundation"), Fixed("back", (2,)), Fixed("front", (2,))]
-    res = solve_staged(scene, [[f"layer_{k}"] for k in range(1, N_LAYERS + 1)], mat, RHO, fixed,
-                       degree=degree, n_sub=1 if elastic else FEM_N_SUB, initial_pressure_kpa=0.0,
+    fixed = fixed_conditions(PROBLEM) + [Fixed("back", (2,)), Fixed("front", (2,))]
+    res = solve_staged(scene, [[layer] for layer in LAYERS], mat, RHO, fixed,
+                       degree=degree, n_sub=1 if elastic else FEM_N_SUB, initial_pressure_kpa=0.0, g_m_s2=G,
                        n_line=4 * N_LAYERS + 1)
     return {"size_m": mesh_m, "res": res, "z_mid": 0.5 * scene.meta["thickness_m"],
             "wall_s": time.perf_counter() - t0, "dofs": res.dofs, "degree": degree}

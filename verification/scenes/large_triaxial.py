@@ -3,7 +3,7 @@
 The paper's set-up: cubes of 10, 20, 40 m with 1 m particles at sigma3 = 300 kPa, rockfill II,
 against the laboratory-size cube (20 mm, 1 mm particles). The paper's rockfill II curves come
 from Dong et al. (2013), which we do not have: this scene uses the paper's Table 1 parameters
-(TABLE1["II"]) directly, the material point as the reference.
+directly (dlsm/problem/paper/large-triaxial.toml), the material point as the reference.
 
 Procedure and measurement as in the triaxial scene (:func:`verification.scenes.triaxial.dlsm_triaxial`):
 rollers on x0, y0, z0, isotropic consolidation to 300 kPa, axial displacement control on z1
@@ -36,7 +36,8 @@ import numpy as np
 
 from dlsm.io import write_snapshot
 from dlsm.material.driver import predict_curves
-from dlsm.material.duncan_chang import TABLE1, failure_q_kpa, pack
+from dlsm.material.duncan_chang import failure_q_kpa, pack
+from dlsm.problem import paper_problem
 from verification.plots import line_plot
 from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
 from verification.scenes.triaxial import (INCREMENT_Q_TOL, NU_CAP_NOTE, SCENE_SETTINGS, compare,
@@ -44,7 +45,10 @@ from verification.scenes.triaxial import (INCREMENT_Q_TOL, NU_CAP_NOTE, SCENE_SE
 
 NAME = "large-triaxial"
 DESCRIPTION = "10-40 m triaxial cubes of 1 m particles (rockfill II, 300 kPa) vs the 20 mm cube"
-SIGMA3_KPA = 300.0
+# rockfill II, the density, the rollers and the cell pressure: the problem's one definition
+# (dlsm/problem/paper/large-triaxial.toml); the small cube's set-up is the triaxial problem's
+PROBLEM = paper_problem("large-triaxial")
+SIGMA3_KPA = next(ld.value[0] for ld in PROBLEM.loads if ld.kind == "pressure") / 1e3
 EPS_MAX = 0.15
 SMALL_SIDE_M = 0.02
 
@@ -102,7 +106,7 @@ def _log(msg: str) -> None:
 
 def run(ctx: RunContext) -> SceneResult:
     lv = LEVELS[ctx.level]
-    params, settings = TABLE1["II"], SCENE_SETTINGS
+    params, settings = PROBLEM.materials[0].material.params, SCENE_SETTINGS
     targets = shear_targets(EPS_MAX, lv.n_shear)
     qf = failure_q_kpa(SIGMA3_KPA, pack(params, settings))
     out = Path(ctx.out_dir)
@@ -116,7 +120,7 @@ def run(ctx: RunContext) -> SceneResult:
     for side, h in lv.large:
         n = particles_across(side, h)
         d = dlsm_triaxial(params, settings, SIGMA3_KPA, n, side, targets, ctx.solver, lv.n_consol, lv.tol,
-                          ck=ctx.checkpoint)
+                          ck=ctx.checkpoint, problem=PROBLEM)
         rel, ev = compare(params, settings, SIGMA3_KPA, d)
         vs_small = float(np.sqrt(np.mean(((d["q_kpa"] - small["q_kpa"]) / qf) ** 2)))
         runs[side] = {"n": n, "particle_size_m": h, "curve": d, "q_rms_rel": rel, "ev_rms": ev,
@@ -127,7 +131,7 @@ def run(ctx: RunContext) -> SceneResult:
     if not same:
         side = float((lv.n_small - 1) * lv.large[0][1])
         d = dlsm_triaxial(params, settings, SIGMA3_KPA, lv.n_small, side, targets, ctx.solver,
-                          lv.n_consol, lv.tol, ck=ctx.checkpoint)
+                          lv.n_consol, lv.tol, ck=ctx.checkpoint, problem=PROBLEM)
         same_rel = float(np.sqrt(np.mean(((d["q_kpa"] - small["q_kpa"]) / qf) ** 2)))
         scale_side = side
     else:

@@ -19,7 +19,8 @@ The two agree up to the first break and on the peak (the same equilibria); after
 crack paths may differ where the explicit relaxation's transient overshoot breaks bonds that
 the static path spares.
 
-Material (choice): Duncan-Chang rockfill I (Table 1), as in the paper, with the default sigma3
+The problem (material, density, u_n*, grips) is read from its one definition,
+dlsm/problem/paper/notched-tension.toml. Material (choice): Duncan-Chang rockfill I (Table 1), as in the paper, with the default sigma3
 floor (0.1 p_a): in tension sigma3 < 0 is floored for E_i and q_f, and q = sigma1 - sigma3 is the
 tensile stress, so under uniaxial tension DC follows the hyperbola q = eps / (1/E_i + R_f eps /
 q_f) at sigma3 = floor. Eq. 10 as the paper uses it (nu* = 0.42, nu capped at 0.49): the
@@ -46,13 +47,14 @@ import numpy as np
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notched_tension
 from dlsm.lattice import build_lattice
-from dlsm.material.duncan_chang import PA_KPA, TABLE1, DCSettings
+from dlsm.material.duncan_chang import PA_KPA, DCSettings
 from dlsm.errors import InputError
 from dlsm.solvers import explicit as ex
 from dlsm.solvers import implicit as im
 from dlsm.solvers.solve import solve
 from dlsm.state import EngineSettings, new_state
-from dlsm.material.models import DCMaterial
+from dlsm.problem import paper_problem
+from dlsm.problem.lattice_run import restrain
 from verification.plots import line_plot
 from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
 from dlsm.solvers.run import Increment
@@ -60,9 +62,14 @@ from dlsm.bonds import BOND_BROKEN
 
 NAME = "notched-tension"
 DESCRIPTION = "notched specimen in tension, DC rockfill I, u_n* = 0.009 mm: force-displacement, peak, crack path"
-UN_STAR_M = 9.0e-6
-RHO = 2000.0
-DC_SETTINGS = DCSettings()  # Eq. 10 as the paper uses it (nu* 0.42, cap 0.49)
+# material, density, u_n* and the grips: the problem's one definition
+# (dlsm/problem/paper/notched-tension.toml)
+PROBLEM = paper_problem("notched-tension")
+_ROCK = PROBLEM.materials[0]
+UN_STAR_M = _ROCK.un_star_m
+RHO = _ROCK.density_kg_m3
+DC_SETTINGS = _ROCK.material.settings  # Eq. 10 as the paper uses it (nu* 0.42, cap 0.49)
+PULLED = next(r for r in PROBLEM.restraints if r.displacement_m)  # the pulled grip
 PARTICLE = {"test": 0.005, "quick": 0.0025, "full": 0.001}
 # increments up to U_MAX_FACTOR * eps* * L (the peak comes at about a third of it); the run stops
 # once the specimen has parted
@@ -116,7 +123,7 @@ TOLERANCES = _tolerances("quick")
 def dc_tensile_strength_pa(h: float, un_star_m: float = UN_STAR_M,
                            settings: DCSettings = DC_SETTINGS) -> tuple[float, float]:
     """(sigma_t (Pa), eps*): the DC hyperbola at the sigma3 floor at the bond strain u_n*/h."""
-    p = TABLE1["I"]
+    p = _ROCK.material.params
     s3 = settings.sigma3_floor_kpa
     ei = p.K * PA_KPA * (s3 / PA_KPA) ** p.n  # Eq. 3, kPa
     sphi, cphi = np.sin(np.radians(p.phi_deg)), np.cos(np.radians(p.phi_deg))
@@ -162,17 +169,12 @@ def run(ctx: RunContext) -> SceneResult:
     meta = scene.meta
     L, W, T, d = meta["length_m"], meta["width_m"], meta["thickness_m"], meta["notch_depth_m"]
     lat = build_lattice(scene, h)
-    st = new_state(lat, DCMaterial(TABLE1["I"], DC_SETTINGS), RHO,
-                   EngineSettings(fracture=True, un_star_m=UN_STAR_M))
+    st = new_state(lat, PROBLEM.material(), RHO, EngineSettings(fracture=True, un_star_m=UN_STAR_M))
     cond = Conditions(lat)
-    left = cond.set("left")
-    cond.roller("left", 0)
-    x0 = lat.x0[left]
-    a = left[np.lexsort((x0[:, 2], x0[:, 1]))[0]]  # y min, z min
-    b = left[np.lexsort((x0[:, 2], -x0[:, 1]))[0]]  # y max, z min
-    cond.fix_particles(np.array([a]), (1, 2))
-    cond.fix_particles(np.array([b]), (2,))
-    cond.displacement_control("pull", "right", 0)
+    # the grips: "left" held in x, its corner particles against the rigid motions, and the
+    # control "right:x" that pulls "right" (its displacement set per increment below)
+    restrain(cond, PROBLEM)
+    pull = f"{PULLED.group}:x"
     sigma_t, eps_star = dc_tensile_strength_pa(h)
     f_net = sigma_t * (W - d) * T
     n_inc = N_INC[ctx.level]
@@ -183,15 +185,15 @@ def run(ctx: RunContext) -> SceneResult:
     system = im.LinearSystem(sticky=True) if solver == "implicit" else None
     for k in range(1, n_inc + 1):
         u = k * du
-        incr = [Increment(displacements_m={"pull": u}, label=f"u={u:.3e}")]
+        incr = [Increment(displacements_m={pull: u}, label=f"u={u:.3e}")]
         tag = f"pull_{k}" + ("_implicit" if solver == "implicit" else "")
         hist = solve(st, cond, incr, solver, explicit_settings=QS, implicit_settings=IMPLICIT,
-                     measure_sets=["right"], progress=False, stats=stats, system=system,
+                     measure_sets=[PULLED.group], progress=False, stats=stats, system=system,
                      **ctx.checkpoint(tag))
         steps += hist.steps[0]
         conv.append(bool(hist.converged[0]))
         u_hist.append(u)
-        f_hist.append(float(hist.reaction["right"][0][0]))
+        f_hist.append(float(hist.reaction[PULLED.group][0][0]))
         nb_hist.append(st.n_broken())
         if nb_hist[-1] > 0 and first.size == 0:
             first = _broken_midpoints(st)

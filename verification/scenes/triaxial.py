@@ -56,6 +56,8 @@ from dlsm.solvers import explicit, implicit
 from dlsm.solvers.solve import SOLVERS, solve
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial
+from dlsm.problem import paper_problem
+from dlsm.problem.lattice_run import restrain
 from verification.convergence import observed_order
 from verification.plots import speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
@@ -63,9 +65,12 @@ from dlsm.solvers.run import Increment
 
 NAME = "triaxial"
 DESCRIPTION = "drained triaxial cube from triaxial data (fit_dc): DLSM vs material point, DC FEM, data"
-DEFAULT_DATA = Path(__file__).resolve().parents[2] / "examples" / "triaxial_rockfill_synthetic.csv"
-SIDE_M = 0.02  # the paper's cube
-DENSITY = 2000.0  # kg/m3; quasi-static (mass-scaled), the answer does not depend on it
+# the cube, its density, rollers and cell-pressure faces, and the default data: the triaxial
+# problem's one definition (dlsm/problem/paper/triaxial.toml); --data replaces the data
+PROBLEM = paper_problem("triaxial")
+DEFAULT_DATA = PROBLEM.materials[0].data_path
+SIDE_M = float(PROBLEM.geometry.size[0])  # the paper's cube
+AXIAL_FACE = "z1"  # the platen: under displacement control in the shear
 EPS_CAP = 0.15  # largest axial strain sheared to (the paper's curves end at 15 %)
 SEAT_FRACTION = 0.1  # seating pressure = this x sigma3 (above the 10 kPa floor for sigma3 >= 102 kPa)
 # the node lattice: its outer particles on the cube's faces, each cube of the grid carrying the
@@ -166,26 +171,28 @@ def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str], ch
 def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: int, side_m: float,
                   eps_targets: np.ndarray, solver: str = "explicit", n_consol: int = 5,
                   tol: float = 1e-4, ck: Checkpoints = no_checkpoints,
-                  boundary: str = BOUNDARY) -> dict:
+                  boundary: str = BOUNDARY, problem=None) -> dict:
     """Drained triaxial test of an n^3 DLSM cube of side ``side_m`` (m) at ``sigma3_kpa`` (kPa);
     ``boundary``: the lattice's (dlsm.lattice.cube_lattice).
 
     Returns eps_axial, q_kpa, eps_vol (compression positive, from the end of consolidation, the
     first entry 0 at the end of consolidation), the final state, steps, wall time, convergence,
-    the particle spacing size_m."""
+    the particle spacing size_m. ``problem``: the cube's restraints, cell-pressure faces and
+    density (default the triaxial problem)."""
+    problem = PROBLEM if problem is None else problem
     t0 = time.perf_counter()
     lat = cube_lattice(n, side_m, boundary)
-    st = new_state(lat, DCMaterial(params, settings), DENSITY, EngineSettings())
+    st = new_state(lat, DCMaterial(params, settings), problem.materials[0].density_kg_m3, EngineSettings())
     cond = Conditions(lat)
-    for a in range(3):
-        cond.roller(measure.face_pair(a)[0], a)
-    for name in "xyz":
-        cond.pressure(f"{name}1", 1.0, name=name)  # 1 Pa, scaled by the increments' factors
+    restrain(cond, problem)  # the rollers
+    cell = [ld.group for ld in problem.loads if ld.kind == "pressure"]  # the cell-pressure faces
+    for face in cell:
+        cond.pressure(face, 1.0, name=face)  # 1 Pa, scaled by the increments' factors
     faces = [f"{c}{s}" for c in "xyz" for s in "01"]
     p3 = sigma3_kpa * 1e3
     seat = SEAT_FRACTION * p3
     ps = seat * (p3 / seat) ** (np.arange(0, n_consol + 1) / n_consol)
-    incs = [Increment(factors=dict(x=p, y=p, z=p), label=f"consolidation {p / 1e3:.0f} kPa")
+    incs = [Increment(factors=dict.fromkeys(cell, p), label=f"consolidation {p / 1e3:.0f} kPa")
             for p in ps]
     tag = f"sigma3_{sigma3_kpa:g}kpa_n{n}_side{side_m * 1e3:g}mm_shear{len(eps_targets)}"  # ck: checkpoint kwargs
     if boundary != "cells":
@@ -195,9 +202,9 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
     h1 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_consolidation"))
     u0 = {f: np.array(h1.mean_u[f][-1]) for f in faces}
     L = [measure.effective_length(lat, a) for a in range(3)]
-    cond.displacement_control("axial", "z1", 2)
+    cond.displacement_control("axial", AXIAL_FACE, 2)
     uz0 = u0["z1"][2]
-    incs = [Increment(factors=dict(z=0.0), displacements_m={"axial": uz0 - e * L[2]},
+    incs = [Increment(factors={AXIAL_FACE: 0.0}, displacements_m={"axial": uz0 - e * L[2]},
                                label=f"shear {100 * e:.2f} %") for e in eps_targets]
     h2 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_shear"))
     area = measure.face_area(lat, "z1")
