@@ -19,6 +19,7 @@ from dlsm.state import new_state
 ROOT = Path(__file__).resolve().parents[1]
 EMBANKMENT = ROOT / "examples" / "embankment" / "embankment.toml"
 FOOTING = ROOT / "examples" / "footing" / "footing.toml"
+SLOPE = ROOT / "examples" / "slope" / "slope.toml"
 
 
 def _run(tmp_path: Path, problem: Path, *extra: str) -> dict:
@@ -61,6 +62,27 @@ def test_footing_cracks_after_a_linear_start(tmp_path):
     assert s["fem"]["first_increment_only"]
     for name, c in s["comparison"].items():
         assert c["peak_rel_error"] <= 0.25, name
+
+
+def test_undercut_slope_loaded_to_failure(tmp_path):
+    """The footing on the rock ledge, pushed past the peak (displacement control): linear up to
+    the first break, the reaction peaks after bonds start to break and falls to nothing once the
+    ledge has broken off (below 2 % of the peak: the relaxation's noise on a parted body). The
+    first increment agrees with the linear-elastic FEM within h/t = 1/3 (t the ledge's 3 m
+    thickness: first order in h at the re-entrant corner and the footing's edges)."""
+    s = _run(tmp_path, SLOPE, "--fem", "--solver", "explicit")
+    h = s["engine"]["history"]
+    ry = np.array([-r[1] for r in h["reaction_n"]["footing"]])
+    k = h["label"].index("loading (1/12)")
+    assert h["broken"][k] == 0
+    load = ry[k:]
+    peak = int(np.argmax(load))
+    assert 0 < peak < load.size - 1  # a peak inside the run, after the first increment
+    assert sum(h["broken"][k:k + peak + 1]) > 0  # bonds broke on the way to the peak
+    assert load[-1] < 0.02 * load[peak]  # the ledge has parted
+    assert s["fem"]["first_increment_only"]
+    for name, c in s["comparison"].items():
+        assert c["peak_rel_error"] <= 1.0 / 3.0, name
 
 
 def test_zoned_material_of_one_kind_is_the_single_material():
