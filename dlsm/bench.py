@@ -202,12 +202,41 @@ def bench(particles: int, steps: int = 5) -> dict:
     }
 
 
+def _launched_by_mpirun() -> bool:
+    """Whether an MPI launcher started this process (Open MPI, MPICH/Hydra or Slurm's PMI)."""
+    return any(k in os.environ for k in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK"))
+
+
+def peak_rss_bytes() -> int:
+    """This process's peak resident set size, bytes (Linux reports ru_maxrss in KiB)."""
+    import resource
+
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+
+
+def rank_figures() -> tuple[int, int, int]:
+    """(rank, ranks, the largest peak RSS over the ranks in bytes): one process without an MPI
+    launcher; under mpirun every rank runs the bench on its own copy of the lattice (the engine
+    is not distributed yet), so the peak per rank is what each rank holds."""
+    if not _launched_by_mpirun():
+        return 0, 1, peak_rss_bytes()
+    from mpi4py import MPI
+
+    comm = MPI.COMM_WORLD
+    return comm.rank, comm.size, int(comm.allreduce(peak_rss_bytes(), op=MPI.MAX))
+
+
 def run_bench(args: argparse.Namespace) -> int:
     res = bench(int(args.particles), int(args.steps))
+    rank, ranks, rss = rank_figures()
+    res["ranks"], res["peak_rss_bytes_per_rank"] = ranks, rss
+    if rank != 0:  # rank 0 prints for all
+        return 0
     if args.json:
         keys = ("particles", "bonds", "threads", "dc_step_bond_updates_per_s",
                 "pair_dc_step_bond_updates_per_s", "spring_step_bond_updates_per_s",
-                "volumetric_cost", "node_dc_step_bond_updates_per_s", "node_lattice_cost")
+                "volumetric_cost", "node_dc_step_bond_updates_per_s", "node_lattice_cost",
+                "ranks", "peak_rss_bytes_per_rank")
         print(json.dumps({k: res[k] for k in keys}))
     else:
         print(f"lattice: {res['particles']} particles, {res['bonds']} bonds, "
@@ -223,5 +252,7 @@ def run_bench(args: argparse.Namespace) -> int:
         print(f"central-spring step: {res['spring_step_s'] * 1e3:8.2f} ms  "
               f"{res['spring_step_bond_updates_per_s']:.3e} bond updates/s")
         print(f"ratio: {res['spring_step_bond_updates_per_s'] / res['dc_step_bond_updates_per_s']:.2f}")
+        print(f"ranks: {ranks}, peak RSS per rank {rss / 2**20:.0f} MiB "
+              f"({rss / res['particles']:.0f} bytes per particle, the process's whole footprint)")
     sys.stdout.flush()
     return 0

@@ -25,6 +25,22 @@ def pytest_configure(config):
         numba.set_num_threads(1)
 
 
+def mpirun_prefix(n: int) -> tuple[list[str], dict]:
+    """(``mpirun -n n`` with the flags this Open MPI needs, the environment: one numba thread
+    per rank, root allowed); skips the test if there is no mpirun."""
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               NUMBA_NUM_THREADS="1",
+               PYTHONPATH=str(HERE.parent) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    mpirun = shutil.which("mpirun")
+    if mpirun is None:
+        pytest.skip("no mpirun")
+    ver = subprocess.run([mpirun, "--version"], capture_output=True, text=True).stdout
+    extra = ["--oversubscribe"]
+    if "Open MPI) 4" in ver or "Open MPI) 3" in ver:
+        extra.append("--allow-run-as-root")
+    return [mpirun, "-n", str(n), *extra], env
+
+
 @pytest.fixture
 def mpi_answers(tmp_path):
     """run(n, script): an answers script (tests/mpi/) run serially (n = 1) or under
@@ -32,20 +48,10 @@ def mpi_answers(tmp_path):
 
     def run(n: int, script: Path) -> dict:
         out = tmp_path / f"{script.stem}_{n}.npz"
-        # one numba thread per rank (the ranks fill the cores)
-        env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-                   NUMBA_NUM_THREADS="1",
-                   PYTHONPATH=str(HERE.parent) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         cmd = [sys.executable, str(script), str(out)]
+        prefix, env = mpirun_prefix(n)
         if n > 1:
-            mpirun = shutil.which("mpirun")
-            if mpirun is None:
-                pytest.skip("no mpirun")
-            ver = subprocess.run([mpirun, "--version"], capture_output=True, text=True).stdout
-            extra = ["--oversubscribe"]
-            if "Open MPI) 4" in ver or "Open MPI) 3" in ver:
-                extra.append("--allow-run-as-root")
-            cmd = [mpirun, "-n", str(n), *extra, *cmd]
+            cmd = prefix + cmd
         r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
         assert r.returncode == 0, r.stderr[-3000:]
         return dict(np.load(out))
