@@ -266,9 +266,16 @@ def min_mass_stiffness_ratio(st: State, moving_only: bool) -> float:
 def unbalanced_ratio(st: State) -> float:
     """sum over free DOFs of |net force| / sum over placed particles of (|f_b|_1 of their bonds
     + |f_ext|_1): 0 at static equilibrium, O(1) far from it (kernels.diagnostics)."""
-    return float(diagnostics.unbalanced_ratio(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext,
-                                              st.force, st.dof_fixed, st.active, st.vscale,
-                                              st.volumetric))
+    num, den = diagnostics.unbalanced_sums(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext, st.force,
+                                           st.dof_fixed, st.active, st.vscale, st.volumetric)
+    return ratio_of(num, den)
+
+
+def ratio_of(num: float, den: float) -> float:
+    """num / den of the unbalanced-force sums: 0 when both vanish, inf for a force on nothing."""
+    if den == 0.0:
+        return 0.0 if num == 0.0 else float(np.inf)
+    return float(num / den)
 
 
 def kinetic_energy(st: State, v: np.ndarray | None = None) -> float:

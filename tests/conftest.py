@@ -43,12 +43,13 @@ def mpirun_prefix(n: int) -> tuple[list[str], dict]:
 
 @pytest.fixture
 def mpi_answers(tmp_path):
-    """run(n, script): an answers script (tests/mpi/) run serially (n = 1) or under
-    ``mpirun -n n``; the npz it writes on rank 0, as a dict. Skips if there is no mpirun."""
+    """run(n, script, *args): an answers script (tests/mpi/) run serially (n = 1) or under
+    ``mpirun -n n``, with ``args`` after its output path; the npz it writes on rank 0, as a
+    dict. Skips if there is no mpirun."""
 
-    def run(n: int, script: Path) -> dict:
-        out = tmp_path / f"{script.stem}_{n}.npz"
-        cmd = [sys.executable, str(script), str(out)]
+    def run(n: int, script: Path, *args: str) -> dict:
+        out = tmp_path / f"{script.stem}_{n}{''.join('_' + a for a in args)}.npz"
+        cmd = [sys.executable, str(script), str(out), *args]
         prefix, env = mpirun_prefix(n)
         if n > 1:
             cmd = prefix + cmd

@@ -151,11 +151,11 @@ def min_mass_stiffness_ratio(nbr_ptr, nbr_idx, nbr_bond, bond_state, kn_p, ks_p,
     return r
 
 @numba.njit(**JIT)
-def unbalanced_ratio(nbr_ptr, nbr_bond, bforce, fext, force, dof_fixed, active, vscale,
-                     volumetric):
-    """sum over free DOFs of |net force| / sum over active particles of (sum_bonds |f_b|_1 +
-    |fext|_1 [+ vscale, the volumetric force terms' 1-norm sum]): 0 at static equilibrium,
-    O(1) far from it. Serial, deterministic."""
+def unbalanced_sums(nbr_ptr, nbr_bond, bforce, fext, force, dof_fixed, active, vscale,
+                    volumetric):
+    """(sum over free DOFs of |net force|, sum over active particles of (sum_bonds |f_b|_1 +
+    |fext|_1 [+ vscale, the volumetric force terms' 1-norm sum])), N: the unbalanced-force
+    ratio's numerator and denominator. Serial, deterministic."""
     num = 0.0
     den = 0.0
     n = nbr_ptr.shape[0] - 1
@@ -171,9 +171,7 @@ def unbalanced_ratio(nbr_ptr, nbr_bond, bforce, fext, force, dof_fixed, active, 
             den += abs(bforce[b, 0]) + abs(bforce[b, 1]) + abs(bforce[b, 2]) + abs(bforce[b, 3])
         if volumetric:
             den += vscale[i]
-    if den == 0.0:
-        return 0.0 if num == 0.0 else np.inf
-    return num / den
+    return num, den
 
 @numba.njit(**JIT)
 def kinetic_energy(m, v):

@@ -237,7 +237,7 @@ def _trapezoidal_predictor(st, du0: np.ndarray, rtol: float, system: LinearSyste
 
 
 def force_sum(st) -> float:
-    """The denominator of the unbalanced-force ratio (kernels.diagnostics.unbalanced_ratio), N:
+    """The denominator of the unbalanced-force ratio (kernels.diagnostics.unbalanced_sums), N:
     over the placed particles, |f_ext|_1 plus |F_n| + |F_s|_1 of each of their bonds (plus the
     volumetric force terms' scale)."""
     act = st.active

@@ -1,0 +1,254 @@
+"""The explicit engine distributed over MPI ranks by PETSc: each rank owns a box of the grid.
+
+A regular (or clipped) lattice is a structured grid with a mask, so a PETSc DMDA (box stencil,
+width 2) partitions it: each rank owns the particles whose grid node lies in its DMDA box and
+holds two ghost layers around it. The step is the serial one (dlsm.operations.explicit_step,
+the same numba kernels) on the rank's local lattice (owned + ghost particles); after every step
+the owners' displacement, velocity and spring constants overwrite the ghosts' (DMDA
+globalToLocal). Why two layers: an owned particle's force needs the bonds to its neighbours
+(ghost layer 1), whose forces need the strain of those neighbours, whose least squares need
+their own neighbours (layer 2). Values the rank computes in the ghost layers themselves are
+not used (an outer ghost lacks some of its bonds). Reductions (the unbalanced-force ratio, the
+time step) run over the owned particles with MPI sums and minima; results are gathered only
+when asked for (:func:`gather`).
+
+Scope of this first layout: a fixed set of loads relaxed from rest (:func:`relax`), with or
+without Duncan-Chang, no placement, no fracture, no displacement controls; the lattice is
+built whole on every rank and then cut (the owned-only build is left to do).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dlsm import operations as ops
+from dlsm.conditions import Conditions, Load
+from dlsm.kernels import diagnostics
+from dlsm.lattice import Lattice, csr_neighbours
+from dlsm.solvers import explicit
+from dlsm.state import EngineSettings, State, new_state
+
+GHOST_LAYERS = 2  # see the module docstring
+# what the owners send to the ghosts after every step: u, v and the particle spring constants
+EXCHANGED = ("u", "v", "kn_p", "ks_p", "kv_p")
+
+
+def grid_index(lat: Lattice) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """(N, 3) each particle's grid node (i, j, k) and the grid's dimensions: the lattice's
+    particles sit on a regular grid of spacing h (at the nodes or the cell centres)."""
+    rel = (lat.x0 - lat.x0.min(axis=0)) / lat.spacing
+    ijk = np.rint(rel).astype(np.int64)
+    if np.max(np.abs(rel - ijk)) > 1e-6:
+        raise ValueError("distributed: the lattice is not a regular grid")
+    return ijk, tuple(int(d) for d in ijk.max(axis=0) + 1)
+
+
+@dataclass
+class Partition:
+    """One rank's share: ``glob`` (n,) the global index of each local particle (sorted), ``owned``
+    (n,) bool, the DMDA and its vectors, and the local particles' offsets in the DMDA's global
+    (owned) and ghosted local arrays."""
+
+    comm: object
+    da: object
+    glob: np.ndarray
+    owned: np.ndarray
+    g_off: np.ndarray  # owned local particle -> offset in the global vector's local part
+    l_off: np.ndarray  # local particle -> offset in the ghosted local vector
+    gvec: object
+    lvec: object
+    width: int
+    n_global: int
+
+    @property
+    def rank(self) -> int:
+        return self.comm.getRank()
+
+    @property
+    def size(self) -> int:
+        return self.comm.getSize()
+
+
+def partition(lat: Lattice, comm=None) -> Partition:
+    """The DMDA partition of ``lat``'s grid over ``comm`` (default PETSc.COMM_WORLD), each
+    particle's ``len(EXCHANGED)`` fields of 3 + 3 + 1 + 1 + 1 values as the DMDA's dof."""
+    from petsc4py import PETSc
+
+    comm = PETSc.COMM_WORLD if comm is None else comm
+    ijk, dims = grid_index(lat)
+    width = 9  # u (3), v (3), kn_p, ks_p, kv_p
+    da = PETSc.DMDA().create(dim=3, dof=width, sizes=dims, stencil_width=GHOST_LAYERS,
+                             stencil_type=PETSc.DMDA.StencilType.BOX, comm=comm)
+    own = da.getRanges()
+    ghost = da.getGhostRanges()
+    inside = np.ones(lat.n_particles, dtype=bool)
+    for a, (lo, hi) in enumerate(ghost):
+        inside &= (ijk[:, a] >= lo) & (ijk[:, a] < hi)
+    glob = np.nonzero(inside)[0].astype(np.int64)
+    loc = ijk[glob]
+    owned = np.ones(glob.size, dtype=bool)
+    for a, (lo, hi) in enumerate(own):
+        owned &= (loc[:, a] >= lo) & (loc[:, a] < hi)
+    # PETSc's layout: dof fastest, then x (i), y (j), z (k)
+    (gx0, gx1), (gy0, gy1), _ = ghost
+    (ox0, ox1), (oy0, oy1), (oz0, _) = own
+    l_off = (((loc[:, 2] - ghost[2][0]) * (gy1 - gy0) + (loc[:, 1] - gy0)) * (gx1 - gx0)
+             + (loc[:, 0] - gx0)) * width
+    o = loc[owned]
+    g_off = (((o[:, 2] - oz0) * (oy1 - oy0) + (o[:, 1] - oy0)) * (ox1 - ox0) + (o[:, 0] - ox0)) * width
+    return Partition(comm, da, glob, owned, g_off.astype(np.int64), l_off.astype(np.int64),
+                     da.createGlobalVec(), da.createLocalVec(), width, lat.n_particles)
+
+
+def sub_lattice(lat: Lattice, keep: np.ndarray) -> Lattice:
+    """The lattice of the particles ``keep`` (sorted global indices): the bonds and cubes among
+    them in their global order (so every particle's neighbour list keeps its order), sets and
+    face areas restricted; alpha_3D stays the whole lattice's (Eq. 13 is a global sum)."""
+    n = lat.n_particles
+    new = np.full(n, -1, dtype=np.int64)
+    new[keep] = np.arange(keep.size)
+    bsel = np.nonzero((new[lat.bond_i] >= 0) & (new[lat.bond_j] >= 0))[0]
+    bi, bj = new[lat.bond_i[bsel]], new[lat.bond_j[bsel]]
+    ptr, idx, bond = csr_neighbours(keep.size, bi, bj)
+    cells = pcell = frac = None
+    if lat.cells.shape[0]:
+        csel = np.nonzero(np.all(new[lat.cells] >= 0, axis=1))[0]
+        cells = new[lat.cells[csel]]
+        frac = lat.cell_fraction[csel]
+        cnew = np.full(lat.cells.shape[0], -1, dtype=np.int64)
+        cnew[csel] = np.arange(csel.size)
+        old = lat.pcell[keep]
+        pcell = np.where(old >= 0, cnew[np.maximum(old, 0)], -1)
+    out = Lattice(
+        x0=lat.x0[keep], volume=lat.volume[keep], radius=lat.radius[keep], spacing=lat.spacing,
+        bond_i=bi, bond_j=bj, l0=lat.l0[bsel], n0=lat.n0[bsel], alpha3d=lat.alpha3d,
+        nbr_ptr=ptr, nbr_idx=idx, nbr_bond=bond, region=lat.region[keep],
+        plane_axis=lat.plane_axis, bond_weight=lat.bond_weight[bsel], boundary=lat.boundary,
+        cells=cells, pcell=pcell, cell_fraction=frac)
+    for name, ids in lat.sets.items():
+        m = new[ids] >= 0
+        out.sets[name] = new[ids[m]]
+        if name in lat.set_area:
+            out.set_area[name] = lat.set_area[name][m]
+        if name in lat.set_normal:
+            out.set_normal[name] = lat.set_normal[name][m]
+    return out
+
+
+def sub_conditions(cond: Conditions, lat: Lattice, keep: np.ndarray) -> Conditions:
+    """``cond`` (on the whole lattice) restricted to the particles ``keep`` of ``lat``."""
+    if cond.controls:
+        raise NotImplementedError("distributed: displacement controls are not distributed yet")
+    new = np.full(cond.lattice.n_particles, -1, dtype=np.int64)
+    new[keep] = np.arange(keep.size)
+    out = Conditions(lat, fixed=cond.fixed[keep].copy(), v_presc=cond.v_presc[keep].copy())
+    for name, ld in cond.loads.items():
+        m = new[ld.idx] >= 0
+        out.loads[name] = Load(name, new[ld.idx[m]], ld.value[m], ld.per_mass)
+    out.factors = dict(cond.factors)
+    return out
+
+
+@dataclass
+class LocalRun:
+    """A rank's state on its local lattice, with its partition."""
+
+    state: State
+    part: Partition
+
+
+def local_run(lat: Lattice, material, density_kg_m3, settings: EngineSettings,
+              cond: Conditions, comm=None) -> LocalRun:
+    """Partition ``lat``, build this rank's state on its local lattice (the same material,
+    density and settings as a serial run) and apply its share of ``cond``."""
+    part = partition(lat, comm)
+    sub = sub_lattice(lat, part.glob)
+    rho = np.asarray(density_kg_m3, dtype=float)
+    st = new_state(sub, material, rho[part.glob] if rho.ndim else float(rho), settings)
+    sub_conditions(cond, sub, part.glob).apply(st)
+    return LocalRun(st, part)
+
+
+def exchange(run: LocalRun) -> None:
+    """The owners' u, v, k_n, k_s, K_v into every rank's ghost copies (DMDA globalToLocal)."""
+    st, p = run.state, run.part
+    g = p.gvec.getArray()
+    own = np.nonzero(p.owned)[0]
+    cols = [st.u, st.v, st.kn_p[:, None], st.ks_p[:, None], st.kv_p[:, None]]
+    packed = np.concatenate([c[own] for c in cols], axis=1)
+    g[p.g_off[:, None] + np.arange(p.width)[None, :]] = packed
+    p.gvec.setArray(g)
+    p.da.globalToLocal(p.gvec, p.lvec)
+    loc = p.lvec.getArray(readonly=True)[p.l_off[:, None] + np.arange(p.width)[None, :]]
+    ghost = ~p.owned
+    st.u[ghost] = loc[ghost, 0:3]
+    st.v[ghost] = loc[ghost, 3:6]
+    st.kn_p[ghost] = loc[ghost, 6]
+    st.ks_p[ghost] = loc[ghost, 7]
+    st.kv_p[ghost] = loc[ghost, 8]
+
+
+def _allreduce(p: Partition, value: float, op: str) -> float:
+    from mpi4py import MPI
+
+    return float(p.comm.tompi4py().allreduce(value, op={"sum": MPI.SUM, "min": MPI.MIN}[op]))
+
+
+def unbalanced_ratio(run: LocalRun) -> float:
+    """The unbalanced-force ratio (dlsm.operations.unbalanced_ratio) over all ranks' owned
+    particles."""
+    st, p = run.state, run.part
+    num, den = diagnostics.unbalanced_sums(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext, st.force,
+                                           st.dof_fixed, st.active & p.owned, st.vscale,
+                                           st.volumetric)
+    return ops.ratio_of(_allreduce(p, num, "sum"), _allreduce(p, den, "sum"))
+
+
+def scale_masses(run: LocalRun) -> None:
+    """Mass scaling (dlsm.solvers.explicit.scale_masses) on each rank, the time step the least
+    over the ranks."""
+    explicit.scale_masses(run.state)
+    run.state.dt = _allreduce(run.part, run.state.dt, "min")
+
+
+def relax(run: LocalRun, tol: float, max_steps: int) -> explicit.RelaxResult:
+    """Damped relaxation under the applied loads, mass-scaled (as dlsm.solvers.explicit.relax
+    with rescale_masses): steps in chunks of check_interval, the owners' fields sent to the
+    ghosts after every step, the masses rescaled and the ratio checked after every chunk."""
+    st = run.state
+    ci, interval = st.settings.check_interval, st.settings.dc_interval
+    scale_masses(run)
+    exchange(run)
+    steps, ratio = 0, np.inf
+    with ops.threads_for(st):
+        while steps < max_steps:
+            n = min(ci, max_steps - steps)
+            for k in range(n):
+                do_dc = st.is_dc and (st.steps % interval == 0)
+                ops.explicit_step(st, do_dc, k == n - 1)
+                exchange(run)
+            steps += n
+            ratio = unbalanced_ratio(run)
+            if not np.isfinite(ratio):
+                raise FloatingPointError(f"step {st.steps}: unbalanced-force ratio is {ratio}")
+            if ratio < tol:
+                return explicit.RelaxResult(steps, ratio, True, 0)
+            if st.is_dc:
+                scale_masses(run)
+    return explicit.RelaxResult(steps, ratio, False, 0)
+
+
+def gather(run: LocalRun, values: np.ndarray) -> np.ndarray | None:
+    """The owned rows of a per-particle array from every rank, in global order, on rank 0
+    (None on the others)."""
+    p = run.part
+    comm = p.comm.tompi4py()
+    parts = comm.gather((p.glob[p.owned], np.asarray(values)[p.owned]), root=0)
+    if p.rank != 0:
+        return None
+    out = np.zeros((p.n_global,) + np.asarray(values).shape[1:], dtype=np.asarray(values).dtype)
+    for idx, v in parts:
+        out[idx] = v
+    return out

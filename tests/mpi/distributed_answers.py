@@ -1,0 +1,52 @@
+"""Answers of the distributed explicit engine (dlsm.solvers.distributed) for
+tests/test_distributed_mpi.py: a Duncan-Chang cube on the node lattice under rollers and
+unequal face pressures, relaxed a fixed number of steps (no early stop: the comparison is of
+one trajectory), displacement and stress gathered on rank 0. With ``serial`` as the second
+argument, the serial engine's own relaxation (dlsm.solvers.explicit.relax) instead."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from dlsm.conditions import Conditions
+from dlsm.lattice import cubic_box_lattice
+from dlsm.material.duncan_chang import TABLE1
+from dlsm.material.models import DCMaterial
+from dlsm.solvers import distributed, explicit
+from dlsm.state import EngineSettings, new_state
+
+STEPS = 1500  # 30 chunks of 50: the DC tangent and the masses rescaled 30 times
+
+
+def problem():
+    lat = cubic_box_lattice((9, 7, 8), 0.0025, boundary="cells")
+    cond = Conditions(lat)
+    for a, face in enumerate(("x0", "y0", "z0")):
+        cond.roller(face, a)
+    for face, p in (("x1", 2.0e5), ("y1", 3.0e5), ("z1", 6.0e5)):
+        cond.pressure(face, p)
+    # a tolerance no run reaches, so every run takes STEPS steps
+    return lat, DCMaterial(TABLE1["I"]), 2000.0, EngineSettings(), cond
+
+
+def main(out: str, mode: str) -> None:
+    lat, mat, rho, settings, cond = problem()
+    if mode == "serial":
+        st = new_state(lat, mat, rho, settings)
+        cond.apply(st)
+        explicit.scale_masses(st)
+        explicit.relax(st, 1e-30, STEPS, rescale_masses=True)
+        np.savez(out, u=st.u, stress=st.stress, size=1)
+        return
+    run = distributed.local_run(lat, mat, rho, settings, cond)
+    distributed.relax(run, 1e-30, STEPS)
+    u = distributed.gather(run, run.state.u)
+    s = distributed.gather(run, run.state.stress)
+    if run.part.rank == 0:
+        np.savez(out, u=u, stress=s, size=run.part.size, local=run.state.n_particles)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else "distributed")

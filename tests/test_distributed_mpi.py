@@ -1,0 +1,31 @@
+"""The explicit engine distributed by PETSc (dlsm.solvers.distributed): each rank owns a DMDA box
+of the lattice and two ghost layers; under ``mpirun -n 2`` it follows the serial engine's own
+trajectory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HERE = Path(__file__).parent
+
+
+@pytest.mark.mpi
+def test_two_ranks_follow_the_serial_engine(mpi_answers):
+    """A Duncan-Chang cube (tangent updated every step, masses rescaled every chunk) relaxed
+    1500 steps: two ranks give the serial engine's displacements and stresses to round-off
+    (1e-12 relative: the ranks run the same kernels on the same neighbour order, and only the
+    reductions' summation order differs, which moves the unbalanced-force ratio, not the
+    trajectory). Without the ghost exchange the same run is O(1) off (measured: 85 x the
+    largest displacement)."""
+    script = HERE / "mpi" / "distributed_answers.py"
+    s = mpi_answers(1, script, "serial")
+    p = mpi_answers(2, script)
+    assert int(p["size"]) == 2
+    assert int(p["local"]) < s["u"].shape[0]  # rank 0 holds a part of the lattice, not all
+    for key in ("u", "stress"):
+        scale = np.abs(s[key]).max()
+        assert scale > 0
+        assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, key
