@@ -318,7 +318,8 @@ def regular_lattice(
     )
 
 
-def cubic_box_lattice(n: tuple[int, int, int], h: float, boundary: str = "paper") -> Lattice:
+def cubic_box_lattice(n: tuple[int, int, int], h: float, boundary: str = "paper",
+                      part: tuple[tuple[int, int], ...] | None = None) -> Lattice:
     """The 18-neighbour simple-cubic lattice of n_x x n_y x n_z particles, spacing h.
 
     boundary "paper": particles at the cell centres of the box [0, n_x h] x ..., volume h^3
@@ -328,7 +329,9 @@ def cubic_box_lattice(n: tuple[int, int, int], h: float, boundary: str = "paper"
     (i, j, k), radius h/2; region "solid" with tag 1 (all particles); face sets "x0", "x1",
     "y0", "y1", "z0", "z1" are the outermost particle layers, each particle with its tributary
     area (they sum to the face's area) and the face's outward unit normal. Exact and
-    deterministic.
+    deterministic. ``part`` ((lo, hi) per axis): only the particles with lo <= (i, j, k) < hi,
+    as they are in the whole box (coordinates, bonds among them in the same order, face areas);
+    a particle at the part's edge lacks the bonds and cubes that reach outside it.
     """
     n = tuple(int(v) for v in n)
     if len(n) != 3 or min(n) < 1:
@@ -338,6 +341,9 @@ def cubic_box_lattice(n: tuple[int, int, int], h: float, boundary: str = "paper"
     if boundary == "cells" and min(n) < 2:
         raise InputError(f"cubic_box_lattice: a node lattice needs 2 or more particles per axis, got {n}")
     ijk = np.indices(n, dtype=np.int64).reshape(3, -1).T  # C order
+    if part is not None:
+        inside = np.all([(ijk[:, a] >= lo) & (ijk[:, a] < hi) for a, (lo, hi) in enumerate(part)], axis=0)
+        ijk = ijk[inside]
     lat = regular_lattice(ijk, n, np.zeros(3), h, boundary=boundary)
     lat.sets["solid"] = np.arange(lat.n_particles, dtype=np.int64)
     for axis, name in enumerate("xyz"):

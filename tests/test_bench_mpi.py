@@ -24,7 +24,8 @@ def test_bench_json_under_two_ranks():
     prefix, env = mpirun_prefix(2)
     dlsm = Path(sys.executable).with_name("dlsm")
     r = subprocess.run([*prefix, str(dlsm), "bench", "--particles", "1000",
-                        "--steps", "1", "--json"], env=env, capture_output=True, text=True, timeout=300)
+                        "--steps", "1", "--json"], env=env, capture_output=True, text=True, timeout=300,
+                       check=False)
     assert r.returncode == 0, r.stderr[-3000:]
     lines = [ln for ln in r.stdout.splitlines() if ln.strip()]
     assert len(lines) == 1, r.stdout

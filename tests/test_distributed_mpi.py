@@ -22,10 +22,11 @@ def test_two_ranks_follow_the_serial_engine(mpi_answers):
     largest displacement)."""
     script = HERE / "mpi" / "distributed_answers.py"
     s = mpi_answers(1, script, "serial")
-    p = mpi_answers(2, script)
-    assert int(p["size"]) == 2
-    assert int(p["local"]) < s["u"].shape[0]  # rank 0 holds a part of the lattice, not all
-    for key in ("u", "stress"):
-        scale = np.abs(s[key]).max()
-        assert scale > 0
-        assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, key
+    for mode in ("cut", "box"):  # the whole lattice cut on each rank; each rank's part built
+        p = mpi_answers(2, script, mode)
+        assert int(p["size"]) == 2
+        assert int(p["local"]) < s["u"].shape[0]  # rank 0 holds a part of the lattice
+        for key in ("u", "stress"):
+            scale = np.abs(s[key]).max()
+            assert scale > 0
+            assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, (mode, key)

@@ -13,8 +13,9 @@ time step) run over the owned particles with MPI sums and minima; results are ga
 when asked for (:func:`gather`).
 
 Scope of this first layout: a fixed set of loads relaxed from rest (:func:`relax`), with or
-without Duncan-Chang, no placement, no fracture, no displacement controls; the lattice is
-built whole on every rank and then cut (the owned-only build is left to do).
+without Duncan-Chang, no placement, no fracture, no displacement controls. A box lattice is
+built by parts (:func:`box_run`: each rank its owned box and ghosts); any other lattice is
+built whole on every rank and then cut (:func:`local_run`).
 """
 
 from __future__ import annotations
@@ -71,35 +72,61 @@ class Partition:
         return self.comm.getSize()
 
 
-def partition(lat: Lattice, comm=None) -> Partition:
-    """The DMDA partition of ``lat``'s grid over ``comm`` (default PETSc.COMM_WORLD), each
-    particle's ``len(EXCHANGED)`` fields of 3 + 3 + 1 + 1 + 1 values as the DMDA's dof."""
+WIDTH = 9  # the DMDA's dof: u (3), v (3), kn_p, ks_p, kv_p (EXCHANGED)
+
+
+def grid_partition(dims: tuple[int, int, int], comm=None):
+    """The DMDA over a grid of ``dims`` nodes (box stencil, GHOST_LAYERS wide) on ``comm``
+    (default PETSc.COMM_WORLD): PETSc chooses each rank's box."""
     from petsc4py import PETSc
 
     comm = PETSc.COMM_WORLD if comm is None else comm
-    ijk, dims = grid_index(lat)
-    width = 9  # u (3), v (3), kn_p, ks_p, kv_p
-    da = PETSc.DMDA().create(dim=3, dof=width, sizes=dims, stencil_width=GHOST_LAYERS,
-                             stencil_type=PETSc.DMDA.StencilType.BOX, comm=comm)
-    own = da.getRanges()
-    ghost = da.getGhostRanges()
-    inside = np.ones(lat.n_particles, dtype=bool)
-    for a, (lo, hi) in enumerate(ghost):
-        inside &= (ijk[:, a] >= lo) & (ijk[:, a] < hi)
-    glob = np.nonzero(inside)[0].astype(np.int64)
-    loc = ijk[glob]
+    return PETSc.DMDA().create(dim=3, dof=WIDTH, sizes=tuple(int(d) for d in dims),
+                               stencil_width=GHOST_LAYERS, stencil_type=PETSc.DMDA.StencilType.BOX,
+                               comm=comm)
+
+
+def _partition(da, ijk: np.ndarray, glob: np.ndarray, n_global: int) -> Partition:
+    """The Partition of the local particles at grid nodes ``ijk`` (all inside the DMDA's
+    ghosted box) with global indices ``glob``."""
+    own, ghost = da.getRanges(), da.getGhostRanges()
     owned = np.ones(glob.size, dtype=bool)
     for a, (lo, hi) in enumerate(own):
-        owned &= (loc[:, a] >= lo) & (loc[:, a] < hi)
+        owned &= (ijk[:, a] >= lo) & (ijk[:, a] < hi)
     # PETSc's layout: dof fastest, then x (i), y (j), z (k)
-    (gx0, gx1), (gy0, gy1), _ = ghost
+    (gx0, gx1), (gy0, gy1), (gz0, _) = ghost
     (ox0, ox1), (oy0, oy1), (oz0, _) = own
-    l_off = (((loc[:, 2] - ghost[2][0]) * (gy1 - gy0) + (loc[:, 1] - gy0)) * (gx1 - gx0)
-             + (loc[:, 0] - gx0)) * width
-    o = loc[owned]
-    g_off = (((o[:, 2] - oz0) * (oy1 - oy0) + (o[:, 1] - oy0)) * (ox1 - ox0) + (o[:, 0] - ox0)) * width
-    return Partition(comm, da, glob, owned, g_off.astype(np.int64), l_off.astype(np.int64),
-                     da.createGlobalVec(), da.createLocalVec(), width, lat.n_particles)
+    l_off = (((ijk[:, 2] - gz0) * (gy1 - gy0) + (ijk[:, 1] - gy0)) * (gx1 - gx0) + (ijk[:, 0] - gx0)) * WIDTH
+    o = ijk[owned]
+    g_off = (((o[:, 2] - oz0) * (oy1 - oy0) + (o[:, 1] - oy0)) * (ox1 - ox0) + (o[:, 0] - ox0)) * WIDTH
+    return Partition(da.getComm(), da, glob, owned, g_off.astype(np.int64), l_off.astype(np.int64),
+                     da.createGlobalVec(), da.createLocalVec(), WIDTH, n_global)
+
+
+def partition(lat: Lattice, comm=None) -> Partition:
+    """The DMDA partition of the whole lattice ``lat``'s grid (every rank holds ``lat``): this
+    rank's particles are those in its ghosted box."""
+    ijk, dims = grid_index(lat)
+    da = grid_partition(dims, comm)
+    inside = np.ones(lat.n_particles, dtype=bool)
+    for a, (lo, hi) in enumerate(da.getGhostRanges()):
+        inside &= (ijk[:, a] >= lo) & (ijk[:, a] < hi)
+    glob = np.nonzero(inside)[0].astype(np.int64)
+    return _partition(da, ijk[glob], glob, lat.n_particles)
+
+
+def box_partition(n: tuple[int, int, int], h: float, boundary: str = "paper",
+                  comm=None) -> tuple[Lattice, Partition]:
+    """This rank's part of the box lattice dlsm.lattice.cubic_box_lattice(n, h, boundary),
+    built alone (never the whole lattice), and its Partition."""
+    from dlsm.lattice import cubic_box_lattice
+
+    da = grid_partition(n, comm)
+    lat = cubic_box_lattice(n, h, boundary, part=da.getGhostRanges())
+    ijk, _ = grid_index(lat)
+    ijk += np.array([lo for lo, _ in da.getGhostRanges()])  # the part's first node
+    glob = (ijk[:, 0] * n[1] + ijk[:, 1]) * n[2] + ijk[:, 2]
+    return lat, _partition(da, ijk, glob, int(np.prod(n)))
 
 
 def sub_lattice(lat: Lattice, keep: np.ndarray) -> Lattice:
@@ -161,13 +188,24 @@ class LocalRun:
 
 def local_run(lat: Lattice, material, density_kg_m3, settings: EngineSettings,
               cond: Conditions, comm=None) -> LocalRun:
-    """Partition ``lat``, build this rank's state on its local lattice (the same material,
-    density and settings as a serial run) and apply its share of ``cond``."""
+    """Partition ``lat`` (held whole), build this rank's state on its local lattice (the same
+    material, density and settings as a serial run) and apply its share of ``cond``."""
     part = partition(lat, comm)
     sub = sub_lattice(lat, part.glob)
     rho = np.asarray(density_kg_m3, dtype=float)
     st = new_state(sub, material, rho[part.glob] if rho.ndim else float(rho), settings)
     sub_conditions(cond, sub, part.glob).apply(st)
+    return LocalRun(st, part)
+
+
+def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_kg_m3: float,
+            settings: EngineSettings, conditions, comm=None) -> LocalRun:
+    """A box lattice built by parts (:func:`box_partition`): this rank's state, with
+    ``conditions(local_lattice)`` (the Conditions, built on the local lattice's own sets and
+    face areas, as on the whole box)."""
+    lat, part = box_partition(n, h, boundary, comm)
+    st = new_state(lat, material, density_kg_m3, settings)
+    conditions(lat).apply(st)
     return LocalRun(st, part)
 
 

@@ -1,8 +1,9 @@
 """Answers of the distributed explicit engine (dlsm.solvers.distributed) for
 tests/test_distributed_mpi.py: a Duncan-Chang cube on the node lattice under rollers and
 unequal face pressures, relaxed a fixed number of steps (no early stop: the comparison is of
-one trajectory), displacement and stress gathered on rank 0. With ``serial`` as the second
-argument, the serial engine's own relaxation (dlsm.solvers.explicit.relax) instead."""
+one trajectory), displacement and stress gathered on rank 0. The second argument: ``serial``
+(the serial engine's own relaxation, dlsm.solvers.explicit.relax), ``cut`` (the whole lattice
+on every rank, cut to its part) or ``box`` (each rank builds its part)."""
 
 from __future__ import annotations
 
@@ -20,15 +21,22 @@ from dlsm.state import EngineSettings, new_state
 STEPS = 1500  # 30 chunks of 50: the DC tangent and the masses rescaled 30 times
 
 
-def problem():
-    lat = cubic_box_lattice((9, 7, 8), 0.0025, boundary="cells")
+N, H = (9, 7, 8), 0.0025
+
+
+def conditions(lat):
+    """Rollers on x0, y0, z0 and unequal pressures on x1, y1, z1."""
     cond = Conditions(lat)
     for a, face in enumerate(("x0", "y0", "z0")):
         cond.roller(face, a)
     for face, p in (("x1", 2.0e5), ("y1", 3.0e5), ("z1", 6.0e5)):
         cond.pressure(face, p)
-    # a tolerance no run reaches, so every run takes STEPS steps
-    return lat, DCMaterial(TABLE1["I"]), 2000.0, EngineSettings(), cond
+    return cond
+
+
+def problem():
+    lat = cubic_box_lattice(N, H, boundary="cells")
+    return lat, DCMaterial(TABLE1["I"]), 2000.0, EngineSettings(), conditions(lat)
 
 
 def main(out: str, mode: str) -> None:
@@ -37,10 +45,14 @@ def main(out: str, mode: str) -> None:
         st = new_state(lat, mat, rho, settings)
         cond.apply(st)
         explicit.scale_masses(st)
-        explicit.relax(st, 1e-30, STEPS, rescale_masses=True)
+        explicit.relax(st, 1e-30, STEPS, rescale_masses=True)  # no early stop
         np.savez(out, u=st.u, stress=st.stress, size=1)
         return
-    run = distributed.local_run(lat, mat, rho, settings, cond)
+    if mode == "box":  # each rank builds its part of the box
+        run = distributed.box_run(N, H, "cells", mat, rho, settings, conditions)
+    else:  # the whole lattice on every rank, then cut
+        run = distributed.local_run(lat, mat, rho, settings, cond)
+    # a tolerance no run reaches, so every run takes STEPS steps
     distributed.relax(run, 1e-30, STEPS)
     u = distributed.gather(run, run.state.u)
     s = distributed.gather(run, run.state.stress)
@@ -49,4 +61,4 @@ def main(out: str, mode: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else "distributed")
+    main(sys.argv[1], sys.argv[2])
