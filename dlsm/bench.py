@@ -104,6 +104,19 @@ def _dc_state(n: int, settings=None, boundary: str = "paper"):
                      EngineSettings())
 
 
+def _bench_conditions(lat):
+    """The bench's loads: rollers on x0, y0, z0, 300/300/400 kPa on x1, y1, z1."""
+    from dlsm.conditions import Conditions
+
+    c = Conditions(lat)
+    for a, face in enumerate(("x0", "y0", "z0")):
+        c.roller(face, a)
+    c.pressure("x1", 300e3)
+    c.pressure("y1", 300e3)
+    c.pressure("z1", 400e3)
+    return c
+
+
 def bench_state(particles: int, settings=None, boundary: str = "paper"):
     """The benched state: a simple-cubic 18-neighbour cube of side round(particles^(1/3)),
     Duncan-Chang rockfill II (``settings``, default DCSettings(): Eq. 10 with nu* 0.42 and the
@@ -111,7 +124,6 @@ def bench_state(particles: int, settings=None, boundary: str = "paper"):
     z1, masses scaled, after 3 loading steps (forces, strains, stresses live); ``boundary``:
     the lattice's (dlsm.lattice.cubic_box_lattice). Refused
     (InputError) when its estimated memory exceeds what is available."""
-    from dlsm.conditions import Conditions
     from dlsm.solvers import explicit as ex
 
     if particles < 8:
@@ -123,13 +135,7 @@ def bench_state(particles: int, settings=None, boundary: str = "paper"):
                          f"{need / 2**30:.3g} GiB, {have / 2**30:.3g} GiB are available; "
                          f"give at most about {int(particles * have / need):.3g} particles")
     st = _dc_state(n, settings, boundary)
-    c = Conditions(st.lattice)
-    for a, face in enumerate(("x0", "y0", "z0")):
-        c.roller(face, a)
-    c.pressure("x1", 300e3)
-    c.pressure("y1", 300e3)
-    c.pressure("z1", 400e3)
-    c.apply(st)
+    _bench_conditions(st.lattice).apply(st)
     ex.scale_masses(st)
     # a non-trivial state: a few steps of loading so that forces, strains and stresses are live
     ex.advance(st, 3)
@@ -161,6 +167,67 @@ def _spring_step_time(st, steps: int) -> float:
         diagnostics.spring_particle_update(nbr_ptr, nbr_idx, nbr_bond, n0, fn, m, 0.1, v, u)
 
     return _median_time(spring_step, steps)
+
+
+def _distributed_run(n: int, settings=None, boundary: str = "paper"):
+    """The bench's state (:func:`bench_state`) distributed: this rank's part of the n^3 cube,
+    built alone (dlsm.solvers.distributed.box_run), masses scaled, after 3 loading steps."""
+    from dlsm.material.duncan_chang import TABLE1, DCSettings
+    from dlsm.material.models import DCMaterial
+    from dlsm.solvers import distributed
+    from dlsm.state import EngineSettings
+
+    run = distributed.box_run((n, n, n), 1.0e-3, boundary,
+                              DCMaterial(TABLE1["II"], settings or DCSettings()), 2000.0,
+                              EngineSettings(), _bench_conditions)
+    distributed.scale_masses(run)
+    distributed.exchange(run)
+    distributed.advance(run, 3)
+    return run
+
+
+def _distributed_step_time(run, steps: int) -> float:
+    """Median wall time of one distributed DC-DLSM step (the slowest rank's; a repeat is
+    check_interval steps with their ghost exchanges)."""
+    from dlsm.solvers import distributed
+
+    chunk = run.state.settings.check_interval
+    t = _median_time(lambda: distributed.advance(run, chunk), steps) / chunk
+    return distributed.allreduce(run.part, t, "max")
+
+
+def distributed_bench(particles: int, steps: int = 5) -> dict:
+    """:func:`bench` over the MPI ranks: the three DC-DLSM steps on the cube distributed by
+    PETSc (each rank builds and steps its part, exchanging ghosts every step), bond updates
+    per second of the whole cube; the central-spring step on each rank's part without exchange
+    (the kernel's own rate), its time the slowest rank's."""
+    from dlsm.material.duncan_chang import DCSettings
+    from dlsm.solvers import distributed
+    from dlsm.springs import NU_PAIR_MAX
+
+    if particles < 8 or steps < 1:
+        raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
+    n = max(2, int(round(particles ** (1.0 / 3.0))))
+    run = _distributed_run(n)
+    t_dc = _distributed_step_time(run, steps)
+    t_sp = distributed.allreduce(run.part, _spring_step_time(run.state, steps), "max")
+    part = run.part
+    del run
+    pair = _distributed_run(n, DCSettings(nu_cap=NU_PAIR_MAX, nu_star=NU_PAIR_MAX))
+    t_pair = _distributed_step_time(pair, steps)
+    del pair
+    node = _distributed_run(n, boundary="cells")
+    t_node = _distributed_step_time(node, steps)
+    del node
+    B = cube_bonds(n)
+    return {
+        "particles": n ** 3, "bonds": B, "threads": int(numba.get_num_threads()),
+        "dc_step_bond_updates_per_s": B / t_dc, "pair_dc_step_bond_updates_per_s": B / t_pair,
+        "spring_step_bond_updates_per_s": B / t_sp, "volumetric_cost": t_dc / t_pair - 1.0,
+        "node_dc_step_bond_updates_per_s": B / t_node, "node_lattice_cost": t_node / t_dc - 1.0,
+        "node_dc_step_s": t_node, "dc_step_s": t_dc, "pair_dc_step_s": t_pair,
+        "spring_step_s": t_sp, "partition": part,
+    }
 
 
 def bench(particles: int, steps: int = 5) -> dict:
@@ -216,8 +283,7 @@ def peak_rss_bytes() -> int:
 
 def rank_figures() -> tuple[int, int, int]:
     """(rank, ranks, the largest peak RSS over the ranks in bytes): one process without an MPI
-    launcher; under mpirun every rank runs the bench on its own copy of the lattice (the engine
-    is not distributed yet), so the peak per rank is what each rank holds."""
+    launcher; under mpirun each rank holds its part of the lattice (:func:`distributed_bench`)."""
     if not _launched_by_mpirun():
         return 0, 1, peak_rss_bytes()
     from mpi4py import MPI
@@ -227,7 +293,8 @@ def rank_figures() -> tuple[int, int, int]:
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    res = bench(int(args.particles), int(args.steps))
+    ranks = rank_figures()[1]
+    res = (bench if ranks == 1 else distributed_bench)(int(args.particles), int(args.steps))
     rank, ranks, rss = rank_figures()
     res["ranks"], res["peak_rss_bytes_per_rank"] = ranks, rss
     if rank != 0:  # rank 0 prints for all

@@ -151,12 +151,40 @@ def _cost_markdown(results: Path, level: str, fig_dir: Path, out: Path) -> list[
     lines += ["", f"Time per step grows as N^{c['step_exponent']:.2f}."]
     for m, s in c.get("solve", {}).items():
         lines.append(f"Patch time to solution ({m}) grows as N^{s['exponent']:.2f}.")
+    lines += _weak_scaling_markdown(c["step"][-1], c.get("threads"))
     src = path.parent / "cost.png"
     if src.is_file():
         dst = fig_dir / "cost.png"
         shutil.copyfile(src, dst)
         lines += ["", f"![cost]({dst.relative_to(out)})"]
     return lines + [""]
+
+
+def _weak_scaling_markdown(largest: dict, threads) -> list[str]:
+    """The distributed explicit step's weak-scaling model (dlsm.solvers.distributed.weak_scaling)
+    from the largest cube's measured step time per particle."""
+    from dlsm.solvers import distributed as d
+
+    per_particle = largest["step_s"] / largest["particles"]
+    lines = ["", "### weak scaling of the distributed explicit step (model)", "",
+             f"Each rank owns a cube of m^3 particles inside the process grid and holds "
+             f"{d.GHOST_LAYERS} ghost layers ((m + {2 * d.GHOST_LAYERS})^3 - m^3 ghosts), "
+             f"receiving {d.WIDTH} doubles per ghost every step in {d.NEIGHBOURS} messages "
+             f"(dlsm.solvers.distributed), and {d.REDUCTIONS_PER_CHECK} allreduces every "
+             "check interval (50 steps). Compute: the measured step above, "
+             f"{per_particle:.3g} s per particle ({largest['particles']} particles, {threads} "
+             f"threads); network: {d.LATENCY_S * 1e6:g} us per message, "
+             f"{d.BANDWIDTH_B_S / 1e9:g} GB/s (commodity 10 Gb/s class, pessimistic).", "",
+             "| ranks | particles / rank | ghosts / rank | halo MB / step | compute (ms) | "
+             "exchange (ms) | reductions (us) | efficiency |", "|---|---|---|---|---|---|---|---|"]
+    for ppr in (100_000, 1_000_000):
+        for ranks in (64, 256, 1024):
+            r = d.weak_scaling(per_particle, ppr, ranks)
+            lines.append(f"| {ranks} | {r['particles_per_rank']} | {r['ghosts_per_rank']} | "
+                         f"{r['halo_bytes_per_step'] / 1e6:.3g} | {r['compute_s'] * 1e3:.4g} | "
+                         f"{r['exchange_s'] * 1e3:.3g} | {r['reduction_s'] * 1e6:.3g} | "
+                         f"{100 * r['efficiency']:.1f} % |")
+    return lines
 
 
 def markdown_to_html(md: str) -> str:

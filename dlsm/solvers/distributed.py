@@ -56,7 +56,8 @@ class Partition:
     da: object
     glob: np.ndarray
     owned: np.ndarray
-    g_off: np.ndarray  # owned local particle -> offset in the global vector's local part
+    send: np.ndarray  # the owned local particles other ranks hold as ghosts (near the box's faces)
+    g_off: np.ndarray  # each of them -> offset in the global vector's local part
     l_off: np.ndarray  # local particle -> offset in the ghosted local vector
     gvec: object
     lvec: object
@@ -97,10 +98,14 @@ def _partition(da, ijk: np.ndarray, glob: np.ndarray, n_global: int) -> Partitio
     (gx0, gx1), (gy0, gy1), (gz0, _) = ghost
     (ox0, ox1), (oy0, oy1), (oz0, _) = own
     l_off = (((ijk[:, 2] - gz0) * (gy1 - gy0) + (ijk[:, 1] - gy0)) * (gx1 - gx0) + (ijk[:, 0] - gx0)) * WIDTH
-    o = ijk[owned]
+    near = np.zeros(glob.size, dtype=bool)  # within GHOST_LAYERS of a face of the owned box
+    for a, (lo, hi) in enumerate(own):
+        near |= (ijk[:, a] < lo + GHOST_LAYERS) | (ijk[:, a] >= hi - GHOST_LAYERS)
+    send = np.nonzero(owned & near)[0].astype(np.int64)
+    o = ijk[send]
     g_off = (((o[:, 2] - oz0) * (oy1 - oy0) + (o[:, 1] - oy0)) * (ox1 - ox0) + (o[:, 0] - ox0)) * WIDTH
-    return Partition(da.getComm(), da, glob, owned, g_off.astype(np.int64), l_off.astype(np.int64),
-                     da.createGlobalVec(), da.createLocalVec(), WIDTH, n_global)
+    return Partition(da.getComm(), da, glob, owned, send, g_off.astype(np.int64),
+                     l_off.astype(np.int64), da.createGlobalVec(), da.createLocalVec(), WIDTH, n_global)
 
 
 def partition(lat: Lattice, comm=None) -> Partition:
@@ -210,28 +215,28 @@ def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_
 
 
 def exchange(run: LocalRun) -> None:
-    """The owners' u, v, k_n, k_s, K_v into every rank's ghost copies (DMDA globalToLocal)."""
+    """The owners' u, v, k_n, k_s, K_v into every rank's ghost copies (DMDA globalToLocal):
+    only the owned particles near the box's faces are written (the others are nobody's ghost)."""
     st, p = run.state, run.part
-    g = p.gvec.getArray()
-    own = np.nonzero(p.owned)[0]
     cols = [st.u, st.v, st.kn_p[:, None], st.ks_p[:, None], st.kv_p[:, None]]
-    packed = np.concatenate([c[own] for c in cols], axis=1)
-    g[p.g_off[:, None] + np.arange(p.width)[None, :]] = packed
-    p.gvec.setArray(g)
+    g = p.gvec.getArray()  # a view of the vector's owned part
+    g[p.g_off[:, None] + np.arange(p.width)[None, :]] = np.concatenate([c[p.send] for c in cols], axis=1)
     p.da.globalToLocal(p.gvec, p.lvec)
-    loc = p.lvec.getArray(readonly=True)[p.l_off[:, None] + np.arange(p.width)[None, :]]
-    ghost = ~p.owned
-    st.u[ghost] = loc[ghost, 0:3]
-    st.v[ghost] = loc[ghost, 3:6]
-    st.kn_p[ghost] = loc[ghost, 6]
-    st.ks_p[ghost] = loc[ghost, 7]
-    st.kv_p[ghost] = loc[ghost, 8]
+    ghost = np.nonzero(~p.owned)[0]
+    loc = p.lvec.getArray(readonly=True)[p.l_off[ghost, None] + np.arange(p.width)[None, :]]
+    st.u[ghost] = loc[:, 0:3]
+    st.v[ghost] = loc[:, 3:6]
+    st.kn_p[ghost] = loc[:, 6]
+    st.ks_p[ghost] = loc[:, 7]
+    st.kv_p[ghost] = loc[:, 8]
 
 
-def _allreduce(p: Partition, value: float, op: str) -> float:
+def allreduce(p: Partition, value: float, op: str) -> float:
+    """``value`` summed ("sum") or the least ("min") or largest ("max") over the ranks."""
     from mpi4py import MPI
 
-    return float(p.comm.tompi4py().allreduce(value, op={"sum": MPI.SUM, "min": MPI.MIN}[op]))
+    ops_ = {"sum": MPI.SUM, "min": MPI.MIN, "max": MPI.MAX}
+    return float(p.comm.tompi4py().allreduce(value, op=ops_[op]))
 
 
 def unbalanced_ratio(run: LocalRun) -> float:
@@ -241,14 +246,25 @@ def unbalanced_ratio(run: LocalRun) -> float:
     num, den = diagnostics.unbalanced_sums(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext, st.force,
                                            st.dof_fixed, st.active & p.owned, st.vscale,
                                            st.volumetric)
-    return ops.ratio_of(_allreduce(p, num, "sum"), _allreduce(p, den, "sum"))
+    return ops.ratio_of(allreduce(p, num, "sum"), allreduce(p, den, "sum"))
 
 
 def scale_masses(run: LocalRun) -> None:
     """Mass scaling (dlsm.solvers.explicit.scale_masses) on each rank, the time step the least
     over the ranks."""
     explicit.scale_masses(run.state)
-    run.state.dt = _allreduce(run.part, run.state.dt, "min")
+    run.state.dt = allreduce(run.part, run.state.dt, "min")
+
+
+def advance(run: LocalRun, n_steps: int, want_stress: bool = True) -> None:
+    """n_steps explicit steps (dlsm.operations.explicit_step on the local lattice), the owners'
+    fields sent to the ghosts after each; the DC tangent every dc_interval steps."""
+    st = run.state
+    interval = st.settings.dc_interval
+    with ops.threads_for(st):
+        for k in range(n_steps):
+            ops.explicit_step(st, st.is_dc and st.steps % interval == 0, want_stress and k == n_steps - 1)
+            exchange(run)
 
 
 def relax(run: LocalRun, tol: float, max_steps: int) -> explicit.RelaxResult:
@@ -256,25 +272,21 @@ def relax(run: LocalRun, tol: float, max_steps: int) -> explicit.RelaxResult:
     with rescale_masses): steps in chunks of check_interval, the owners' fields sent to the
     ghosts after every step, the masses rescaled and the ratio checked after every chunk."""
     st = run.state
-    ci, interval = st.settings.check_interval, st.settings.dc_interval
+    ci = st.settings.check_interval
     scale_masses(run)
     exchange(run)
     steps, ratio = 0, np.inf
-    with ops.threads_for(st):
-        while steps < max_steps:
-            n = min(ci, max_steps - steps)
-            for k in range(n):
-                do_dc = st.is_dc and (st.steps % interval == 0)
-                ops.explicit_step(st, do_dc, k == n - 1)
-                exchange(run)
-            steps += n
-            ratio = unbalanced_ratio(run)
-            if not np.isfinite(ratio):
-                raise FloatingPointError(f"step {st.steps}: unbalanced-force ratio is {ratio}")
-            if ratio < tol:
-                return explicit.RelaxResult(steps, ratio, True, 0)
-            if st.is_dc:
-                scale_masses(run)
+    while steps < max_steps:
+        n = min(ci, max_steps - steps)
+        advance(run, n)
+        steps += n
+        ratio = unbalanced_ratio(run)
+        if not np.isfinite(ratio):
+            raise FloatingPointError(f"step {st.steps}: unbalanced-force ratio is {ratio}")
+        if ratio < tol:
+            return explicit.RelaxResult(steps, ratio, True, 0)
+        if st.is_dc:
+            scale_masses(run)
     return explicit.RelaxResult(steps, ratio, False, 0)
 
 
@@ -290,3 +302,30 @@ def gather(run: LocalRun, values: np.ndarray) -> np.ndarray | None:
     for idx, v in parts:
         out[idx] = v
     return out
+
+
+# the model's network: latency per message (s) and bandwidth (bytes/s) of a commodity cluster
+# interconnect (10-25 Gb/s Ethernet or InfiniBand EDR is faster: the model is pessimistic)
+LATENCY_S = 5.0e-6
+BANDWIDTH_B_S = 1.25e9
+NEIGHBOURS = 26  # a box-stencil DMDA rank inside the process grid
+REDUCTIONS_PER_CHECK = 3  # the ratio's two sums, the time step's minimum
+
+
+def weak_scaling(step_s_per_particle: float, particles_per_rank: int, ranks: int,
+                 check_interval: int = 50) -> dict:
+    """A weak-scaling model of the distributed explicit step: each of ``ranks`` ranks owns a
+    cube of m^3 = ``particles_per_rank`` particles inside the process grid and holds
+    (m + 2 w)^3 - m^3 ghosts (w = GHOST_LAYERS), receiving WIDTH doubles for each per step in
+    NEIGHBOURS messages; every ``check_interval`` steps REDUCTIONS_PER_CHECK allreduces of
+    log2(ranks) latencies. ``step_s_per_particle``: the measured compute time of one step per
+    particle on one rank. Returns the step's parts (s) and the efficiency compute / total."""
+    m = round(particles_per_rank ** (1.0 / 3.0))
+    ghosts = (m + 2 * GHOST_LAYERS) ** 3 - m ** 3
+    compute = step_s_per_particle * m ** 3
+    exchange = NEIGHBOURS * LATENCY_S + ghosts * WIDTH * 8 / BANDWIDTH_B_S
+    reduce = REDUCTIONS_PER_CHECK * LATENCY_S * np.log2(max(ranks, 2)) / check_interval
+    total = compute + exchange + reduce
+    return {"ranks": ranks, "particles_per_rank": m ** 3, "ghosts_per_rank": ghosts,
+            "halo_bytes_per_step": ghosts * WIDTH * 8, "compute_s": compute,
+            "exchange_s": exchange, "reduction_s": reduce, "efficiency": compute / total}
