@@ -175,14 +175,15 @@ def _distributed_run(n: int, settings=None, boundary: str = "paper"):
     from dlsm.material.duncan_chang import TABLE1, DCSettings
     from dlsm.material.models import DCMaterial
     from dlsm.solvers import distributed
+    from dlsm.solvers import explicit as ex
     from dlsm.state import EngineSettings
 
     run = distributed.box_run((n, n, n), 1.0e-3, boundary,
                               DCMaterial(TABLE1["II"], settings or DCSettings()), 2000.0,
                               EngineSettings(), _bench_conditions)
-    distributed.scale_masses(run)
-    distributed.exchange(run)
-    distributed.advance(run, 3)
+    ex.scale_masses(run.state)
+    distributed.exchange(run.state, run.part)
+    ex.advance(run.state, 3)
     return run
 
 
@@ -190,9 +191,10 @@ def _distributed_step_time(run, steps: int) -> float:
     """Median wall time of one distributed DC-DLSM step (the slowest rank's; a repeat is
     check_interval steps with their ghost exchanges)."""
     from dlsm.solvers import distributed
+    from dlsm.solvers import explicit as ex
 
     chunk = run.state.settings.check_interval
-    t = _median_time(lambda: distributed.advance(run, chunk), steps) / chunk
+    t = _median_time(lambda: ex.advance(run.state, chunk), steps) / chunk
     return distributed.allreduce(run.part, t, "max")
 
 

@@ -266,9 +266,11 @@ def min_mass_stiffness_ratio(st: State, moving_only: bool) -> float:
 def unbalanced_ratio(st: State) -> float:
     """sum over free DOFs of |net force| / sum over placed particles of (|f_b|_1 of their bonds
     + |f_ext|_1): 0 at static equilibrium, O(1) far from it (kernels.diagnostics)."""
+    own = st.layout.owned  # a distributed state: its owned particles only, summed over ranks
+    active = st.active if own is None else st.active & own
     num, den = diagnostics.unbalanced_sums(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext, st.force,
-                                           st.dof_fixed, st.active, st.vscale, st.volumetric)
-    return ratio_of(num, den)
+                                           st.dof_fixed, active, st.vscale, st.volumetric)
+    return ratio_of(st.layout.sum(num), st.layout.sum(den))
 
 
 def ratio_of(num: float, den: float) -> float:

@@ -16,6 +16,7 @@ import numpy as np
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN, BOND_INACTIVE
 from dlsm.kernels import step
 from dlsm.errors import InputError
+from dlsm.layout import SERIAL
 from dlsm.lattice import Lattice
 from dlsm.material.duncan_chang import pack, pack_elastic
 from dlsm.material.models import DCMaterial, ElasticMaterial, Material, Zoned, has_dc, top_nu, zones
@@ -174,6 +175,7 @@ class State:
     dt: float = 0.0
     mass_scaling: float = 1.0
     extra: dict = field(default_factory=dict)
+    layout: object = SERIAL  # dlsm.layout: one process, or an MPI rank's part of the lattice
 
     @property
     def fn(self) -> np.ndarray:

@@ -10,7 +10,8 @@ globalToLocal). Why two layers: an owned particle's force needs the bonds to its
 their own neighbours (layer 2). Values the rank computes in the ghost layers themselves are
 not used (an outer ghost lacks some of its bonds). Reductions (the unbalanced-force ratio, the
 time step) run over the owned particles with MPI sums and minima; results are gathered only
-when asked for (:func:`gather`).
+when asked for (:func:`gather`). The serial driver (dlsm.solvers.explicit) does all of it
+through the state's layout (dlsm.layout; here :class:`Ranks`): one driver for both.
 
 Scope of this first layout: a fixed set of loads relaxed from rest (:func:`relax`), with or
 without Duncan-Chang, no placement, no fracture, no displacement controls. A box lattice is
@@ -24,9 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dlsm import operations as ops
 from dlsm.conditions import Conditions, Load
-from dlsm.kernels import diagnostics
 from dlsm.lattice import Lattice, csr_neighbours
 from dlsm.solvers import explicit
 from dlsm.state import EngineSettings, State, new_state
@@ -183,9 +182,30 @@ def sub_conditions(cond: Conditions, lat: Lattice, keep: np.ndarray) -> Conditio
     return out
 
 
+@dataclass(frozen=True)
+class Ranks:
+    """The layout (dlsm.layout) of a rank's part: after every step the owners' fields go to
+    the ghosts; reductions are MPI sums and minima over the ranks."""
+
+    part: Partition
+
+    @property
+    def owned(self) -> np.ndarray:
+        return self.part.owned
+
+    def after_step(self, st: State) -> None:
+        exchange(st, self.part)
+
+    def sum(self, x: float) -> float:
+        return allreduce(self.part, x, "sum")
+
+    def min(self, x: float) -> float:
+        return allreduce(self.part, x, "min")
+
+
 @dataclass
 class LocalRun:
-    """A rank's state on its local lattice, with its partition."""
+    """A rank's state on its local lattice (its layout :class:`Ranks`), with its partition."""
 
     state: State
     part: Partition
@@ -199,6 +219,7 @@ def local_run(lat: Lattice, material, density_kg_m3, settings: EngineSettings,
     sub = sub_lattice(lat, part.glob)
     rho = np.asarray(density_kg_m3, dtype=float)
     st = new_state(sub, material, rho[part.glob] if rho.ndim else float(rho), settings)
+    st.layout = Ranks(part)
     sub_conditions(cond, sub, part.glob).apply(st)
     return LocalRun(st, part)
 
@@ -210,14 +231,14 @@ def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_
     face areas, as on the whole box)."""
     lat, part = box_partition(n, h, boundary, comm)
     st = new_state(lat, material, density_kg_m3, settings)
+    st.layout = Ranks(part)
     conditions(lat).apply(st)
     return LocalRun(st, part)
 
 
-def exchange(run: LocalRun) -> None:
+def exchange(st: State, p: Partition) -> None:
     """The owners' u, v, k_n, k_s, K_v into every rank's ghost copies (DMDA globalToLocal):
     only the owned particles near the box's faces are written (the others are nobody's ghost)."""
-    st, p = run.state, run.part
     cols = [st.u, st.v, st.kn_p[:, None], st.ks_p[:, None], st.kv_p[:, None]]
     g = p.gvec.getArray()  # a view of the vector's owned part
     g[p.g_off[:, None] + np.arange(p.width)[None, :]] = np.concatenate([c[p.send] for c in cols], axis=1)
@@ -239,55 +260,13 @@ def allreduce(p: Partition, value: float, op: str) -> float:
     return float(p.comm.tompi4py().allreduce(value, op=ops_[op]))
 
 
-def unbalanced_ratio(run: LocalRun) -> float:
-    """The unbalanced-force ratio (dlsm.operations.unbalanced_ratio) over all ranks' owned
-    particles."""
-    st, p = run.state, run.part
-    num, den = diagnostics.unbalanced_sums(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext, st.force,
-                                           st.dof_fixed, st.active & p.owned, st.vscale,
-                                           st.volumetric)
-    return ops.ratio_of(allreduce(p, num, "sum"), allreduce(p, den, "sum"))
-
-
-def scale_masses(run: LocalRun) -> None:
-    """Mass scaling (dlsm.solvers.explicit.scale_masses) on each rank, the time step the least
-    over the ranks."""
-    explicit.scale_masses(run.state)
-    run.state.dt = allreduce(run.part, run.state.dt, "min")
-
-
-def advance(run: LocalRun, n_steps: int, want_stress: bool = True) -> None:
-    """n_steps explicit steps (dlsm.operations.explicit_step on the local lattice), the owners'
-    fields sent to the ghosts after each; the DC tangent every dc_interval steps."""
-    st = run.state
-    interval = st.settings.dc_interval
-    with ops.threads_for(st):
-        for k in range(n_steps):
-            ops.explicit_step(st, st.is_dc and st.steps % interval == 0, want_stress and k == n_steps - 1)
-            exchange(run)
-
-
 def relax(run: LocalRun, tol: float, max_steps: int) -> explicit.RelaxResult:
-    """Damped relaxation under the applied loads, mass-scaled (as dlsm.solvers.explicit.relax
-    with rescale_masses): steps in chunks of check_interval, the owners' fields sent to the
-    ghosts after every step, the masses rescaled and the ratio checked after every chunk."""
-    st = run.state
-    ci = st.settings.check_interval
-    scale_masses(run)
-    exchange(run)
-    steps, ratio = 0, np.inf
-    while steps < max_steps:
-        n = min(ci, max_steps - steps)
-        advance(run, n)
-        steps += n
-        ratio = unbalanced_ratio(run)
-        if not np.isfinite(ratio):
-            raise FloatingPointError(f"step {st.steps}: unbalanced-force ratio is {ratio}")
-        if ratio < tol:
-            return explicit.RelaxResult(steps, ratio, True, 0)
-        if st.is_dc:
-            scale_masses(run)
-    return explicit.RelaxResult(steps, ratio, False, 0)
+    """Damped relaxation under the applied loads, mass-scaled: the serial engine's own
+    (dlsm.solvers.explicit.scale_masses and relax), whose steps and reductions go through the
+    state's layout (:class:`Ranks`)."""
+    explicit.scale_masses(run.state)
+    exchange(run.state, run.part)
+    return explicit.relax(run.state, tol, max_steps, rescale_masses=True)
 
 
 def gather(run: LocalRun, values: np.ndarray) -> np.ndarray | None:

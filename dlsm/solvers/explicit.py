@@ -41,8 +41,9 @@ def critical_dt(st: State) -> float:
 
 
 def set_time_step(st: State) -> float:
-    """st.dt = dt_safety * critical_dt (recomputed whenever stiffnesses or masses change)."""
-    st.dt = st.settings.dt_safety * critical_dt(st)
+    """st.dt = dt_safety * critical_dt (recomputed whenever stiffnesses or masses change), the
+    least over the layout's processes."""
+    st.dt = st.layout.min(st.settings.dt_safety * critical_dt(st))
     if not np.isfinite(st.dt):
         st.dt = 1.0
     return st.dt
@@ -169,6 +170,7 @@ def advance(st: State, n_steps: int, want_stress: bool = True, dc: bool = True) 
         for k in range(n_steps):
             do_dc = dc and st.is_dc and (st.steps % interval == 0)
             broken += ops.explicit_step(st, do_dc, want_stress and k == n_steps - 1)
+            st.layout.after_step(st)  # a distributed state: the owners' fields to the ghosts
     return broken
 
 
