@@ -46,6 +46,11 @@ def _median_time(fn, steps: int) -> float:
     return float(np.median(times))
 
 
+def cube_side(particles: int) -> int:
+    """Particles along the side of the bench's cube of about ``particles`` particles (>= 2)."""
+    return max(2, round(particles ** (1.0 / 3.0)))
+
+
 def cube_bonds(n: int) -> int:
     """Bonds of the n^3 simple-cubic 18-neighbour cube: 3 n^2 (n - 1) along the axes and
     6 n (n - 1)^2 along the face diagonals."""
@@ -128,7 +133,7 @@ def bench_state(particles: int, settings=None, boundary: str = "paper"):
 
     if particles < 8:
         raise InputError(f"--particles must be >= 8 (got {particles})")
-    n = max(2, int(round(particles ** (1.0 / 3.0))))
+    n = cube_side(particles)
     need, have = estimated_bytes(n), available_bytes()
     if need > have:
         raise InputError(f"--particles {particles}: the {n}^3 cube needs about "
@@ -209,7 +214,7 @@ def distributed_bench(particles: int, steps: int = 5) -> dict:
 
     if particles < 8 or steps < 1:
         raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
-    n = max(2, int(round(particles ** (1.0 / 3.0))))
+    n = cube_side(particles)
     run = _distributed_run(n)
     t_dc = _distributed_step_time(run, steps)
     t_sp = distributed.allreduce(run.part, _spring_step_time(run.state, steps), "max")
