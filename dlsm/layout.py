@@ -1,6 +1,7 @@
 """Where a state lives: the whole lattice in one process (:data:`SERIAL`), or one MPI rank's
-part of it (dlsm.solvers.distributed.Ranks). The explicit driver calls these hooks after every
-step and for its reductions, so the same driver runs either layout."""
+part of it (dlsm.solvers.distributed.Ranks). The engine calls ``sync`` after every step and
+every tangent update (the owners' particle fields to the other processes' copies) and the
+reductions for its sums and minima, so the same driver runs either layout."""
 
 from __future__ import annotations
 
@@ -15,10 +16,11 @@ class Serial:
 
     owned: np.ndarray | None = None  # None: every particle is this process's
 
-    def after_step(self, st) -> None:
+    def sync(self, st) -> None:
         """Nothing: no other process holds copies of these particles."""
 
-    def sum(self, x: float) -> float:
+    def sum(self, x):
+        """A number or an array, summed over the processes."""
         return x
 
     def min(self, x: float) -> float:

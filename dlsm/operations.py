@@ -168,6 +168,8 @@ def update_stress_and_tangent(st: State, dc: bool) -> None:
     with ``dc`` also E_t, nu_t, k_n, k_s per placed particle (Eqs. 2-10, 12, 20). No motion."""
     particle_pass(st, st.bforce, st.fext, st.force, st.stress, st.surface_stress, st.pvol,
                   st.vscale, do_stress=True, do_dc=dc, do_integrate=False)
+    if dc:
+        st.layout.sync(st)  # a distributed state: the owners' new tangent to the ghosts
 
 
 @dataclass

@@ -30,3 +30,21 @@ def test_two_ranks_follow_the_serial_engine(mpi_answers):
             scale = np.abs(s[key]).max()
             assert scale > 0
             assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, (mode, key)
+
+
+@pytest.mark.mpi
+def test_two_ranks_run_the_quasi_static_driver(mpi_answers):
+    """The serial quasi-static driver (load ramps, a displacement control, the trapezoidal DC
+    scheme, measured sets) on a distributed state: the same steps per increment, the same
+    displacements and stresses, and the measured sets' reactions and mean displacements summed
+    over the ranks, all to round-off (1e-12: only the reductions' summation order differs;
+    measured: identical fields, reactions 2e-16 apart)."""
+    script = HERE / "mpi" / "distributed_answers.py"
+    s = mpi_answers(1, script, "serial-quasi")
+    p = mpi_answers(2, script, "quasi")
+    assert int(p["size"]) == 2
+    assert np.array_equal(p["steps"], s["steps"])
+    for key in ("u", "stress", "reaction", "mean_u"):
+        scale = np.abs(s[key]).max()
+        assert scale > 0
+        assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, key

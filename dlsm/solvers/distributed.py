@@ -13,8 +13,9 @@ time step) run over the owned particles with MPI sums and minima; results are ga
 when asked for (:func:`gather`). The serial driver (dlsm.solvers.explicit) does all of it
 through the state's layout (dlsm.layout; here :class:`Ranks`): one driver for both.
 
-Scope of this first layout: a fixed set of loads relaxed from rest (:func:`relax`), with or
-without Duncan-Chang, no placement, no fracture, no displacement controls. A box lattice is
+Scope of this first layout: the explicit quasi-static driver (dlsm.solvers.explicit: load
+ramps, displacement controls, the Duncan-Chang schemes, measured sets) and the relaxation under
+fixed loads (:func:`relax`); no placement, no fracture, no checkpoints, progress off. A box lattice is
 built by parts (:func:`box_run`: each rank its owned box and ghosts); any other lattice is
 built whole on every rank and then cut (:func:`local_run`).
 """
@@ -170,8 +171,6 @@ def sub_lattice(lat: Lattice, keep: np.ndarray) -> Lattice:
 
 def sub_conditions(cond: Conditions, lat: Lattice, keep: np.ndarray) -> Conditions:
     """``cond`` (on the whole lattice) restricted to the particles ``keep`` of ``lat``."""
-    if cond.controls:
-        raise NotImplementedError("distributed: displacement controls are not distributed yet")
     new = np.full(cond.lattice.n_particles, -1, dtype=np.int64)
     new[keep] = np.arange(keep.size)
     out = Conditions(lat, fixed=cond.fixed[keep].copy(), v_presc=cond.v_presc[keep].copy())
@@ -179,6 +178,8 @@ def sub_conditions(cond: Conditions, lat: Lattice, keep: np.ndarray) -> Conditio
         m = new[ld.idx] >= 0
         out.loads[name] = Load(name, new[ld.idx[m]], ld.value[m], ld.per_mass)
     out.factors = dict(cond.factors)
+    for name, (idx, c) in cond.controls.items():
+        out.controls[name] = (new[idx[new[idx] >= 0]], c)
     return out
 
 
@@ -193,10 +194,15 @@ class Ranks:
     def owned(self) -> np.ndarray:
         return self.part.owned
 
-    def after_step(self, st: State) -> None:
+    def sync(self, st: State) -> None:
         exchange(st, self.part)
 
-    def sum(self, x: float) -> float:
+    def sum(self, x):
+        """A number or an array summed over the ranks."""
+        if np.ndim(x):
+            from mpi4py import MPI
+
+            return self.part.comm.tompi4py().allreduce(np.asarray(x), op=MPI.SUM)
         return allreduce(self.part, x, "sum")
 
     def min(self, x: float) -> float:

@@ -170,7 +170,7 @@ def advance(st: State, n_steps: int, want_stress: bool = True, dc: bool = True) 
         for k in range(n_steps):
             do_dc = dc and st.is_dc and (st.steps % interval == 0)
             broken += ops.explicit_step(st, do_dc, want_stress and k == n_steps - 1)
-            st.layout.after_step(st)  # a distributed state: the owners' fields to the ghosts
+            st.layout.sync(st)  # a distributed state: the owners' fields to the ghosts
     return broken
 
 

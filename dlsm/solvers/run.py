@@ -69,11 +69,15 @@ class History:
         self.broken.append(int(broken))
         self.mass_scaling.append(mass_scaling)
         self.dt.append(dt)
+        own, lay = st.layout.owned, st.layout  # a distributed state: owned rows, summed over ranks
         for name in sets:
             idx = st.lattice.sets[name]
-            self.mean_u.setdefault(name, []).append(st.u[idx].mean(axis=0))
-            self.reaction.setdefault(name, []).append(-st.force[idx].sum(axis=0))
-            self.applied.setdefault(name, []).append(st.fext[idx].sum(axis=0))
+            if own is not None:
+                idx = idx[own[idx]]
+            count = lay.sum(float(idx.size))
+            self.mean_u.setdefault(name, []).append(lay.sum(st.u[idx].sum(axis=0)) / count)
+            self.reaction.setdefault(name, []).append(lay.sum(-st.force[idx].sum(axis=0)))
+            self.applied.setdefault(name, []).append(lay.sum(st.fext[idx].sum(axis=0)))
 
     def extend(self, other: "History") -> None:
         """Append another run's increments (a run continued by a second solve)."""

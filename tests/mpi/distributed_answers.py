@@ -3,7 +3,8 @@ tests/test_distributed_mpi.py: a Duncan-Chang cube on the node lattice under rol
 unequal face pressures, relaxed a fixed number of steps (no early stop: the comparison is of
 one trajectory), displacement and stress gathered on rank 0. The second argument: ``serial``
 (the serial engine's own relaxation, dlsm.solvers.explicit.relax), ``cut`` (the whole lattice
-on every rank, cut to its part) or ``box`` (each rank builds its part)."""
+on every rank, cut to its part) or ``box`` (each rank builds its part); ``serial-quasi`` and
+``quasi``: the quasi-static driver's increments, whole and distributed."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1
 from dlsm.material.models import DCMaterial
 from dlsm.solvers import distributed, explicit
+from dlsm.solvers.run import Increment
 from dlsm.state import EngineSettings, new_state
 
 STEPS = 1500  # 30 chunks of 50: the DC tangent and the masses rescaled 30 times
@@ -39,8 +41,45 @@ def problem():
     return lat, DCMaterial(TABLE1["I"]), 2000.0, EngineSettings(), conditions(lat)
 
 
+def shear_increments():
+    """The pressures ramped up in 3 increments with z1 held by its displacement control, then 4
+    increments moving z1 in with the lateral pressures held."""
+    incs = [Increment(factors={f"pressure:{f}": j / 3 for f in ("x1", "y1", "z1")}) for j in (1, 2, 3)]
+    incs += [Increment(factors={"pressure:z1": 0.0}, displacements_m={"axial": -1e-5 * k})
+             for k in range(1, 5)]
+    return incs
+
+
+def quasi_static(st, cond):
+    """The explicit quasi-static driver (trapezoidal DC scheme: two phases per increment, the
+    tangent updated between them) on a state, whole or a part, with measured sets."""
+    for name in list(cond.factors):
+        cond.factors[name] = 0.0
+    cond.displacement_control("axial", "z1", 2)
+    qs = explicit.QuasiStaticSettings(tol=1e-4, max_steps=6000, ramp_steps=100)
+    return explicit.quasi_static(st, cond, shear_increments(), qs, measure_sets=["z1", "x1"],
+                                 progress=False)
+
+
 def main(out: str, mode: str) -> None:
     lat, mat, rho, settings, cond = problem()
+    if mode == "serial-quasi":
+        st = new_state(lat, mat, rho, settings)
+        h = quasi_static(st, cond)
+        np.savez(out, u=st.u, stress=st.stress, reaction=np.array(h.reaction["z1"]),
+                 mean_u=np.array(h.mean_u["x1"]), steps=np.array(h.steps), size=1)
+        return
+    if mode == "quasi":
+        run = distributed.local_run(lat, mat, rho, settings, Conditions(lat))
+        local = distributed.sub_conditions(cond, run.state.lattice, run.part.glob)
+        h = quasi_static(run.state, local)
+        u = distributed.gather(run, run.state.u)
+        s = distributed.gather(run, run.state.stress)
+        if run.part.rank == 0:
+            np.savez(out, u=u, stress=s, reaction=np.array(h.reaction["z1"]),
+                     mean_u=np.array(h.mean_u["x1"]), steps=np.array(h.steps), size=run.part.size,
+                     local=run.state.n_particles)
+        return
     if mode == "serial":
         st = new_state(lat, mat, rho, settings)
         cond.apply(st)
