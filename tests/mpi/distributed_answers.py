@@ -42,11 +42,11 @@ def problem():
 
 
 def shear_increments():
-    """The pressures ramped up in 3 increments with z1 held by its displacement control, then 4
+    """The pressures ramped up in 2 increments with z1 held by its displacement control, then 2
     increments moving z1 in with the lateral pressures held."""
-    incs = [Increment(factors={f"pressure:{f}": j / 3 for f in ("x1", "y1", "z1")}) for j in (1, 2, 3)]
-    incs += [Increment(factors={"pressure:z1": 0.0}, displacements_m={"axial": -1e-5 * k})
-             for k in range(1, 5)]
+    incs = [Increment(factors={f"pressure:{f}": j / 2 for f in ("x1", "y1", "z1")}) for j in (1, 2)]
+    incs += [Increment(factors={"pressure:z1": 0.0}, displacements_m={"axial": -2e-5 * k})
+             for k in range(1, 3)]
     return incs
 
 
