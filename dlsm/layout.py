@@ -15,6 +15,7 @@ class Serial:
     """One process holds every particle: nothing to exchange, reductions are the values."""
 
     owned: np.ndarray | None = None  # None: every particle is this process's
+    root: bool = True  # the process that reports (progress bar, warnings)
 
     def sync(self, st) -> None:
         """Nothing: no other process holds copies of these particles."""

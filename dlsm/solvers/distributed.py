@@ -194,6 +194,11 @@ class Ranks:
     def owned(self) -> np.ndarray:
         return self.part.owned
 
+    @property
+    def root(self) -> bool:
+        """Rank 0 reports (progress bar, warnings) for all."""
+        return self.part.rank == 0
+
     def sync(self, st: State) -> None:
         exchange(st, self.part)
 

@@ -317,7 +317,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
     heun = st.is_dc and settings.dc_scheme == "trapezoidal"
     step_dc = settings.dc_scheme == "step"
 
-    bar = Progress(len(increments), "dlsm quasi-static", enabled=progress)
+    bar = Progress(len(increments), "dlsm quasi-static", enabled=progress and st.layout.root)
     with Interrupts(checkpoint_path is not None) as intr:
         for k in range(start_k, len(increments)):
             incr = increments[k]
@@ -375,7 +375,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
             hist.append(st, cond, sets, label=incr.label or f"increment {k + 1}", steps=done,
                         ratio=res.ratio, converged=res.converged, broken=done_broken,
                         mass_scaling=ms, dt=st.dt)
-            if not res.converged and settings.warn_at_cap:
+            if not res.converged and settings.warn_at_cap and st.layout.root:
                 bar.close()
                 sys.stderr.write(f"dlsm: warning: {hist.label[-1]} stopped at the step cap "
                                  f"({done} steps) with unbalanced-force ratio {res.ratio:.2e} "
