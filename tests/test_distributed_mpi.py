@@ -48,3 +48,22 @@ def test_two_ranks_run_the_quasi_static_driver(mpi_answers):
         scale = np.abs(s[key]).max()
         assert scale > 0
         assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, key
+
+
+@pytest.mark.mpi
+def test_two_ranks_break_the_same_bonds(mpi_answers):
+    """A bar pulled apart (fracture on, a weakened plane in the second rank's ghost layers):
+    the same bonds break in the same increments (counted once over the ranks, by the owner of
+    each bond's first particle) and the displacements and reactions are the serial run's to
+    round-off. Every rank decides a bond's breakage from the displacements of its two ends
+    (Eq. 11), which it holds from their owners: no bond state is exchanged."""
+    script = HERE / "mpi" / "distributed_answers.py"
+    s = mpi_answers(1, script, "serial-fracture")
+    p = mpi_answers(2, script, "fracture")
+    assert int(p["size"]) == 2
+    assert s["broken"].sum() > 0 and np.array_equal(p["broken"], s["broken"])
+    rx = s["reaction"][:, 0]
+    assert rx[int(np.argmax(rx)) + 1] < 0.5 * rx.max()  # the crack through: the force drops
+    for key in ("u", "reaction"):
+        scale = np.abs(s[key]).max()
+        assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, key

@@ -14,8 +14,8 @@ when asked for (:func:`gather`). The serial driver (dlsm.solvers.explicit) does 
 through the state's layout (dlsm.layout; here :class:`Ranks`): one driver for both.
 
 Scope of this first layout: the explicit quasi-static driver (dlsm.solvers.explicit: load
-ramps, displacement controls, the Duncan-Chang schemes, measured sets) and the relaxation under
-fixed loads (:func:`relax`); no placement, no fracture, no checkpoints, progress off. A box lattice is
+ramps, displacement controls, the Duncan-Chang schemes, measured sets, fracture) and the
+relaxation under fixed loads (:func:`relax`); no placement, no checkpoints. A box lattice is
 built by parts (:func:`box_run`: each rank its owned box and ghosts); any other lattice is
 built whole on every rank and then cut (:func:`local_run`).
 """
@@ -76,13 +76,13 @@ class Partition:
 WIDTH = 9  # the DMDA's dof: u (3), v (3), kn_p, ks_p, kv_p (EXCHANGED)
 
 
-def grid_partition(dims: tuple[int, int, int], comm=None):
-    """The DMDA over a grid of ``dims`` nodes (box stencil, GHOST_LAYERS wide) on ``comm``
-    (default PETSc.COMM_WORLD): PETSc chooses each rank's box."""
+def grid_partition(dims: tuple[int, int, int], comm=None, width: int = WIDTH):
+    """The DMDA over a grid of ``dims`` nodes (box stencil, GHOST_LAYERS wide, ``width``
+    values per node) on ``comm`` (default PETSc.COMM_WORLD): PETSc chooses each rank's box."""
     from petsc4py import PETSc
 
     comm = PETSc.COMM_WORLD if comm is None else comm
-    return PETSc.DMDA().create(dim=3, dof=WIDTH, sizes=tuple(int(d) for d in dims),
+    return PETSc.DMDA().create(dim=3, dof=width, sizes=tuple(int(d) for d in dims),
                                stencil_width=GHOST_LAYERS, stencil_type=PETSc.DMDA.StencilType.BOX,
                                comm=comm)
 
@@ -97,15 +97,16 @@ def _partition(da, ijk: np.ndarray, glob: np.ndarray, n_global: int) -> Partitio
     # PETSc's layout: dof fastest, then x (i), y (j), z (k)
     (gx0, gx1), (gy0, gy1), (gz0, _) = ghost
     (ox0, ox1), (oy0, oy1), (oz0, _) = own
-    l_off = (((ijk[:, 2] - gz0) * (gy1 - gy0) + (ijk[:, 1] - gy0)) * (gx1 - gx0) + (ijk[:, 0] - gx0)) * WIDTH
+    width = da.getDof()
+    l_off = (((ijk[:, 2] - gz0) * (gy1 - gy0) + (ijk[:, 1] - gy0)) * (gx1 - gx0) + (ijk[:, 0] - gx0)) * width
     near = np.zeros(glob.size, dtype=bool)  # within GHOST_LAYERS of a face of the owned box
     for a, (lo, hi) in enumerate(own):
         near |= (ijk[:, a] < lo + GHOST_LAYERS) | (ijk[:, a] >= hi - GHOST_LAYERS)
     send = np.nonzero(owned & near)[0].astype(np.int64)
     o = ijk[send]
-    g_off = (((o[:, 2] - oz0) * (oy1 - oy0) + (o[:, 1] - oy0)) * (ox1 - ox0) + (o[:, 0] - ox0)) * WIDTH
+    g_off = (((o[:, 2] - oz0) * (oy1 - oy0) + (o[:, 1] - oy0)) * (ox1 - ox0) + (o[:, 0] - ox0)) * width
     return Partition(da.getComm(), da, glob, owned, send, g_off.astype(np.int64),
-                     l_off.astype(np.int64), da.createGlobalVec(), da.createLocalVec(), WIDTH, n_global)
+                     l_off.astype(np.int64), da.createGlobalVec(), da.createLocalVec(), width, n_global)
 
 
 def partition(lat: Lattice, comm=None) -> Partition:
@@ -213,6 +214,13 @@ class Ranks:
     def min(self, x: float) -> float:
         return allreduce(self.part, x, "min")
 
+    def broken_bonds(self, st: State) -> int:
+        """Broken bonds over the ranks, each counted by the owner of its bond_i."""
+        from dlsm.bonds import BOND_BROKEN
+
+        mine = np.count_nonzero((st.bond_state == BOND_BROKEN) & self.part.owned[st.bond_i])
+        return int(self.sum(float(mine)))
+
 
 @dataclass
 class LocalRun:
@@ -249,7 +257,9 @@ def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_
 
 def exchange(st: State, p: Partition) -> None:
     """The owners' u, v, k_n, k_s, K_v into every rank's ghost copies (DMDA globalToLocal):
-    only the owned particles near the box's faces are written (the others are nobody's ghost)."""
+    only the owned particles near the box's faces are written (the others are nobody's ghost).
+    Bond states need no exchange: a bond breaks on its u_n (Eq. 11), from the displacements of
+    its two ends, which every rank holding the bond has from its owners."""
     cols = [st.u, st.v, st.kn_p[:, None], st.ks_p[:, None], st.kv_p[:, None]]
     g = p.gvec.getArray()  # a view of the vector's owned part
     g[p.g_off[:, None] + np.arange(p.width)[None, :]] = np.concatenate([c[p.send] for c in cols], axis=1)

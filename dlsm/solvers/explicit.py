@@ -164,14 +164,15 @@ def advance(st: State, n_steps: int, want_stress: bool = True, dc: bool = True) 
     move (see :func:`check_time_step`): a step past it grows without bound."""
     if n_steps > 0:
         check_time_step(st)
-    broken = 0
     interval = st.settings.dc_interval
+    frac = st.settings.fracture  # bonds broken, counted once over a distributed state's ranks
+    before = st.layout.broken_bonds(st) if frac else 0
     with ops.threads_for(st):
         for k in range(n_steps):
             do_dc = dc and st.is_dc and (st.steps % interval == 0)
-            broken += ops.explicit_step(st, do_dc, want_stress and k == n_steps - 1)
+            ops.explicit_step(st, do_dc, want_stress and k == n_steps - 1)
             st.layout.sync(st)  # a distributed state: the owners' fields to the ghosts
-    return broken
+    return st.layout.broken_bonds(st) - before if frac else 0
 
 
 def total_energy(st: State) -> float:

@@ -4,7 +4,8 @@ unequal face pressures, relaxed a fixed number of steps (no early stop: the comp
 one trajectory), displacement and stress gathered on rank 0. The second argument: ``serial``
 (the serial engine's own relaxation, dlsm.solvers.explicit.relax), ``cut`` (the whole lattice
 on every rank, cut to its part) or ``box`` (each rank builds its part); ``serial-quasi`` and
-``quasi``: the quasi-static driver's increments, whole and distributed."""
+``quasi``: the quasi-static driver's increments, whole and distributed; ``serial-fracture``
+and ``fracture``: a bar pulled apart, bonds breaking."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import numpy as np
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1
-from dlsm.material.models import DCMaterial
+from dlsm.material.models import DCMaterial, ElasticMaterial
 from dlsm.solvers import distributed, explicit
 from dlsm.solvers.run import Increment
 from dlsm.state import EngineSettings, new_state
@@ -61,7 +62,54 @@ def quasi_static(st, cond):
                                  progress=False)
 
 
+def pulled_bar(lat):
+    """A linear-elastic bar (x long) on rollers at x0, y0, z0, x1 under displacement control."""
+    cond = Conditions(lat)
+    for a, face in enumerate(("x0", "y0", "z0")):
+        cond.roller(face, a)
+    cond.displacement_control("pull", "x1", 0)
+    return cond
+
+
+BAR, BAR_H = (14, 5, 6), 0.0025
+
+
+def weaken(st) -> None:
+    """u_n* halved for the bonds across x = 5.5 h next to y = 0: the crack starts there, at the
+    bottom (the bar then bends open), between the two ghost layers of the second rank (PETSc
+    splits the bar's 14 nodes along x into 7 + 7), and runs through the section."""
+    mid = 0.5 * (st.lattice.x0[st.bond_i] + st.lattice.x0[st.bond_j]) / BAR_H
+    st.un_star[(np.abs(mid[:, 0] - 5.5) < 0.01) & (mid[:, 1] < 1.01)] *= 0.5
+
+
+def fracture(st, cond):
+    """The bar pulled in 8 increments to 1.5 times the strain at which a bond along x breaks
+    (u_n* / h), the weakened plane first (:func:`weaken`)."""
+    weaken(st)
+    L = (BAR[0] - 1) * BAR_H
+    u_max = 1.5 * st.settings.un_star_m / BAR_H * L
+    incs = [Increment(displacements_m={"pull": u_max * k / 8}) for k in range(1, 9)]
+    qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=3000, ramp_steps=100)
+    return explicit.quasi_static(st, cond, incs, qs, measure_sets=["x1"], progress=False)
+
+
 def main(out: str, mode: str) -> None:
+    if mode in ("serial-fracture", "fracture"):
+        mat, settings = ElasticMaterial(30.0e9, 0.2), EngineSettings(fracture=True, un_star_m=2.0e-6)
+        if mode == "serial-fracture":
+            lat = cubic_box_lattice(BAR, BAR_H, boundary="cells")
+            st = new_state(lat, mat, 2500.0, settings)
+            h = fracture(st, pulled_bar(lat))
+            np.savez(out, u=st.u, broken=np.array(h.broken), reaction=np.array(h.reaction["x1"]),
+                     size=1)
+            return
+        run = distributed.box_run(BAR, BAR_H, "cells", mat, 2500.0, settings, lambda lat: Conditions(lat))
+        h = fracture(run.state, pulled_bar(run.state.lattice))
+        u = distributed.gather(run, run.state.u)
+        if run.part.rank == 0:
+            np.savez(out, u=u, broken=np.array(h.broken), reaction=np.array(h.reaction["x1"]),
+                     size=run.part.size, local=run.state.n_particles)
+        return
     lat, mat, rho, settings, cond = problem()
     if mode == "serial-quasi":
         st = new_state(lat, mat, rho, settings)
