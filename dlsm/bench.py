@@ -192,49 +192,64 @@ def _distributed_run(n: int, settings=None, boundary: str = "paper"):
     return run
 
 
-def _distributed_step_time(run, steps: int) -> float:
-    """Median wall time of one distributed DC-DLSM step (the slowest rank's; a repeat is
-    check_interval steps with their ghost exchanges)."""
-    from dlsm.solvers import distributed
+def _distributed_step_time(st, steps: int) -> float:
+    """Median wall time of one distributed DC-DLSM step of a rank's state (the slowest rank's;
+    a repeat is check_interval steps with their ghost exchanges)."""
     from dlsm.solvers import explicit as ex
 
-    chunk = run.state.settings.check_interval
-    t = _median_time(lambda: ex.advance(run.state, chunk), steps) / chunk
-    return distributed.allreduce(run.part, t, "max")
+    chunk = st.settings.check_interval
+    t = _median_time(lambda: ex.advance(st, chunk), steps) / chunk
+    return st.layout.max(t)
 
 
-def distributed_bench(particles: int, steps: int = 5) -> dict:
-    """:func:`bench` over the MPI ranks: the three DC-DLSM steps on the cube distributed by
-    PETSc (each rank builds and steps its part, exchanging ghosts every step), bond updates
-    per second of the whole cube; the central-spring step on each rank's part without exchange
-    (the kernel's own rate), its time the slowest rank's."""
+def _timed(make, step_time, steps: int) -> tuple[float, float, float, float]:
+    """(DC-DLSM, central-spring, pair-springs-only DC-DLSM, node-lattice DC-DLSM) step times
+    (s) of the states ``make(settings, boundary)`` builds, one at a time."""
     from dlsm.material.duncan_chang import DCSettings
-    from dlsm.solvers import distributed
     from dlsm.springs import NU_PAIR_MAX
 
-    if particles < 8 or steps < 1:
-        raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
-    n = cube_side(particles)
-    run = _distributed_run(n)
-    t_dc = _distributed_step_time(run, steps)
-    t_sp = distributed.allreduce(run.part, _spring_step_time(run.state, steps), "max")
-    part = run.part
-    del run
-    pair = _distributed_run(n, DCSettings(nu_cap=NU_PAIR_MAX, nu_star=NU_PAIR_MAX))
-    t_pair = _distributed_step_time(pair, steps)
+    st = make(None, "paper")
+    t_dc, t_sp = step_time(st, steps), _spring_step_time(st, steps)
+    del st
+    pair = make(DCSettings(nu_cap=NU_PAIR_MAX, nu_star=NU_PAIR_MAX), "paper")
+    t_pair = step_time(pair, steps)
     del pair
-    node = _distributed_run(n, boundary="cells")
-    t_node = _distributed_step_time(node, steps)
-    del node
+    node = make(None, "cells")
+    t_node = step_time(node, steps)
+    return t_dc, t_sp, t_pair, t_node
+
+
+def _figures(n: int, t: tuple[float, float, float, float]) -> dict:
+    """The bench's figures for the n^3 cube from :func:`_timed`'s times."""
+    t_dc, t_sp, t_pair, t_node = t
     B = cube_bonds(n)
     return {
         "particles": n ** 3, "bonds": B, "threads": int(numba.get_num_threads()),
         "dc_step_bond_updates_per_s": B / t_dc, "pair_dc_step_bond_updates_per_s": B / t_pair,
         "spring_step_bond_updates_per_s": B / t_sp, "volumetric_cost": t_dc / t_pair - 1.0,
         "node_dc_step_bond_updates_per_s": B / t_node, "node_lattice_cost": t_node / t_dc - 1.0,
-        "node_dc_step_s": t_node, "dc_step_s": t_dc, "pair_dc_step_s": t_pair,
-        "spring_step_s": t_sp, "partition": part,
+        "node_dc_step_s": t_node, "dc_step_s": t_dc, "pair_dc_step_s": t_pair, "spring_step_s": t_sp,
     }
+
+
+def _check(particles: int, steps: int) -> None:
+    if particles < 8 or steps < 1:
+        raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
+
+
+def distributed_bench(particles: int, steps: int = 5) -> dict:
+    """:func:`bench` over the MPI ranks: the three DC-DLSM steps on the cube distributed by
+    PETSc (each rank builds and steps its part, exchanging ghosts every step), bond updates
+    per second of the whole cube, each step's time the slowest rank's; the central-spring step
+    on each rank's part without exchange (the kernel's own rate)."""
+    _check(particles, steps)
+    n = cube_side(particles)
+    t = _timed(lambda settings, boundary: _distributed_run(n, settings, boundary).state,
+               _distributed_step_time, steps)
+    from mpi4py import MPI
+
+    t_sp = MPI.COMM_WORLD.allreduce(t[1], op=MPI.MAX)  # the slowest rank's
+    return _figures(n, (t[0], t_sp, t[2], t[3]))
 
 
 def bench(particles: int, steps: int = 5) -> dict:
@@ -242,38 +257,10 @@ def bench(particles: int, steps: int = 5) -> dict:
     on the same cube: DC-DLSM with the volumetric term (the default material), DC-DLSM with
     nu capped at 1/4 (no volumetric term: the pair springs alone), DC-DLSM on the node lattice,
     central springs."""
-    from dlsm.material.duncan_chang import DCSettings
-    from dlsm.springs import NU_PAIR_MAX
-
-    if particles < 8 or steps < 1:
-        raise InputError(f"--particles must be >= 8 and --steps >= 1 (got {particles}, {steps})")
-    st = bench_state(particles)
-    lat = st.lattice
-    t_dc = _dc_step_time(st, steps)
-    t_sp = _spring_step_time(st, steps)
-    del st
-    pair = bench_state(particles, DCSettings(nu_cap=NU_PAIR_MAX, nu_star=NU_PAIR_MAX))
-    t_pair = _dc_step_time(pair, steps)
-    del pair
-    node = bench_state(particles, boundary="cells")
-    t_node = _dc_step_time(node, steps)
-    del node
-    B = lat.n_bonds
-    return {
-        "particles": lat.n_particles,
-        "bonds": B,
-        "threads": int(numba.get_num_threads()),
-        "dc_step_bond_updates_per_s": B / t_dc,
-        "pair_dc_step_bond_updates_per_s": B / t_pair,
-        "spring_step_bond_updates_per_s": B / t_sp,
-        "volumetric_cost": t_dc / t_pair - 1.0,
-        "node_dc_step_bond_updates_per_s": B / t_node,
-        "node_lattice_cost": t_node / t_dc - 1.0,
-        "node_dc_step_s": t_node,
-        "dc_step_s": t_dc,
-        "pair_dc_step_s": t_pair,
-        "spring_step_s": t_sp,
-    }
+    _check(particles, steps)
+    return _figures(cube_side(particles),
+                    _timed(lambda settings, boundary: bench_state(particles, settings, boundary),
+                           _dc_step_time, steps))
 
 
 def _launched_by_mpirun() -> bool:

@@ -27,6 +27,9 @@ class Serial:
     def min(self, x: float) -> float:
         return x
 
+    def max(self, x: float) -> float:
+        return x
+
     def broken_bonds(self, st) -> int:
         """How many bonds are broken (each counted once over the processes)."""
         return st.n_broken()

@@ -214,6 +214,9 @@ class Ranks:
     def min(self, x: float) -> float:
         return allreduce(self.part, x, "min")
 
+    def max(self, x: float) -> float:
+        return allreduce(self.part, x, "max")
+
     def broken_bonds(self, st: State) -> int:
         """Broken bonds over the ranks, each counted by the owner of its bond_i."""
         from dlsm.bonds import BOND_BROKEN
