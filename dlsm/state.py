@@ -414,13 +414,15 @@ def reference_modulus_pa(m: ElasticMaterial | DCMaterial) -> float:
 
 
 def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.ndarray,
-              settings: EngineSettings = EngineSettings(), active: np.ndarray | None = None) -> State:
+              settings: EngineSettings = EngineSettings(), active: np.ndarray | None = None,
+              alpha3d: float | None = None) -> State:
     """A state at rest (u = v = 0, no forces) on ``lattice``.
 
     material: one material, or :class:`dlsm.material.models.Zoned` (one per region).
     density_kg_m3: a number or (N,) per particle; mass of particle i = density_i * V'_i.
     active: (N,) bool, particles placed at the start (default all); bonds to unplaced particles
-    wait (staged construction)."""
+    wait (staged construction). alpha3d: the alpha_3D of Eq. 13 (1/m), default the lattice's
+    (EngineSettings.alpha_mode); a rank's part of a distributed lattice takes the whole's."""
     N = lattice.n_particles
     B = lattice.n_bonds
     rho = np.broadcast_to(np.asarray(density_kg_m3, dtype=float), (N,))
@@ -437,7 +439,10 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.nd
     bj = np.ascontiguousarray(lattice.bond_j, dtype=idx_t)
     act = np.ones(N, dtype=np.bool_) if active is None else np.asarray(active, dtype=np.bool_).copy()
     bstate = np.where(act[bi] & act[bj], BOND_ACTIVE, BOND_INACTIVE).astype(np.int8)
-    alpha = bulk_alpha3d(lattice) if settings.alpha_mode == "bulk" else float(lattice.alpha3d)
+    if alpha3d is not None:
+        alpha = float(alpha3d)
+    else:
+        alpha = bulk_alpha3d(lattice) if settings.alpha_mode == "bulk" else float(lattice.alpha3d)
     mass = rho * np.asarray(lattice.volume, dtype=float)
     E = np.zeros(N)
     nu = np.zeros(N)
@@ -467,13 +472,15 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.nd
     st = State(
         lattice=lattice, material=material, settings=settings, packed=packed, zone=zone,
         u=np.zeros((N, 3)), v=np.zeros((N, 3)), force=np.zeros((N, 3)), fext=np.zeros((N, 3)),
-        mass=mass, m_inert=mass.copy(), volume=np.ascontiguousarray(lattice.volume, dtype=float),
+        mass=mass, m_inert=mass.copy(), volume=np.array(lattice.volume, dtype=float),
         strain=np.zeros((N, 6)), stress=np.zeros((N, 6)), E_t=E, nu_t=nu, kn_p=kn_p, ks_p=ks_p,
         kv_p=kv_p, pvol=np.zeros(N), cell_p=np.zeros(lattice.cells.shape[0]), vscale=np.zeros(N),
         dc_flags=np.zeros(N, dtype=np.int32), active=act, ainv=np.zeros((N, 6)),
         dof_fixed=np.zeros((N, 3), dtype=np.bool_), v_presc=np.zeros((N, 3)),
         bgeo=np.ascontiguousarray(np.column_stack([lattice.n0, lattice.l0]), dtype=float),
-        bond_w=np.ascontiguousarray(lattice.bond_weight, dtype=float),
+        # volume and bond_w are the state's own copies: staged placement changes them, never
+        # the lattice (which other states may share)
+        bond_w=np.array(lattice.bond_weight, dtype=float),
         bforce=np.zeros((B, 4)), cgeo=np.zeros((2 * B, 4)), bond_state=bstate, un_ref=np.zeros(B),
         un_star=un_star, just_broken=np.zeros(B, dtype=np.uint8),
         nbr_ptr=np.ascontiguousarray(lattice.nbr_ptr, dtype=np.int64),

@@ -14,8 +14,8 @@ when asked for (:func:`gather`). The serial driver (dlsm.solvers.explicit) does 
 through the state's layout (dlsm.layout; here :class:`Ranks`): one driver for both.
 
 Scope of this first layout: the explicit quasi-static driver (dlsm.solvers.explicit: load
-ramps, displacement controls, the Duncan-Chang schemes, measured sets, fracture) and the
-relaxation under fixed loads (:func:`relax`); no placement, no checkpoints. A box lattice is
+ramps, displacement controls, the Duncan-Chang schemes, measured sets, fracture, staged
+placement) and the relaxation under fixed loads (:func:`relax`); no checkpoints yet. A box lattice is
 built by parts (:func:`box_run`: each rank its owned box and ghosts); any other lattice is
 built whole on every rank and then cut (:func:`local_run`).
 """
@@ -29,7 +29,7 @@ import numpy as np
 from dlsm.conditions import Conditions, Load
 from dlsm.lattice import Lattice, csr_neighbours
 from dlsm.solvers import explicit
-from dlsm.state import EngineSettings, State, new_state
+from dlsm.state import EngineSettings, State, bulk_alpha3d, new_state
 
 GHOST_LAYERS = 2  # see the module docstring
 # what the owners send to the ghosts after every step: u, v and the particle spring constants
@@ -76,15 +76,21 @@ class Partition:
 WIDTH = 9  # the DMDA's dof: u (3), v (3), kn_p, ks_p, kv_p (EXCHANGED)
 
 
-def grid_partition(dims: tuple[int, int, int], comm=None, width: int = WIDTH):
+def grid_partition(dims: tuple[int, int, int], comm=None, width: int = WIDTH,
+                   plane_axis: int | None = None):
     """The DMDA over a grid of ``dims`` nodes (box stencil, GHOST_LAYERS wide, ``width``
-    values per node) on ``comm`` (default PETSc.COMM_WORLD): PETSc chooses each rank's box."""
+    values per node) on ``comm`` (default PETSc.COMM_WORLD): PETSc chooses each rank's box. A
+    plane slice (``plane_axis``, bonds wrapped around it) is not split along that axis, so
+    every rank holds whole columns and the wrapped bonds stay within it."""
     from petsc4py import PETSc
 
     comm = PETSc.COMM_WORLD if comm is None else comm
+    procs = [PETSc.DECIDE] * 3
+    if plane_axis is not None:
+        procs[plane_axis] = 1
     return PETSc.DMDA().create(dim=3, dof=width, sizes=tuple(int(d) for d in dims),
-                               stencil_width=GHOST_LAYERS, stencil_type=PETSc.DMDA.StencilType.BOX,
-                               comm=comm)
+                               proc_sizes=tuple(procs), stencil_width=GHOST_LAYERS,
+                               stencil_type=PETSc.DMDA.StencilType.BOX, comm=comm)
 
 
 def _partition(da, ijk: np.ndarray, glob: np.ndarray, n_global: int) -> Partition:
@@ -113,7 +119,7 @@ def partition(lat: Lattice, comm=None) -> Partition:
     """The DMDA partition of the whole lattice ``lat``'s grid (every rank holds ``lat``): this
     rank's particles are those in its ghosted box."""
     ijk, dims = grid_index(lat)
-    da = grid_partition(dims, comm)
+    da = grid_partition(dims, comm, plane_axis=lat.plane_axis)
     inside = np.ones(lat.n_particles, dtype=bool)
     for a, (lo, hi) in enumerate(da.getGhostRanges()):
         inside &= (ijk[:, a] >= lo) & (ijk[:, a] < hi)
@@ -233,14 +239,22 @@ class LocalRun:
     part: Partition
 
 
+def whole_alpha3d(lat: Lattice, settings: EngineSettings) -> float:
+    """The alpha_3D (Eq. 13) a serial state on the whole lattice ``lat`` would use."""
+    return bulk_alpha3d(lat) if settings.alpha_mode == "bulk" else float(lat.alpha3d)
+
+
 def local_run(lat: Lattice, material, density_kg_m3, settings: EngineSettings,
-              cond: Conditions, comm=None) -> LocalRun:
+              cond: Conditions, comm=None, active: np.ndarray | None = None) -> LocalRun:
     """Partition ``lat`` (held whole), build this rank's state on its local lattice (the same
-    material, density and settings as a serial run) and apply its share of ``cond``."""
+    material, density, settings and placed particles ``active`` as a serial run) and apply its
+    share of ``cond``."""
     part = partition(lat, comm)
     sub = sub_lattice(lat, part.glob)
     rho = np.asarray(density_kg_m3, dtype=float)
-    st = new_state(sub, material, rho[part.glob] if rho.ndim else float(rho), settings)
+    st = new_state(sub, material, rho[part.glob] if rho.ndim else float(rho), settings,
+                   active=None if active is None else np.asarray(active)[part.glob],
+                   alpha3d=whole_alpha3d(lat, settings))
     st.layout = Ranks(part)
     sub_conditions(cond, sub, part.glob).apply(st)
     return LocalRun(st, part)
@@ -251,8 +265,16 @@ def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_
     """A box lattice built by parts (:func:`box_partition`): this rank's state, with
     ``conditions(local_lattice)`` (the Conditions, built on the local lattice's own sets and
     face areas, as on the whole box)."""
+    from dlsm.lattice import cubic_box_lattice
+
     lat, part = box_partition(n, h, boundary, comm)
-    st = new_state(lat, material, density_kg_m3, settings)
+    if settings.alpha_mode == "bulk":  # any interior particle's value (a 3^3 box has one)
+        alpha = bulk_alpha3d(cubic_box_lattice((3, 3, 3), h, boundary))
+    else:  # Eq. 13 over the whole box: each bond summed by its first particle's owner
+        own = part.owned
+        alpha = (allreduce(part, float(np.sum((lat.bond_weight * lat.l0 ** 2)[own[lat.bond_i]])), "sum")
+                 / allreduce(part, float(np.sum(lat.volume[own])), "sum"))
+    st = new_state(lat, material, density_kg_m3, settings, alpha3d=alpha)
     st.layout = Ranks(part)
     conditions(lat).apply(st)
     return LocalRun(st, part)

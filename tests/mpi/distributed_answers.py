@@ -5,7 +5,8 @@ one trajectory), displacement and stress gathered on rank 0. The second argument
 (the serial engine's own relaxation, dlsm.solvers.explicit.relax), ``cut`` (the whole lattice
 on every rank, cut to its part) or ``box`` (each rank builds its part); ``serial-quasi`` and
 ``quasi``: the quasi-static driver's increments, whole and distributed; ``serial-fracture``
-and ``fracture``: a bar pulled apart, bonds breaking."""
+and ``fracture``: a bar pulled apart, bonds breaking; ``serial-dam`` and ``dam``: the staged
+dam."""
 
 from __future__ import annotations
 
@@ -93,7 +94,43 @@ def fracture(st, cond):
     return explicit.quasi_static(st, cond, incs, qs, measure_sets=["x1"], progress=False)
 
 
+def dam():
+    """The paper's staged dam (dlsm/problem/paper/dam-settlement.toml) on 4.5 m particles: its
+    state, conditions and ten layers' increments as `dlsm run` builds them (serial)."""
+    from dataclasses import replace
+
+    from dlsm.problem import paper_problem
+    from dlsm.problem.lattice_run import build
+
+    p = paper_problem("dam-settlement")
+    p = replace(p, sizes=replace(p.sizes, particle_m=dict.fromkeys(p.sizes.particle_m, 4.5)))
+    st, cond, incs, _, _ = build(p, "test")
+    return st, cond, incs
+
+
+def staged(st, cond, incs):
+    """The dam's layers by the explicit quasi-static driver, the foundation's reaction measured."""
+    qs = explicit.QuasiStaticSettings(tol=1e-4, max_steps=4000, ramp_steps=100, dc_scheme="euler")
+    return explicit.quasi_static(st, cond, incs, qs, measure_sets=["foundation"], progress=False)
+
+
 def main(out: str, mode: str) -> None:
+    if mode in ("serial-dam", "dam"):
+        st, cond, incs = dam()
+        if mode == "serial-dam":
+            h = staged(st, cond, incs)
+            np.savez(out, u=st.u, stress=st.stress, reaction=np.array(h.reaction["foundation"]),
+                     steps=np.array(h.steps), size=1)
+            return
+        run = distributed.local_run(st.lattice, st.material, st.mass / st.volume, st.settings,
+                                    Conditions(st.lattice), active=st.active)
+        h = staged(run.state, distributed.sub_conditions(cond, run.state.lattice, run.part.glob), incs)
+        u = distributed.gather(run, run.state.u)
+        s = distributed.gather(run, run.state.stress)
+        if run.part.rank == 0:
+            np.savez(out, u=u, stress=s, reaction=np.array(h.reaction["foundation"]),
+                     steps=np.array(h.steps), size=run.part.size, local=run.state.n_particles)
+        return
     if mode in ("serial-fracture", "fracture"):
         mat, settings = ElasticMaterial(30.0e9, 0.2), EngineSettings(fracture=True, un_star_m=2.0e-6)
         if mode == "serial-fracture":
