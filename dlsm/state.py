@@ -14,16 +14,23 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN, BOND_INACTIVE
-from dlsm.kernels import step
 from dlsm.errors import InputError
-from dlsm.layout import SERIAL
+from dlsm.kernels import step
 from dlsm.lattice import Lattice
+from dlsm.layout import SERIAL
 from dlsm.material.duncan_chang import pack, pack_elastic
-from dlsm.material.models import DCMaterial, ElasticMaterial, Material, Zoned, has_dc, top_nu, zones
+from dlsm.material.models import (
+    DCMaterial,
+    ElasticMaterial,
+    Material,
+    Zoned,
+    has_dc,
+    top_nu,
+    zones,
+)
 from dlsm.operations import update_stress_and_tangent
 from dlsm.springs import NU_PAIR_MAX, particle_constants
 from dlsm.surface import SurfaceTables, surface_tables
-
 
 # distinct bond-geometry rows a table holds (uint8 codes); more: every bond its own row
 GEOMETRY_TABLE_MAX_ROWS = 127

@@ -74,8 +74,8 @@ def test_two_ranks_build_the_staged_dam(mpi_answers):
     """The paper's staged dam (its problem file, as `dlsm run` builds it, on 4.5 m particles: a
     clipped node lattice, a plane slice with wrapped bonds, ten layers placed one by one with
     their weight ramped, Duncan-Chang rockfill III, Euler scheme) on two ranks: the same steps
-    per increment,
-    the serial displacements and stresses, the foundation's reactions to round-off (1e-12)."""
+    per increment, the serial displacements and stresses, the foundation's reactions to
+    round-off (1e-12)."""
     script = HERE / "mpi" / "distributed_answers.py"
     s = mpi_answers(1, script, "serial-dam")
     p = mpi_answers(2, script, "dam")
