@@ -45,27 +45,59 @@ def atomic_write(path: Path, write) -> Path:
     return path
 
 
-def write_snapshot(path: str | Path, state) -> Path:
-    """One VTU file of the state (see the module docstring for the fields)."""
+def _snapshot_mesh(state, rows: np.ndarray | None = None):
+    """The meshio mesh of a snapshot: every particle, or only ``rows`` (with the broken bonds
+    between two of them)."""
     import meshio
 
     lat = state.lattice
-    N = state.n_particles
+    rows = np.arange(state.n_particles) if rows is None else np.asarray(rows, dtype=np.int64)
+    new = np.full(state.n_particles, -1, dtype=np.int64)
+    new[rows] = np.arange(rows.size)
     s1, s3 = principal_stresses_kpa(state)
-    cells = [("vertex", np.arange(N, dtype=np.int64).reshape(-1, 1))]
-    broken = np.nonzero(state.bond_state == BOND_BROKEN)[0]
-    n_vertex = N
-    if broken.size:
-        cells.append(("line", np.stack([state.bond_i[broken], state.bond_j[broken]], 1)))
+    cells = [("vertex", np.arange(rows.size, dtype=np.int64).reshape(-1, 1))]
+    b = np.nonzero(state.bond_state == BOND_BROKEN)[0]
+    b = b[(new[state.bond_i[b]] >= 0) & (new[state.bond_j[b]] >= 0)]
+    if b.size:
+        cells.append(("line", np.stack([new[state.bond_i[b]], new[state.bond_j[b]]], 1)))
     point_data = {
         "displacement": state.u, "velocity": state.v, "stress": state.stress,
         "sigma1_kpa": s1, "sigma3_kpa": s3, "E_t": state.E_t, "nu_t": state.nu_t,
         "dc_flags": state.dc_flags.astype(np.int32), "active": state.active.astype(np.int8),
     }
-    cell_data = {"broken_bond": [np.zeros(n_vertex, dtype=np.int8)]
-                 + ([np.ones(broken.size, dtype=np.int8)] if broken.size else [])}
-    mesh = meshio.Mesh(lat.x0 + state.u, cells, point_data=point_data, cell_data=cell_data)
+    cell_data = {"broken_bond": [np.zeros(rows.size, dtype=np.int8)]
+                 + ([np.ones(b.size, dtype=np.int8)] if b.size else [])}
+    return meshio.Mesh(lat.x0[rows] + state.u[rows], cells,
+                       point_data={k: v[rows] for k, v in point_data.items()}, cell_data=cell_data)
+
+
+def write_snapshot(path: str | Path, state, rows: np.ndarray | None = None) -> Path:
+    """One VTU file of the state (see the module docstring for the fields); ``rows``: only
+    those particles (a rank's piece of a distributed state)."""
+    import meshio
+
+    mesh = _snapshot_mesh(state, rows)
     return atomic_write(Path(path), lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
+
+
+_VTK_TYPES = {"float64": "Float64", "int32": "Int32", "int8": "Int8", "int64": "Int64"}
+
+
+def write_pvtu(path: str | Path, pieces: list[str], state) -> Path:
+    """The .pvtu index of VTU pieces (file names relative to ``path``'s folder) written by
+    :func:`write_snapshot` from states like ``state``: ParaView opens them as one dataset."""
+    mesh = _snapshot_mesh(state, np.zeros(0, dtype=np.int64))
+    pd = "".join(f'<PDataArray type="{_VTK_TYPES[str(v.dtype)]}" Name="{k}" '
+                 f'NumberOfComponents="{1 if v.ndim == 1 else v.shape[1]}"/>'
+                 for k, v in mesh.point_data.items())
+    text = ('<?xml version="1.0"?>\n<VTKFile type="PUnstructuredGrid" version="0.1" '
+            'byte_order="LittleEndian">\n<PUnstructuredGrid GhostLevel="0">\n'
+            f"<PPointData>{pd}</PPointData>\n"
+            '<PCellData><PDataArray type="Int8" Name="broken_bond"/></PCellData>\n'
+            '<PPoints><PDataArray type="Float64" NumberOfComponents="3"/></PPoints>\n'
+            + "".join(f'<Piece Source="{p}"/>\n' for p in pieces)
+            + "</PUnstructuredGrid>\n</VTKFile>\n")
+    return atomic_write(Path(path), lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
 def jsonable(obj):

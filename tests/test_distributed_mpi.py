@@ -13,13 +13,13 @@ HERE = Path(__file__).parent
 
 
 @pytest.mark.mpi
-def test_two_ranks_follow_the_serial_engine(mpi_answers):
+def test_two_ranks_follow_the_serial_engine(mpi_answers, tmp_path):
     """A Duncan-Chang cube (tangent updated every step, masses rescaled every chunk) relaxed
     1500 steps: two ranks give the serial engine's displacements and stresses to round-off
     (1e-12 relative: the ranks run the same kernels on the same neighbour order, and only the
     reductions' summation order differs, which moves the unbalanced-force ratio, not the
     trajectory). Without the ghost exchange the same run is O(1) off (measured: 85 x the
-    largest displacement)."""
+    largest displacement). Each rank writes its piece of a parallel VTU."""
     script = HERE / "mpi" / "distributed_answers.py"
     s = mpi_answers(1, script, "serial")
     for mode in ("cut", "box"):  # the whole lattice cut on each rank; each rank's part built
@@ -30,6 +30,26 @@ def test_two_ranks_follow_the_serial_engine(mpi_answers):
             scale = np.abs(s[key]).max()
             assert scale > 0
             assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, (mode, key)
+        _check_pvtu(tmp_path / f"distributed_answers_2_{mode}_state.pvtu", s["u"])
+
+
+def _check_pvtu(index: Path, u: np.ndarray) -> None:
+    """The parallel VTU: the index names one piece per rank and the arrays the pieces hold;
+    the pieces together hold every particle once, with its displacement."""
+    import xml.etree.ElementTree as ET
+
+    import meshio
+
+    root = ET.parse(index).getroot()
+    pieces = [index.parent / e.get("Source") for e in root.iter("Piece")]
+    names = {e.get("Name") for e in root.find("PUnstructuredGrid/PPointData")}
+    assert len(pieces) == 2
+    got = [meshio.read(f) for f in pieces]
+    assert all(set(m.point_data) == names for m in got)
+    disp = np.concatenate([m.point_data["displacement"] for m in got])
+    assert disp.shape == u.shape  # each particle in one piece
+    key = np.lexsort(u.T)
+    assert np.array_equal(disp[np.lexsort(disp.T)], u[key])
 
 
 @pytest.mark.mpi

@@ -315,6 +315,25 @@ def relax(run: LocalRun, tol: float, max_steps: int) -> explicit.RelaxResult:
     return explicit.relax(run.state, tol, max_steps, rescale_masses=True)
 
 
+def write_pvtu(run: LocalRun, path) -> str:
+    """Parallel VTU: each rank writes its owned particles as ``STEM_RANK.vtu`` beside ``path``
+    (dlsm.io.write_snapshot), rank 0 the ``.pvtu`` index of the pieces (the state is never
+    gathered). Broken bonds between two ranks' particles are not drawn."""
+    from pathlib import Path
+
+    from dlsm.io import write_pvtu as index
+    from dlsm.io import write_snapshot
+
+    path = Path(path)
+    p = run.part
+    pieces = [f"{path.stem}_{r}.vtu" for r in range(p.size)]
+    write_snapshot(path.with_name(pieces[p.rank]), run.state, np.nonzero(p.owned)[0])
+    p.comm.tompi4py().Barrier()  # the index after every piece
+    if p.rank == 0:
+        index(path.with_suffix(".pvtu"), pieces, run.state)
+    return str(path.with_suffix(".pvtu"))
+
+
 def gather(run: LocalRun, values: np.ndarray) -> np.ndarray | None:
     """The owned rows of a per-particle array from every rank, in global order, on rank 0
     (None on the others)."""

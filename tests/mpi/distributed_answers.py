@@ -178,6 +178,7 @@ def main(out: str, mode: str) -> None:
         run = distributed.local_run(lat, mat, rho, settings, cond)
     # a tolerance no run reaches, so every run takes STEPS steps
     distributed.relax(run, 1e-30, STEPS)
+    distributed.write_pvtu(run, out.replace(".npz", "_state.pvtu"))  # one piece per rank
     u = distributed.gather(run, run.state.u)
     s = distributed.gather(run, run.state.stress)
     if run.part.rank == 0:
