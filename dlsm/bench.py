@@ -26,6 +26,7 @@ import numpy as np
 
 from dlsm.errors import InputError
 from dlsm.kernels import diagnostics
+from dlsm.layout import launched_by_mpirun
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
@@ -263,11 +264,6 @@ def bench(particles: int, steps: int = 5) -> dict:
                            _dc_step_time, steps))
 
 
-def _launched_by_mpirun() -> bool:
-    """Whether an MPI launcher started this process (Open MPI, MPICH/Hydra or Slurm's PMI)."""
-    return any(k in os.environ for k in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK"))
-
-
 def peak_rss_bytes() -> int:
     """This process's peak resident set size, bytes (Linux reports ru_maxrss in KiB)."""
     import resource
@@ -278,7 +274,7 @@ def peak_rss_bytes() -> int:
 def rank_figures() -> tuple[int, int, int]:
     """(rank, ranks, the largest peak RSS over the ranks in bytes): one process without an MPI
     launcher; under mpirun each rank holds its part of the lattice (:func:`distributed_bench`)."""
-    if not _launched_by_mpirun():
+    if not launched_by_mpirun():
         return 0, 1, peak_rss_bytes()
     from mpi4py import MPI
 

@@ -5,9 +5,24 @@ reductions for its sums and minima, so the same driver runs either layout."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
+
+
+def launched_by_mpirun() -> bool:
+    """Whether an MPI launcher started this process (Open MPI, MPICH/Hydra or Slurm's PMI)."""
+    return any(k in os.environ for k in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK"))
+
+
+def mpi_size() -> int:
+    """The number of MPI ranks this process runs among (1 without a launcher)."""
+    if not launched_by_mpirun():
+        return 1
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD.size
 
 
 @dataclass(frozen=True)

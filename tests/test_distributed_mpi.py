@@ -105,3 +105,34 @@ def test_two_ranks_build_the_staged_dam(mpi_answers):
         scale = np.abs(s[key]).max()
         assert scale > 0
         assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, key
+
+
+@pytest.mark.mpi
+def test_dlsm_run_under_two_ranks(tmp_path):
+    """`mpirun -n 2 dlsm run examples/embankment/embankment.toml --solver explicit`: the zoned,
+    staged embankment on the distributed lattice, its fields gathered on rank 0 at the end and
+    written from there: the same increments and the same line read-out as the serial run, to
+    round-off (1e-12 of the largest displacement)."""
+    import csv
+    import subprocess
+    import sys
+
+    from conftest import mpirun_prefix
+
+    example = HERE.parent / "examples" / "embankment" / "embankment.toml"
+    dlsm = str(Path(sys.executable).with_name("dlsm"))
+    args = ["run", str(example), "--level", "test", "--solver", "explicit", "--no-progress"]
+    prefix, env = mpirun_prefix(2)
+    for cmd, out in (([dlsm], "serial"), ([*prefix, dlsm], "ranks")):
+        r = subprocess.run([*cmd, *args, "-o", str(tmp_path / out)], env=env, capture_output=True,
+                           text=True, timeout=300, check=False)
+        assert r.returncode == 0, r.stderr[-3000:]
+    rows = []
+    for d in ("serial", "ranks"):
+        with open(tmp_path / d / "lines.csv") as fh:
+            rows.append(list(csv.reader(fh))[1:])
+    a, b = (np.array([[float(x) for x in r[1:8]] for r in rr]) for rr in rows)
+    assert a.shape == b.shape and a.shape[0] > 0
+    assert np.array_equal(a[:, :4], b[:, :4])  # the same rows, read at the same points
+    scale = np.abs(a[:, 4:7]).max()
+    assert scale > 0 and np.abs(a[:, 4:7] - b[:, 4:7]).max() <= 1e-12 * scale

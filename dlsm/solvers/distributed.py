@@ -141,10 +141,11 @@ def box_partition(n: tuple[int, int, int], h: float, boundary: str = "paper",
     return lat, _partition(da, ijk, glob, int(np.prod(n)))
 
 
-def sub_lattice(lat: Lattice, keep: np.ndarray) -> Lattice:
+def sub_lattice(lat: Lattice, keep: np.ndarray) -> tuple[Lattice, np.ndarray]:
     """The lattice of the particles ``keep`` (sorted global indices): the bonds and cubes among
     them in their global order (so every particle's neighbour list keeps its order), sets and
-    face areas restricted; alpha_3D stays the whole lattice's (Eq. 13 is a global sum)."""
+    face areas restricted; alpha_3D stays the whole lattice's (Eq. 13 is a global sum). Also
+    returns the global index of each of its bonds."""
     n = lat.n_particles
     new = np.full(n, -1, dtype=np.int64)
     new[keep] = np.arange(keep.size)
@@ -173,7 +174,7 @@ def sub_lattice(lat: Lattice, keep: np.ndarray) -> Lattice:
             out.set_area[name] = lat.set_area[name][m]
         if name in lat.set_normal:
             out.set_normal[name] = lat.set_normal[name][m]
-    return out
+    return out, bsel
 
 
 def sub_conditions(cond: Conditions, lat: Lattice, keep: np.ndarray) -> Conditions:
@@ -233,10 +234,12 @@ class Ranks:
 
 @dataclass
 class LocalRun:
-    """A rank's state on its local lattice (its layout :class:`Ranks`), with its partition."""
+    """A rank's state on its local lattice (its layout :class:`Ranks`), with its partition and,
+    for a lattice cut from a whole one, the global index of each local bond."""
 
     state: State
     part: Partition
+    bonds: np.ndarray | None = None
 
 
 def whole_alpha3d(lat: Lattice, settings: EngineSettings) -> float:
@@ -250,14 +253,14 @@ def local_run(lat: Lattice, material, density_kg_m3, settings: EngineSettings,
     material, density, settings and placed particles ``active`` as a serial run) and apply its
     share of ``cond``."""
     part = partition(lat, comm)
-    sub = sub_lattice(lat, part.glob)
+    sub, bonds = sub_lattice(lat, part.glob)
     rho = np.asarray(density_kg_m3, dtype=float)
     st = new_state(sub, material, rho[part.glob] if rho.ndim else float(rho), settings,
                    active=None if active is None else np.asarray(active)[part.glob],
                    alpha3d=whole_alpha3d(lat, settings))
     st.layout = Ranks(part)
     sub_conditions(cond, sub, part.glob).apply(st)
-    return LocalRun(st, part)
+    return LocalRun(st, part, bonds)
 
 
 def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_kg_m3: float,
@@ -332,6 +335,32 @@ def write_pvtu(run: LocalRun, path) -> str:
     if p.rank == 0:
         index(path.with_suffix(".pvtu"), pieces, run.state)
     return str(path.with_suffix(".pvtu"))
+
+
+# what a run's read-out and output need of a state (dlsm.io, dlsm.measure, the history)
+PARTICLE_FIELDS = ("u", "v", "force", "fext", "stress", "E_t", "nu_t", "kn_p", "ks_p", "kv_p",
+                   "pvol", "dc_flags", "active", "mass", "m_inert", "volume")
+BOND_FIELDS = ("bond_state", "bforce", "un_ref", "just_broken")
+
+
+def gather_into(run: LocalRun, whole: State) -> None:
+    """The owners' fields into ``whole``, the serial state on the whole lattice the run was
+    cut from, on rank 0 (an end-of-run gather, for the read-out and output). Collective."""
+    p = run.part
+    comm = p.comm.tompi4py()
+    st = run.state
+    own_b = p.owned[st.bond_i]
+    parts = comm.gather(({k: getattr(st, k)[p.owned] for k in PARTICLE_FIELDS}, p.glob[p.owned],
+                         {k: getattr(st, k)[own_b] for k in BOND_FIELDS}, run.bonds[own_b]), root=0)
+    if p.rank != 0:
+        return
+    for fields, idx, bfields, bidx in parts:
+        for k, v in fields.items():
+            getattr(whole, k)[idx] = v
+        for k, v in bfields.items():
+            getattr(whole, k)[bidx] = v
+    whole.steps, whole.time, whole.dt = st.steps, st.time, st.dt
+    whole.refresh_geometry()
 
 
 def gather(run: LocalRun, values: np.ndarray) -> np.ndarray | None:
