@@ -175,9 +175,9 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
     if solver == "explicit" and mpi_size() > 1:
         from dlsm.solvers import distributed
 
-        dist = distributed.local_run(lat, st.material, st.mass / st.volume, st.settings,
-                                     Conditions(lat), active=st.active)
-        work, work_cond = dist.state, distributed.sub_conditions(cond, dist.state.lattice, dist.part.glob)
+        dist = distributed.local_run(lat, st.material, st.density, st.settings, cond,
+                                     active=st.active)
+        work, work_cond = dist.state, dist.cond
         if checkpoint_path is not None:
             raise InputError("checkpoints of a run under mpirun are not written yet")
     else:

@@ -234,10 +234,12 @@ class Ranks:
 
 @dataclass
 class LocalRun:
-    """A rank's state on its local lattice (its layout :class:`Ranks`), with its partition and,
-    for a lattice cut from a whole one, the global index of each local bond."""
+    """A rank's state on its local lattice (its layout :class:`Ranks`), its conditions (applied
+    to it), its partition and, for a lattice cut from a whole one, the global index of each
+    local bond."""
 
     state: State
+    cond: Conditions
     part: Partition
     bonds: np.ndarray | None = None
 
@@ -259,8 +261,9 @@ def local_run(lat: Lattice, material, density_kg_m3, settings: EngineSettings,
                    active=None if active is None else np.asarray(active)[part.glob],
                    alpha3d=whole_alpha3d(lat, settings))
     st.layout = Ranks(part)
-    sub_conditions(cond, sub, part.glob).apply(st)
-    return LocalRun(st, part, bonds)
+    local = sub_conditions(cond, sub, part.glob)
+    local.apply(st)
+    return LocalRun(st, local, part, bonds)
 
 
 def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_kg_m3: float,
@@ -279,8 +282,9 @@ def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_
                  / allreduce(part, float(np.sum(lat.volume[own])), "sum"))
     st = new_state(lat, material, density_kg_m3, settings, alpha3d=alpha)
     st.layout = Ranks(part)
-    conditions(lat).apply(st)
-    return LocalRun(st, part)
+    cond = conditions(lat)
+    cond.apply(st)
+    return LocalRun(st, cond, part)
 
 
 def exchange(st: State, p: Partition) -> None:

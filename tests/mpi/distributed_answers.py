@@ -122,9 +122,9 @@ def main(out: str, mode: str) -> None:
             np.savez(out, u=st.u, stress=st.stress, reaction=np.array(h.reaction["foundation"]),
                      steps=np.array(h.steps), size=1)
             return
-        run = distributed.local_run(st.lattice, st.material, st.mass / st.volume, st.settings,
-                                    Conditions(st.lattice), active=st.active)
-        h = staged(run.state, distributed.sub_conditions(cond, run.state.lattice, run.part.glob), incs)
+        run = distributed.local_run(st.lattice, st.material, st.density, st.settings, cond,
+                                    active=st.active)
+        h = staged(run.state, run.cond, incs)
         u = distributed.gather(run, run.state.u)
         s = distributed.gather(run, run.state.stress)
         if run.part.rank == 0:
@@ -140,8 +140,8 @@ def main(out: str, mode: str) -> None:
             np.savez(out, u=st.u, broken=np.array(h.broken), reaction=np.array(h.reaction["x1"]),
                      size=1)
             return
-        run = distributed.box_run(BAR, BAR_H, "cells", mat, 2500.0, settings, lambda lat: Conditions(lat))
-        h = fracture(run.state, pulled_bar(run.state.lattice))
+        run = distributed.box_run(BAR, BAR_H, "cells", mat, 2500.0, settings, pulled_bar)
+        h = fracture(run.state, run.cond)
         u = distributed.gather(run, run.state.u)
         if run.part.rank == 0:
             np.savez(out, u=u, broken=np.array(h.broken), reaction=np.array(h.reaction["x1"]),
@@ -155,9 +155,8 @@ def main(out: str, mode: str) -> None:
                  mean_u=np.array(h.mean_u["x1"]), steps=np.array(h.steps), size=1)
         return
     if mode == "quasi":
-        run = distributed.local_run(lat, mat, rho, settings, Conditions(lat))
-        local = distributed.sub_conditions(cond, run.state.lattice, run.part.glob)
-        h = quasi_static(run.state, local)
+        run = distributed.local_run(lat, mat, rho, settings, cond)
+        h = quasi_static(run.state, run.cond)
         u = distributed.gather(run, run.state.u)
         s = distributed.gather(run, run.state.stress)
         if run.part.rank == 0:
