@@ -15,9 +15,9 @@ through the state's layout (dlsm.layout; here :class:`Ranks`): one driver for bo
 
 Scope of this first layout: the explicit quasi-static driver (dlsm.solvers.explicit: load
 ramps, displacement controls, the Duncan-Chang schemes, measured sets, fracture, staged
-placement) and the relaxation under fixed loads (:func:`relax`); no checkpoints yet. A box lattice is
-built by parts (:func:`box_run`: each rank its owned box and ghosts); any other lattice is
-built whole on every rank and then cut (:func:`local_run`).
+placement) and the relaxation under fixed loads (:func:`relax`); no checkpoints yet. A box
+lattice is built by parts (:func:`box_run`: each rank its owned box and ghosts); any other
+lattice is built whole on every rank and then cut (:func:`local_run`).
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ class Partition:
         return self.comm.getSize()
 
 
-WIDTH = 9  # the DMDA's dof: u (3), v (3), kn_p, ks_p, kv_p (EXCHANGED)
+WIDTH = 9  # the DMDA's dof: the EXCHANGED fields' components, 3 + 3 + 1 + 1 + 1
 
 
 def grid_partition(dims: tuple[int, int, int], comm=None, width: int = WIDTH,
@@ -292,17 +292,16 @@ def exchange(st: State, p: Partition) -> None:
     only the owned particles near the box's faces are written (the others are nobody's ghost).
     Bond states need no exchange: a bond breaks on its u_n (Eq. 11), from the displacements of
     its two ends, which every rank holding the bond has from its owners."""
-    cols = [st.u, st.v, st.kn_p[:, None], st.ks_p[:, None], st.kv_p[:, None]]
+    cols = [getattr(st, k).reshape(st.n_particles, -1) for k in EXCHANGED]  # views
     g = p.gvec.getArray()  # a view of the vector's owned part
     g[p.g_off[:, None] + np.arange(p.width)[None, :]] = np.concatenate([c[p.send] for c in cols], axis=1)
     p.da.globalToLocal(p.gvec, p.lvec)
     ghost = np.nonzero(~p.owned)[0]
     loc = p.lvec.getArray(readonly=True)[p.l_off[ghost, None] + np.arange(p.width)[None, :]]
-    st.u[ghost] = loc[:, 0:3]
-    st.v[ghost] = loc[:, 3:6]
-    st.kn_p[ghost] = loc[:, 6]
-    st.ks_p[ghost] = loc[:, 7]
-    st.kv_p[ghost] = loc[:, 8]
+    first = 0
+    for c in cols:
+        c[ghost] = loc[:, first:first + c.shape[1]]
+        first += c.shape[1]
 
 
 def allreduce(p: Partition, value: float, op: str) -> float:
