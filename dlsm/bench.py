@@ -26,7 +26,7 @@ import numpy as np
 
 from dlsm.errors import InputError
 from dlsm.kernels import diagnostics
-from dlsm.layout import launched_by_mpirun
+from dlsm.layout import mpi_rank_and_size
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
@@ -274,12 +274,12 @@ def peak_rss_bytes() -> int:
 def rank_figures() -> tuple[int, int, int]:
     """(rank, ranks, the largest peak RSS over the ranks in bytes): one process without an MPI
     launcher; under mpirun each rank holds its part of the lattice (:func:`distributed_bench`)."""
-    if not launched_by_mpirun():
+    rank, ranks = mpi_rank_and_size()
+    if ranks == 1:
         return 0, 1, peak_rss_bytes()
     from mpi4py import MPI
 
-    comm = MPI.COMM_WORLD
-    return comm.rank, comm.size, int(comm.allreduce(peak_rss_bytes(), op=MPI.MAX))
+    return rank, ranks, int(MPI.COMM_WORLD.allreduce(peak_rss_bytes(), op=MPI.MAX))
 
 
 def run_bench(args: argparse.Namespace) -> int:

@@ -16,13 +16,18 @@ def launched_by_mpirun() -> bool:
     return any(k in os.environ for k in ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK"))
 
 
-def mpi_size() -> int:
-    """The number of MPI ranks this process runs among (1 without a launcher)."""
+def mpi_rank_and_size() -> tuple[int, int]:
+    """(this process's MPI rank, the number of ranks): (0, 1) without a launcher."""
     if not launched_by_mpirun():
-        return 1
+        return 0, 1
     from mpi4py import MPI
 
-    return MPI.COMM_WORLD.size
+    return MPI.COMM_WORLD.rank, MPI.COMM_WORLD.size
+
+
+def mpi_size() -> int:
+    """The number of MPI ranks this process runs among (1 without a launcher)."""
+    return mpi_rank_and_size()[1]
 
 
 @dataclass(frozen=True)

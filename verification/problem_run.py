@@ -25,7 +25,7 @@ import numpy as np
 
 from dlsm.errors import InputError
 from dlsm.io import atomic_write, jsonable, run_summary, write_snapshot, write_summary
-from dlsm.layout import mpi_size
+from dlsm.layout import mpi_rank_and_size
 from dlsm.problem.read import read_problem
 from dlsm.problem.spec import LEVELS
 from dlsm.solvers.solve import SOLVERS
@@ -157,15 +157,12 @@ def run_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if not out.is_dir():
         raise InputError(f"-o {out}: not a folder")
-    ranks = mpi_size()
+    rank, ranks = mpi_rank_and_size()
     if ranks > 1 and args.fem:
         raise InputError("--fem under mpirun: not yet; run the FEM without mpirun")
     run = lattice_run.run(problem, args.level, args.solver, progress=not args.no_progress)
-    if ranks > 1:
-        from mpi4py import MPI
-
-        if MPI.COMM_WORLD.rank != 0:  # rank 0 holds the whole state (gathered) and writes
-            return 0 if all(run.history.converged) else 1
+    if rank != 0:  # under mpirun rank 0 holds the whole state (gathered) and writes
+        return 0 if all(run.history.converged) else 1
     files = ["summary.json", "curves.csv", "lines.csv", "state.vtu", "report.md", "report.html"]
     write_snapshot(out / "state.vtu", run.state)
     fem, cmp = None, {}

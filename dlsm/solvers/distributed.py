@@ -212,10 +212,6 @@ class Ranks:
 
     def sum(self, x):
         """A number or an array summed over the ranks."""
-        if np.ndim(x):
-            from mpi4py import MPI
-
-            return self.part.comm.tompi4py().allreduce(np.asarray(x), op=MPI.SUM)
         return allreduce(self.part, x, "sum")
 
     def min(self, x: float) -> float:
@@ -304,11 +300,14 @@ def exchange(st: State, p: Partition) -> None:
         first += c.shape[1]
 
 
-def allreduce(p: Partition, value: float, op: str) -> float:
-    """``value`` summed ("sum") or the least ("min") or largest ("max") over the ranks."""
+def allreduce(p: Partition, value, op: str):
+    """``value`` (a number or an array) summed ("sum") or the least ("min") or largest ("max")
+    over the ranks."""
     from mpi4py import MPI
 
     ops_ = {"sum": MPI.SUM, "min": MPI.MIN, "max": MPI.MAX}
+    if np.ndim(value):
+        return p.comm.tompi4py().allreduce(np.asarray(value), op=ops_[op])
     return float(p.comm.tompi4py().allreduce(value, op=ops_[op]))
 
 
