@@ -2,6 +2,9 @@
 
 import json
 
+import pytest
+
+from verification.convergence import observed_order, size_studies
 from verification.report import report_names, write_report
 from verification.runner import main, run_scene
 
@@ -24,6 +27,27 @@ def test_report_is_rebuilt_from_saved_summaries(tmp_path):
     assert figs and all(f.stat().st_size > 1000 for f in figs)
     page = html.read_text()
     assert all(f"figures/test/{f.name}" in page and f"figures/test/{f.name}" in md for f in figs)
+    # the convergence table: the patch's size study (two sizes at test) with the order of the
+    # saved rows
+    rows = summary["convergence"]
+    order = observed_order([r["size_m"] for r in rows], [r["error"] for r in rows])
+    line = next(ln for ln in md.splitlines() if ln.startswith("| patch | implicit | E_app relative"))
+    assert f"| {order:.2f} |" in line
+
+
+def test_size_studies_take_the_size_rows_of_each_solver():
+    # errors C h^2 with a 1 % perturbation: the least-squares slope is 2 within the
+    # perturbation's log (0.01 / log(4) ~ 0.01 over a factor 4 in h)
+    hs = [0.004, 0.002, 0.001]
+    wobble = [1.0, 1.01, 0.99]
+    rows = [{"method": "dlsm-implicit", "size_m": h, "error": 3.0 * h * h * w, "study": "size"}
+            for h, w in zip(hs, wobble)]
+    rows += [{"method": "dlsm-implicit", "size_m": 0.002, "error": 9.0, "study": "increments"},
+             {"method": "dlsm-explicit", "size_m": 0.002, "error": 0.1},  # one size: no order
+             {"method": "fem-P2", "size_m": 0.004, "error": 0.1}, {"method": "fem-P2", "size_m": 0.002, "error": 0.01}]
+    (st,) = size_studies(rows, {"error": "e"})
+    assert st["method"] == "dlsm-implicit" and st["sizes_m"] == hs
+    assert st["observed_order"] == pytest.approx(2.0, abs=0.02)
 
 
 def test_unknown_scene_is_a_one_line_error(capsys):

@@ -120,6 +120,7 @@ def write_report(results: Path, level: str, out: Path) -> Path:
     if missing:
         md += ["", f"No results at this level for: {', '.join(missing)}."]
     md.append("")
+    md += _orders_markdown(entries)
     for path, s in entries:
         figs = []
         for f in s.get("files", []):
@@ -136,6 +137,35 @@ def write_report(results: Path, level: str, out: Path) -> Path:
     html_path = out / html_name
     html_path.write_text(markdown_to_html("\n".join(md)))
     return html_path
+
+
+def _orders_markdown(entries: list[tuple[Path, dict[str, Any]]]) -> list[str]:
+    """One table of the scenes' size studies (verification.convergence.size_studies): per scene,
+    DLSM solver and error, the sizes, the errors and the observed order."""
+    from verification.convergence import size_studies
+    from verification.registry import available
+
+    modules = available()
+    lines = ["## convergence: observed orders", "",
+             "Least-squares slope of log(error) against log(particle size) over each scene's size "
+             "study (coarse to fine).", "",
+             "| scene | solver | error | sizes (m) | errors (%) | observed order | note |",
+             "|---|---|---|---|---|---|---|"]
+    found = False
+    for _, s in entries:
+        mod = modules.get(s["scene"])
+        errors = getattr(mod, "CONVERGENCE_ERRORS", None)
+        if not errors or not s.get("convergence"):
+            continue
+        for st in size_studies(s["convergence"], errors):
+            found = True
+            lines.append(f"| {s['scene']} | {st['method'].removeprefix('dlsm-')} | {st['error']} | "
+                         + ", ".join(f"{h:.4g}" for h in st["sizes_m"]) + " | "
+                         + ", ".join(f"{100 * e:.3g}" for e in st["errors"]) + " | "
+                         + f"{st['observed_order']:.2f} | {getattr(mod, 'CONVERGENCE_NOTE', '')} |")
+    if not found:
+        return lines[:2] + ["No size study at this level.", ""]
+    return lines + [""]
 
 
 def _cost_markdown(results: Path, level: str, fig_dir: Path, out: Path) -> list[str]:

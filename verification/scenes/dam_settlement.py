@@ -218,6 +218,11 @@ def fem_run(mesh_m: float, elastic: bool, degree: int = 1) -> dict:
             "wall_s": time.perf_counter() - t0, "dofs": res.dofs, "degree": degree}
 
 
+# the report's convergence table: the size study's errors (convergence-row key -> what it is)
+CONVERGENCE_ERRORS = {"error": "peak settlement against the staged FEM"}
+CONVERGENCE_NOTE = "the rows' sizes are the particle sizes of the staged runs (one per layer at 4.5 m)"
+
+
 def _row(method: str, size_m: float, wall_s: float, error: float, particles=None, bonds=None,
          dofs=None, steps=None) -> dict:
     """One convergence row, the same keys for every method (the report's table takes the

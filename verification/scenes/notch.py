@@ -58,11 +58,16 @@ PROBLEM = paper_problem("notch")
 # thickness (all surface particles): the coarse point of the convergence study only. The
 # explicit solver (the paper's reference) runs the sizes it can afford at the level; the
 # implicit solver (one sparse solve of the same force function) runs them too, and finer
-# ones: 10/6 mm tiles the plate exactly. "test" runs the 2.5 mm lattice alone.
-EXPLICIT = {"test": (0.0025,), "quick": (0.005, 0.0025), "full": (0.002, 0.001)}
+# ones. Three sizes per solver give an observed order; each tiles the plate exactly (10/3 and
+# 10/6 mm too). "test" runs the 2.5 mm lattice alone.
+EXPLICIT = {"test": (0.0025,), "quick": (0.005, 0.01 / 3, 0.0025), "full": (0.0025, 0.01 / 6, 0.001)}
 IMPLICIT = {"test": (), "quick": (0.005, 0.0025, 0.01 / 6), "full": (0.002, 0.001, 0.0005)}
 FEM_NOTCH = {"test": (0.001,), "quick": (0.002, 0.001, 0.0005), "full": (0.002, 0.001, 0.0005)}
 
+
+# the report's convergence table: the size study's errors (convergence-row key -> what it is)
+CONVERGENCE_ERRORS = {"error": "sigma_xx max over the line", "error_root": "sigma_xx at the root"}
+CONVERGENCE_NOTE = "against the finest P2 FEM; the root is the line's largest error"
 
 RELAXATION_SXX = 0.003  # what the explicit relaxation leaves in sigma_xx (AGREEMENT, measured)
 
@@ -160,7 +165,8 @@ def run(ctx: RunContext) -> SceneResult:
         d["err_max"] = float(np.max(np.abs(d["sxx"] - f)) / np.max(np.abs(f)))
         d["err_root"] = float(abs(d["sxx"][-1] - f[-1]) / abs(f[-1]))
         conv.append({"method": f"dlsm-{d['solver']}", "size_m": d["size_m"], "particles": d["particles"],
-                     "bonds": d["bonds"], "steps": d["steps"], "wall_s": d["wall_s"], "error": d["err_max"]})
+                     "bonds": d["bonds"], "steps": d["steps"], "wall_s": d["wall_s"], "error": d["err_max"],
+                     "error_root": d["err_root"]})
     root_ref = fem[-1]["sol"].extra["root_sxx_pa"]
     for f in fem:
         conv.append({"method": "fem-P2", "size_m": f["size_m"], "dofs": f["sol"].dofs,

@@ -23,6 +23,7 @@ from dlsm.state import NU_STABLE_MAX, EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
 from dlsm.problem import paper_problem
 from dlsm.problem.lattice_run import apply_loads, restrain
+from dlsm.solvers.solve import SOLVERS
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from verification.statics import solve_linear
@@ -37,8 +38,16 @@ PRESSURE_PA = next(ld.value[0] for ld in PROBLEM.loads if ld.kind == "pressure")
 SIDE_M = float(PROBLEM.geometry.size[0])
 # particles across the cube, coarse to fine; the last one gives the metrics
 SIZES = {"test": (10, 20), "quick": (8, 12, 16, 20), "full": (10, 14, 20, 28)}
+# the size study by the other solver too (the report's convergence table shows both); the test
+# level runs the chosen solver alone
+BOTH_SOLVERS = {"test": False, "quick": True, "full": True}
 
 BOUNDARY = "cells"  # the node lattice: its outer particles on the faces
+
+# the report's convergence table: the size study's errors (convergence-row key -> what it is)
+CONVERGENCE_ERRORS = {"error": "E_app relative", "nu_abs_error": "nu_app absolute"}
+CONVERGENCE_NOTE = ("uniform stress is exact on the node lattice at every size: the errors are "
+                    "the solve's (explicit relaxation to 1e-5 of the forces), so no order")
 
 TOLERANCES = {
     "E_rel_error": Tolerance(0.005, "the node lattice carries uniform stress exactly (E to "
@@ -85,9 +94,16 @@ def run(ctx: RunContext) -> SceneResult:
         "E_app_pa": last["E_app"], "nu_app": last["nu_app"], "nu_input": nu,
         "particles_across": last["n"],
     }
-    conv = [{"method": f"dlsm-{ctx.solver}", "size_m": r["size_m"], "particles": r["particles"],
+    by_solver = {ctx.solver: rows}
+    if BOTH_SOLVERS[ctx.level]:
+        for solver in (s for s in SOLVERS if s != ctx.solver):
+            def ck(key: str, solver: str = solver):  # its own checkpoint names
+                return ctx.checkpoint(f"{key}_{solver}")
+            by_solver[solver] = [apparent(n, nu, solver, ck) for n in SIZES[ctx.level]]
+    conv = [{"method": f"dlsm-{solver}", "size_m": r["size_m"], "particles": r["particles"],
              "bonds": r["bonds"], "steps": r["steps"], "wall_s": r["wall_s"],
-             "error": abs(r["E_app"] - E_PA) / E_PA, "nu_app": r["nu_app"]} for r in rows]
+             "error": abs(r["E_app"] - E_PA) / E_PA, "nu_app": r["nu_app"],
+             "nu_abs_error": abs(r["nu_app"] - nu)} for solver, rs in by_solver.items() for r in rs]
     files = []
     line_plot(ctx.out_dir / "patch_E.png",
               [{"x": [r["n"] for r in rows], "y": [r["E_app"] / E_PA for r in rows], "fmt": "o-", "label": "E_app / E"},

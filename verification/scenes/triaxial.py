@@ -102,6 +102,10 @@ LEVELS = {
 # both solvers, and the FEM cube at several mesh sizes (side / k), each q_rms_rel against the
 # material point. The FEM cube is homogeneous (smooth platens, one stress state per P1 cell),
 # so its error does not move with the mesh: only its increments set it (a flat line, order ~0).
+# the report's convergence table: the size study's errors (convergence-row key -> what it is)
+CONVERGENCE_ERRORS = {"error": "q_rms_rel against the material point"}
+CONVERGENCE_NOTE = ("uniform strain is exact on the node lattice at every size: the errors are "
+                    "the increments' and the explicit relaxation's, so no order")
 SWEEP_SIGMA3_KPA = 300.0  # the data's pressure nearest to this one is used
 SWEEP_N = {"test": (), "quick": (4, 6, 8), "full": (6, 10, 14)}
 # FEM meshes of the study: gmsh's target size side / k (the main mesh, side / 2, is reused).
