@@ -22,7 +22,7 @@ lattice is built whole on every rank and then cut (:func:`local_run`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -63,6 +63,7 @@ class Partition:
     lvec: object
     width: int
     n_global: int
+    twins: dict = field(default_factory=dict)  # width -> (DMDA, global, local vector) of that width
 
     @property
     def rank(self) -> int:
@@ -288,12 +289,27 @@ def exchange(st: State, p: Partition) -> None:
     only the owned particles near the box's faces are written (the others are nobody's ghost).
     Bond states need no exchange: a bond breaks on its u_n (Eq. 11), from the displacements of
     its two ends, which every rank holding the bond has from its owners."""
-    cols = [getattr(st, k).reshape(st.n_particles, -1) for k in EXCHANGED]  # views
-    g = p.gvec.getArray()  # a view of the vector's owned part
-    g[p.g_off[:, None] + np.arange(p.width)[None, :]] = np.concatenate([c[p.send] for c in cols], axis=1)
-    p.da.globalToLocal(p.gvec, p.lvec)
+    exchange_arrays(p, [getattr(st, k).reshape(st.n_particles, -1) for k in EXCHANGED])
+
+
+def exchange_arrays(p: Partition, cols: list[np.ndarray]) -> None:
+    """The owners' rows of each (n, k) local array into the ghosts' rows, in place (one
+    globalToLocal of a DMDA with the arrays' total width: the partition's own for WIDTH, else
+    a twin of it with the same boxes, made once)."""
+    width = sum(c.shape[1] for c in cols)
+    if width == p.width:
+        da, gvec, lvec = p.da, p.gvec, p.lvec
+    else:
+        if width not in p.twins:
+            twin = p.da.duplicate(dof=width)
+            p.twins[width] = (twin, twin.createGlobalVec(), twin.createLocalVec())
+        da, gvec, lvec = p.twins[width]
+    g_off, l_off = p.g_off // p.width * width, p.l_off // p.width * width
+    g = gvec.getArray()  # a view of the vector's owned part
+    g[g_off[:, None] + np.arange(width)[None, :]] = np.concatenate([c[p.send] for c in cols], axis=1)
+    da.globalToLocal(gvec, lvec)
     ghost = np.nonzero(~p.owned)[0]
-    loc = p.lvec.getArray(readonly=True)[p.l_off[ghost, None] + np.arange(p.width)[None, :]]
+    loc = lvec.getArray(readonly=True)[l_off[ghost, None] + np.arange(width)[None, :]]
     first = 0
     for c in cols:
         c[ghost] = loc[:, first:first + c.shape[1]]

@@ -21,6 +21,16 @@ from dlsm.solvers.run import (History, Increment, Interrupts, Progress, RunCheck
                               check_run_arguments, place_and_check, run_id)
 
 
+def linear_system_for(st, sticky: bool = False) -> LinearSystem:
+    """The linear system for a state: :class:`LinearSystem` in one process, its distributed twin
+    (dlsm.solvers.implicit.distributed_system) on a distributed layout."""
+    if st.layout.owned is None:
+        return LinearSystem(sticky=sticky)
+    from dlsm.solvers.implicit.distributed_system import DistributedSystem
+
+    return DistributedSystem(sticky=sticky)
+
+
 @dataclass
 class ImplicitStep:
     """One equilibrium solve: unknowns, Krylov iterations, unbalanced-force ratio after it."""
@@ -50,7 +60,7 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
     t0 = time.perf_counter()
     own = system is None
     if own:
-        system = LinearSystem()
+        system = linear_system_for(st)
     try:
         fixed = solver_fixed(st)
         system.assemble(st, fixed)
@@ -77,7 +87,8 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
             system.close()
     ops.add_increment(st, du)
     _forces_at_rest(st, dc=st.is_dc)
-    step = ImplicitStep(dofs=int(np.count_nonzero(~fixed)), iterations=its,
+    mine = ~fixed if st.layout.owned is None else ~fixed[st.layout.owned]
+    step = ImplicitStep(dofs=int(st.layout.sum(float(np.count_nonzero(mine)))), iterations=its,
                         ratio=ops.unbalanced_ratio(st))
     if stats is not None:
         stats.assembly_s += t1 - t0
@@ -101,12 +112,17 @@ def refuse_indefinite(st, fixed: np.ndarray, x: np.ndarray, r: np.ndarray) -> No
     a negative shear spring (nu > 1/4, Eq. 20) can be indefinite; there: up to
     EIGEN_PROBE_MAX_DOFS unknowns the eigenvalues of K nearest zero must have positive real
     parts, and on any size the solve's curvature du . K du = du . r must be positive."""
-    if st.settings.shear_model != "paper" or not np.any(st.ks_p[st.active] < 0.0):
+    lay = st.layout
+    if st.settings.shear_model != "paper" or not lay.max(float(np.any(st.ks_p[st.active] < 0.0))):
         return
-    curvature = float(np.dot(x, r))
+    if lay.owned is None:
+        curvature = float(np.dot(x, r))
+    else:  # the owned dofs' share, summed over the ranks
+        dofs = np.repeat(lay.owned, 3)
+        curvature = float(lay.sum(float(np.dot(x[dofs], r[dofs]))))
     lowest = None
     n_free = int(np.count_nonzero(~fixed))
-    if n_free <= EIGEN_PROBE_MAX_DOFS:
+    if n_free <= EIGEN_PROBE_MAX_DOFS and lay.owned is None:
         import scipy.sparse.linalg as spla
 
         from dlsm.solvers.implicit.assembly import stiffness_matrix
@@ -240,10 +256,11 @@ def force_sum(st) -> float:
     """The denominator of the unbalanced-force ratio (kernels.diagnostics.unbalanced_sums), N:
     over the placed particles, |f_ext|_1 plus |F_n| + |F_s|_1 of each of their bonds (plus the
     volumetric force terms' scale)."""
-    act = st.active
+    lay = st.layout
+    act = st.active if lay.owned is None else st.active & lay.owned  # owned rows, summed
     ends = act[st.bond_i].astype(float) + act[st.bond_j]
     s = float(np.abs(st.fext[act]).sum() + np.abs(st.bforce).sum(axis=1) @ ends)
-    return s + float(st.vscale[act].sum()) if st.volumetric else s
+    return lay.sum(s + float(st.vscale[act].sum()) if st.volumetric else s)
 
 
 def bond_normal_deformation(st) -> np.ndarray:
@@ -479,9 +496,12 @@ def quasi_static(st, cond, increments: list[Increment],
     """
     sets = check_run_arguments(st, measure_sets, checkpoint_path, checkpoint_every_steps, resume)
     fracture = bool(st.settings.fracture)
+    if st.layout.owned is not None and (fracture or checkpoint_path is not None):
+        raise InputError("implicit solver: a distributed run (mpirun) takes no fracture and no "
+                         "checkpoints yet; use --solver explicit")
     own = system is None
     if own:
-        system = LinearSystem(sticky=fracture)
+        system = linear_system_for(st, sticky=fracture)
     system.sticky = system.sticky or fracture
     system.keep_setup = system.keep_setup or checkpoint_path is not None
     patterns0, precs0 = system.patterns, system.preconditioners
@@ -495,6 +515,7 @@ def quasi_static(st, cond, increments: list[Increment],
         hist, start_k = ck.history, ck.increment_index
         run.force_max = float(ck.aux["force_max"])
         system.restore_state(ck.aux)
+    progress = progress and st.layout.root  # a distributed run: rank 0 reports
     bar = Progress(len(increments), "dlsm implicit", enabled=progress)
     try:
         with Interrupts(checkpoint_path is not None) as intr:
@@ -509,7 +530,7 @@ def quasi_static(st, cond, increments: list[Increment],
                     stats.events_per_increment.append(t.events)
                     stats.halvings_per_increment.append(t.halvings)
                 bar.update(k + 1)
-                if not t.converged:
+                if not t.converged and st.layout.root:
                     bar.close()
                     sys.stderr.write(f"dlsm: warning: {label}: {t.solves} implicit solves left the "
                                      f"unbalanced-force ratio at {t.ratio:.2e} > tol {settings.tol:.1e}\n")

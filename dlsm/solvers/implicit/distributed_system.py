@@ -1,0 +1,209 @@
+"""The implicit solver's linear system on the distributed layout (dlsm.solvers.distributed):
+each rank solves for the dofs of the particles it owns.
+
+The Krylov operator is a PETSc shell matrix: the product K v of the rank's owned rows is the
+serial matrix-free product (dlsm.operations.internal_force, the same numba kernels) on the
+rank's local lattice, after the owners' v has gone to the ghosts (two layers: an owned row of
+K reaches two hops). The preconditioner is GAMG on the one-hop spring matrix, each rank
+assembling the rows of the particles it owns, with global column numbers (owned particles
+numbered rank by rank; a ghost's number comes from its owner). GMRES and GAMG are PETSc's,
+over PETSc.COMM_WORLD. The solution's ghost rows are filled from their owners before it is
+returned, so the driver updates the local state as in a serial run.
+
+Scope: linear elastic and Duncan-Chang increments (the trapezoidal predictor included) and
+staged placement; no breakage events (the most overloaded bond would need a global choice by
+global bond number) and no checkpoints.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dlsm import operations as ops
+from dlsm.kernels import assembly as kassembly
+from dlsm.solvers.implicit.assembly import pattern_key, spring_pattern
+from dlsm.solvers.implicit.linear_system import PETSC_OPTIONS, LinearSystem, LinearSystemSettings
+
+
+def global_numbers(part) -> tuple[np.ndarray, int, int]:
+    """(n,) each local particle's number in the distributed system (owned particles numbered
+    rank by rank in their local order, a ghost's from its owner), the first number this rank
+    owns and the global count."""
+    from dlsm.solvers.distributed import allreduce, exchange_arrays
+
+    comm = part.comm.tompi4py()
+    n_own = int(np.count_nonzero(part.owned))
+    start = int(comm.exscan(n_own) or 0)
+    total = int(allreduce(part, float(n_own), "sum"))
+    num = np.zeros((part.owned.size, 1))
+    num[part.owned, 0] = start + np.arange(n_own)
+    exchange_arrays(part, [num])  # float64 holds the numbers exactly (< 2^53)
+    return np.rint(num[:, 0]).astype(np.int64), start, total
+
+
+class DistributedOperator:
+    """The eliminated K's owned rows applied to a distributed vector (petsc4py's Python-matrix
+    protocol): free rows K P v, P zeroing the ``fixed`` dofs, fixed rows ``unit`` v, as
+    :class:`dlsm.solvers.implicit.assembly.KOperator` on the whole lattice."""
+
+    def __init__(self, st, fixed: np.ndarray, unit: float):
+        self.st = st
+        self.part = st.layout.part
+        self.fixed = fixed
+        self.unit = float(unit)
+        self._w = np.zeros((st.n_particles, 3))
+        self._work = ops.ForceWork.for_state(st)
+        self.calls = 0
+
+    def mult(self, mat, x, y) -> None:
+        from dlsm.solvers.distributed import exchange_arrays
+
+        own = self.part.owned
+        w = self._w
+        x3 = x.array_r.reshape(-1, 3)
+        w[own] = x3
+        exchange_arrays(self.part, [w])
+        w[self.fixed] = 0.0
+        force = ops.internal_force(self.st, w, self._work)
+        yo = -force[own]
+        fx = self.fixed[own]
+        yo[fx] = self.unit * x3[fx]
+        y.array[:] = yo.reshape(-1)
+        self.calls += 1
+
+
+class DistributedSystem(LinearSystem):
+    """:class:`LinearSystem`'s interface (assemble, solve, close, counters) for a state on a
+    distributed layout: always the matrix-free path (the module docstring). The spring matrix's
+    values and kept entries are the serial path's (LinearSystem._compact on the local lattice);
+    the owned rows go to PETSc. The preconditioner takes the current values at every solve
+    (GAMG keeps its aggregation while the kept structure stays)."""
+
+    def __init__(self, settings: LinearSystemSettings = LinearSystemSettings(), sticky: bool = False,
+                 keep_setup: bool = False):
+        super().__init__(settings, sticky, keep_setup)
+        self.mode = "matrix-free"
+        self._numbers: tuple | None = None
+
+    def checkpoint_state(self) -> dict:
+        """Nothing: a distributed run takes no checkpoints (the driver refuses them)."""
+        return {}
+
+    def assemble(self, st, fixed: np.ndarray) -> None:
+        part = st.layout.part
+        if self._numbers is None:
+            self._numbers = global_numbers(part)
+        pat = self._use_pattern(pattern_key(st, False), lambda: spring_pattern(st))
+        fx = np.ascontiguousarray(fixed, dtype=np.bool_)
+        own = part.owned
+        kn = st.kn_p[st.active & own]
+        total = st.layout.sum(np.array([kn.sum(), kn.size], dtype=float))
+        unit = float(total[0] / total[1]) if total[1] and total[0] > 0 else 1.0
+        shear = float(self.settings.spring_shear)
+        kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
+
+        def values(kn, ks, kv, out):
+            kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
+                                              st.cgeo, kn, ks, shear, kv, kv_to_kn, pat.ptr,
+                                              pat.cols, fx, unit, out)
+
+        self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
+        if self.operator is None or self.operator.st is not st:
+            self.operator = DistributedOperator(st, fx, unit)
+        self.operator.fixed, self.operator.unit = fx, unit
+
+    def _owned_rows(self, st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The compacted spring matrix's owned rows as PETSc's CSR (offsets, global columns
+        sorted within each row, values)."""
+        num = self._numbers[0]
+        indptr, indices, data = self._csr
+        own = np.nonzero(st.layout.part.owned)[0]
+        rows = (3 * own[:, None] + np.arange(3)[None, :]).reshape(-1)
+        counts = indptr[rows + 1] - indptr[rows]
+        first = np.repeat(indptr[rows] - np.cumsum(counts) + counts, counts)
+        sel = first + np.arange(int(counts.sum()))
+        cols = 3 * num[indices[sel] // 3] + indices[sel] % 3
+        row_of = np.repeat(np.arange(rows.size), counts)
+        order = np.lexsort((cols, row_of))
+        ptr = np.zeros(rows.size + 1, dtype=indptr.dtype)
+        np.cumsum(counts, out=ptr[1:])
+        return ptr, cols[order].astype(indices.dtype), data[sel][order]
+
+    def _near_null_space(self, st, M):
+        """The six rigid-body modes of the owned dofs, orthonormal over the ranks."""
+        own = st.layout.part.owned
+        x = st.lattice.x0[own]
+        c = st.layout.sum(np.concatenate([x.sum(axis=0), [x.shape[0]]]))
+        xc = x - c[:3] / c[3]
+        modes = np.zeros((x.shape[0], 3, 6))
+        for a in range(3):
+            modes[:, a, a] = 1.0
+        modes[:, 0, 3], modes[:, 1, 3] = -xc[:, 1], xc[:, 0]
+        modes[:, 1, 4], modes[:, 2, 4] = -xc[:, 2], xc[:, 1]
+        modes[:, 2, 5], modes[:, 0, 5] = -xc[:, 0], xc[:, 2]
+        vecs = []
+        for k in range(6):  # Gram-Schmidt with global dot products
+            v = M.createVecRight()
+            v.array[:] = modes[:, :, k].reshape(-1)
+            for q in vecs:
+                v.axpy(-q.dot(v), q)
+            v.scale(1.0 / v.norm())
+            vecs.append(v)
+        return vecs
+
+    def solve(self, st, b: np.ndarray, rtol: float,
+              x0: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+        """The local x (3n: owned rows solved, ghost rows from their owners) with A x = b on
+        the owned rows of ``b`` (3n, local); returns (x, iterations)."""
+        from petsc4py import PETSc
+
+        from dlsm.solvers.distributed import exchange_arrays
+
+        part = st.layout.part
+        comm = part.comm
+        own = part.owned
+        n_own = 3 * int(np.count_nonzero(own))
+        sizes = (n_own, 3 * self._numbers[2])
+        ptr, cols, vals = self._owned_rows(st)
+        ps = self._petsc
+        if ps and not self._new_structure:
+            ps["M"].setValuesCSR(ptr, cols, vals)
+            ps["M"].assemble()
+            self.value_updates += 1
+        else:
+            self.close()
+            self.preconditioners += 1
+            M = PETSc.Mat().createAIJ(size=(sizes, sizes), bsize=3, csr=(ptr, cols, vals), comm=comm)
+            vecs = self._near_null_space(st, M)
+            null = PETSc.NullSpace().create(vectors=vecs, comm=comm)
+            M.setNearNullSpace(null)
+            ksp = PETSc.KSP().create(comm=comm)
+            prefix = f"dlsm_implicit_{id(self)}_"
+            opts = PETSc.Options()
+            for key, val in PETSC_OPTIONS.items():
+                opts[prefix + key] = val
+            ksp.setOptionsPrefix(prefix)
+            ksp.setFromOptions()
+            for key in PETSC_OPTIONS:
+                opts.delValue(prefix + key)
+            A = PETSc.Mat().createPython((sizes, sizes), context=self.operator, comm=comm)
+            A.setUp()
+            ps.update(M=M, ksp=ksp, null=null, vecs=vecs, A=A, rhs=M.createVecLeft(),
+                      x=M.createVecRight())
+        M, ksp, A, rhs, x = ps["M"], ps["ksp"], ps["A"], ps["rhs"], ps["x"]
+        A.setPythonContext(self.operator)
+        ksp.setOperators(A, M)
+        ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
+        rhs.array[:] = b.reshape(-1, 3)[own].reshape(-1)
+        ksp.setInitialGuessNonzero(x0 is not None)
+        if x0 is not None:
+            x.array[:] = x0.reshape(-1, 3)[own].reshape(-1)
+        ksp.solve(rhs, x)
+        reason, its = ksp.getConvergedReason(), ksp.getIterationNumber()
+        if reason <= 0:
+            raise RuntimeError(f"GMRES+GAMG did not converge on {sizes[1]} unknowns "
+                               f"(reason {reason}, {its} iterations)")
+        out = np.zeros((st.n_particles, 3))
+        out[own] = x.array_r.reshape(-1, 3)
+        exchange_arrays(part, [out])
+        return out.reshape(-1), its
