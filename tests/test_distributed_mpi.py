@@ -107,12 +107,21 @@ def test_two_ranks_build_the_staged_dam(mpi_answers):
         assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, key
 
 
+# how close the 2-rank line read-out comes to the serial one, of the largest displacement:
+# explicit, round-off (the same trajectory); implicit, the solves' tolerance (the run's
+# unbalanced-force ratio 1e-5 and the trapezoidal predictor's GMRES rtol 1e-4 leave each
+# increment's answer uncertain at that level; the serial run is a direct solve, the parts
+# GMRES + GAMG; measured 5.5e-6)
+RUN_AGREEMENT = {"explicit": 1e-12, "implicit": 1e-4}
+
+
 @pytest.mark.mpi
-def test_dlsm_run_under_two_ranks(tmp_path):
-    """`mpirun -n 2 dlsm run examples/embankment/embankment.toml --solver explicit`: the zoned,
-    staged embankment on the distributed lattice, its fields gathered on rank 0 at the end and
-    written from there: the same increments and the same line read-out as the serial run, to
-    round-off (1e-12 of the largest displacement)."""
+@pytest.mark.parametrize("solver", ["explicit", "implicit"])
+def test_dlsm_run_under_two_ranks(tmp_path, solver):
+    """`mpirun -n 2 dlsm run examples/embankment/embankment.toml --solver S`: the zoned,
+    staged embankment on the distributed lattice (each rank its part, both solvers), its
+    fields gathered on rank 0 at the end and written from there: the same increments and the
+    same line read-out as the serial run (RUN_AGREEMENT)."""
     import csv
     import subprocess
     import sys
@@ -121,7 +130,7 @@ def test_dlsm_run_under_two_ranks(tmp_path):
 
     example = HERE.parent / "examples" / "embankment" / "embankment.toml"
     dlsm = str(Path(sys.executable).with_name("dlsm"))
-    args = ["run", str(example), "--level", "test", "--solver", "explicit", "--no-progress"]
+    args = ["run", str(example), "--level", "test", "--solver", solver, "--no-progress"]
     prefix, env = mpirun_prefix(2)
     for cmd, out in (([dlsm], "serial"), ([*prefix, dlsm], "ranks")):
         r = subprocess.run([*cmd, *args, "-o", str(tmp_path / out)], env=env, capture_output=True,
@@ -135,7 +144,7 @@ def test_dlsm_run_under_two_ranks(tmp_path):
     assert a.shape == b.shape and a.shape[0] > 0
     assert np.array_equal(a[:, :4], b[:, :4])  # the same rows, read at the same points
     scale = np.abs(a[:, 4:7]).max()
-    assert scale > 0 and np.abs(a[:, 4:7] - b[:, 4:7]).max() <= 1e-12 * scale
+    assert scale > 0 and np.abs(a[:, 4:7] - b[:, 4:7]).max() <= RUN_AGREEMENT[solver] * scale
 
 
 @pytest.mark.mpi

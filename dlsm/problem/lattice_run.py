@@ -171,8 +171,10 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
     t0 = time.perf_counter()
     st, cond, incs, measured, mesh = build(problem, level)
     lat = st.lattice
-    dist = None  # under mpirun the explicit solver runs on each rank's part (dlsm.solvers.distributed)
-    if solver == "explicit" and mpi_size() > 1:
+    # under mpirun each rank solves its part (dlsm.solvers.distributed); the implicit solver's
+    # breakage events are not distributed yet: a fracture problem's implicit run is replicated
+    dist = None
+    if mpi_size() > 1 and (solver == "explicit" or not problem.fracture):
         from dlsm.solvers import distributed
 
         if checkpoint_path is not None:
