@@ -17,6 +17,10 @@ halvings (implicit), peak force, the displacement at which it comes and the brok
 Run: .venv/bin/python -m benchmarks.bench_implicit [--no-explicit-above N] [--sizes 0.0025,0.00125]
      [--notched test|quick|none]
 
+Strong scaling (``--scaling-mm 1.0``, replaces the cases above): the implicit notch solve at
+that particle size by 1 rank x 1 thread, 1 rank x 2 threads and 2 ranks x 1 thread (mpirun,
+the distributed system: dlsm.solvers.implicit.distributed_system), one after the other.
+
 Dam line (``--dam 2.25,1.5 [--dam-fem 2.0]``, replaces the cases above): the staged dam with
 both solvers at each particle size (m) and the peak settlement's error against the staged DC FEM.
 
@@ -43,16 +47,12 @@ from dlsm.solvers.run import Increment
 
 def _notch_case(h: float):
     from dlsm.geometry.scenes import notch_plate
-    from dlsm.lattice import build_lattice
-    from dlsm.state import EngineSettings, new_state
-    from dlsm.material.models import ElasticMaterial
-    from verification.scenes.notch import E_PA, NU, RHO, notch_conditions
+    from verification.scenes.notch import notch_state
 
-    lat = build_lattice(notch_plate(), h)
+    lat = notch_state(notch_plate(), h)[0].lattice
 
     def make():
-        st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings())
-        return st, notch_conditions(lat)
+        return notch_state(notch_plate(), h)
 
     def metric(st) -> float:  # sigma_xx of the monitoring line's row nearest the notch root
         idx = lat.sets["monitor"]
@@ -141,11 +141,8 @@ def _notch_child(h: float, path: str, out: str) -> None:
     import resource
 
     from dlsm.geometry.scenes import notch_plate
-    from dlsm.lattice import build_lattice
     from dlsm.solvers import implicit as im
-    from dlsm.state import EngineSettings, new_state
-    from dlsm.material.models import ElasticMaterial
-    from verification.scenes.notch import E_PA, NU, RHO, notch_conditions
+    from verification.scenes.notch import notch_state
 
     for mf in (False, True):  # numba (cached) and PETSc start-up, not timed
         _, make, _, _, _, _ = _cube_case(6)
@@ -153,9 +150,8 @@ def _notch_child(h: float, path: str, out: str) -> None:
         im.quasi_static(st, cond, [Increment(label="warm-up")], progress=False,
                         system=im.LinearSystem(im.LinearSystemSettings(matrix_free=mf, direct_below=0)))
     t0 = time.perf_counter()
-    lat = build_lattice(notch_plate(), h)
-    st = new_state(lat, ElasticMaterial(E_PA, NU), RHO, EngineSettings())
-    cond = notch_conditions(lat)
+    st, cond = notch_state(notch_plate(), h)
+    lat = st.lattice
     t1 = time.perf_counter()
     est = im.assembled_bytes(st)
     system = im.LinearSystem(im.LinearSystemSettings(
@@ -237,6 +233,84 @@ def _notch_line(sizes_mm: list[float], paths: list[str], fem_mm: float) -> None:
           f"peak {float(fem['rss']) / 1e9:.2f} GB")
 
 
+def _ranks_child(h: float, out: str) -> None:
+    """The notch at particle size h (m) solved implicitly by this process's ranks (under mpirun:
+    dlsm.solvers.distributed.local_run and the distributed system; else serial, matrix-free as
+    the distributed path always is) after the same solve at 5 mm (numba, PETSc start-up);
+    rank 0 writes the solve's wall s, iterations, the root row's sigma_xx and the largest peak
+    RSS over the ranks to ``out`` (npz)."""
+    import resource
+
+    from dlsm.geometry.scenes import notch_plate
+    from dlsm.layout import mpi_size
+    from dlsm.solvers import distributed
+    from dlsm.solvers import implicit as im
+    from verification.scenes.notch import notch_state
+
+    ranks = mpi_size()
+    for size in (0.005, h):
+        st, cond = notch_state(notch_plate(), size)
+        work, wcond = st, cond
+        if ranks > 1:
+            run = distributed.local_run(st.lattice, st.material, st.density, st.settings, cond)
+            work, wcond = run.state, run.cond
+            run.part.comm.tompi4py().Barrier()
+        system = (im.LinearSystem(im.LinearSystemSettings(matrix_free=True)) if ranks == 1
+                  else im.linear_system_for(work))
+        stats = im.ImplicitStats()
+        t0 = time.perf_counter()
+        im.quasi_static(work, wcond, [Increment(label="load")], im.ImplicitSettings(tol=1e-5),
+                        progress=False, stats=stats, system=system)
+        wall = time.perf_counter() - t0
+        system.close()
+    u = distributed.gather(run, work.u) if ranks > 1 else work.u
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0
+    if ranks > 1:
+        from mpi4py import MPI
+
+        wall = MPI.COMM_WORLD.allreduce(wall, op=MPI.MAX)
+        rss = MPI.COMM_WORLD.allreduce(rss, op=MPI.MAX)
+        if run.part.rank != 0:
+            return
+    np.savez(out, wall=wall, its=stats.iterations, particles=st.n_particles, dofs=stats.dofs,
+             rss=rss, u_max=float(np.abs(u).max()), ranks=ranks)
+
+
+def _scaling(h: float) -> None:
+    """Strong scaling of the implicit notch solve at h (m), one run after the other: 1 rank x
+    1 thread, 1 rank x 2 threads, 2 ranks x 1 thread (mpirun); prints wall s, the speed-up
+    against the first, iterations and peak RSS per rank."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    mpirun = shutil.which("mpirun")
+    base = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1",
+                OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    child = [sys.executable, "-m", "benchmarks.bench_implicit", "--_ranks"]
+    runs = [("1 rank x 1 thread", [], "1"), ("1 rank x 2 threads", [], "2")]
+    if mpirun:
+        runs.append(("2 ranks x 1 thread", [mpirun, "-n", "2", "--oversubscribe"], "1"))
+    print(f"implicit notch {h * 1e3:g} mm, strong scaling: {'run':<20}{'wall s':>8}{'speed-up':>9}"
+          f"{'its':>5}{'peak GB/rank':>13}{'max |u| rel. to first':>23}")
+    first = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, prefix, threads in runs:
+            out = str(Path(tmp) / f"{len(name)}_{threads}.npz")
+            subprocess.run([*prefix, *child, f"{h!r},{out}"], check=True,
+                           env=dict(base, NUMBA_NUM_THREADS=threads))
+            r = dict(np.load(out))
+            first = first or r
+            print(f"{'':43}{name:<20}{float(r['wall']):>8.1f}"
+                  f"{float(first['wall']) / float(r['wall']):>9.2f}{int(r['its']):>5}"
+                  f"{float(r['rss']) / 1e9:>13.2f}"
+                  f"{float(r['u_max']) / float(first['u_max']) - 1.0:>23.1e}", flush=True)
+    print(f"{'':43}particles {int(first['particles'])}, unknowns {int(first['dofs'])}")
+
+
 def _dam(sizes_m: list[float], fem_mesh_m: float) -> None:
     """The staged dam (verification/scenes/dam_settlement.py, DC rockfill III, ten layers) with
     each solver at each particle size, and the staged DC FEM at one mesh: per run the wall s,
@@ -280,8 +354,18 @@ def main() -> None:
                    "both solvers against the staged FEM (replaces the other cases)")
     p.add_argument("--dam-fem", type=float, default=2.0, help="dam line: FEM mesh size (m)")
     p.add_argument("--_child", default="", help=argparse.SUPPRESS)
+    p.add_argument("--scaling-mm", type=float, default=0.0, help="strong scaling of the implicit "
+                   "notch solve at this particle size (mm): 1 rank x 1 and 2 threads, 2 ranks")
     p.add_argument("--_fem", default="", help=argparse.SUPPRESS)
+    p.add_argument("--_ranks", default="", help=argparse.SUPPRESS)
     args = p.parse_args()
+    if args._ranks:
+        h, out = args._ranks.split(",")
+        _ranks_child(float(h), out)
+        return
+    if args.scaling_mm:
+        _scaling(args.scaling_mm * 1e-3)
+        return
     if args._child:
         h, path, out = args._child.split(",")
         _notch_child(float(h), path, out)

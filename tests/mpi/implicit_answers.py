@@ -24,16 +24,11 @@ SETTINGS = im.ImplicitSettings(tol=1e-8, rtol=1e-10, predictor_rtol=1e-10)
 
 
 def notch():
-    """The notch plate's lattice, state and conditions as the notch scene builds them (5 mm)."""
+    """The notch plate's state and conditions as the notch scene builds them (5 mm)."""
     from dlsm.geometry.scenes import notch_plate
-    from dlsm.lattice import build_lattice
-    from dlsm.state import EngineSettings
-    from verification.scenes.notch import PROBLEM, notch_conditions
+    from verification.scenes.notch import notch_state
 
-    lat = build_lattice(notch_plate(), 0.005, boundary="cells")
-    st = new_state(lat, PROBLEM.material(), PROBLEM.materials[0].density_kg_m3,
-                   EngineSettings(shear_model="paper"))
-    return st, notch_conditions(lat)
+    return notch_state(notch_plate(), 0.005)
 
 
 def solve(st, cond, mode):

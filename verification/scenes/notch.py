@@ -42,7 +42,7 @@ from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notch_plate
 from dlsm.lattice import build_lattice
-from dlsm.state import EngineSettings, new_state
+from dlsm.state import EngineSettings, State, new_state
 from dlsm.problem import paper_problem
 from dlsm.problem.lattice_run import apply_loads, restrain
 from verification.convergence import observed_order
@@ -105,17 +105,24 @@ def notch_conditions(lat, problem=PROBLEM) -> Conditions:
     return cond
 
 
-def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints,
-                 problem=PROBLEM) -> dict:
-    """sigma_xx (Pa) per particle row along the monitoring line, and run figures."""
-    t0 = time.perf_counter()
+def notch_state(scene, h: float, problem=PROBLEM) -> tuple[State, Conditions]:
+    """The scene's lattice at particle size h (m), its state and conditions, unsolved."""
     lat = build_lattice(scene, h, boundary="cells")
     # the paper's springs (Eqs. 12, 20; k_s < 0 at nu 0.3): linear elastic, one modulus and no
     # fracture, where they are stable (docs/measurements.md: uniform-stiffness limits), the
     # paper's own model of its own scene
     st = new_state(lat, problem.material(), problem.materials[0].density_kg_m3,
                    EngineSettings(shear_model="paper"))
-    res = solve_linear(st, notch_conditions(lat, problem), solver,
+    return st, notch_conditions(lat, problem)
+
+
+def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints,
+                 problem=PROBLEM) -> dict:
+    """sigma_xx (Pa) per particle row along the monitoring line, and run figures."""
+    t0 = time.perf_counter()
+    st, cond = notch_state(scene, h, problem)
+    lat = st.lattice
+    res = solve_linear(st, cond, solver,
                        **ck(f"h{h * 1e3:.4g}mm" + ("" if solver == "explicit" else "_implicit")))
     idx = lat.sets["monitor"]
     y = lat.x0[idx, 1]

@@ -11,12 +11,12 @@ from dlsm.solvers.implicit.assembly import (DROP_BELOW, MATRIX_FREE_ABOVE_BYTES,
                                             stiffness_matrix, stiffness_pattern, stiffness_values)
 from dlsm.solvers.implicit.driver import (ImplicitSettings, ImplicitStats, ImplicitStep,
                                           bond_normal_deformation, break_bonds,
-                                          equilibrium_step, force_sum, overloaded_bonds,
-                                          quasi_static)
+                                          equilibrium_step, force_sum, linear_system_for,
+                                          overloaded_bonds, quasi_static)
 from dlsm.solvers.implicit.linear_system import LinearSystem, LinearSystemSettings
 
 __all__ = ["DROP_BELOW", "MATRIX_FREE_ABOVE_BYTES", "KOperator", "assembled_bytes",
            "rigid_body_modes", "solver_fixed", "stiffness_matrix", "stiffness_pattern",
            "stiffness_values", "ImplicitSettings", "ImplicitStats", "ImplicitStep",
            "bond_normal_deformation", "break_bonds", "equilibrium_step", "force_sum",
-           "overloaded_bonds", "quasi_static", "LinearSystem", "LinearSystemSettings"]
+           "linear_system_for", "overloaded_bonds", "quasi_static", "LinearSystem", "LinearSystemSettings"]

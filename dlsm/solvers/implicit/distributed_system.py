@@ -84,6 +84,7 @@ class DistributedSystem(LinearSystem):
         super().__init__(settings, sticky, keep_setup)
         self.mode = "matrix-free"
         self._numbers: tuple | None = None
+        self._rows: tuple | None = None
 
     def checkpoint_state(self) -> dict:
         """Nothing: a distributed run takes no checkpoints (the driver refuses them)."""
@@ -114,9 +115,18 @@ class DistributedSystem(LinearSystem):
 
     def _owned_rows(self, st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The compacted spring matrix's owned rows as PETSc's CSR (offsets, global columns
-        sorted within each row, values)."""
-        num = self._numbers[0]
+        sorted within each row, values); the structure's part kept while it stays."""
         indptr, indices, data = self._csr
+        if self._new_structure or self._rows is None:
+            self._rows = self._owned_structure(st)
+        ptr, cols, take = self._rows
+        return ptr, cols, data[take]
+
+    def _owned_structure(self, st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(offsets, sorted global columns, the positions of their values in the compacted
+        local CSR) of the owned rows."""
+        num = self._numbers[0]
+        indptr, indices, _ = self._csr
         own = np.nonzero(st.layout.part.owned)[0]
         rows = (3 * own[:, None] + np.arange(3)[None, :]).reshape(-1)
         counts = indptr[rows + 1] - indptr[rows]
@@ -127,7 +137,7 @@ class DistributedSystem(LinearSystem):
         order = np.lexsort((cols, row_of))
         ptr = np.zeros(rows.size + 1, dtype=indptr.dtype)
         np.cumsum(counts, out=ptr[1:])
-        return ptr, cols[order].astype(indices.dtype), data[sel][order]
+        return ptr, cols[order].astype(indices.dtype), sel[order]
 
     def _near_null_space(self, st, M):
         """The six rigid-body modes of the owned dofs, orthonormal over the ranks."""
