@@ -50,6 +50,19 @@ class Serial:
     def max(self, x: float) -> float:
         return x
 
+    def choose_bonds(self, st, idx: np.ndarray, over: np.ndarray,
+                     band: float) -> tuple[np.ndarray, int]:
+        """The implicit driver's breakage event: of the overloaded bonds ``idx`` (u_n / u_n*
+        ``over``), the most overloaded (ties: the lowest bond index), or with ``band`` > 0
+        every one within the band of the largest; (chosen bonds, how many)."""
+        if idx.size == 0:
+            return idx, 0
+        if band > 0.0:
+            sel = idx[over >= (1.0 - band) * over.max()]
+        else:
+            sel = idx[[int(np.argmax(over))]]  # argmax: the first of equal values
+        return sel, int(sel.size)
+
     def broken_bonds(self, st) -> int:
         """How many bonds are broken (each counted once over the processes)."""
         return st.n_broken()

@@ -147,22 +147,36 @@ def test_dlsm_run_under_two_ranks(tmp_path, solver):
     assert scale > 0 and np.abs(a[:, 4:7] - b[:, 4:7]).max() <= RUN_AGREEMENT[solver] * scale
 
 
+# how close two ranks come to one with the implicit solver, of each field's largest value: GMRES
+# to a residual of 1e-10 on both sides, which the lattices' condition numbers (1e2-1e3) leave as
+# up to 1e-7 (measured: cube 4e-9, notch 2e-10, dam 2e-12). The bar's 338 solves (323 in the
+# cascade that cuts it) each add their error to the incremental bond forces (F += k du), and the
+# cut bar's last ligament concentrates the stress (its largest 3x the bar's mean): measured u
+# 1e-5, reaction 2e-7, stress 1.6e-4, so 1e-4 / 1e-3 / 1e-4 there.
+IMPLICIT_AGREEMENT = {"cube": (1e-7, 1e-7, 1e-7), "notch": (1e-7, 1e-7, 1e-7),
+                      "dam": (1e-7, 1e-7, 1e-7), "bar": (1e-4, 1e-3, 1e-4)}
+
+
 @pytest.mark.mpi
-@pytest.mark.parametrize("problem", ["cube", "notch", "dam"])
+@pytest.mark.parametrize("problem", list(IMPLICIT_AGREEMENT))
 def test_two_ranks_solve_implicitly_as_one(mpi_answers, problem):
     """The implicit driver on the distributed layout (a shell-matrix K over each rank's owned
-    rows, GAMG on the owned rows of the spring matrix): the Duncan-Chang cube (pressure ramp
-    and displacement control, trapezoidal scheme), the notch plate (one linear solve, the paper's
-    springs) and the staged dam (ten layers placed, Euler scheme) give the serial solver's
-    answer to the solvers' tolerance: GMRES to a residual of 1e-10 on both sides, which the
-    lattices' condition numbers (1e2-1e3) leave as up to 1e-7 of the largest displacement
-    (measured: 4e-9, 2e-10, 2e-12), with the same solves per increment."""
+    rows, GAMG on the owned rows of the spring matrix, breakage events chosen over the ranks):
+    the Duncan-Chang cube (pressure ramp and displacement control, trapezoidal scheme), the
+    notch plate (one linear solve, the paper's springs), the staged dam (ten layers placed,
+    Euler scheme) and the bar pulled apart event by event give the serial solver's answer to
+    the solvers' tolerance (IMPLICIT_AGREEMENT for u, stress, reaction), with the same solves
+    per increment and, for the bar, the very same bonds broken in the same increments."""
     script = HERE / "mpi" / "implicit_answers.py"
     s = mpi_answers(1, script, f"serial-{problem}")
     p = mpi_answers(2, script, problem)
     assert int(p["size"]) == 2 and int(p["local"]) < s["u"].shape[0]
     assert np.array_equal(p["steps"], s["steps"])
-    for key in ("u", "stress", "reaction"):
+    assert np.array_equal(p["broken"], s["broken"])
+    assert np.array_equal(p["broken_ids"], s["broken_ids"])
+    if problem == "bar":
+        assert s["broken_ids"].size > 0
+    for key, tol in zip(("u", "stress", "reaction"), IMPLICIT_AGREEMENT[problem]):
         scale = np.abs(s[key]).max()
         assert scale > 0
-        assert np.abs(p[key] - s[key]).max() <= 1e-7 * scale, key
+        assert np.abs(p[key] - s[key]).max() <= tol * scale, key

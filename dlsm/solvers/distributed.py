@@ -198,6 +198,7 @@ class Ranks:
     the ghosts; reductions are MPI sums and minima over the ranks."""
 
     part: Partition
+    bond_ids: np.ndarray | None = None  # each local bond's index in the whole lattice (cut runs)
 
     @property
     def owned(self) -> np.ndarray:
@@ -220,6 +221,29 @@ class Ranks:
 
     def max(self, x: float) -> float:
         return allreduce(self.part, x, "max")
+
+    def choose_bonds(self, st: State, idx: np.ndarray, over: np.ndarray,
+                     band: float) -> tuple[np.ndarray, int]:
+        """The implicit driver's breakage event over the ranks: of the overloaded bonds ``idx``
+        (local, with their u_n / u_n* ``over``), each judged by the owner of its first
+        particle, the most overloaded one over all ranks (ties: the lowest bond index of the
+        whole lattice, as the serial driver), or with ``band`` > 0 every one within the band
+        of the largest. Returns (the local indices of the chosen bonds, on every rank that
+        holds them; how many were chosen over the ranks); (empty, 0) when no rank has one."""
+        if self.bond_ids is None:
+            raise ValueError("distributed breakage events need the whole lattice's bond "
+                             "numbers (a run cut by local_run)")
+        mine = self.part.owned[st.bond_i[idx]]
+        o, g = over[mine], self.bond_ids[idx[mine]]
+        top = self.max(float(o.max()) if o.size else -np.inf)
+        if not np.isfinite(top):
+            return np.empty(0, dtype=np.int64), 0
+        if band > 0.0:
+            chosen = np.concatenate(self.part.comm.tompi4py().allgather(g[o >= (1.0 - band) * top]))
+        else:
+            first = float(g[o == top].min()) if np.any(o == top) else np.inf
+            chosen = np.array([int(self.min(first))])
+        return np.nonzero(np.isin(self.bond_ids, chosen))[0], int(chosen.size)
 
     def broken_bonds(self, st: State) -> int:
         """Broken bonds over the ranks, each counted by the owner of its bond_i."""
@@ -257,7 +281,7 @@ def local_run(lat: Lattice, material, density_kg_m3, settings: EngineSettings,
     st = new_state(sub, material, rho[part.glob] if rho.ndim else float(rho), settings,
                    active=None if active is None else np.asarray(active)[part.glob],
                    alpha3d=whole_alpha3d(lat, settings))
-    st.layout = Ranks(part)
+    st.layout = Ranks(part, bonds)
     local = sub_conditions(cond, sub, part.glob)
     local.apply(st)
     return LocalRun(st, local, part, bonds)

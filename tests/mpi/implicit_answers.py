@@ -3,7 +3,8 @@ for tests/test_distributed_mpi.py, gathered on rank 0: ``serial-cube`` / ``cube`
 Duncan-Chang cube of distributed_answers.py under the implicit quasi-static driver (pressure ramp,
 then a displacement control; trapezoidal scheme); ``serial-notch`` / ``notch``, the notch plate
 (linear elastic, the paper's springs, one solve) on the 5 mm node lattice; ``serial-dam`` /
-``dam``, the staged dam of its problem file on 4.5 m particles."""
+``dam``, the staged dam of its problem file on 4.5 m particles; ``serial-bar`` / ``bar``, the
+bar of distributed_answers.py pulled apart, bonds breaking event by event."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import sys
 
 import numpy as np
 
+from dlsm.bonds import BOND_BROKEN
 from dlsm.solvers import distributed
 from dlsm.solvers import implicit as im
 from dlsm.state import new_state
@@ -44,6 +46,12 @@ def solve(st, cond, mode):
     if mode == "notch":
         return im.quasi_static(st, cond, [Increment(label="load")], SETTINGS,
                                measure_sets=["left"], progress=False), "left"
+    if mode == "bar":  # pulled apart, event by event
+        da.weaken(st)
+        L = (da.BAR[0] - 1) * da.BAR_H
+        u_max = 1.5 * st.settings.un_star_m / da.BAR_H * L
+        incs = [Increment(displacements_m={"pull": u_max * k / 8}) for k in range(1, 9)]
+        return im.quasi_static(st, cond, incs, SETTINGS, measure_sets=["x1"], progress=False), "x1"
     s = im.ImplicitSettings(tol=1e-8, rtol=1e-10, predictor_rtol=1e-10, scheme="euler")
     return im.quasi_static(st, cond, da.dam()[2], s, measure_sets=["foundation"],
                            progress=False), "foundation"
@@ -58,21 +66,35 @@ def main(out: str, mode: str) -> None:
     elif kind == "notch":
         st, cond = notch()
         active = None
+    elif kind == "bar":
+        from dlsm.lattice import cubic_box_lattice
+        from dlsm.material.models import ElasticMaterial
+        from dlsm.state import EngineSettings
+
+        lat = cubic_box_lattice(da.BAR, da.BAR_H, boundary="cells")
+        st = new_state(lat, ElasticMaterial(30.0e9, 0.2), 2500.0,
+                       EngineSettings(fracture=True, un_star_m=2.0e-6))
+        cond = da.pulled_bar(lat)
+        active = None
     else:
         st, cond, _ = da.dam()
         active = st.active
     if mode.startswith("serial-"):
         h, name = solve(st, cond, kind)
         np.savez(out, u=st.u, stress=st.stress, reaction=np.array(h.reaction[name]),
-                 steps=np.array(h.steps), size=1)
+                 steps=np.array(h.steps), broken=np.array(h.broken),
+                 broken_ids=np.nonzero(st.bond_state == BOND_BROKEN)[0], size=1)
         return
     run = distributed.local_run(st.lattice, st.material, st.density, st.settings, cond,
                                 active=active)
     h, name = solve(run.state, run.cond, kind)
     u = distributed.gather(run, run.state.u)
     s = distributed.gather(run, run.state.stress)
+    mine = (run.state.bond_state == BOND_BROKEN) & run.part.owned[run.state.bond_i]
+    ids = run.part.comm.tompi4py().gather(run.bonds[mine], root=0)
     if run.part.rank == 0:
         np.savez(out, u=u, stress=s, reaction=np.array(h.reaction[name]), steps=np.array(h.steps),
+                 broken=np.array(h.broken), broken_ids=np.sort(np.concatenate(ids)),
                  size=run.part.size, local=run.state.n_particles)
 
 

@@ -10,9 +10,10 @@ numbered rank by rank; a ghost's number comes from its owner). GMRES and GAMG ar
 over PETSc.COMM_WORLD. The solution's ghost rows are filled from their owners before it is
 returned, so the driver updates the local state as in a serial run.
 
-Scope: linear elastic and Duncan-Chang increments (the trapezoidal predictor included) and
-staged placement; no breakage events (the most overloaded bond would need a global choice by
-global bond number) and no checkpoints.
+Scope: linear elastic and Duncan-Chang increments (the trapezoidal predictor included), staged
+placement and breakage events (the most overloaded bond chosen over the ranks by the layout,
+dlsm.solvers.distributed.Ranks.choose_bonds; the spring matrix's pattern follows the active
+bonds, as on the serial matrix-free path); no checkpoints.
 """
 
 from __future__ import annotations

@@ -345,17 +345,14 @@ def _cascade(st, run: _Run, cap: int | None) -> tuple[bool, int, int, int, float
     ratio, ok = float("nan"), True
     while True:
         idx, over = overloaded_bonds(st)
-        if idx.size == 0:
+        sel, chosen = st.layout.choose_bonds(st, idx, over, band)  # over all ranks
+        if chosen == 0:
             return True, events, broken, solves, ratio, ok
         if cap is not None and events >= cap:
             return False, events, broken, solves, ratio, ok
-        if band > 0.0:
-            sel = idx[over >= (1.0 - band) * over.max()]
-        else:
-            sel = idx[[int(np.argmax(over))]]  # ties: the lowest bond index (deterministic)
         break_bonds(st, sel)
         events += 1
-        broken += sel.size
+        broken += chosen
         n, ratio, conv = _equilibrate(st, run, None, predict=False)
         solves += n
         ok = ok and conv
@@ -496,9 +493,8 @@ def quasi_static(st, cond, increments: list[Increment],
     """
     sets = check_run_arguments(st, measure_sets, checkpoint_path, checkpoint_every_steps, resume)
     fracture = bool(st.settings.fracture)
-    if st.layout.owned is not None and (fracture or checkpoint_path is not None):
-        raise InputError("implicit solver: a distributed run (mpirun) takes no fracture and no "
-                         "checkpoints yet; use --solver explicit")
+    if st.layout.owned is not None and checkpoint_path is not None:
+        raise InputError("implicit solver: a distributed run (mpirun) takes no checkpoints yet")
     own = system is None
     if own:
         system = linear_system_for(st, sticky=fracture)
