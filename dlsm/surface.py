@@ -70,15 +70,13 @@ def surface_tangent(st) -> None:
                                       minlength=t.tangent_to.size) / t.inner_count
 
 
-def stress_share(offsets: np.ndarray, h: float, volume: float,
-                 coef: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) (6,6): the Eq. 24 share of bonds along the integer ``offsets`` (M,3) (units of h)
-    of a particle of ``volume``, per unit k_n, k_s and unit strain component, each bond counted
-    ``coef`` times (default once)."""
+def direction_shares(offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per bond direction of the integer ``offsets`` (M,3) (units of h): its length^2 (units of
+    h^2) and its Eq. 24 share (A, B) (M,6,6) per unit k_n, k_s, unit strain component and unit
+    weight l^2 / (2 V') (the shares are linear in that weight)."""
     off = np.asarray(offsets, dtype=float).reshape(-1, 3)
-    L = np.linalg.norm(off, axis=1)
-    n = off / L[:, None]
-    w = (L * h) ** 2 / (2.0 * volume) * (1.0 if coef is None else np.asarray(coef, dtype=float))
+    L2 = np.sum(off * off, axis=1)
+    n = off / np.sqrt(L2)[:, None]
     E = np.zeros((6, 3, 3))  # the unit strain of each Voigt component (tensor shear)
     for c, (a, b) in enumerate(_VOIGT):
         E[c, a, b] = E[c, b, a] = 1.0
@@ -86,9 +84,19 @@ def stress_share(offsets: np.ndarray, h: float, volume: float,
     nen = np.einsum("mi,mci->mc", n, en)
     shear = en - nen[:, :, None] * n[:, None, :]
     i, j = np.array(_VOIGT).T
-    A = np.einsum("m,mc,mr->rc", w, nen, n[:, i] * n[:, j])
-    B = 0.5 * np.einsum("m,mcr->rc", w, shear[:, :, i] * n[:, None, j] + shear[:, :, j] * n[:, None, i])
-    return A, B
+    A = np.einsum("mc,mr->mrc", nen, n[:, i] * n[:, j])
+    B = 0.5 * np.einsum("mcr->mrc", shear[:, :, i] * n[:, None, j] + shear[:, :, j] * n[:, None, i])
+    return L2, A, B
+
+
+def stress_share(offsets: np.ndarray, h: float, volume: float,
+                 coef: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) (6,6): the Eq. 24 share of bonds along the integer ``offsets`` (M,3) (units of h)
+    of a particle of ``volume``, per unit k_n, k_s and unit strain component, each bond counted
+    ``coef`` times (default once)."""
+    L2, A, B = direction_shares(offsets)
+    w = L2 * h * h / (2.0 * volume) * (1.0 if coef is None else np.asarray(coef, dtype=float))
+    return np.einsum("m,mrc->rc", w, A), np.einsum("m,mrc->rc", w, B)
 
 
 @lru_cache(maxsize=4096)
@@ -158,9 +166,12 @@ def _cube_surface_tables(st) -> SurfaceTables:
     uniq, inv = np.unique(key, axis=0, return_inverse=True)
     code = np.zeros(N, dtype=np.int32)
     code[surf] = 1 + inv.reshape(-1).astype(np.int32)
+    # every row's share at once (stress_share over the stencil, linear in the coefficients)
+    L2, A, B = direction_shares(STENCIL)
+    w = uniq[:, :-1] * L2[None, :] / (2.0 * h * uniq[:, -1:])  # l^2 / (2 V') per direction
     a = np.zeros((uniq.shape[0] + 1, 6, 6))
     b = np.zeros((uniq.shape[0] + 1, 6, 6))
-    for t, row in enumerate(uniq, start=1):
-        a[t], b[t] = stress_share(STENCIL, h, row[-1] * h ** 3, row[:-1])
+    a[1:] = np.einsum("tm,mrc->trc", w, A)
+    b[1:] = np.einsum("tm,mrc->trc", w, B)
     none = np.zeros(0, dtype=np.int64)
     return SurfaceTables(code, a, b, none, none, none, np.zeros(0))

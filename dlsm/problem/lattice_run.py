@@ -171,10 +171,8 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
     t0 = time.perf_counter()
     st, cond, incs, measured, mesh = build(problem, level)
     lat = st.lattice
-    # under mpirun each rank solves its part (dlsm.solvers.distributed); the implicit solver's
-    # breakage events are not distributed yet: a fracture problem's implicit run is replicated
-    dist = None
-    if mpi_size() > 1 and (solver == "explicit" or not problem.fracture):
+    dist = None  # under mpirun each rank solves its part (dlsm.solvers.distributed), either solver
+    if mpi_size() > 1:
         from dlsm.solvers import distributed
 
         if checkpoint_path is not None:

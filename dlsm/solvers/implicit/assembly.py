@@ -138,14 +138,16 @@ def stiffness_matrix(st, fixed: np.ndarray | None = None) -> sp.csr_matrix:
     return sp.csr_matrix((vals, pat.sidx, pat.sptr), shape=(n, n))
 
 
-def spring_pattern(st) -> Pattern:
-    """The one-hop pattern of the spring matrix over the state's active bonds."""
-    ptr, cols = assembly.spring_stiffness_pattern(st.nbr_ptr, st.nbr_idx, st.cgeo)
+def spring_pattern(st, placed: bool = False) -> Pattern:
+    """The one-hop pattern of the spring matrix over the state's active bonds (``placed``: the
+    placed bonds, broken ones included with zero values, as :func:`stiffness_pattern`)."""
+    cgeo = placed_cgeo(st) if placed else st.cgeo
+    ptr, cols = assembly.spring_stiffness_pattern(st.nbr_ptr, st.nbr_idx, cgeo)
     idt = index_dtype()
     sptr = np.empty(3 * st.n_particles + 1, dtype=idt)
     sidx = np.empty(9 * int(ptr[-1]), dtype=idt)
     assembly.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
-    return Pattern(ptr, cols, sptr, sidx, pattern_key(st, False))
+    return Pattern(ptr, cols, sptr, sidx, pattern_key(st, placed))
 
 
 def rigid_body_modes(x0: np.ndarray) -> np.ndarray:

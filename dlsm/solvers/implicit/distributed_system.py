@@ -12,8 +12,9 @@ returned, so the driver updates the local state as in a serial run.
 
 Scope: linear elastic and Duncan-Chang increments (the trapezoidal predictor included), staged
 placement and breakage events (the most overloaded bond chosen over the ranks by the layout,
-dlsm.solvers.distributed.Ranks.choose_bonds; the spring matrix's pattern follows the active
-bonds, as on the serial matrix-free path); no checkpoints.
+dlsm.solvers.distributed.Ranks.choose_bonds; in a fracture run the spring matrix's pattern
+covers the placed bonds, broken ones with zero values, so that an event keeps the structure
+and GAMG's aggregation); no checkpoints.
 """
 
 from __future__ import annotations
@@ -78,7 +79,9 @@ class DistributedSystem(LinearSystem):
     distributed layout: always the matrix-free path (the module docstring). The spring matrix's
     values and kept entries are the serial path's (LinearSystem._compact on the local lattice);
     the owned rows go to PETSc. The preconditioner takes the current values at every solve
-    (GAMG keeps its aggregation while the kept structure stays)."""
+    (GAMG keeps its aggregation while the kept structure stays; a fracture run sets it up again
+    when a solve needs LinearSystemSettings.rebuild_factor times the iterations of the first
+    after the last set-up, as the serial system)."""
 
     def __init__(self, settings: LinearSystemSettings = LinearSystemSettings(), sticky: bool = False,
                  keep_setup: bool = False):
@@ -95,7 +98,10 @@ class DistributedSystem(LinearSystem):
         part = st.layout.part
         if self._numbers is None:
             self._numbers = global_numbers(part)
-        pat = self._use_pattern(pattern_key(st, False), lambda: spring_pattern(st))
+        # sticky (fracture runs): the pattern over the placed bonds, so a breakage event
+        # changes values only and GAMG keeps its aggregation
+        pat = self._use_pattern(pattern_key(st, self.sticky),
+                                lambda: spring_pattern(st, placed=self.sticky))
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
         own = part.owned
         kn = st.kn_p[st.active & own]
@@ -177,12 +183,14 @@ class DistributedSystem(LinearSystem):
         sizes = (n_own, 3 * self._numbers[2])
         ptr, cols, vals = self._owned_rows(st)
         ps = self._petsc
-        if ps and not self._new_structure:
+        fresh = not ps or self._new_structure or self._rebuild
+        if not fresh:
             ps["M"].setValuesCSR(ptr, cols, vals)
             ps["M"].assemble()
             self.value_updates += 1
         else:
             self.close()
+            self._rebuild = False
             self.preconditioners += 1
             M = PETSc.Mat().createAIJ(size=(sizes, sizes), bsize=3, csr=(ptr, cols, vals), comm=comm)
             vecs = self._near_null_space(st, M)
@@ -214,6 +222,10 @@ class DistributedSystem(LinearSystem):
         if reason <= 0:
             raise RuntimeError(f"GMRES+GAMG did not converge on {sizes[1]} unknowns "
                                f"(reason {reason}, {its} iterations)")
+        if fresh:
+            self._setup_its = max(1, its)
+        elif self.sticky and its > self.settings.rebuild_factor * self._setup_its:
+            self._rebuild = True  # the aggregation no longer fits the (cracked) matrix
         out = np.zeros((st.n_particles, 3))
         out[own] = x.array_r.reshape(-1, 3)
         exchange_arrays(part, [out])
