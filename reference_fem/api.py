@@ -65,6 +65,7 @@ def solve_notch_plate(
     comm=None,
     settings: SolverSettings = SolverSettings(method="cg"),
     n_line: int = 81,
+    line_mesh_size_m: float | None = None,
     scene: SceneMesh | None = None,
     sample_points_m: np.ndarray | None = None,
     problem=None,
@@ -76,14 +77,17 @@ def solve_notch_plate(
     mean over 9 points of the root generator (z = 0.1t..0.9t), "line_sxx_pa" sigma_xx along
     "monitor" (both from the stress of the P``degree`` field interpolated into DG ``degree-1``,
     i.e. pointwise, not smoothed), timings of meshing, assembly and solve; with
-    ``sample_points_m`` (n, 3), "points_sxx_pa" sigma_xx at those points.
+    ``sample_points_m`` (n, 3), "points_sxx_pa" sigma_xx at those points. ``line_mesh_size_m``:
+    the elements along the monitoring line graded down to that size too (dlsm.geometry.scenes.
+    notch_plate), for a reference sampled along the line.
     """
     from dlsm.geometry.scenes import notch_plate
 
     comm = _comm(comm)
     t0 = time.perf_counter()
     if scene is None:
-        scene = notch_plate(mesh_size_m=mesh_size_m, notch_mesh_size_m=notch_mesh_size_m)
+        scene = notch_plate(mesh_size_m=mesh_size_m, notch_mesh_size_m=notch_mesh_size_m,
+                            line_mesh_size_m=line_mesh_size_m)
     fm = to_fem_mesh(scene, comm)
     t_mesh = time.perf_counter() - t0
     E, nu, _ = notch_material_and_traction(problem)

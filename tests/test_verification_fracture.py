@@ -26,7 +26,7 @@ def notched(tmp_path_factory):
 @pytest.fixture(scope="module")
 def dam(tmp_path_factory):
     """The dam-seismic scene, run once for all its tests, with its state made non-finite in the
-    0.8 g stage's second relaxation chunk (bonds broke in the first): the verdict (gravity to
+    0.8 g stage's third relaxation chunk (bonds broke in the second): the verdict (gravity to
     0.5 g) is untouched, and the collapse's reporting of a diverged state is tested on it."""
     from dlsm.solvers import explicit as ex
     from verification.scenes import dam_seismic as ds
@@ -37,7 +37,7 @@ def dam(tmp_path_factory):
     def diverging(st, cond, incs, *a, **k):
         if incs[0].label == "lambda=0.8":
             calls["0.8"] += 1
-            if calls["0.8"] == 2:
+            if calls["0.8"] == 3:
                 st.u[:] = np.nan
                 raise FloatingPointError("step 1, increment 1 'lambda=0.8': displacement of particle 0 is nan")
         return real(st, cond, incs, *a, **k)

@@ -125,6 +125,7 @@ def notch_plate(
     notch_radius_m: float = 0.02,
     mesh_size_m: float = 0.004,
     notch_mesh_size_m: float = 0.001,
+    line_mesh_size_m: float | None = None,
 ) -> SceneMesh:
     """The notch plate of the paper's section 4 (set-up in docs/model.md): x along the 200 mm length, y across the 100 mm width, z through
     the 10 mm thickness; a semicircular notch of radius R = 20 mm cut through the thickness into
@@ -136,7 +137,9 @@ def notch_plate(
     (L/2, 0, t/2) to the notch root (L/2, W - R, t/2). ``meta["points"]``: "pin_origin" (0, 0, 0)
     and "pin_top" (0, 0, t), where the notch problem's point restraints act. A 3-D plate (plane_axis None): the load is in-plane, and
     plane stress is what the 3-D solid gives. Tetrahedra: ``mesh_size_m`` far from the notch,
-    graded linearly down to ``notch_mesh_size_m`` on it.
+    graded linearly down to ``notch_mesh_size_m`` on it, and (``line_mesh_size_m``) down to
+    that size on the plane x = length / 2 of the monitoring line, so that a reference sampled
+    along the line is as fine there as at the root.
     """
     L = _positive("length_m", length_m)
     W = _positive("width_m", width_m)
@@ -155,11 +158,12 @@ def notch_plate(
         occ.synchronize()
         _add_group(gmsh, 3, [tag for _, tag in out], REGION_TAG0, "solid")
         _plate_face_groups(gmsh, L, W, t, tol)
-        grade = 0.5  # size grows by 0.5 m per m away from the notch surface
-        _set_size_field(
-            gmsh,
-            f"min({hmax}, {hmin} + {grade} * max(0, sqrt((x-{L/2})^2 + (y-{W})^2) - {R}))",
-        )
+        grade = 0.5  # size grows by 0.5 m per m away from the notch surface (and the line)
+        size = f"min({hmax}, {hmin} + {grade} * max(0, sqrt((x-{L/2})^2 + (y-{W})^2) - {R}))"
+        if line_mesh_size_m is not None:
+            hl = _positive("line_mesh_size_m", line_mesh_size_m)
+            size = f"min({size}, {hl} + {grade} * abs(x-{L/2}))"
+        _set_size_field(gmsh, size)
         _mesh_3d(gmsh, hmax, 0.0)
         return extract_scene_mesh(
             "notch_plate",

@@ -21,6 +21,10 @@ Strength implied by u_n*: a bond breaks at the strain eps* = u_n*/h (0.04 at h =
 uniaxial tension at the floor gives q(eps*) = 0.75 MPa at h = 0.5 m (paper: ~0.67 MPa), 0.54 MPa
 at 3 m: a fixed u_n* makes coarse lattices weaker.
 
+The lattice: the node lattice (dlsm.lattice.build_lattice boundary "cells"), the slopes' cut
+cubes with their solid fractions; its particles lie on the foundation, the slopes and the
+crest (the crest point and the lines are read at the surface).
+
 Equilibrium: each stage is relaxed in chunks until the unbalanced-force ratio is below tol or the
 crest has moved more than COLLAPSE_FRACTION of the height (a mechanism: no pseudo-static
 equilibrium exists) or the step budget is spent; non-convergence is reported, never hidden.
@@ -58,8 +62,13 @@ _SEISMIC = next(ld for ld in PROBLEM.loads if ld.kind == "acceleration")
 LAMBDAS = (0.2, 0.5, _SEISMIC.value[0])  # the loading path, lambda increasing
 DC_SETTINGS = _ROCKFILL.material.settings  # Eq. 10 as the paper uses it (nu* 0.42, cap 0.49)
 PARTICLE = {"test": 3.0, "quick": 1.5, "full": 0.5}
-# step budget per stage (a collapsing stage stops earlier, at COLLAPSE_FRACTION)
-STAGE_STEPS = {"test": 6000, "quick": 8000, "full": 60000}
+# the node lattice (particles on the grid's nodes, the cut cubes of the slopes with their solid
+# fractions): the slopes and the crest carry no boundary layer
+BOUNDARY = "cells"
+# step budget per stage (a collapsing stage stops earlier, at COLLAPSE_FRACTION); the node
+# lattice relaxes more slowly than the paper's (its cut slope cubes: at 8000 steps the quick
+# 0.2 g and 0.5 g stages stood at ratios 1.1e-4 and 1.6e-4 against tol 1e-4)
+STAGE_STEPS = {"test": 6000, "quick": 12000, "full": 60000}
 CHUNK = 1000
 # a stage is one increment relaxed in chunks (the crest watched between them): each chunk takes
 # the tangent at the state it starts from and keeps it (the DC tangent lags a chunk)
@@ -225,7 +234,7 @@ def run(ctx: RunContext) -> SceneResult:
     scene = dam_seismic(particle_size_m=h, heel_size_m=max(3.0, HEEL_PARTICLES * h))
     meta = scene.meta
     H = meta["height_m"]
-    lat = build_lattice(scene, h)
+    lat = build_lattice(scene, h, boundary=BOUNDARY)
     st = new_state(lat, PROBLEM.material(), RHO, EngineSettings(fracture=True, un_star_m=UN_STAR_M))
     cond = Conditions(lat)
     restrain(cond, PROBLEM)

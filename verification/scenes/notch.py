@@ -62,7 +62,11 @@ PROBLEM = paper_problem("notch")
 # 10/6 mm too). "test" runs the 2.5 mm lattice alone.
 EXPLICIT = {"test": (0.0025,), "quick": (0.005, 0.01 / 3, 0.0025), "full": (0.0025, 0.01 / 6, 0.001)}
 IMPLICIT = {"test": (), "quick": (0.005, 0.0025, 0.01 / 6), "full": (0.002, 0.001, 0.0005)}
-FEM_NOTCH = {"test": (0.001,), "quick": (0.002, 0.001, 0.0005), "full": (0.002, 0.001, 0.0005)}
+# FEM (P2) element sizes at the notch and along the monitoring line (m), coarse to fine; the
+# finest is the reference. Refined along the line too: graded from the root alone, P2 elements
+# of 3-5 mm at y = 70-76 mm put 0.8 % errors into the sampled line (measured against a mesh
+# refined to 0.25 mm there), which a lattice finer than 1 mm would read as its own error.
+FEM_NOTCH = {"test": (0.001,), "quick": (0.002, 0.001, 0.0005), "full": (0.001, 0.0005, 0.00025)}
 
 
 # the report's convergence table: the size study's errors (convergence-row key -> what it is)
@@ -159,7 +163,8 @@ def run(ctx: RunContext) -> SceneResult:
         t0 = time.perf_counter()
         pts = [np.column_stack([np.full(d["y"].size, x_line), d["y"], np.full(d["y"].size, z_line)])
                for d in dl]
-        sol = solve_notch_plate(notch_mesh_size_m=hn, sample_points_m=np.concatenate(pts),
+        sol = solve_notch_plate(notch_mesh_size_m=hn, line_mesh_size_m=hn,
+                                sample_points_m=np.concatenate(pts),
                                 problem=PROBLEM)
         fem.append({"size_m": hn, "sol": sol, "wall_s": time.perf_counter() - t0})
     ref = fem[-1]["sol"]
@@ -248,5 +253,5 @@ def run(ctx: RunContext) -> SceneResult:
         tolerances=tols, files=files, convergence=conv,
         notes=[f"metrics from {metrics['metrics_from']}; runs: "
                + ", ".join(f"{d['solver']} {d['size_m'] * 1e3:.3g} mm" for d in dl)
-               + f"; FEM P2, notch mesh {FEM_NOTCH[ctx.level][-1] * 1e3:g} mm"],
+               + f"; FEM P2, notch and line mesh {FEM_NOTCH[ctx.level][-1] * 1e3:g} mm"],
     )

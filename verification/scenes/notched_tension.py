@@ -1,10 +1,12 @@
 """notched-tension: fracture from a notch (paper Sec. 4.1, Figs. 9-10), rockfill I, u_n* = 0.009 mm.
 
 Set-up (dlsm.geometry.scenes.notched_tension; the paper gives no dimensions): a bar 100 (x) x 50
-(y) x 10 (z) mm with an edge notch 10 mm deep at mid-length cut into y = 0. The notch is made
-2 h wide (h the particle size; 2 mm at full, the builder's default): a rasterised notch must
-remove at least one whole column of cells, and with L / h even two columns centred on x = L/2
-are removed exactly. Grips (smooth): "left" (x = 0) held in x, with two point restraints that
+(y) x 10 (z) mm with an edge notch 10 mm deep at mid-length cut into y = 0. The lattice is the
+node lattice (dlsm.lattice.build_lattice boundary "cells": particles on the grid's nodes, each
+grid cube's springs), whose free faces carry no boundary layer. The notch is made 2 h wide (h
+the particle size; 2 mm at full, the builder's default): with L / h even it removes two whole
+cube columns centred on x = L/2, so the node column x = L/2 starts at the notch tip (a
+narrower notch would cut cubes whose kept fraction keeps all their bonds). Grips (smooth): "left" (x = 0) held in x, with two point restraints that
 remove the rigid motions (its (y min, z min) particle in y and z, its (y max, z min) particle in
 z); "right" (x = L) pulled in +x by quasi-static displacement increments, free laterally. Clamped
 grips (u = 0 on both ends) make the grip corners, not the notch, the stress concentration once
@@ -83,6 +85,9 @@ QS = ex.QuasiStaticSettings(tol=1e-4, max_steps=30000, ramp_steps=50)
 # the unstable crack settles at no sub-increment, so the lower caps waste 300 fewer solves)
 IMPLICIT = im.ImplicitSettings(tol=1e-4, max_events=50, max_halvings=2)
 PARTED = 0.02  # force below 2 % of the peak after the peak: the specimen has parted
+# the node lattice (particles on the grid's nodes, each cube's springs): its faces carry no
+# boundary layer, and the 2 h notch removes two whole cube columns
+BOUNDARY = "cells"
 
 
 def kt_notch(depth_m: float, h: float) -> float:
@@ -168,7 +173,7 @@ def run(ctx: RunContext) -> SceneResult:
     scene = notched_tension(notch_width_m=2 * h, mesh_size_m=max(h, 0.002))
     meta = scene.meta
     L, W, T, d = meta["length_m"], meta["width_m"], meta["thickness_m"], meta["notch_depth_m"]
-    lat = build_lattice(scene, h)
+    lat = build_lattice(scene, h, boundary=BOUNDARY)
     st = new_state(lat, PROBLEM.material(), RHO, EngineSettings(fracture=True, un_star_m=UN_STAR_M))
     cond = Conditions(lat)
     # the grips: "left" held in x, its corner particles against the rigid motions, and the
@@ -218,11 +223,14 @@ def run(ctx: RunContext) -> SceneResult:
     crack = mid[~at_grip]
     if crack.size:
         rms = float(np.sqrt(np.mean((crack[:, 0] - xn) ** 2)))
-        # ligament rows (cells of height h from the notch tip to y = W) crossed by a broken bond
-        # within 2 h of the notch plane
+        # the ligament's particle rows (from the notch tip to y = W) crossed by a broken bond
+        # within 2 h of the notch plane: a bond's midpoint counts for the row whose band
+        # [y_r - h/2, y_r + h/2) holds it (a node lattice's rows lie on the tip face and on y = W)
         near = crack[np.abs(crack[:, 0] - xn) <= 2 * h]
-        rows = np.arange(int(round(d / h)), int(round(W / h)))
-        crossed = np.array([np.any(np.abs(near[:, 1] - (r + 0.5) * h) <= 0.5 * h + 1e-12) for r in rows])
+        rows = np.unique(np.round(lat.x0[:, 1] / (0.5 * h)).astype(np.int64)) * (0.5 * h)
+        rows = rows[rows >= d - 1e-9 * h]
+        crossed = np.array([np.any((near[:, 1] >= y - 0.5 * h - 1e-12 * h)
+                                   & (near[:, 1] < y + 0.5 * h - 1e-12 * h)) for y in rows])
         crossed_frac = float(np.mean(crossed))
         tip = np.array([xn, d])
         # distance of the first broken bonds from the notch tip edge (the line x = xn, y = d)
