@@ -148,17 +148,15 @@ def test_dlsm_run_under_two_ranks(tmp_path, solver):
 
 
 # how close two ranks come to one with the implicit solver, of each field's largest value: GMRES
-# to a residual of 1e-10 on both sides, which the lattices' condition numbers (1e2-1e3) leave as
-# up to 1e-7 (measured: cube 4e-9, notch 2e-10, dam 2e-12). The bar's 338 solves (323 in the
-# cascade that cuts it) each add their error to the incremental bond forces (F += k du), and the
-# cut bar's last ligament concentrates the stress (its largest 3x the bar's mean): measured u
-# 1e-5, reaction 2e-7, stress 1.6e-4, so 1e-4 / 1e-3 / 1e-4 there.
-IMPLICIT_AGREEMENT = {"cube": (1e-7, 1e-7, 1e-7), "notch": (1e-7, 1e-7, 1e-7),
-                      "dam": (1e-7, 1e-7, 1e-7), "bar": (1e-4, 1e-3, 1e-4)}
+# to a residual of 1e-10 on both sides (the serial run on the same matrix-free path), which the
+# lattices' condition numbers (1e2-1e3) leave as up to 1e-7 (measured: cube 3e-9, notch 2e-10,
+# dam 6e-12, the bar after 338 solves 4e-11; the bar against a serial LU drifted to 1e-5, each
+# solve's error kept in the incremental bond forces)
+IMPLICIT_AGREEMENT = 1e-7
 
 
 @pytest.mark.mpi
-@pytest.mark.parametrize("problem", list(IMPLICIT_AGREEMENT))
+@pytest.mark.parametrize("problem", ["cube", "notch", "dam", "bar"])
 def test_two_ranks_solve_implicitly_as_one(mpi_answers, problem):
     """The implicit driver on the distributed layout (a shell-matrix K over each rank's owned
     rows, GAMG on the owned rows of the spring matrix, breakage events chosen over the ranks):
@@ -167,7 +165,7 @@ def test_two_ranks_solve_implicitly_as_one(mpi_answers, problem):
     Euler scheme) and the bar pulled apart event by event give the serial solver's answer to
     the solvers' tolerance (IMPLICIT_AGREEMENT for u, stress, reaction), with the same solves
     per increment and, for the bar, the very same bonds broken in the same increments."""
-    script = HERE / "mpi" / "implicit_answers.py"
+    script = HERE / "mpi" / "distributed_implicit_answers.py"
     s = mpi_answers(1, script, f"serial-{problem}")
     p = mpi_answers(2, script, problem)
     assert int(p["size"]) == 2 and int(p["local"]) < s["u"].shape[0]
@@ -176,7 +174,7 @@ def test_two_ranks_solve_implicitly_as_one(mpi_answers, problem):
     assert np.array_equal(p["broken_ids"], s["broken_ids"])
     if problem == "bar":
         assert s["broken_ids"].size > 0
-    for key, tol in zip(("u", "stress", "reaction"), IMPLICIT_AGREEMENT[problem]):
+    for key in ("u", "stress", "reaction"):
         scale = np.abs(s[key]).max()
         assert scale > 0
-        assert np.abs(p[key] - s[key]).max() <= tol * scale, key
+        assert np.abs(p[key] - s[key]).max() <= IMPLICIT_AGREEMENT * scale, key
