@@ -67,5 +67,9 @@ class Serial:
         """How many bonds are broken (each counted once over the processes)."""
         return st.n_broken()
 
+    def checkpoint_file(self, path):
+        """The file this process checkpoints to, for a run's checkpoint ``path``: the path."""
+        return path
+
 
 SERIAL = Serial()

@@ -178,3 +178,44 @@ def test_two_ranks_solve_implicitly_as_one(mpi_answers, problem):
         scale = np.abs(s[key]).max()
         assert scale > 0
         assert np.abs(p[key] - s[key]).max() <= IMPLICIT_AGREEMENT * scale, key
+
+
+@pytest.mark.mpi
+def test_two_ranks_checkpoint_and_resume(mpi_answers, tmp_path):
+    """A distributed quasi-static run (the DC cube on 2 ranks, a checkpoint every 100 steps)
+    stopped by SIGTERM in the middle: both ranks agree to stop at the same chunk, each writes
+    its own checkpoint (PATH's stem + .rankR-of-2), and the run resumed on 2 ranks ends with the
+    uninterrupted run's displacements bit for bit (the same steps from the same states)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import mpirun_prefix
+
+    script = HERE / "mpi" / "distributed_answers.py"
+    ref = mpi_answers(2, script, "quasi")
+    ck = tmp_path / "cube.npz"
+    files = [tmp_path / f"cube.rank{r}-of-2.npz" for r in range(2)]
+    prefix, env = mpirun_prefix(2)
+    out = tmp_path / "resumed.npz"
+    cmd = [*prefix, sys.executable, str(script), str(out), "checkpointed", str(ck)]
+    proc = subprocess.Popen([*cmd, "0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    t0 = time.monotonic()
+    while not all(f.exists() for f in files):  # the first periodic checkpoints
+        assert proc.poll() is None, proc.stderr.read()[-3000:]
+        assert time.monotonic() - t0 < 120
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)  # mpirun forwards it to the ranks
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode != 0 and "SIGTERM received" in err, err[-3000:]
+    assert not out.exists()  # stopped before the end
+    from dlsm import checkpoint as ckp
+
+    stops = [ckp.read_checkpoint(f) for f in files]  # both ranks at the same point, mid-run
+    assert stops[0].increment_index == stops[1].increment_index < 4
+    assert stops[0].state.steps == stops[1].state.steps > 0
+    r = subprocess.run([*cmd, "1"], env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert np.array_equal(np.load(out)["u"], ref["u"])

@@ -175,8 +175,6 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
     if mpi_size() > 1:
         from dlsm.solvers import distributed
 
-        if checkpoint_path is not None:
-            raise InputError("checkpoints of a run under mpirun are not written yet")
         dist = distributed.local_run(lat, st.material, st.density, st.settings, cond,
                                      active=st.active)
         work, work_cond = dist.state, dist.cond

@@ -245,6 +245,14 @@ class Ranks:
             chosen = np.array([int(self.min(first))])
         return np.nonzero(np.isin(self.bond_ids, chosen))[0], int(chosen.size)
 
+    def checkpoint_file(self, path):
+        """This rank's checkpoint for a run's ``path``: STEM.rankR-of-K.SUFFIX beside it (a run
+        resumes on the same K, each rank from its own part)."""
+        from pathlib import Path
+
+        p = Path(path)
+        return str(p.with_name(f"{p.stem}.rank{self.part.rank}-of-{self.part.size}{p.suffix}"))
+
     def broken_bonds(self, st: State) -> int:
         """Broken bonds over the ranks, each counted by the owner of its bond_i."""
         from dlsm.bonds import BOND_BROKEN

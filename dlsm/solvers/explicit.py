@@ -308,7 +308,7 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
         raise InputError("quasi-static run needs local damping: engine settings chi > 0")
     check_material(st)
     sets = check_run_arguments(st, measure_sets, checkpoint_path, checkpoint_every_steps, resume)
-    ckf = RunCheckpoint(checkpoint_path, run_id(increments, settings, sets))
+    ckf = RunCheckpoint(checkpoint_path, run_id(increments, settings, sets), layout=st.layout)
     hist = History()
     start_k = 0
     partial = None
@@ -343,20 +343,21 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                             "ramp_steps": steps, "ramp_broken": broken, "relax_steps": r.steps,
                             "ratio": float(r.ratio), "relax_broken": r.broken}
 
-                if intr.pending is not None and start is None:  # interrupted in the ramp
+                if start is None and intr.agreed(st.layout) is not None:  # in the ramp
                     ckf.save(st, cond, hist, k, part_of(RelaxResult(0, np.inf, False, 0)))
                     bar.close()
-                    intr.stop(f"checkpoint of {where} written to {checkpoint_path}")
+                    intr.stop(f"checkpoint of {where} written to {ckf.path}")
                 last = [start.steps if start is not None else 0]
 
                 def on_chunk(r: RelaxResult, part_of=part_of, where=where, last=last) -> None:
                     due = checkpoint_every_steps > 0 and r.steps - last[0] >= checkpoint_every_steps
-                    if due or intr.pending is not None:
+                    pending = intr.agreed(st.layout) is not None  # every rank alike
+                    if due or pending:
                         ckf.save(st, cond, hist, k, part_of(r))
                         last[0] = r.steps
-                    if intr.pending is not None:
+                    if pending:
                         bar.close()
-                        intr.stop(f"checkpoint at step {st.steps} of {where} written to {checkpoint_path}")
+                        intr.stop(f"checkpoint at step {st.steps} of {where} written to {ckf.path}")
 
                 res = relax(st, settings.tol, settings.max_steps - done - steps,
                             settings.mass_scaling, bar, k, where=where, start=start,
@@ -382,9 +383,9 @@ def quasi_static(st: State, cond: Conditions, increments: list[Increment],
                                  f"({done} steps) with unbalanced-force ratio {res.ratio:.2e} "
                                  f"> tol {settings.tol:.1e}\n")
             ckf.save(st, cond, hist, k + 1, None)
-            if intr.pending is not None:
+            if intr.agreed(st.layout) is not None:
                 bar.close()
-                intr.stop(f"checkpoint after {where} written to {checkpoint_path}")
+                intr.stop(f"checkpoint after {where} written to {ckf.path}")
     bar.close()
     return hist
 

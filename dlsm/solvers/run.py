@@ -19,6 +19,7 @@ from tqdm import tqdm
 from dlsm import checkpoint as ckp
 from dlsm.conditions import Conditions, activate
 from dlsm.errors import InputError
+from dlsm.layout import SERIAL
 from dlsm.operations import update_stress_and_tangent
 from dlsm.state import State
 
@@ -170,6 +171,16 @@ class Interrupts:
         self.pending: int | None = None
         self.prev: dict[int, object] = {}
 
+    def agreed(self, layout) -> int | None:
+        """The pending signal as every process of ``layout`` sees it (a distributed run: the
+        ranks receive a signal at different moments, so they agree at each check, one MPI
+        maximum, and all stop at the same point); None if none is pending."""
+        if not self.enabled or layout.owned is None:
+            return self.pending
+        agreed = int(layout.max(float(self.pending or 0)))
+        self.pending = agreed or None
+        return self.pending
+
     def _handler(self, signum, frame) -> None:
         if self.pending == signal.SIGINT and signum == signal.SIGINT:
             raise KeyboardInterrupt
@@ -260,6 +271,11 @@ class RunCheckpoint:
     run_id: str
     meta: dict = field(default_factory=dict)
     refused: str = "another quasi-static run (other solver, increments, settings or measured sets)"
+    layout: object = SERIAL  # a distributed run: each rank its own file (layout.checkpoint_file)
+
+    def __post_init__(self) -> None:
+        if self.path is not None:
+            self.path = self.layout.checkpoint_file(self.path)
 
     def resume(self, st: State, cond: Conditions, resume: bool) -> ckp.Checkpoint | None:
         """With ``resume`` and a file at ``path``: restore it into ``st`` and ``cond`` in place

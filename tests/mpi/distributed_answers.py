@@ -6,7 +6,7 @@ one trajectory), displacement and stress gathered on rank 0. The second argument
 on every rank, cut to its part) or ``box`` (each rank builds its part); ``serial-quasi`` and
 ``quasi``: the quasi-static driver's increments, whole and distributed; ``serial-fracture``
 and ``fracture``: a bar pulled apart, bonds breaking; ``serial-dam`` and ``dam``: the staged
-dam."""
+dam; ``checkpointed PATH RESUME``: ``quasi`` checkpointing to PATH (resumed if RESUME is 1)."""
 
 from __future__ import annotations
 
@@ -63,6 +63,24 @@ def quasi_static(st, cond):
                                  progress=False)
 
 
+def checkpointed(out: str, path: str, resume: str) -> None:
+    """The quasi-static driver on the cut cube (as ``quasi``) checkpointing every 100 steps to
+    ``path`` (each rank its own file), resumed from there if ``resume`` is "1"; rank 0 writes
+    the gathered displacements."""
+    lat, mat, rho, settings, cond = problem()
+    run = distributed.local_run(lat, mat, rho, settings, cond)
+    for name in list(run.cond.factors):
+        run.cond.factors[name] = 0.0
+    run.cond.displacement_control("axial", "z1", 2)
+    qs = explicit.QuasiStaticSettings(tol=1e-4, max_steps=6000, ramp_steps=100)
+    explicit.quasi_static(run.state, run.cond, shear_increments(), qs, measure_sets=["z1", "x1"],
+                          progress=False, checkpoint_path=path, checkpoint_every_steps=100,
+                          resume=resume == "1")
+    u = distributed.gather(run, run.state.u)
+    if run.part.rank == 0:
+        np.savez(out, u=u, size=run.part.size)
+
+
 def pulled_bar(lat):
     """A linear-elastic bar (x long) on rollers at x0, y0, z0, x1 under displacement control."""
     cond = Conditions(lat)
@@ -114,7 +132,10 @@ def staged(st, cond, incs):
     return explicit.quasi_static(st, cond, incs, qs, measure_sets=["foundation"], progress=False)
 
 
-def main(out: str, mode: str) -> None:
+def main(out: str, mode: str, *extra: str) -> None:
+    if mode == "checkpointed":
+        checkpointed(out, *extra)
+        return
     if mode in ("serial-dam", "dam"):
         st, cond, incs = dam()
         if mode == "serial-dam":
@@ -185,4 +206,4 @@ def main(out: str, mode: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], sys.argv[2])
+    main(*sys.argv[1:])

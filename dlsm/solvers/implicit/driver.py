@@ -493,8 +493,6 @@ def quasi_static(st, cond, increments: list[Increment],
     """
     sets = check_run_arguments(st, measure_sets, checkpoint_path, checkpoint_every_steps, resume)
     fracture = bool(st.settings.fracture)
-    if st.layout.owned is not None and checkpoint_path is not None:
-        raise InputError("implicit solver: a distributed run (mpirun) takes no checkpoints yet")
     own = system is None
     if own:
         system = linear_system_for(st, sticky=fracture)
@@ -503,7 +501,7 @@ def quasi_static(st, cond, increments: list[Increment],
     patterns0, precs0 = system.patterns, system.preconditioners
     run = _Run(settings, system, stats, force_sum(st))
     ckf = RunCheckpoint(checkpoint_path, "implicit " + run_id(list(increments), settings, sets),
-                        meta={"solver": "implicit"})
+                        meta={"solver": "implicit"}, layout=st.layout)
     hist = History()
     start_k = 0
     ck = ckf.resume(st, cond, resume)
@@ -532,9 +530,9 @@ def quasi_static(st, cond, increments: list[Increment],
                                      f"unbalanced-force ratio at {t.ratio:.2e} > tol {settings.tol:.1e}\n")
                 ckf.save(st, cond, hist, k + 1,
                          aux={"force_max": float(run.force_max), **system.checkpoint_state()})
-                if intr.pending is not None:
+                if intr.agreed(st.layout) is not None:
                     bar.close()
-                    intr.stop(f"checkpoint after {label} written to {checkpoint_path}")
+                    intr.stop(f"checkpoint after {label} written to {ckf.path}")
     finally:
         if own:
             system.close()
