@@ -42,6 +42,7 @@ import argparse
 import time
 
 import numpy as np
+
 from dlsm.solvers.run import Increment
 
 
@@ -66,8 +67,8 @@ def _cube_case(n: int):
     from dlsm import measure
     from dlsm.conditions import Conditions
     from dlsm.lattice import cubic_box_lattice
-    from dlsm.state import EngineSettings, new_state
     from dlsm.material.models import ElasticMaterial
+    from dlsm.state import EngineSettings, new_state
 
     lat = cubic_box_lattice((n, n, n), 0.02 / n)
 

@@ -18,7 +18,7 @@ from dlsm.solvers import implicit as im
 from dlsm.state import new_state
 
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-import distributed_answers as da  # noqa: E402  (the same problems as the explicit answers)
+import distributed_answers as da
 
 # tight (the predictor too: its error moves the corrector's tangent): the comparison is to the
 # solvers' tolerance

@@ -24,7 +24,11 @@ import numpy as np
 from dlsm import operations as ops
 from dlsm.kernels import assembly as kassembly
 from dlsm.solvers.implicit.assembly import pattern_key, spring_pattern
-from dlsm.solvers.implicit.linear_system import PETSC_OPTIONS, LinearSystem, LinearSystemSettings
+from dlsm.solvers.implicit.linear_system import (
+    LinearSystem,
+    LinearSystemSettings,
+    gmres_gamg,
+)
 
 
 def global_numbers(part) -> tuple[np.ndarray, int, int]:
@@ -194,17 +198,7 @@ class DistributedSystem(LinearSystem):
             self.preconditioners += 1
             M = PETSc.Mat().createAIJ(size=(sizes, sizes), bsize=3, csr=(ptr, cols, vals), comm=comm)
             vecs = self._near_null_space(st, M)
-            null = PETSc.NullSpace().create(vectors=vecs, comm=comm)
-            M.setNearNullSpace(null)
-            ksp = PETSc.KSP().create(comm=comm)
-            prefix = f"dlsm_implicit_{id(self)}_"
-            opts = PETSc.Options()
-            for key, val in PETSC_OPTIONS.items():
-                opts[prefix + key] = val
-            ksp.setOptionsPrefix(prefix)
-            ksp.setFromOptions()
-            for key in PETSC_OPTIONS:
-                opts.delValue(prefix + key)
+            ksp, null = gmres_gamg(M, vecs, comm, f"dlsm_implicit_{id(self)}_")
             A = PETSc.Mat().createPython((sizes, sizes), context=self.operator, comm=comm)
             A.setUp()
             ps.update(M=M, ksp=ksp, null=null, vecs=vecs, A=A, rhs=M.createVecLeft(),

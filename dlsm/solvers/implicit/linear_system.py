@@ -29,6 +29,25 @@ PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "
                  "pc_gamg_reuse_interpolation": "true", "pc_use_amat": "false"}
 
 
+def gmres_gamg(M, vecs: list, comm, prefix: str):
+    """(KSP, near-null space) for the preconditioner matrix ``M``: PETSC_OPTIONS under the
+    options ``prefix`` (removed again after the set-up, so that nothing leaks into other
+    solvers), GAMG told the rigid-body modes ``vecs`` (PETSc vectors)."""
+    from petsc4py import PETSc
+
+    null = PETSc.NullSpace().create(vectors=vecs, comm=comm)
+    M.setNearNullSpace(null)
+    ksp = PETSc.KSP().create(comm=comm)
+    opts = PETSc.Options()
+    for key, val in PETSC_OPTIONS.items():
+        opts[prefix + key] = val
+    ksp.setOptionsPrefix(prefix)
+    ksp.setFromOptions()
+    for key in PETSC_OPTIONS:
+        opts.delValue(prefix + key)
+    return ksp, null
+
+
 class Partition:
     """Rows of the eliminated system owned by this MPI rank (PETSc.COMM_WORLD): whole
     particles, an even split, rank r holding rows [lo, hi). Under ``mpirun`` every rank keeps
@@ -327,17 +346,7 @@ class LinearSystem:
                 pv = M.createVecRight()
                 pv.array[:] = v[part.lo:part.hi]
                 vecs.append(pv)
-            null = PETSc.NullSpace().create(vectors=vecs, comm=comm)
-            M.setNearNullSpace(null)
-            ksp = PETSc.KSP().create(comm=comm)
-            prefix = f"dlsm_implicit_{id(self)}_"
-            opts = PETSc.Options()
-            for key, val in PETSC_OPTIONS.items():
-                opts[prefix + key] = val
-            ksp.setOptionsPrefix(prefix)
-            ksp.setFromOptions()
-            for key in PETSC_OPTIONS:
-                opts.delValue(prefix + key)
+            ksp, null = gmres_gamg(M, vecs, comm, f"dlsm_implicit_{id(self)}_")
             ps.update(M=M, ksp=ksp, null=null, vecs=vecs, rhs=M.createVecLeft(),
                       x=M.createVecRight())
             if mf:  # GMRES on the exact K, GAMG on the spring matrix
