@@ -17,8 +17,9 @@ from dlsm.solvers import distributed
 from dlsm.solvers import implicit as im
 from dlsm.state import new_state
 
+# the same problems as the explicit answers (their module beside this one)
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-import distributed_answers as da
+import distributed_answers as da  # noqa: E402
 
 # tight (the predictor too: its error moves the corrector's tangent): the comparison is to the
 # solvers' tolerance
