@@ -183,9 +183,11 @@ def test_two_ranks_solve_implicitly_as_one(mpi_answers, problem):
 @pytest.mark.mpi
 def test_two_ranks_checkpoint_and_resume(mpi_answers, tmp_path):
     """A distributed quasi-static run (the DC cube on 2 ranks, a checkpoint every 100 steps)
-    stopped by SIGTERM in the middle: both ranks agree to stop at the same chunk, each writes
-    its own checkpoint (PATH's stem + .rankR-of-2), and the run resumed on 2 ranks ends with the
-    uninterrupted run's displacements bit for bit (the same steps from the same states)."""
+    stopped by SIGTERM in the middle, sent to each rank a moment apart (launchers differ in
+    what they forward: Open MPI 5's kills the ranks): both ranks agree to stop at the same
+    chunk, each writes its own checkpoint (PATH's stem + .rankR-of-2), and the run resumed on 2
+    ranks ends with the uninterrupted run's displacements bit for bit."""
+    import os
     import signal
     import subprocess
     import sys
@@ -202,12 +204,15 @@ def test_two_ranks_checkpoint_and_resume(mpi_answers, tmp_path):
     cmd = [*prefix, sys.executable, str(script), str(out), "checkpointed", str(ck)]
     proc = subprocess.Popen([*cmd, "0"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
+    pids = [tmp_path / f"resumed.npz.pid{r}" for r in range(2)]
     t0 = time.monotonic()
-    while not all(f.exists() for f in files):  # the first periodic checkpoints
+    while not all(f.exists() for f in files + pids):  # the first periodic checkpoints
         assert proc.poll() is None, proc.stderr.read()[-3000:]
         assert time.monotonic() - t0 < 120
         time.sleep(0.05)
-    proc.send_signal(signal.SIGTERM)  # mpirun forwards it to the ranks
+    for f in pids:
+        os.kill(int(f.read_text()), signal.SIGTERM)
+        time.sleep(0.02)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode != 0 and "SIGTERM received" in err, err[-3000:]
     assert not out.exists()  # stopped before the end

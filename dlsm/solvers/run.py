@@ -299,3 +299,4 @@ class RunCheckpoint:
             return
         ckp.save_checkpoint(self.path, st, cond, None if hist is None else hist.checkpoint_dict(),
                             k_done, partial, {"run": self.run_id, **self.meta}, aux)
+        self.layout.max(0.0)  # a distributed run: every rank's file written before any stops

@@ -65,10 +65,14 @@ def quasi_static(st, cond):
 
 def checkpointed(out: str, path: str, resume: str) -> None:
     """The quasi-static driver on the cut cube (as ``quasi``) checkpointing every 100 steps to
-    ``path`` (each rank its own file), resumed from there if ``resume`` is "1"; rank 0 writes
-    the gathered displacements."""
+    ``path`` (each rank its own file), resumed from there if ``resume`` is "1"; each rank
+    writes its process id to OUT.pidR, rank 0 the gathered displacements to OUT."""
+    import os
+
     lat, mat, rho, settings, cond = problem()
     run = distributed.local_run(lat, mat, rho, settings, cond)
+    with open(f"{out}.pid{run.part.rank}", "w") as fh:  # for the test to signal this rank
+        fh.write(str(os.getpid()))
     for name in list(run.cond.factors):
         run.cond.factors[name] = 0.0
     run.cond.displacement_control("axial", "z1", 2)
