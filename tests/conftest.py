@@ -41,20 +41,25 @@ def mpirun_prefix(n: int) -> tuple[list[str], dict]:
     return [mpirun, "-n", str(n), *extra], env
 
 
+def run_answers(folder: Path, n: int, script: Path, *args: str) -> dict:
+    """An answers script (tests/mpi/) run serially (n = 1) or under ``mpirun -n n``, with
+    ``args`` after its output path in ``folder``; the npz it writes on rank 0, as a dict.
+    Skips if there is no mpirun."""
+    out = folder / f"{script.stem}_{n}{''.join('_' + a for a in args)}.npz"
+    cmd = [sys.executable, str(script), str(out), *args]
+    prefix, env = mpirun_prefix(n)
+    if n > 1:
+        cmd = prefix + cmd
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return dict(np.load(out))
+
+
 @pytest.fixture
 def mpi_answers(tmp_path):
-    """run(n, script, *args): an answers script (tests/mpi/) run serially (n = 1) or under
-    ``mpirun -n n``, with ``args`` after its output path; the npz it writes on rank 0, as a
-    dict. Skips if there is no mpirun."""
+    """run(n, script, *args): :func:`run_answers` into the test's own folder."""
 
     def run(n: int, script: Path, *args: str) -> dict:
-        out = tmp_path / f"{script.stem}_{n}{''.join('_' + a for a in args)}.npz"
-        cmd = [sys.executable, str(script), str(out), *args]
-        prefix, env = mpirun_prefix(n)
-        if n > 1:
-            cmd = prefix + cmd
-        r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
-        assert r.returncode == 0, r.stderr[-3000:]
-        return dict(np.load(out))
+        return run_answers(tmp_path, n, script, *args)
 
     return run

@@ -52,8 +52,18 @@ def _check_pvtu(index: Path, u: np.ndarray) -> None:
     assert np.array_equal(disp[np.lexsort(disp.T)], u[key])
 
 
+@pytest.fixture(scope="module")
+def quasi_ranks(tmp_path_factory):
+    """The quasi-static driver's cube on 2 ranks (distributed_answers.py ``quasi``), for the
+    driver's test and the checkpoint test's reference."""
+    from conftest import run_answers
+
+    return run_answers(tmp_path_factory.mktemp("quasi"), 2, HERE / "mpi" / "distributed_answers.py",
+                       "quasi")
+
+
 @pytest.mark.mpi
-def test_two_ranks_run_the_quasi_static_driver(mpi_answers):
+def test_two_ranks_run_the_quasi_static_driver(mpi_answers, quasi_ranks):
     """The serial quasi-static driver (load ramps, a displacement control, the trapezoidal DC
     scheme, measured sets) on a distributed state: the same steps per increment, the same
     displacements and stresses, and the measured sets' reactions and mean displacements summed
@@ -61,7 +71,7 @@ def test_two_ranks_run_the_quasi_static_driver(mpi_answers):
     measured: identical fields, reactions 2e-16 apart)."""
     script = HERE / "mpi" / "distributed_answers.py"
     s = mpi_answers(1, script, "serial-quasi")
-    p = mpi_answers(2, script, "quasi")
+    p = quasi_ranks
     assert int(p["size"]) == 2
     assert np.array_equal(p["steps"], s["steps"])
     for key in ("u", "stress", "reaction", "mean_u"):
@@ -155,9 +165,20 @@ def test_dlsm_run_under_two_ranks(tmp_path, solver):
 IMPLICIT_AGREEMENT = 1e-7
 
 
+@pytest.fixture(scope="module")
+def implicit_runs(tmp_path_factory):
+    """Every problem of distributed_implicit_answers.py serially and on 2 ranks, one launch
+    each (the interpreter, numba and PETSc start-up paid once)."""
+    from conftest import run_answers
+
+    script = HERE / "mpi" / "distributed_implicit_answers.py"
+    folder = tmp_path_factory.mktemp("implicit")
+    return run_answers(folder, 1, script, "serial"), run_answers(folder, 2, script, "ranks")
+
+
 @pytest.mark.mpi
 @pytest.mark.parametrize("problem", ["cube", "notch", "dam", "bar"])
-def test_two_ranks_solve_implicitly_as_one(mpi_answers, problem):
+def test_two_ranks_solve_implicitly_as_one(implicit_runs, problem):
     """The implicit driver on the distributed layout (a shell-matrix K over each rank's owned
     rows, GAMG on the owned rows of the spring matrix, breakage events chosen over the ranks):
     the Duncan-Chang cube (pressure ramp and displacement control, trapezoidal scheme), the
@@ -165,9 +186,8 @@ def test_two_ranks_solve_implicitly_as_one(mpi_answers, problem):
     Euler scheme) and the bar pulled apart event by event give the serial solver's answer to
     the solvers' tolerance (IMPLICIT_AGREEMENT for u, stress, reaction), with the same solves
     per increment and, for the bar, the very same bonds broken in the same increments."""
-    script = HERE / "mpi" / "distributed_implicit_answers.py"
-    s = mpi_answers(1, script, f"serial-{problem}")
-    p = mpi_answers(2, script, problem)
+    s, p = ({k.split(":")[1]: v for k, v in r.items() if k.startswith(f"{problem}:")}
+            for r in implicit_runs)
     assert int(p["size"]) == 2 and int(p["local"]) < s["u"].shape[0]
     assert np.array_equal(p["steps"], s["steps"])
     assert np.array_equal(p["broken"], s["broken"])
@@ -181,7 +201,7 @@ def test_two_ranks_solve_implicitly_as_one(mpi_answers, problem):
 
 
 @pytest.mark.mpi
-def test_two_ranks_checkpoint_and_resume(mpi_answers, tmp_path):
+def test_two_ranks_checkpoint_and_resume(quasi_ranks, tmp_path):
     """A distributed quasi-static run (the DC cube on 2 ranks, a checkpoint every 100 steps)
     stopped by SIGTERM in the middle, sent to each rank a moment apart (launchers differ in
     what they forward: Open MPI 5's kills the ranks): both ranks agree to stop at the same
@@ -196,7 +216,7 @@ def test_two_ranks_checkpoint_and_resume(mpi_answers, tmp_path):
     from conftest import mpirun_prefix
 
     script = HERE / "mpi" / "distributed_answers.py"
-    ref = mpi_answers(2, script, "quasi")
+    ref = quasi_ranks
     ck = tmp_path / "cube.npz"
     files = [tmp_path / f"cube.rank{r}-of-2.npz" for r in range(2)]
     prefix, env = mpirun_prefix(2)

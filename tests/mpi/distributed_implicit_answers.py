@@ -63,8 +63,27 @@ def solve(st, cond, mode):
                            **kw), "foundation"
 
 
+PROBLEMS = ("cube", "notch", "dam", "bar")
+
+
 def main(out: str, mode: str) -> None:
-    kind = mode.removeprefix("serial-")
+    """``serial`` / ``ranks``: every problem, one after the other, into one npz (keys
+    PROBLEM:FIELD); else one problem (``serial-PROBLEM`` or ``PROBLEM``)."""
+    if mode in ("serial", "ranks"):
+        answers = {}
+        for kind in PROBLEMS:
+            answers.update({f"{kind}:{k}": v for k, v in
+                            one(kind, serial=mode == "serial").items()})
+        if answers:  # rank 0
+            np.savez(out, **answers)
+        return
+    answers = one(mode.removeprefix("serial-"), serial=mode.startswith("serial-"))
+    if answers:
+        np.savez(out, **answers)
+
+
+def one(kind: str, serial: bool) -> dict:
+    """A problem's answers (on rank 0; empty on the others)."""
     if kind == "cube":
         lat, mat, rho, settings, cond = da.problem()
         st = new_state(lat, mat, rho, settings)
@@ -85,12 +104,11 @@ def main(out: str, mode: str) -> None:
     else:
         st, cond, _ = da.dam()
         active = st.active
-    if mode.startswith("serial-"):
+    if serial:
         h, name = solve(st, cond, kind)
-        np.savez(out, u=st.u, stress=st.stress, reaction=np.array(h.reaction[name]),
-                 steps=np.array(h.steps), broken=np.array(h.broken),
-                 broken_ids=np.nonzero(st.bond_state == BOND_BROKEN)[0], size=1)
-        return
+        return {"u": st.u, "stress": st.stress, "reaction": np.array(h.reaction[name]),
+                "steps": np.array(h.steps), "broken": np.array(h.broken),
+                "broken_ids": np.nonzero(st.bond_state == BOND_BROKEN)[0], "size": 1}
     run = distributed.local_run(st.lattice, st.material, st.density, st.settings, cond,
                                 active=active)
     h, name = solve(run.state, run.cond, kind)
@@ -98,10 +116,11 @@ def main(out: str, mode: str) -> None:
     s = distributed.gather(run, run.state.stress)
     mine = (run.state.bond_state == BOND_BROKEN) & run.part.owned[run.state.bond_i]
     ids = run.part.comm.tompi4py().gather(run.bonds[mine], root=0)
-    if run.part.rank == 0:
-        np.savez(out, u=u, stress=s, reaction=np.array(h.reaction[name]), steps=np.array(h.steps),
-                 broken=np.array(h.broken), broken_ids=np.sort(np.concatenate(ids)),
-                 size=run.part.size, local=run.state.n_particles)
+    if run.part.rank != 0:
+        return {}
+    return {"u": u, "stress": s, "reaction": np.array(h.reaction[name]), "steps": np.array(h.steps),
+            "broken": np.array(h.broken), "broken_ids": np.sort(np.concatenate(ids)),
+            "size": run.part.size, "local": run.state.n_particles}
 
 
 if __name__ == "__main__":
