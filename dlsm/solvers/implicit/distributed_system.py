@@ -208,18 +208,9 @@ class DistributedSystem(LinearSystem):
         ksp.setOperators(A, M)
         ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
         rhs.array[:] = b.reshape(-1, 3)[own].reshape(-1)
-        ksp.setInitialGuessNonzero(x0 is not None)
         if x0 is not None:
             x.array[:] = x0.reshape(-1, 3)[own].reshape(-1)
-        ksp.solve(rhs, x)
-        reason, its = ksp.getConvergedReason(), ksp.getIterationNumber()
-        if reason <= 0:
-            raise RuntimeError(f"GMRES+GAMG did not converge on {sizes[1]} unknowns "
-                               f"(reason {reason}, {its} iterations)")
-        if fresh:
-            self._setup_its = max(1, its)
-        elif self.sticky and its > self.settings.rebuild_factor * self._setup_its:
-            self._rebuild = True  # the aggregation no longer fits the (cracked) matrix
+        its = self._krylov(ksp, rhs, x, x0 is not None, sizes[1], fresh)
         out = np.zeros((st.n_particles, 3))
         out[own] = x.array_r.reshape(-1, 3)
         exchange_arrays(part, [out])

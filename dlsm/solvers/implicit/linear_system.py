@@ -369,12 +369,22 @@ class LinearSystem:
                 self._take_values(M, rows, part.values(indptr, held), held)
             fresh = False
         rhs.array[:] = b[part.lo:part.hi]
-        ksp.setInitialGuessNonzero(x0 is not None)
         if x0 is not None:
             x.array[:] = x0[part.lo:part.hi]
+        its = self._krylov(ksp, rhs, x, x0 is not None, n, fresh)
+        if fresh or take:
+            self._values_its, self._refresh = max(1, its), False
+        elif mf and its > self.settings.lag_factor * self._values_its:
+            self._refresh = True  # the lagged values no longer fit: the next solve takes new
+        return part.gather(x.array_r), its
+
+    def _krylov(self, ksp, rhs, x, guess: bool, n: int, fresh: bool) -> int:
+        """Solve with the set-up KSP (``guess``: x holds an initial guess), raise RuntimeError
+        if GMRES does not converge on the ``n`` unknowns; a fresh set-up's iterations are the
+        yardstick of the sticky runs' rebuild rule. Returns the iterations."""
+        ksp.setInitialGuessNonzero(guess)
         ksp.solve(rhs, x)
-        reason = ksp.getConvergedReason()
-        its = ksp.getIterationNumber()
+        reason, its = ksp.getConvergedReason(), ksp.getIterationNumber()
         if reason <= 0:
             raise RuntimeError(f"GMRES+GAMG did not converge on {n} unknowns "
                                f"(reason {reason}, {its} iterations)")
@@ -382,11 +392,7 @@ class LinearSystem:
             self._setup_its = max(1, its)
         elif self.sticky and its > self.settings.rebuild_factor * self._setup_its:
             self._rebuild = True  # the aggregation no longer fits the (cracked) matrix
-        if fresh or take:
-            self._values_its, self._refresh = max(1, its), False
-        elif mf and its > self.settings.lag_factor * self._values_its:
-            self._refresh = True  # the lagged values no longer fit: the next solve takes new
-        return part.gather(x.array_r), its
+        return its
 
     def _take_values(self, M, rows, local: np.ndarray, data: np.ndarray) -> None:
         """Hand the preconditioner matrix new values (same structure; GAMG keeps its
