@@ -14,7 +14,9 @@ Scope: linear elastic and Duncan-Chang increments (the trapezoidal predictor inc
 placement and breakage events (the most overloaded bond chosen over the ranks by the layout,
 dlsm.solvers.distributed.Ranks.choose_bonds; in a fracture run the spring matrix's pattern
 covers the placed bonds, broken ones with zero values, so that an event keeps the structure
-and GAMG's aggregation); no checkpoints.
+and GAMG's aggregation). Checkpoints hold the state alone (:meth:`DistributedSystem.
+checkpoint_state` is empty): a resumed run sets GAMG up afresh, the same answer to the Krylov
+tolerance, not bit for bit.
 """
 
 from __future__ import annotations
@@ -95,7 +97,7 @@ class DistributedSystem(LinearSystem):
         self._rows: tuple | None = None
 
     def checkpoint_state(self) -> dict:
-        """Nothing: a distributed run takes no checkpoints (the driver refuses them)."""
+        """Nothing: a resumed distributed run sets its preconditioner up afresh."""
         return {}
 
     def assemble(self, st, fixed: np.ndarray) -> None:
