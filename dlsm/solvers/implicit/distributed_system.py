@@ -24,8 +24,6 @@ from __future__ import annotations
 import numpy as np
 
 from dlsm import operations as ops
-from dlsm.kernels import assembly as kassembly
-from dlsm.solvers.implicit.assembly import pattern_key, spring_pattern
 from dlsm.solvers.implicit.linear_system import (
     LinearSystem,
     LinearSystemSettings,
@@ -104,24 +102,11 @@ class DistributedSystem(LinearSystem):
         part = st.layout.part
         if self._numbers is None:
             self._numbers = global_numbers(part)
-        # sticky (fracture runs): the pattern over the placed bonds, so a breakage event
-        # changes values only and GAMG keeps its aggregation
-        pat = self._use_pattern(pattern_key(st, self.sticky),
-                                lambda: spring_pattern(st, placed=self.sticky))
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
-        own = part.owned
-        kn = st.kn_p[st.active & own]
+        kn = st.kn_p[st.active & part.owned]  # the serial system's unit, over the ranks
         total = st.layout.sum(np.array([kn.sum(), kn.size], dtype=float))
         unit = float(total[0] / total[1]) if total[1] and total[0] > 0 else 1.0
-        shear = float(self.settings.spring_shear)
-        kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
-
-        def values(kn, ks, kv, out):
-            kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
-                                              st.cgeo, kn, ks, shear, kv, kv_to_kn, pat.ptr,
-                                              pat.cols, fx, unit, out)
-
-        self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
+        self._spring_matrix(st, fx, unit)
         if self.operator is None or self.operator.st is not st:
             self.operator = DistributedOperator(st, fx, unit)
         self.operator.fixed, self.operator.unit = fx, unit

@@ -123,8 +123,8 @@ class LinearSystem:
     across breakage events (set up again per LinearSystemSettings.rebuild_factor).
     Matrix-free path (LinearSystemSettings.matrix_free): the Krylov operator is
     :class:`KOperator` (exact K, never assembled), the preconditioner GAMG on the one-hop
-    spring matrix, whose pattern follows the active bonds (``sticky`` is ignored: breakage
-    rebuilds it), with lagged values; no direct solve. ``mode`` says which path the last
+    spring matrix (sticky: its pattern over the placed bonds, as the assembled path's), with
+    lagged values; no direct solve. ``mode`` says which path the last
     assembly took ("assembled" or "matrix-free").
     keep_setup (checkpointed runs; the driver sets it): keep a copy of the matrix values the
     preconditioner was last set up with (one float per kept entry), and of the values it holds
@@ -241,11 +241,21 @@ class LinearSystem:
         self._compact(st, pat, values, st.ks_p)
 
     def _assemble_springs(self, st, fixed: np.ndarray) -> None:
-        """The matrix-free path: the one-hop spring matrix (kernels.spring_stiffness_values)
-        over the active bonds, compacted as the assembled path's K, and the KOperator."""
-        pat = self._use_pattern(pattern_key(st, False), lambda: spring_pattern(st))
+        """The matrix-free path: the spring matrix (:meth:`_spring_matrix`) and the KOperator."""
         unit = eliminated_unit(st)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
+        self._spring_matrix(st, fx, unit)
+        self.operator = KOperator(st, fx, unit) if (
+            self.operator is None or self.operator.st is not st) else self.operator
+        self.operator.fixed, self.operator.unit = fx, unit
+
+    def _spring_matrix(self, st, fx: np.ndarray, unit: float) -> None:
+        """The one-hop spring matrix (kernels.spring_stiffness_values), compacted as the
+        assembled path's K, eliminated rows ``unit``; sticky (fracture runs): its pattern over
+        the placed bonds, broken ones with zero values, so that a breakage event changes values
+        only and GAMG keeps its aggregation."""
+        pat = self._use_pattern(pattern_key(st, self.sticky),
+                                lambda: spring_pattern(st, placed=self.sticky))
         shear = float(self.settings.spring_shear)
         kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
 
@@ -255,9 +265,6 @@ class LinearSystem:
                                               kv, kv_to_kn, pat.ptr, pat.cols, fx, unit, out)
 
         self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
-        self.operator = KOperator(st, fx, unit) if (
-            self.operator is None or self.operator.st is not st) else self.operator
-        self.operator.fixed, self.operator.unit = fx, unit
 
     def _use_pattern(self, key: np.ndarray, build) -> Pattern:
         """The pattern for ``key``: the current one while its key is the same, else ``build()``;
