@@ -281,12 +281,19 @@ class RunCheckpoint:
         """With ``resume`` and a file at ``path``: restore it into ``st`` and ``cond`` in place
         and return it (its history as a :class:`History`); else None. A file of another run is
         refused (InputError, one line)."""
-        if not (resume and self.path is not None and os.path.exists(self.path)):
+        if not (resume and self.path is not None):
+            return None
+        # a distributed run resumes only if every rank has its file, all of the same point
+        if not self.layout.min(float(os.path.exists(self.path))):
             return None
         ck = ckp.read_checkpoint(self.path)
         if ck.meta.get("run") != self.run_id:
             raise InputError(f"{self.path}: checkpoint written by {self.refused}; remove it or "
                              "use another path")
+        steps = float(ck.state.steps)
+        if self.layout.min(steps) != self.layout.max(steps):
+            raise InputError(f"{self.path}: the ranks' checkpoints are of different points (a rank "
+                             "was killed while they were written); remove them to start again")
         ckp.restore_into(st, cond, ck)
         if ck.history is not None:
             ck.history = History.from_checkpoint_dict(ck.history)
