@@ -150,18 +150,23 @@ def spring_pattern(st, placed: bool = False) -> Pattern:
     return Pattern(ptr, cols, sptr, sidx, pattern_key(st, placed))
 
 
-def rigid_body_modes(x0: np.ndarray) -> np.ndarray:
-    """(3N, 6) orthonormal basis of the rigid-body displacements of points x0 (N, 3), m:
-    three translations and three rotations about the centroid (GAMG's near-null space)."""
-    N = x0.shape[0]
+def rigid_body_vectors(xc: np.ndarray) -> np.ndarray:
+    """(3N, 6) the rigid-body displacements of points xc (N, 3) relative to a centre, m: three
+    translations and three rotations about it (not orthonormalised)."""
+    N = xc.shape[0]
     V = np.zeros((3 * N, 6))
-    xc = x0 - x0.mean(axis=0)
     for c in range(3):
         V[c::3, c] = 1.0
     V[0::3, 3], V[1::3, 3] = -xc[:, 1], xc[:, 0]
     V[1::3, 4], V[2::3, 4] = -xc[:, 2], xc[:, 1]
     V[2::3, 5], V[0::3, 5] = -xc[:, 0], xc[:, 2]
-    q, _ = np.linalg.qr(V)
+    return V
+
+
+def rigid_body_modes(x0: np.ndarray) -> np.ndarray:
+    """(3N, 6) orthonormal basis of the rigid-body displacements of points x0 (N, 3), m:
+    three translations and three rotations about the centroid (GAMG's near-null space)."""
+    q, _ = np.linalg.qr(rigid_body_vectors(x0 - x0.mean(axis=0)))
     return q
 
 
@@ -238,9 +243,12 @@ def generic_mask(st, pat: Pattern, values) -> np.ndarray:
 
 
 def eliminated_unit(st) -> float:
-    """The diagonal entry of an eliminated row (N/m): the mean k_n of the placed particles."""
-    kn = st.kn_p[st.active]
-    return float(np.mean(kn)) if kn.size and np.mean(kn) > 0 else 1.0
+    """The diagonal entry of an eliminated row (N/m): the mean k_n of the placed particles
+    (a distributed state: of the owned ones, over the ranks)."""
+    own = st.layout.owned
+    kn = st.kn_p[st.active if own is None else st.active & own]
+    total = st.layout.sum(np.array([kn.sum(), kn.size], dtype=float))
+    return float(total[0] / total[1]) if total[1] and total[0] > 0 else 1.0
 
 
 def index_dtype():

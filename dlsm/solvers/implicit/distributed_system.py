@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from dlsm import operations as ops
+from dlsm.solvers.implicit.assembly import eliminated_unit, rigid_body_vectors
 from dlsm.solvers.implicit.linear_system import (
     LinearSystem,
     LinearSystemSettings,
@@ -103,9 +104,7 @@ class DistributedSystem(LinearSystem):
         if self._numbers is None:
             self._numbers = global_numbers(part)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
-        kn = st.kn_p[st.active & part.owned]  # the serial system's unit, over the ranks
-        total = st.layout.sum(np.array([kn.sum(), kn.size], dtype=float))
-        unit = float(total[0] / total[1]) if total[1] and total[0] > 0 else 1.0
+        unit = eliminated_unit(st)
         self._spring_matrix(st, fx, unit)
         if self.operator is None or self.operator.st is not st:
             self.operator = DistributedOperator(st, fx, unit)
@@ -142,17 +141,11 @@ class DistributedSystem(LinearSystem):
         own = st.layout.part.owned
         x = st.lattice.x0[own]
         c = st.layout.sum(np.concatenate([x.sum(axis=0), [x.shape[0]]]))
-        xc = x - c[:3] / c[3]
-        modes = np.zeros((x.shape[0], 3, 6))
-        for a in range(3):
-            modes[:, a, a] = 1.0
-        modes[:, 0, 3], modes[:, 1, 3] = -xc[:, 1], xc[:, 0]
-        modes[:, 1, 4], modes[:, 2, 4] = -xc[:, 2], xc[:, 1]
-        modes[:, 2, 5], modes[:, 0, 5] = -xc[:, 0], xc[:, 2]
+        modes = rigid_body_vectors(x - c[:3] / c[3])  # about the whole lattice's centroid
         vecs = []
         for k in range(6):  # Gram-Schmidt with global dot products
             v = M.createVecRight()
-            v.array[:] = modes[:, :, k].reshape(-1)
+            v.array[:] = modes[:, k]
             for q in vecs:
                 v.axpy(-q.dot(v), q)
             v.scale(1.0 / v.norm())
