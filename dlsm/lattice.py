@@ -523,6 +523,43 @@ CUT_SAMPLES = 8
 CUT_FRACTION_MIN = 0.05
 
 
+def boundary_facets(tetra: np.ndarray) -> np.ndarray:
+    """(F, 3) node indices of the faces that belong to one tetrahedron only: the solid's
+    surface (faces between two regions' tetrahedra are inside)."""
+    faces = np.sort(tetra[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3), axis=1)
+    uniq, count = np.unique(faces, axis=0, return_counts=True)
+    return uniq[count == 1]
+
+
+def _refine_cut_fractions(frac: np.ndarray, inside: np.ndarray, mesh: SceneMesh,
+                          origin: np.ndarray, h: float, m: int) -> None:
+    """Replace, in place, the sampled fraction of every cube the surface enters by the sum of
+    its sub-cubes' shares of solid under the nearest surface facet's plane
+    (geometry.raster.cut_cube_fractions): a count of inside sub-cube centres steps by 1/m along
+    a surface nearly parallel to the grid (the notch's root), the planes' shares do not."""
+    from dlsm.geometry.raster import cut_cube_fractions, facet_cubes
+
+    tri = np.ascontiguousarray(mesh.points[boundary_facets(mesh.tetra)], dtype=np.float64)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    ok = length > 0
+    tri, normal = tri[ok], normal[ok] / length[ok, None]
+    cdims = np.array(frac.shape, dtype=np.int64)
+    cube, fac = facet_cubes(tri, origin, h, cdims, 0.0)
+    if cube.size == 0:
+        return
+    order = np.argsort(cube, kind="stable")
+    cube, fac = cube[order], fac[order]
+    cubes, start = np.unique(cube, return_index=True)
+    ptr = np.append(start, cube.size).astype(np.int64)
+    flat_inside = inside.reshape(-1, m ** 3)
+    share = cut_cube_fractions(cubes, ptr, fac, tri, np.abs(normal).sum(axis=1),
+                               np.ascontiguousarray(flat_inside[cubes]), origin, h, cdims, m)
+    share[share < 1e-9] = 0.0  # a sum of shares at round-off from whole or empty
+    share[share > 1.0 - 1e-9] = 1.0
+    frac.reshape(-1)[cubes] = share
+
+
 def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int], h: float) -> Lattice:
     """The node lattice of a scene (boundary "cells"): the grid cubes of size h from ``lo``, each
     with the fraction of its volume inside the solid (CUT_SAMPLES^3 sub-cube centres tested
@@ -549,6 +586,7 @@ def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int
     sub = sub.reshape(cdims + (m ** 3,))
     inside = sub >= 0
     frac = inside.mean(axis=-1)
+    _refine_cut_fractions(frac, inside, mesh, origin, h, m)
     frac[frac < CUT_FRACTION_MIN] = 0.0
     first = np.where(inside.any(axis=-1), sub[..., 0], -1)
     for k in range(1, m ** 3):  # the first inside sample's tetrahedron

@@ -182,6 +182,24 @@ def test_cut_node_lattice_of_a_scene():
     assert any("cut by the surface" in line for line in q.lines())
 
 
+def test_cut_fraction_follows_the_surface_not_the_samples():
+    # a cube of side 8.6 h: its last layer of grid cubes holds 0.6 of a cube along each axis.
+    # Counting the 8^3 sample centres inside gives 5/8 = 0.625 for a face cube; the sub-cubes'
+    # shares under the surface's plane give 0.6 exactly there; along the edges and at the
+    # corner a sub-cube that two faces cut is given the nearest plane's share, 0.8 of 0.64 for
+    # m of its m^3 sub-cubes, so 0.16 m / m^3 = 2.5e-3 per plane pair (m = 8) at most
+    side = 0.02
+    h = side / 8.6
+    lat = build_lattice(triaxial_cube(side_m=side), h, boundary="cells")
+    ijk = np.rint((lat.x0[lat.cells[:, 0]] - lat.x0.min(0)) / h).astype(int)  # cube origins
+    last = ijk == 8
+    exact = np.prod(np.where(last, 0.6, 1.0), axis=1)
+    face = last.sum(axis=1) == 1
+    assert np.allclose(lat.cell_fraction[face], 0.6, rtol=0, atol=1e-12)
+    assert np.all(np.abs(lat.cell_fraction - exact) <= 3 * 2.5e-3)
+    assert np.all(lat.cell_fraction[last.sum(axis=1) == 0] == 1.0)
+
+
 def test_crack_picture_from_a_script_without_a_main_guard(tmp_path):
     # the renderer runs in its own interpreter without re-importing the caller's script: a
     # script with no __main__ guard runs once (a multiprocessing "spawn" child re-ran it and

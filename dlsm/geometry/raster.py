@@ -58,3 +58,116 @@ def rasterise_tets(points: np.ndarray, tetra: np.ndarray, origin: np.ndarray, h:
                     if l1 >= -rel_tol and l2 >= -rel_tol and l3 >= -rel_tol and 1.0 - l1 - l2 - l3 >= -rel_tol:
                         owner[lin] = t
     return owner
+
+
+@numba.njit(cache=True)
+def _point_triangle_dist2(px, py, pz, t):
+    """Squared distance from point p to the triangle t (3, 3) (closest point after Ericson,
+    Real-Time Collision Detection 5.1.5: the Voronoi regions of vertices, edges, face)."""
+    ax, ay, az = t[0, 0], t[0, 1], t[0, 2]
+    abx, aby, abz = t[1, 0] - ax, t[1, 1] - ay, t[1, 2] - az
+    acx, acy, acz = t[2, 0] - ax, t[2, 1] - ay, t[2, 2] - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        qx, qy, qz = ax, ay, az
+    else:
+        bpx, bpy, bpz = px - t[1, 0], py - t[1, 1], pz - t[1, 2]
+        d3 = abx * bpx + aby * bpy + abz * bpz
+        d4 = acx * bpx + acy * bpy + acz * bpz
+        cpx, cpy, cpz = px - t[2, 0], py - t[2, 1], pz - t[2, 2]
+        d5 = abx * cpx + aby * cpy + abz * cpz
+        d6 = acx * cpx + acy * cpy + acz * cpz
+        vc = d1 * d4 - d3 * d2
+        vb = d5 * d2 - d1 * d6
+        va = d3 * d6 - d5 * d4
+        if d3 >= 0.0 and d4 <= d3:
+            qx, qy, qz = t[1, 0], t[1, 1], t[1, 2]
+        elif d6 >= 0.0 and d5 <= d6:
+            qx, qy, qz = t[2, 0], t[2, 1], t[2, 2]
+        elif vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+            v = d1 / (d1 - d3)
+            qx, qy, qz = ax + v * abx, ay + v * aby, az + v * abz
+        elif vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+            w = d2 / (d2 - d6)
+            qx, qy, qz = ax + w * acx, ay + w * acy, az + w * acz
+        elif va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+            w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            qx = t[1, 0] + w * (t[2, 0] - t[1, 0])
+            qy = t[1, 1] + w * (t[2, 1] - t[1, 1])
+            qz = t[1, 2] + w * (t[2, 2] - t[1, 2])
+        else:
+            den = 1.0 / (va + vb + vc)
+            v, w = vb * den, vc * den
+            qx, qy, qz = ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+    return (px - qx) ** 2 + (py - qy) ** 2 + (pz - qz) ** 2
+
+
+@numba.njit(cache=True)
+def facet_cubes(tri: np.ndarray, origin: np.ndarray, h: float, cdims: np.ndarray,
+                reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """(cube, facet) pairs: every grid cube of size h from ``origin`` (cdims cubes per axis)
+    whose open interior comes within ``reach`` (m) of a facet's bounding box. tri (F, 3, 3) m.
+    A facet lying on a grid plane touches no cube with reach 0."""
+    F = tri.shape[0]
+    lo = np.empty((F, 3), dtype=np.int64)
+    hi = np.empty((F, 3), dtype=np.int64)
+    count = 0
+    for f in range(F):
+        n = 1
+        for a in range(3):
+            cmin = min(tri[f, 0, a], tri[f, 1, a], tri[f, 2, a]) - reach
+            cmax = max(tri[f, 0, a], tri[f, 1, a], tri[f, 2, a]) + reach
+            lo[f, a] = max(0, int(np.floor((cmin - origin[a]) / h + 1e-9)))
+            hi[f, a] = min(cdims[a] - 1, int(np.ceil((cmax - origin[a]) / h - 1e-9)) - 1)
+            n *= max(0, hi[f, a] - lo[f, a] + 1)
+        count += n
+    cube = np.empty(count, dtype=np.int64)
+    fac = np.empty(count, dtype=np.int64)
+    k = 0
+    for f in range(F):
+        for i in range(lo[f, 0], hi[f, 0] + 1):
+            for j in range(lo[f, 1], hi[f, 1] + 1):
+                for l in range(lo[f, 2], hi[f, 2] + 1):
+                    cube[k] = (i * cdims[1] + j) * cdims[2] + l
+                    fac[k] = f
+                    k += 1
+    return cube, fac
+
+
+@numba.njit(cache=True, parallel=True)
+def cut_cube_fractions(cubes: np.ndarray, ptr: np.ndarray, fac: np.ndarray, tri: np.ndarray,
+                       l1_normal: np.ndarray, inside: np.ndarray, origin: np.ndarray, h: float,
+                       cdims: np.ndarray, m: int) -> np.ndarray:
+    """The solid fraction of each of ``cubes`` (linear indices) from its m^3 sub-cubes: a
+    sub-cube whose centre lies within half its plane-swept width w = (h/m) |n|_1 of the nearest
+    facet (among the cube's facets fac[ptr[c]:ptr[c+1]]) holds 1/2 + s d / w of solid (the
+    share a plane at distance d cuts off, exact for a plane along the grid), s = +1 where the
+    centre is inside (``inside`` (cubes, m^3), the rasterised test); the others 1 or 0."""
+    a = h / m
+    out = np.empty(cubes.shape[0])
+    for c in numba.prange(cubes.shape[0]):
+        lin = cubes[c]
+        ci = lin // (cdims[1] * cdims[2])
+        cj = (lin // cdims[2]) % cdims[1]
+        ck = lin % cdims[2]
+        total = 0.0
+        for s in range(m * m * m):
+            si, sj, sk = s // (m * m), (s // m) % m, s % m
+            px = origin[0] + (ci * m + si + 0.5) * a
+            py = origin[1] + (cj * m + sj + 0.5) * a
+            pz = origin[2] + (ck * m + sk + 0.5) * a
+            best, w = np.inf, a
+            for q in range(ptr[c], ptr[c + 1]):
+                d2 = _point_triangle_dist2(px, py, pz, tri[fac[q]])
+                if d2 < best:
+                    best, w = d2, a * l1_normal[fac[q]]
+            d = np.sqrt(best)
+            sign = 1.0 if inside[c, s] else -1.0
+            if d < 0.5 * w:
+                total += 0.5 + sign * d / w
+            elif inside[c, s]:
+                total += 1.0
+        out[c] = total / (m * m * m)
+    return out
