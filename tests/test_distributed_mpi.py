@@ -81,6 +81,25 @@ def test_two_ranks_run_the_quasi_static_driver(mpi_answers, quasi_ranks):
 
 
 @pytest.mark.mpi
+def test_a_scene_solve_is_cut_into_parts(mpi_answers):
+    """A scene's code unchanged under mpirun: a whole state on every rank, modified after it was
+    built (a weakened plane), one ``solve`` call per increment. ``solve`` cuts it into parts,
+    carries the whole state's fields to the parts at each call and every rank's whole state
+    holds the answer after it: the same bonds break in the same increments and u and the
+    reactions are the serial run's to round-off (1e-12, as the distributed driver's own test:
+    only the reductions' summation order differs)."""
+    script = HERE / "mpi" / "distributed_answers.py"
+    s = mpi_answers(1, script, "scene")
+    p = mpi_answers(2, script, "scene")
+    assert int(p["size"]) == 2 and int(p["local"]) < s["u"].shape[0]  # it ran by parts
+    assert s["broken"].sum() > 0 and np.array_equal(p["broken"], s["broken"])
+    assert np.array_equal(p["bond_state"], s["bond_state"])  # every rank's whole state
+    for key in ("u", "reaction"):
+        scale = np.abs(s[key]).max()
+        assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, key
+
+
+@pytest.mark.mpi
 def test_two_ranks_break_the_same_bonds(mpi_answers):
     """A bar pulled apart (fracture on, a weakened plane in the second rank's ghost layers):
     the same bonds break in the same increments (counted once over the ranks, by the owner of
@@ -131,7 +150,10 @@ def test_dlsm_run_under_two_ranks(tmp_path, solver):
     """`mpirun -n 2 dlsm run examples/embankment/embankment.toml --solver S`: the zoned,
     staged embankment on the distributed lattice (each rank its part, both solvers), its
     fields gathered on rank 0 at the end and written from there: the same increments and the
-    same line read-out as the serial run (RUN_AGREEMENT)."""
+    same line read-out as the serial run (RUN_AGREEMENT). With the implicit solver ``--fem``
+    too: under mpirun the FEM runs on the ranks (collective) and its line samples equal the
+    serial FEM's (a direct solve below 30k dofs on one rank, CG to 1e-10 on two: 1e-8 of
+    the largest, measured 1e-15)."""
     import csv
     import subprocess
     import sys
@@ -141,6 +163,7 @@ def test_dlsm_run_under_two_ranks(tmp_path, solver):
     example = HERE.parent / "examples" / "embankment" / "embankment.toml"
     dlsm = str(Path(sys.executable).with_name("dlsm"))
     args = ["run", str(example), "--level", "test", "--solver", solver, "--no-progress"]
+    args += ["--fem"] if solver == "implicit" else []
     prefix, env = mpirun_prefix(2)
     for cmd, out in (([dlsm], "serial"), ([*prefix, dlsm], "ranks")):
         r = subprocess.run([*cmd, *args, "-o", str(tmp_path / out)], env=env, capture_output=True,
@@ -150,11 +173,14 @@ def test_dlsm_run_under_two_ranks(tmp_path, solver):
     for d in ("serial", "ranks"):
         with open(tmp_path / d / "lines.csv") as fh:
             rows.append(list(csv.reader(fh))[1:])
-    a, b = (np.array([[float(x) for x in r[1:8]] for r in rr]) for rr in rows)
+    a, b = (np.array([[float(x) for x in r[1:11]] for r in rr]) for rr in rows)
     assert a.shape == b.shape and a.shape[0] > 0
     assert np.array_equal(a[:, :4], b[:, :4])  # the same rows, read at the same points
     scale = np.abs(a[:, 4:7]).max()
     assert scale > 0 and np.abs(a[:, 4:7] - b[:, 4:7]).max() <= RUN_AGREEMENT[solver] * scale
+    if solver == "implicit":  # the FEM's columns
+        fem = np.abs(a[:, 7:10]).max()
+        assert fem > 0 and np.abs(a[:, 7:10] - b[:, 7:10]).max() <= 1e-8 * fem
 
 
 # how close two ranks come to one with the implicit solver, of each field's largest value: GMRES

@@ -1,5 +1,6 @@
-"""MPI: the implicit DLSM solver under ``mpirun -n 2`` (rows split between the ranks, the lattice
-state replicated) gives the serial answer to solver tolerance."""
+"""MPI: the triaxial scene's implicit runs under ``mpirun -n 2`` (``solve`` cuts the scene's whole
+state into the ranks' parts, dlsm.solvers.distributed.solve_cut) give the serial answer to
+solver tolerance."""
 
 from __future__ import annotations
 

@@ -157,20 +157,18 @@ def run_run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if not out.is_dir():
         raise InputError(f"-o {out}: not a folder")
-    rank, ranks = mpi_rank_and_size()
-    if ranks > 1 and args.fem:
-        raise InputError("--fem under mpirun: not yet; run the FEM without mpirun")
+    rank, _ = mpi_rank_and_size()
     run = lattice_run.run(problem, args.level, args.solver, progress=not args.no_progress)
-    if rank != 0:  # under mpirun rank 0 holds the whole state (gathered) and writes
-        return 0 if all(run.history.converged) else 1
-    files = ["summary.json", "curves.csv", "lines.csv", "state.vtu", "report.md", "report.html"]
-    write_snapshot(out / "state.vtu", run.state)
     fem, cmp = None, {}
-    if args.fem:
+    if args.fem:  # under mpirun the FEM and its sampling are collective: every rank runs them
         from reference_fem import problem as fem_problem
 
         fem = fem_problem.run(problem, args.level)
         cmp = compare_lines(run.first_lines if fem.first_increment_only else run.lines, fem)
+    if rank != 0:  # under mpirun every rank holds the whole answer; rank 0 writes
+        return 0 if all(run.history.converged) else 1
+    files = ["summary.json", "curves.csv", "lines.csv", "state.vtu", "report.md", "report.html"]
+    write_snapshot(out / "state.vtu", run.state)
     header, rows = _curves(run)
     _write_csv(out / "curves.csv", header, rows)
     lrows = []

@@ -32,9 +32,10 @@ The rules, kept simple:
 - ``summary.json`` is written atomically, and only then are the scene's checkpoints removed
   (``--keep-checkpoints``: kept, only ``run.json`` goes). Both solvers checkpoint.
 
-Under ``mpirun -n K`` (``--solver implicit``): every rank runs the scene with the lattice state
-replicated, and the implicit solver's Krylov solves and GAMG (and the FEM references) are
-distributed over the ranks; rank 0 writes results/ and reports/ and prints, the other ranks
+Under ``mpirun -n K`` (either solver): every rank runs the scene's code; each DLSM solve
+(``dlsm.solvers.solve.solve``) is cut into parts, one per rank (its owned particles and two
+ghost layers), and every rank's whole state holds the answer after it; the FEM references
+are distributed by dolfinx. Rank 0 writes results/ and reports/ and prints, the other ranks
 keep their files under ``results/.rank<r>/`` (their own checkpoints, so ``--resume`` works
 under the same ``mpirun``).
 """

@@ -20,7 +20,6 @@ from dlsm.conditions import Conditions
 from dlsm.errors import InputError
 from dlsm.geometry.mesh import SceneMesh
 from dlsm.lattice import Lattice, build_lattice
-from dlsm.layout import mpi_size
 from dlsm.problem.geometry import build_geometry, cell_stage
 from dlsm.problem.spec import Problem
 from dlsm.solvers import explicit, implicit
@@ -171,15 +170,6 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
     t0 = time.perf_counter()
     st, cond, incs, measured, mesh = build(problem, level)
     lat = st.lattice
-    dist = None  # under mpirun each rank solves its part (dlsm.solvers.distributed), either solver
-    if mpi_size() > 1:
-        from dlsm.solvers import distributed
-
-        dist = distributed.local_run(lat, st.material, st.density, st.settings, cond,
-                                     active=st.active)
-        work, work_cond = dist.state, dist.cond
-    else:
-        work, work_cond = st, cond
     qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=100_000,
                                       ramp_steps=explicit.ramp_for(lat, axis=problem.vertical))
 
@@ -198,13 +188,12 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
         if not chunk:
             continue
         ck = None if checkpoint_path is None else f"{checkpoint_path}.{part}.npz"
-        h = solve(work, work_cond, chunk, solver, explicit_settings=qs,
+        # under mpirun each rank solves its part, and every rank's st holds the answer
+        h = solve(st, cond, chunk, solver, explicit_settings=qs,
                   implicit_settings=implicit.ImplicitSettings(tol=1e-5), measure_sets=measured,
                   progress=progress, checkpoint_path=ck,
                   checkpoint_every_steps=2000 if ck else 0, resume=resume)
         hist.extend(h)
-        if dist is not None:  # the parts' fields into rank 0's whole state, for the read-out
-            distributed.gather_into(dist, st)
         if part == 0 and split < len(incs):
             first = read_lines()
     out = LatticeRun(problem, level, st, cond, hist, mesh, measured, time.perf_counter() - t0)

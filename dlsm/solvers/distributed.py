@@ -23,6 +23,7 @@ lattice is built whole on every rank and then cut (:func:`local_run`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from dataclasses import fields as dataclass_fields
 
 import numpy as np
 
@@ -387,30 +388,83 @@ def write_pvtu(run: LocalRun, path) -> str:
     return str(path.with_suffix(".pvtu"))
 
 
-# what a run's read-out and output need of a state (dlsm.io, dlsm.measure, the history)
-PARTICLE_FIELDS = ("u", "v", "force", "fext", "stress", "E_t", "nu_t", "kn_p", "ks_p", "kv_p",
-                   "pvol", "dc_flags", "active", "mass", "m_inert", "volume")
-BOND_FIELDS = ("bond_state", "bforce", "un_ref", "just_broken")
+# State arrays that are the lattice's topology or its cubes', not per particle or bond: a local
+# state builds its own from its local lattice
+_TOPOLOGY = frozenset({"nbr_ptr", "nbr_idx", "nbr_bond", "bond_i", "bond_j", "cgeo", "packed",
+                       "cell_p", "vscale"})
 
 
-def gather_into(run: LocalRun, whole: State) -> None:
-    """The owners' fields into ``whole``, the serial state on the whole lattice the run was
-    cut from, on rank 0 (an end-of-run gather, for the read-out and output). Collective."""
+def state_arrays(st: State) -> tuple[list[str], list[str]]:
+    """(per-particle, per-bond) array fields of a State: every array field whose rows are the
+    particles or the bonds (not the topology), so that a field added to State travels too."""
+    n, b = st.n_particles, st.n_bonds
+    per_p, per_b = [], []
+    for f in dataclass_fields(State):
+        v = getattr(st, f.name)
+        if f.name in _TOPOLOGY or not isinstance(v, np.ndarray) or v.ndim == 0:
+            continue
+        if v.shape[0] == n:
+            per_p.append(f.name)
+        elif v.shape[0] == b:
+            per_b.append(f.name)
+    return per_p, per_b
+
+
+def scatter_from(whole: State, run: LocalRun) -> None:
+    """``whole`` (the serial state on the whole lattice, held by every rank) into this rank's
+    local state: its particles' and bonds' rows, the clock and the mass scaling."""
+    st, glob = run.state, run.part.glob
+    per_p, per_b = state_arrays(whole)
+    for k in per_p:
+        getattr(st, k)[...] = getattr(whole, k)[glob]
+    for k in per_b:
+        getattr(st, k)[...] = getattr(whole, k)[run.bonds]
+    st.steps, st.time, st.dt, st.mass_scaling = whole.steps, whole.time, whole.dt, whole.mass_scaling
+    st.refresh_geometry()
+
+
+def gather_into(run: LocalRun, whole: State, everywhere: bool = False) -> None:
+    """The owners' rows of every particle and bond array into ``whole``, the serial state on
+    the whole lattice the run was cut from: on rank 0 (an end-of-run gather, for the read-out
+    and output), or on every rank with ``everywhere``. Collective."""
     p = run.part
     comm = p.comm.tompi4py()
     st = run.state
     own_b = p.owned[st.bond_i]
-    parts = comm.gather(({k: getattr(st, k)[p.owned] for k in PARTICLE_FIELDS}, p.glob[p.owned],
-                         {k: getattr(st, k)[own_b] for k in BOND_FIELDS}, run.bonds[own_b]), root=0)
-    if p.rank != 0:
+    per_p, per_b = state_arrays(st)
+    mine = ({k: getattr(st, k)[p.owned] for k in per_p}, p.glob[p.owned],
+            {k: getattr(st, k)[own_b] for k in per_b}, run.bonds[own_b])
+    parts = comm.allgather(mine) if everywhere else comm.gather(mine, root=0)
+    if parts is None:
         return
     for fields, idx, bfields, bidx in parts:
         for k, v in fields.items():
             getattr(whole, k)[idx] = v
         for k, v in bfields.items():
             getattr(whole, k)[bidx] = v
-    whole.steps, whole.time, whole.dt = st.steps, st.time, st.dt
+    whole.steps, whole.time, whole.dt, whole.mass_scaling = st.steps, st.time, st.dt, st.mass_scaling
     whole.refresh_geometry()
+
+
+def solve_cut(whole: State, cond: Conditions, run_solver) -> object:
+    """Run ``run_solver(local_state, local_conditions)`` on this rank's part of ``whole`` (a
+    serial state that every rank holds, as a scene builds it), then bring every rank's whole
+    state up to date (one gather per call, not per step) and return what the solver returned.
+    The part is cut once per state and reused (``whole.extra``); the state's current fields
+    and ``cond`` (restraints, loads, factors) go to the part at every call, the factors the
+    solver left come back into ``cond``. Collective."""
+    run = whole.__dict__.get("_local_run")
+    if run is None:
+        run = local_run(whole.lattice, whole.material, whole.density, whole.settings, cond,
+                        active=whole.active)
+        whole.__dict__["_local_run"] = run
+    scatter_from(whole, run)
+    run.cond = sub_conditions(cond, run.state.lattice, run.part.glob)
+    run.cond.apply(run.state)
+    out = run_solver(run.state, run.cond)
+    gather_into(run, whole, everywhere=True)
+    cond.factors.update(run.cond.factors)
+    return out
 
 
 def gather(run: LocalRun, values: np.ndarray) -> np.ndarray | None:

@@ -6,7 +6,8 @@ one trajectory), displacement and stress gathered on rank 0. The second argument
 on every rank, cut to its part) or ``box`` (each rank builds its part); ``serial-quasi`` and
 ``quasi``: the quasi-static driver's increments, whole and distributed; ``serial-fracture``
 and ``fracture``: a bar pulled apart, bonds breaking; ``serial-dam`` and ``dam``: the staged
-dam; ``checkpointed PATH RESUME``: ``quasi`` checkpointing to PATH (resumed if RESUME is 1)."""
+dam; ``scene``: the bar as a scene runs it (:func:`scene`, the same code serially and on
+K ranks); ``checkpointed PATH RESUME``: ``quasi`` checkpointing to PATH (resumed if RESUME is 1)."""
 
 from __future__ import annotations
 
@@ -136,7 +137,38 @@ def staged(st, cond, incs):
     return explicit.quasi_static(st, cond, incs, qs, measure_sets=["foundation"], progress=False)
 
 
+def scene() -> dict:
+    """The bar pulled apart as a verification scene runs it: a whole state (weakened after it
+    was built), one ``solve`` call per increment; under mpirun ``solve`` cuts it into parts."""
+    from dlsm.solvers.solve import solve
+
+    lat = cubic_box_lattice(BAR, BAR_H, boundary="cells")
+    st = new_state(lat, ElasticMaterial(30.0e9, 0.2), 2500.0,
+                   EngineSettings(fracture=True, un_star_m=2.0e-6))
+    cond = pulled_bar(lat)
+    weaken(st)
+    u_max = 1.5 * st.settings.un_star_m / BAR_H * (BAR[0] - 1) * BAR_H
+    qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=3000, ramp_steps=100)
+    broken, reaction = [], []
+    for k in range(1, 9):
+        h = solve(st, cond, [Increment(displacements_m={"pull": u_max * k / 8})], "explicit",
+                  explicit_settings=qs, measure_sets=["x1"], progress=False)
+        broken += h.broken
+        reaction += h.reaction["x1"]
+    part = st.__dict__.get("_local_run")
+    return {"u": st.u, "bond_state": st.bond_state, "broken": np.array(broken),
+            "reaction": np.array(reaction),
+            "local": st.n_particles if part is None else part.state.n_particles}
+
+
 def main(out: str, mode: str, *extra: str) -> None:
+    if mode == "scene":
+        from mpi4py import MPI
+
+        a = scene()
+        if MPI.COMM_WORLD.rank == 0:
+            np.savez(out, size=MPI.COMM_WORLD.size, **a)
+        return
     if mode == "checkpointed":
         checkpointed(out, *extra)
         return

@@ -48,6 +48,7 @@ from dlsm.problem.lattice_run import restrain
 from verification.plots import line_plot
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from dlsm.solvers.run import Increment
+from dlsm.solvers.solve import solve
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 
 NAME = "dam-seismic"
@@ -190,7 +191,7 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
         last = {name: getattr(st, name).copy() for name in LAST_FINITE}
         try:
             qs = ex.QuasiStaticSettings(tol=TOL, max_steps=n, dc_scheme=DC_SCHEME, warn_at_cap=False)
-            hist = ex.quasi_static(st, cond, [inc], qs, progress=False, **kwj)
+            hist = solve(st, cond, [inc], "explicit", explicit_settings=qs, progress=False, **kwj)
         except FloatingPointError as exc:
             # a mechanism under way (bonds breaking in this stage, far from equilibrium): its
             # fast motion outran the mass-scaled step; the stage is a collapse, reported from
