@@ -531,19 +531,25 @@ def boundary_facets(tetra: np.ndarray) -> np.ndarray:
     return uniq[count == 1]
 
 
-def _refine_cut_fractions(frac: np.ndarray, inside: np.ndarray, mesh: SceneMesh,
-                          origin: np.ndarray, h: float, m: int) -> None:
+def _surface_facets(mesh: SceneMesh) -> tuple[np.ndarray, np.ndarray]:
+    """(triangles (F, 3, 3) m, |n|_1 (F,) of their unit normals) of the solid's surface."""
+    tri = np.ascontiguousarray(mesh.points[boundary_facets(mesh.tetra)], dtype=np.float64)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(normal, axis=1)
+    ok = length > 0
+    return np.ascontiguousarray(tri[ok]), np.abs(normal[ok] / length[ok, None]).sum(axis=1)
+
+
+def _refine_cut_fractions(frac: np.ndarray, inside: np.ndarray,
+                          facets: tuple[np.ndarray, np.ndarray], origin: np.ndarray, h: float,
+                          m: int) -> None:
     """Replace, in place, the sampled fraction of every cube the surface enters by the sum of
     its sub-cubes' shares of solid under the nearest surface facet's plane
     (geometry.raster.cut_cube_fractions): a count of inside sub-cube centres steps by 1/m along
     a surface nearly parallel to the grid (the notch's root), the planes' shares do not."""
     from dlsm.geometry.raster import cut_cube_fractions, facet_cubes
 
-    tri = np.ascontiguousarray(mesh.points[boundary_facets(mesh.tetra)], dtype=np.float64)
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(normal, axis=1)
-    ok = length > 0
-    tri, normal = tri[ok], normal[ok] / length[ok, None]
+    tri, l1_normal = facets
     cdims = np.array(frac.shape, dtype=np.int64)
     cube, fac = facet_cubes(tri, origin, h, cdims, 0.0)
     if cube.size == 0:
@@ -553,11 +559,48 @@ def _refine_cut_fractions(frac: np.ndarray, inside: np.ndarray, mesh: SceneMesh,
     cubes, start = np.unique(cube, return_index=True)
     ptr = np.append(start, cube.size).astype(np.int64)
     flat_inside = inside.reshape(-1, m ** 3)
-    share = cut_cube_fractions(cubes, ptr, fac, tri, np.abs(normal).sum(axis=1),
+    share = cut_cube_fractions(cubes, ptr, fac, tri, l1_normal,
                                np.ascontiguousarray(flat_inside[cubes]), origin, h, cdims, m)
     share[share < 1e-9] = 0.0  # a sum of shares at round-off from whole or empty
     share[share > 1.0 - 1e-9] = 1.0
     frac.reshape(-1)[cubes] = share
+
+
+# sub-cube samples held at once while the cubes are sampled (slabs of cubes along x): 16 M
+# (128 MB of owners) whatever the lattice's size
+SAMPLES_PER_SLAB = 1 << 24
+
+
+def _sample_cubes(mesh: SceneMesh, origin: np.ndarray, cdims: tuple[int, int, int], h: float,
+                  m: int) -> tuple[np.ndarray, np.ndarray]:
+    """(fraction, region) of every grid cube of size h from ``origin`` (cdims per axis): the
+    solid fraction from its m^3 sub-cube centres (refined where the surface enters it,
+    :func:`_refine_cut_fractions`) and the region tag of its first inside sample's
+    tetrahedron (0 for none). Sampled by slabs of whole cube layers along x, so that memory
+    does not grow with the grid."""
+    from dlsm.geometry.raster import rasterise_tets
+
+    pts = np.ascontiguousarray(mesh.points, dtype=np.float64)
+    tets = np.ascontiguousarray(mesh.tetra, dtype=np.int64)
+    facets = _surface_facets(mesh)
+    frac = np.empty(cdims)
+    region = np.empty(cdims, dtype=np.int32)
+    layer = cdims[1] * cdims[2] * m ** 3
+    step = max(1, SAMPLES_PER_SLAB // layer)
+    for i0 in range(0, cdims[0], step):
+        nx = min(step, cdims[0] - i0)
+        o = origin.copy()
+        o[0] += i0 * h
+        sub = rasterise_tets(pts, tets, o, h / m, nx * m, cdims[1] * m, cdims[2] * m, 1e-9)
+        sub = sub.reshape(nx, m, cdims[1], m, cdims[2], m).transpose(0, 2, 4, 1, 3, 5)
+        sub = sub.reshape((nx, cdims[1], cdims[2], m ** 3))
+        inside = sub >= 0
+        f = inside.mean(axis=-1)
+        _refine_cut_fractions(f, inside, facets, o, h, m)
+        first = np.take_along_axis(sub, inside.argmax(axis=-1)[..., None], axis=-1)[..., 0]
+        frac[i0:i0 + nx] = f
+        region[i0:i0 + nx] = np.where(first >= 0, mesh.cell_tags[np.maximum(first, 0)], 0)
+    return frac, region
 
 
 def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int], h: float) -> Lattice:
@@ -570,7 +613,6 @@ def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int
     that of its first inside sample. A
     plane slice's periodic axis keeps the cells' count of nodes (its period), and its cubes the
     fraction of the slice's section."""
-    from dlsm.geometry.raster import rasterise_tets
 
     pa = mesh.plane_axis
     m = CUT_SAMPLES
@@ -579,19 +621,8 @@ def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int
     origin = lo.astype(np.float64).copy()
     if pa is not None:  # the slice's nodes at its cells' centres (its section does not vary)
         origin[pa] += 0.5 * h
-    sub = rasterise_tets(np.ascontiguousarray(mesh.points, dtype=np.float64),
-                         np.ascontiguousarray(mesh.tetra, dtype=np.int64),
-                         origin, h / m, cdims[0] * m, cdims[1] * m, cdims[2] * m, 1e-9)
-    sub = sub.reshape(cdims[0], m, cdims[1], m, cdims[2], m).transpose(0, 2, 4, 1, 3, 5)
-    sub = sub.reshape(cdims + (m ** 3,))
-    inside = sub >= 0
-    frac = inside.mean(axis=-1)
-    _refine_cut_fractions(frac, inside, mesh, origin, h, m)
+    frac, cube_region = _sample_cubes(mesh, origin, cdims, h, m)
     frac[frac < CUT_FRACTION_MIN] = 0.0
-    first = np.where(inside.any(axis=-1), sub[..., 0], -1)
-    for k in range(1, m ** 3):  # the first inside sample's tetrahedron
-        first = np.where(first < 0, sub[..., k], first)
-    cube_region = np.where(first >= 0, mesh.cell_tags[np.maximum(first, 0)], 0).astype(np.int32)
     if pa is not None:  # the same section all through the slice
         reps = [1, 1, 1]
         reps[pa] = ndims[pa]

@@ -190,6 +190,8 @@ class DistributedSystem(LinearSystem):
         rhs.array[:] = b.reshape(-1, 3)[own].reshape(-1)
         if x0 is not None:
             x.array[:] = x0.reshape(-1, 3)[own].reshape(-1)
+        del vals
+        self._handed_over()
         its = self._krylov(ksp, rhs, x, x0 is not None, sizes[1], fresh)
         out = np.zeros((st.n_particles, 3))
         out[own] = x.array_r.reshape(-1, 3)

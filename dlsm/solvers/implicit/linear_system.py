@@ -146,7 +146,6 @@ class LinearSystem:
         self.preconditioners = 0
         self.value_updates = 0
         self.lagged = 0
-        self._vals: np.ndarray | None = None
         self._csr: tuple | None = None
         self._mask: np.ndarray | None = None
         self._new_structure = True
@@ -274,7 +273,6 @@ class LinearSystem:
             keep = (self.pattern is None and self._restored_key is not None
                     and np.array_equal(self._restored_key, key))
             self.pattern = build()
-            self._vals = np.empty(self.pattern.sidx.size)
             if not keep:
                 self._mask = None
                 self._csr = None  # a new structure
@@ -289,7 +287,7 @@ class LinearSystem:
         entries of broken bonds; a new structure when the pattern is new or the kept set grew."""
         if self._mask is None:
             self._mask = generic_mask(st, pat, values)
-        vals = self._vals
+        vals = np.empty(pat.sidx.size)  # the pattern's values, compacted below
         values(st.kn_p, ks, st.kv_p, vals)
         counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
         added = kassembly.csr_keep_mask(pat.sptr, vals, DROP_BELOW, self._mask, counts)
@@ -299,7 +297,13 @@ class LinearSystem:
         indices = np.empty(int(indptr[-1]), dtype=pat.sidx.dtype)
         data = np.empty(int(indptr[-1]))
         kassembly.csr_keep_fill(pat.sptr, pat.sidx, vals, self._mask, indptr, indices, data)
+        del vals
         self._csr = (indptr, indices, data)
+
+    def _handed_over(self) -> None:
+        """The matrix-free path, after PETSc took (or lagged past) the values: drop ours (PETSc
+        holds its copy; the next assembly compacts new ones), keep the structure."""
+        self._csr = (self._csr[0], self._csr[1], None)
 
     def matrix(self) -> sp.csr_matrix:
         """The last assembled (eliminated, compacted) matrix: K, or on the matrix-free path
@@ -375,6 +379,9 @@ class LinearSystem:
             if held is not None:
                 self._take_values(M, rows, part.values(indptr, held), held)
             fresh = False
+        if mf:  # PETSc holds the values now
+            data = held = setup = None
+            self._handed_over()
         rhs.array[:] = b[part.lo:part.hi]
         if x0 is not None:
             x.array[:] = x0[part.lo:part.hi]

@@ -1,0 +1,59 @@
+"""Where the implicit matrix-free path's memory goes, per particle (docs/distributed.md).
+
+    .venv/bin/python docs/probes/implicit_memory_probe.py [H_MM]
+
+Builds the notch plate's node lattice at particle size H_MM (default 1 mm), its state, and
+solves it once by the implicit solver (matrix-free above the size limit), printing the RSS and
+its peak after each stage, the state's and the lattice's arrays per particle (largest first)
+and the solve's peak over the state.
+"""
+
+from __future__ import annotations
+
+import resource
+import sys
+import time
+
+import numpy as np
+
+
+def rss() -> int:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * resource.getpagesize()
+
+
+def peak() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def arrays(obj, n: int) -> tuple[float, str]:
+    items = sorted(((v.nbytes / n, k) for k, v in vars(obj).items() if isinstance(v, np.ndarray)),
+                   reverse=True)
+    return sum(b for b, _ in items), ", ".join(f"{k} {b:.0f}" for b, k in items[:10])
+
+
+def main() -> None:
+    from dlsm.geometry.scenes import notch_plate
+    from verification.scenes import notch
+    from verification.statics import solve_linear
+
+    h = (float(sys.argv[1]) if len(sys.argv) > 1 else 1.0) * 1e-3
+    scene = notch_plate()
+    print(f"start: rss {rss() / 1e9:.2f} GB")
+    t = time.perf_counter()
+    st, cond = notch.notch_state(scene, h)
+    n = st.n_particles
+    print(f"lattice and state, {n} particles, {st.n_bonds} bonds: rss {rss() / 1e9:.2f} GB, "
+          f"peak {peak() / 1e9:.2f} GB ({time.perf_counter() - t:.0f} s)")
+    for name, obj in (("state", st), ("lattice", st.lattice)):
+        total, top = arrays(obj, n)
+        print(f"  {name} arrays {total:.0f} B/particle: {top}")
+    r0 = rss()
+    t = time.perf_counter()
+    solve_linear(st, cond, "implicit")
+    print(f"solved: peak {peak() / 1e9:.2f} GB = {peak() / n:.0f} B/particle, "
+          f"{(peak() - r0) / n:.0f} B/particle over the state ({time.perf_counter() - t:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
