@@ -24,12 +24,11 @@ function) runs those and finer ones. The metrics come from the finest lattice of
 solved, that the implicit answer is the explicit one to the relaxation tolerance. The
 convergence rows and the speed-accuracy plot show both solvers and the FEM mesh sweep.
 
-What limits the accuracy (measured, docs/measurements.md "the node lattice"): the root, where
-the cut cubes' scaled springs stand for the arc's shape: 8.3 / 5.3 / 3.3 % at the root particle
-itself (2.5 / 1.67 / 1.25 mm), 4.0 / 2.0 / 0.45 % extrapolated to the surface; along the rest
-of the line about 1 %. The paper's lattice (particles at cell centres, whole cells) had the
-staircase (converging like sqrt(h)) and the free faces' boundary layer: 10.6 % at 2.5 mm,
-7.5 % at 1.67 mm, 6.0-6.2 % at 1 and 0.5 mm.
+What limits the accuracy: the root, where the cut cubes' scaled springs stand for the arc's
+shape; the root particle's own error does not fall with h below 2 mm (docs/measurements.md,
+"the node lattice" and "cut fractions from the surface, and what limits the root"). The
+paper's lattice (particles at cell centres, whole cells) had the staircase (converging like
+sqrt(h)) and the free faces' boundary layer (docs/measurements.md).
 """
 
 from __future__ import annotations
