@@ -423,10 +423,9 @@ def scatter_from(whole: State, run: LocalRun) -> None:
     st.refresh_geometry()
 
 
-def gather_into(run: LocalRun, whole: State, everywhere: bool = False) -> None:
+def gather_into(run: LocalRun, whole: State) -> None:
     """The owners' rows of every particle and bond array into ``whole``, the serial state on
-    the whole lattice the run was cut from: on rank 0 (an end-of-run gather, for the read-out
-    and output), or on every rank with ``everywhere``. Collective."""
+    the whole lattice the run was cut from, on every rank. Collective."""
     p = run.part
     comm = p.comm.tompi4py()
     st = run.state
@@ -434,10 +433,7 @@ def gather_into(run: LocalRun, whole: State, everywhere: bool = False) -> None:
     per_p, per_b = state_arrays(st)
     mine = ({k: getattr(st, k)[p.owned] for k in per_p}, p.glob[p.owned],
             {k: getattr(st, k)[own_b] for k in per_b}, run.bonds[own_b])
-    parts = comm.allgather(mine) if everywhere else comm.gather(mine, root=0)
-    if parts is None:
-        return
-    for fields, idx, bfields, bidx in parts:
+    for fields, idx, bfields, bidx in comm.allgather(mine):
         for k, v in fields.items():
             getattr(whole, k)[idx] = v
         for k, v in bfields.items():
@@ -450,7 +446,7 @@ def solve_cut(whole: State, cond: Conditions, run_solver) -> object:
     """Run ``run_solver(local_state, local_conditions)`` on this rank's part of ``whole`` (a
     serial state that every rank holds, as a scene builds it), then bring every rank's whole
     state up to date (one gather per call, not per step) and return what the solver returned.
-    The part is cut once per state and reused (``whole.extra``); the state's current fields
+    The part is cut once per state and kept with it; the state's current fields
     and ``cond`` (restraints, loads, factors) go to the part at every call, the factors the
     solver left come back into ``cond``. Collective."""
     run = whole.__dict__.get("_local_run")
@@ -462,7 +458,7 @@ def solve_cut(whole: State, cond: Conditions, run_solver) -> object:
     run.cond = sub_conditions(cond, run.state.lattice, run.part.glob)
     run.cond.apply(run.state)
     out = run_solver(run.state, run.cond)
-    gather_into(run, whole, everywhere=True)
+    gather_into(run, whole)
     cond.factors.update(run.cond.factors)
     return out
 
