@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dlsm.errors import InputError
-from dlsm.geometry.mesh import SceneMesh
+from dlsm.geometry.mesh import SceneMesh, boundary_faces
 
 
 @dataclass
@@ -523,17 +523,10 @@ CUT_SAMPLES = 8
 CUT_FRACTION_MIN = 0.05
 
 
-def boundary_facets(tetra: np.ndarray) -> np.ndarray:
-    """(F, 3) node indices of the faces that belong to one tetrahedron only: the solid's
-    surface (faces between two regions' tetrahedra are inside)."""
-    faces = np.sort(tetra[:, [[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]]].reshape(-1, 3), axis=1)
-    uniq, count = np.unique(faces, axis=0, return_counts=True)
-    return uniq[count == 1]
-
-
 def _surface_facets(mesh: SceneMesh) -> tuple[np.ndarray, np.ndarray]:
     """(triangles (F, 3, 3) m, |n|_1 (F,) of their unit normals) of the solid's surface."""
-    tri = np.ascontiguousarray(mesh.points[boundary_facets(mesh.tetra)], dtype=np.float64)
+    faces = np.sort(boundary_faces(mesh.tetra), axis=1)  # vertex order: ties between facets break alike
+    tri = np.ascontiguousarray(mesh.points[faces], dtype=np.float64)
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     length = np.linalg.norm(normal, axis=1)
     ok = length > 0
@@ -551,7 +544,7 @@ def _refine_cut_fractions(frac: np.ndarray, inside: np.ndarray,
 
     tri, l1_normal = facets
     cdims = np.array(frac.shape, dtype=np.int64)
-    cube, fac = facet_cubes(tri, origin, h, cdims, 0.0)
+    cube, fac = facet_cubes(tri, origin, h, cdims)
     if cube.size == 0:
         return
     order = np.argsort(cube, kind="stable")

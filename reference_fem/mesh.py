@@ -17,7 +17,7 @@ from itertools import permutations
 
 import numpy as np
 
-from dlsm.geometry.mesh import SceneMesh
+from dlsm.geometry.mesh import SceneMesh, boundary_faces
 from reference_fem import compat
 
 
@@ -193,11 +193,7 @@ def structured_box(
     else:
         cell_tags = np.full(len(tetra), 101, np.int32)
         groups["solid"] = (3, 101)
-    # boundary triangles: faces used by exactly one tetrahedron
-    faces = np.concatenate([tetra[:, [1, 2, 3]], tetra[:, [0, 2, 3]], tetra[:, [0, 1, 3]], tetra[:, [0, 1, 2]]])
-    key = np.sort(faces, axis=1)
-    _, idx, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
-    bfaces = faces[idx[counts == 1]]
+    bfaces = boundary_faces(tetra)
     tri_list, tag_list = [], []
     tol = 1e-9 * float(L.max())
     for t, (axis, side) in enumerate([(0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1)]):

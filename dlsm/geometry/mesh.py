@@ -36,3 +36,14 @@ class SceneMesh:
     lines: dict[str, np.ndarray] = field(default_factory=dict)
     plane_axis: int | None = None
     meta: dict = field(default_factory=dict)
+
+
+def boundary_faces(tetra: np.ndarray) -> np.ndarray:
+    """(F, 3) node indices of the faces that belong to one tetrahedron only (the solid's
+    surface; faces between two tetrahedra, of one region or two, are inside), each in the
+    vertex order its tetrahedron gives it."""
+    faces = np.concatenate([tetra[:, [1, 2, 3]], tetra[:, [0, 2, 3]], tetra[:, [0, 1, 3]],
+                            tetra[:, [0, 1, 2]]])
+    _, idx, counts = np.unique(np.sort(faces, axis=1), axis=0, return_index=True,
+                               return_counts=True)
+    return faces[idx[counts == 1]]

@@ -105,11 +105,11 @@ def _point_triangle_dist2(px, py, pz, t):
 
 
 @numba.njit(cache=True)
-def facet_cubes(tri: np.ndarray, origin: np.ndarray, h: float, cdims: np.ndarray,
-                reach: float) -> tuple[np.ndarray, np.ndarray]:
+def facet_cubes(tri: np.ndarray, origin: np.ndarray, h: float,
+                cdims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(cube, facet) pairs: every grid cube of size h from ``origin`` (cdims cubes per axis)
-    whose open interior comes within ``reach`` (m) of a facet's bounding box. tri (F, 3, 3) m.
-    A facet lying on a grid plane touches no cube with reach 0."""
+    whose open interior a facet's bounding box enters. tri (F, 3, 3) m. A facet lying on a
+    grid plane touches no cube."""
     F = tri.shape[0]
     lo = np.empty((F, 3), dtype=np.int64)
     hi = np.empty((F, 3), dtype=np.int64)
@@ -117,8 +117,8 @@ def facet_cubes(tri: np.ndarray, origin: np.ndarray, h: float, cdims: np.ndarray
     for f in range(F):
         n = 1
         for a in range(3):
-            cmin = min(tri[f, 0, a], tri[f, 1, a], tri[f, 2, a]) - reach
-            cmax = max(tri[f, 0, a], tri[f, 1, a], tri[f, 2, a]) + reach
+            cmin = min(tri[f, 0, a], tri[f, 1, a], tri[f, 2, a])
+            cmax = max(tri[f, 0, a], tri[f, 1, a], tri[f, 2, a])
             lo[f, a] = max(0, int(np.floor((cmin - origin[a]) / h + 1e-9)))
             hi[f, a] = min(cdims[a] - 1, int(np.ceil((cmax - origin[a]) / h - 1e-9)) - 1)
             n *= max(0, hi[f, a] - lo[f, a] + 1)
