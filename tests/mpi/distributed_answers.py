@@ -106,14 +106,19 @@ def weaken(st) -> None:
     st.un_star[(np.abs(mid[:, 0] - 5.5) < 0.01) & (mid[:, 1] < 1.01)] *= 0.5
 
 
-def fracture(st, cond):
-    """The bar pulled in 8 increments to 1.5 times the strain at which a bond along x breaks
-    (u_n* / h), the weakened plane first (:func:`weaken`)."""
-    weaken(st)
-    L = (BAR[0] - 1) * BAR_H
-    u_max = 1.5 * st.settings.un_star_m / BAR_H * L
+def bar_loading(st) -> tuple[list[Increment], explicit.QuasiStaticSettings]:
+    """The bar's 8 increments to 1.5 times the strain at which a bond along x breaks (u_n* / h),
+    and the driver's settings."""
+    u_max = 1.5 * st.settings.un_star_m / BAR_H * (BAR[0] - 1) * BAR_H
     incs = [Increment(displacements_m={"pull": u_max * k / 8}) for k in range(1, 9)]
-    qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=3000, ramp_steps=100)
+    return incs, explicit.QuasiStaticSettings(tol=1e-5, max_steps=3000, ramp_steps=100)
+
+
+def fracture(st, cond):
+    """The bar pulled in its increments (:func:`bar_loading`), the weakened plane first
+    (:func:`weaken`)."""
+    weaken(st)
+    incs, qs = bar_loading(st)
     return explicit.quasi_static(st, cond, incs, qs, measure_sets=["x1"], progress=False)
 
 
@@ -147,12 +152,11 @@ def scene() -> dict:
                    EngineSettings(fracture=True, un_star_m=2.0e-6))
     cond = pulled_bar(lat)
     weaken(st)
-    u_max = 1.5 * st.settings.un_star_m / BAR_H * (BAR[0] - 1) * BAR_H
-    qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=3000, ramp_steps=100)
+    incs, qs = bar_loading(st)
     broken, reaction = [], []
-    for k in range(1, 9):
-        h = solve(st, cond, [Increment(displacements_m={"pull": u_max * k / 8})], "explicit",
-                  explicit_settings=qs, measure_sets=["x1"], progress=False)
+    for inc in incs:
+        h = solve(st, cond, [inc], "explicit", explicit_settings=qs, measure_sets=["x1"],
+                  progress=False)
         broken += h.broken
         reaction += h.reaction["x1"]
     part = st.__dict__.get("_local_run")
