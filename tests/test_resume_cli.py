@@ -3,8 +3,9 @@ and resumed, through the command line, ends with the uninterrupted run's summary
 states bit for bit; SIGTERM writes a checkpoint and says so in one line; a finished scene is
 skipped by --resume.
 
-The scene is ``patch`` at level "test" (two explicit static solves, 10^3 and 20^3 particles,
-~3700 relaxation steps in the second, ~10 s): long enough to be hit in the middle."""
+The scene is ``patch`` at level "test" (explicit static solves of 8^3 and 16^3 particles,
+~3850 relaxation steps in the second, ~4 s, then the paper lattice's 16^3): the kill lands in
+the 16^3 solve."""
 
 import json
 import os
@@ -21,7 +22,7 @@ import pytest
 from dlsm import checkpoint as ckp
 
 ROOT = Path(__file__).resolve().parents[1]
-EVERY = 500  # --checkpoint-every: 7 checkpoints in the 20^3 solve
+EVERY = 500  # --checkpoint-every: 7 checkpoints in the 16^3 solve
 RNG = np.random.default_rng(9)  # the kill moment is random but reproducible
 
 
@@ -82,19 +83,19 @@ def test_killed_terminated_and_resumed_run_is_bit_for_bit_the_uninterrupted_one(
     # 1. SIGKILL (nothing can be written) at a random moment after the first checkpoint
     proc = start(tmp_path)
     wait_for(lambda: any(ck_dir.glob("*.npz")), proc, "the first checkpoint")
-    time.sleep(float(RNG.uniform(0.0, 4.0)))
+    time.sleep(float(RNG.uniform(0.0, 1.5)))  # inside the 16^3 solve (~4 s)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=60)
     assert proc.returncode == -signal.SIGKILL
     assert not (out_dir / "summary.json").exists(), "the run finished before the kill"
     assert (ck_dir / "run.json").exists()
 
-    # 2. resume, and SIGTERM it once it has written a checkpoint of the 20^3 solve itself
-    n20 = ck_dir / "n20.npz"
-    before = n20.stat().st_mtime_ns if n20.exists() else 0
+    # 2. resume, and SIGTERM it once it has written a checkpoint of the 16^3 solve itself
+    n16 = ck_dir / "n16.npz"
+    before = n16.stat().st_mtime_ns if n16.exists() else 0
     proc = start(tmp_path, "--resume")
-    wait_for(lambda: n20.exists() and n20.stat().st_mtime_ns != before, proc,
-             "a checkpoint of the resumed 20^3 solve")
+    wait_for(lambda: n16.exists() and n16.stat().st_mtime_ns != before, proc,
+             "a checkpoint of the resumed 16^3 solve")
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + signal.SIGTERM, err
@@ -103,8 +104,8 @@ def test_killed_terminated_and_resumed_run_is_bit_for_bit_the_uninterrupted_one(
     assert len(lines) == 1, lines  # one line: the signal, the step and where its checkpoint is
     m = re.match(r"dlsm: SIGTERM received: checkpoint at step (\d+) of .* written to (.*)$", lines[0])
     assert m, lines[0]
-    assert Path(m.group(2)) == n20
-    ck = ckp.read_checkpoint(n20)
+    assert Path(m.group(2)) == n16
+    ck = ckp.read_checkpoint(n16)
     assert ck.state.steps == int(m.group(1)) and ck.partial is not None  # written at the signal
     assert not (out_dir / "summary.json").exists()
 
@@ -118,7 +119,7 @@ def test_killed_terminated_and_resumed_run_is_bit_for_bit_the_uninterrupted_one(
     got = json.loads((out_dir / "summary.json").read_text())
     assert comparable(got) == comparable(ref)  # JSON floats are repr: equal text = equal bits
     assert any("resumed from checkpoints" in n for n in got["notes"])
-    for name in ("n10.npz", "n20.npz"):
+    for name in ("n8.npz", "n16.npz"):
         a, b = state_arrays(ck_dir / name), state_arrays(reference / "checkpoints" / name)
         assert a.keys() == b.keys() and len(a) > 20
         for k in a:

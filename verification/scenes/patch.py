@@ -37,7 +37,7 @@ E_PA = float(_ELASTIC.material.E_pa)
 PRESSURE_PA = next(ld.value[0] for ld in PROBLEM.loads if ld.kind == "pressure")
 SIDE_M = float(PROBLEM.geometry.size[0])
 # particles across the cube, coarse to fine; the last one gives the metrics
-SIZES = {"test": (10, 20), "quick": (8, 12, 16, 20), "full": (10, 14, 20, 28)}
+SIZES = {"test": (8, 16), "quick": (8, 12, 16, 20), "full": (10, 14, 20, 28)}
 # the size study by the other solver too (the report's convergence table shows both); the test
 # level runs the chosen solver alone
 BOTH_SOLVERS = {"test": False, "quick": True, "full": True}
