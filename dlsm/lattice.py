@@ -518,9 +518,11 @@ def _line_set(x0: np.ndarray, ends: np.ndarray, h: float) -> np.ndarray:
 
 
 # sub-samples per cube edge for a cut cube's solid fraction; cubes below the smallest fraction
-# are left out (their corners would carry almost nothing)
+# are left out (corners that would hold next to nothing). Kept small: a floor of 0.05 left out
+# the arc's slivers beside the notch root, an error that did not fall with h
+# (docs/measurements.md, "Weighted least squares at the cut root")
 CUT_SAMPLES = 8
-CUT_FRACTION_MIN = 0.05
+CUT_FRACTION_MIN = 1e-3
 
 
 def _surface_facets(mesh: SceneMesh) -> tuple[np.ndarray, np.ndarray]:

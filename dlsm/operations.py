@@ -62,8 +62,8 @@ def particle_pass(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.nda
                         st.cell_p if cell_p is None else cell_p, float(st.lattice.spacing), vforce,
                         vscale, pvol)
     elif st.volumetric:
-        step.volumetric_force(st.nbr_ptr, st.nbr_idx, ccode, ctab, st.ainv, st.volume, pvol,
-                              tens, vforce, vscale)
+        step.volumetric_force(st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, st.bond_w, st.ainv,
+                              st.volume, pvol, tens, vforce, vscale)
     step.particle_update(
         st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, bforce, fext, st.volume, st.active,
         st.dof_fixed, st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface,
@@ -87,9 +87,11 @@ def bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarr
 
 def local_strain(st: State, field: np.ndarray, out: np.ndarray) -> np.ndarray:
     """out = the least-squares local strain of ``field`` (velocity: strain rate, 1/s;
-    displacement: strain) per particle over its active bonds (Eqs. 18-19), tension +."""
+    displacement: strain) per particle over its active bonds, each weighted by the bond's
+    weight (Eqs. 18-19), tension +."""
     ccode, ctab = st.entry_geometry()
-    step.local_strain(st.nbr_ptr, st.nbr_idx, ccode, ctab, field, st.ainv, out)
+    step.local_strain(st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, st.bond_w, field, st.ainv,
+                      out)
     return out
 
 
@@ -240,8 +242,9 @@ def volumetric_stiffness(st: State) -> np.ndarray:
                                    st.kv_p, float(lat.spacing), out)
     elif st.volumetric:
         ccode, ctab = st.entry_geometry()
-        diagnostics.volumetric_stiffness(st.nbr_ptr, st.nbr_idx, ccode, ctab, st.ainv,
-                                         st.volume, st.kv_p, np.empty(st.n_particles), out)
+        diagnostics.volumetric_stiffness(st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab,
+                                         st.bond_w, st.ainv, st.volume, st.kv_p,
+                                         np.empty(st.n_particles), out)
     return out
 
 

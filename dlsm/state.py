@@ -360,7 +360,8 @@ class State:
             self._follow_placed_cubes()
         step.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
                              self.bond_state, self.cgeo)
-        step.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.ainv)
+        step.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.bond_w,
+                        self.ainv)
         self.__dict__["_surface"] = surface_tables(self)
         broken = self.bond_state == BOND_BROKEN
         self.__dict__["_cracked"] = np.union1d(self.bond_i[broken], self.bond_j[broken])

@@ -117,3 +117,48 @@ def test_node_lattice_alpha3d_as_printed_is_the_bulk_value(n):
     lat = cubic_box_lattice((n, n, n), 0.01, boundary="cells")
     assert lat.alpha3d == pytest.approx(15.0 / 0.01, rel=1e-12)
     assert bulk_alpha3d(lat) == pytest.approx(15.0 / 0.01, rel=1e-12)
+
+
+def _sliver_block(top_fraction: float):
+    """A node lattice of 3 x 2 x 2 whole cubes (h = 1 mm) with one more cube on top of the
+    middle column of solid fraction ``top_fraction``: its 4 upper corners are held by it alone."""
+    from dlsm.lattice import regular_lattice
+
+    dims = (4, 3, 4)
+    ijk = np.array([(i, j, k) for i in range(4) for j in range(3) for k in range(3)]
+                   + [(i, j, 3) for i in (1, 2) for j in (0, 1)])
+    frac = np.zeros(dims)
+    frac[:3, :2, :2] = 1.0
+    frac[1, 0, 2] = top_fraction
+    return regular_lattice(ijk, dims, np.zeros(3), 1e-3, boundary="cells", fraction=frac)
+
+
+@pytest.mark.parametrize("fraction", [0.01, 0.05])
+def test_a_sliver_corner_counts_in_the_least_squares_as_much_as_its_solid(fraction):
+    """The least-squares strain weighs each bond by the solid around it (Eqs. 18-19 with the
+    bond's weight): moving an upper corner of the top cube moves the strain of the solid
+    particle under it (on the block's top face) in proportion to the cube's solid fraction,
+    against a whole cube's corner moved alike. Unweighted, the ratio is exactly 1 (the least
+    squares sees only which bonds exist), and a sliver's free corners, held by almost nothing,
+    set the strain of the surface under them: the notch root's surface stress did not converge
+    (docs/measurements.md). Bound: the fraction times 2, room for the weights' other terms (the
+    bonds to the corner are shared with no other cube, so their weight is the fraction itself,
+    while the whole cubes' bonds at the same particle weigh 1/4 to 1)."""
+    from dlsm import operations as ops
+    from dlsm.material.models import ElasticMaterial
+    from dlsm.state import EngineSettings, new_state
+
+    def strain_change(top_fraction: float) -> float:
+        lat = _sliver_block(top_fraction)
+        st = new_state(lat, ElasticMaterial(1e9, 0.2), 2000.0, EngineSettings())
+        corner = int(np.argmin(np.linalg.norm(lat.x0 - [1e-3, 0.0, 3e-3], axis=1)))
+        under = int(np.argmin(np.linalg.norm(lat.x0 - [1e-3, 0.0, 2e-3], axis=1)))
+        assert np.allclose(lat.x0[corner], [1e-3, 0.0, 3e-3]) and np.allclose(lat.x0[under], [1e-3, 0.0, 2e-3])
+        u = np.zeros((lat.n_particles, 3))
+        u[corner, 2] = 1e-6
+        eps = ops.local_strain(st, u, np.zeros((lat.n_particles, 6)))
+        return float(np.abs(eps[under]).max())
+
+    whole = strain_change(1.0)
+    assert whole > 0.0
+    assert strain_change(fraction) <= 2.0 * fraction * whole

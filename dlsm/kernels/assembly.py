@@ -111,10 +111,11 @@ def _find_block(cols, lo, hi, r):
 
 
 @numba.njit(inline="always", **JIT)
-def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base, vals):
+def _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, volume, kv_p, cols, lo, hi,
+                     base, vals):
     """Add particle i's block row of the volumetric energy's stiffness
-    K_v = sum_p c_p b_p b_p^T (c_p = K_v,p V_p; b_p = d eps_v,p / du: w_pq = A_p^-1 d_pq at p's
-    neighbours q, -sum_q w_pq at p) to vals: row i gets c_p b_pi b_pq^T for the centres p in
+    K_v = sum_p c_p b_p b_p^T (c_p = K_v,p V_p; b_p = d eps_v,p / du: w_pq = bw_pq A_p^-1 d_pq at
+    p's neighbours q, -sum_q w_pq at p) to vals: row i gets c_p b_pi b_pq^T for the centres p in
     {i} and i's neighbours (the two-hop pattern holds every block)."""
     cnt = hi - lo
     # centre index t = -1: i itself; else i's CSR entry t
@@ -135,15 +136,17 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
             if cgeo[k2, 3] == 0.0:
                 continue
             d0, d1, d2 = bond_vector(cgeo, k2)
-            c0 += d0
-            c1 += d1
-            c2 += d2
-        bpp0, bpp1, bpp2 = sym_mul(ainv, p, -c0, -c1, -c2)  # b_pp = -A_p^-1 sum_q d_pq
+            wk = bw[nbr_bond[k2]]
+            c0 += wk * d0
+            c1 += wk * d1
+            c2 += wk * d2
+        bpp0, bpp1, bpp2 = sym_mul(ainv, p, -c0, -c1, -c2)  # b_pp = -A_p^-1 sum_q w_pq d_pq
         if p == i:
             bi0, bi1, bi2 = bpp0, bpp1, bpp2
-        else:  # b_pi = A_p^-1 d_pi, d_pi = -d_ip (i's entry t)
+        else:  # b_pi = w A_p^-1 d_pi, d_pi = -d_ip (i's entry t, the same bond)
             d0, d1, d2 = bond_vector(cgeo, t)
-            bi0, bi1, bi2 = sym_mul(ainv, p, -d0, -d1, -d2)
+            wt = bw[nbr_bond[t]]
+            bi0, bi1, bi2 = sym_mul(ainv, p, -wt * d0, -wt * d1, -wt * d2)
         pp = _find_block(cols, lo, hi, p)
         for k2 in range(nbr_ptr[p] - 1, nbr_ptr[p + 1]):
             if k2 < nbr_ptr[p]:  # q = p
@@ -155,7 +158,8 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi
                     continue
                 q = np.int64(nbr_idx[k2])
                 d0, d1, d2 = bond_vector(cgeo, k2)
-                w0, w1, w2 = sym_mul(ainv, p, d0, d1, d2)
+                wk = bw[nbr_bond[k2]]
+                w0, w1, w2 = sym_mul(ainv, p, wk * d0, wk * d1, wk * d2)
                 pq = _find_block(cols, lo, hi, q)
             for a in range(3):
                 ba = bi0 if a == 0 else (bi1 if a == 1 else bi2)
@@ -232,8 +236,8 @@ def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, vol
     means of the two particles' constants, Eqs. 12, 20, times the bond's weight bw):
       normal (Eq. 11):  f_i += k_n m m^T (u_c - u_i);
       shear (Eqs. 17-19): f_i += (k_s l0 / 2) P (eps_i + eps_c) m, P = I - m m^T, where
-        eps_p m = sum_q M_pq (u_q - u_p), M_pq = ((w.m) I + w m^T) / 2, w = A_p^-1 d_pq over p's
-        active bonds (d_pq = x0_q - x0_p; ainv as kernels.ls_inverse, zero for a rank-deficient
+        eps_p m = sum_q M_pq (u_q - u_p), M_pq = ((w.m) I + w m^T) / 2, w = bw_pq A_p^-1 d_pq over
+        p's active bonds (d_pq = x0_q - x0_p; ainv as kernels.ls_inverse, zero for a rank-deficient
         cluster);
       volumetric: the volumetric energy's stiffness, symmetric: per particle
         (_volumetric_rows), or per cube where the lattice has cubes (pcell rows, _cube_rows).
@@ -271,7 +275,8 @@ def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, vol
                         continue
                     q = nbr_idx[k2]
                     d0, d1, d2 = bond_vector(cgeo, k2)
-                    w0, w1, w2 = sym_mul(ainv, p, d0, d1, d2)
+                    wk = bw[nbr_bond[k2]]  # the weighted least squares (step.local_strain)
+                    w0, w1, w2 = sym_mul(ainv, p, wk * d0, wk * d1, wk * d2)
                     wm = w0 * m0 + w1 * m1 + w2 * m2
                     pq = _block_pos(cols, lo, hi, q) - lo
                     # C = h P M_pq = (h/2) ((w.m) (I - 2 m m^T) + w m^T); K_iq -= C, K_ip += C
@@ -289,8 +294,8 @@ def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, vol
         if volumetric and pcell.shape[0]:
             _cube_rows(i, pcell, alive, frac, cells, kv_p, spacing, cols, lo, hi, base, vals)
         elif volumetric:
-            _volumetric_rows(i, nbr_ptr, nbr_idx, cgeo, ainv, volume, kv_p, cols, lo, hi, base,
-                             vals)
+            _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, volume, kv_p, cols, lo,
+                             hi, base, vals)
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
 
 @numba.njit(parallel=True, **JIT)

@@ -15,9 +15,10 @@ from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_k
 
 
 @numba.njit(parallel=True, **JIT)
-def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, work, out):
+def volumetric_stiffness(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bw, ainv, volume, kv_p, work,
+                         out):
     """out[k] = a bound of row k's absolute sum in the volumetric energy's
-    sum_p K_v,p V_p b_p b_p^T (b_p = d eps_v,p / du: w_pq = A_p^-1 d_pq at p's neighbours q,
+    sum_p K_v,p V_p b_p b_p^T (b_p = d eps_v,p / du: w_pq = bw_pq A_p^-1 d_pq at p's neighbours q,
     -sum_q w_pq at p itself), N/m: sum over the centres p that reach k of
     K_v,p V_p |b_pk|_inf |b_p|_1 (Gershgorin). work (N,) scratch: |b_p|_1. Two
     parallel passes, each particle writing its own entry: deterministic."""
@@ -32,7 +33,11 @@ def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, work
             g = ccode[k]
             if g == dead:
                 continue
+            w = bw[nbr_bond[k]]
             d0, d1, d2 = bond_vector(ctab, g)
+            d0 *= w
+            d1 *= w
+            d2 *= w
             c0 += d0
             c1 += d1
             c2 += d2
@@ -49,7 +54,11 @@ def volumetric_stiffness(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, kv_p, work
             g = ccode[k]
             if g == dead:
                 continue
+            w = bw[nbr_bond[k]]
             d0, d1, d2 = bond_vector(ctab, g)
+            d0 *= w
+            d1 *= w
+            d2 *= w
             c0 += d0
             c1 += d1
             c2 += d2

@@ -19,9 +19,11 @@ from dlsm.springs import particle_constants
 # bond geometry: least-squares inverses, per-CSR-entry geometry, geometry tables
 # --------------------------------------------------------------------------------------------
 @numba.njit(parallel=True, **JIT)
-def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, ainv):
-    """ainv[i] (6 comps) = inverse of A_i = sum_j d_ij d_ij^T over particle i's ACTIVE bonds,
-    d_ij = x0_j - x0_i (m). A rank-deficient A (fewer than three independent bonds, e.g. after
+def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, bw, ainv):
+    """ainv[i] (6 comps) = inverse of A_i = sum_j w_ij d_ij d_ij^T over particle i's ACTIVE bonds,
+    d_ij = x0_j - x0_i (m), w_ij = bw[b] the bond's weight (Lattice.bond_weight: 1 on the
+    paper's lattice, the share of solid around the bond on a node lattice, so a sliver of a cut
+    cube weighs what it holds). A rank-deficient A (fewer than three independent bonds, e.g. after
     fracture) gets ainv = 0: that particle contributes no local strain (documented choice)."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
@@ -36,15 +38,16 @@ def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, ainv):
             if bond_state[b] != BOND_ACTIVE:
                 continue
             L = bgeo[b, 3]
+            w = bw[b]
             d0 = L * bgeo[b, 0]
             d1 = L * bgeo[b, 1]
             d2 = L * bgeo[b, 2]
-            a00 += d0 * d0
-            a11 += d1 * d1
-            a22 += d2 * d2
-            a01 += d0 * d1
-            a12 += d1 * d2
-            a02 += d0 * d2
+            a00 += w * d0 * d0
+            a11 += w * d1 * d1
+            a22 += w * d2 * d2
+            a01 += w * d0 * d1
+            a12 += w * d1 * d2
+            a02 += w * d0 * d2
         c00 = a11 * a22 - a12 * a12
         c01 = a02 * a12 - a01 * a22
         c02 = a01 * a12 - a02 * a11
@@ -186,11 +189,12 @@ def _ls_store(i, s00, s01, s02, s10, s11, s12, s20, s21, s22, ainv, out):
     out[i, 5] = 0.5 * (g02 + g20)
 
 @numba.njit(parallel=True, **JIT)
-def local_strain(nbr_ptr, nbr_idx, ccode, ctab, field, ainv, out):
+def local_strain(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bw, field, ainv, out):
     """Least-squares local strain (rate), with the entry geometry ctab[ccode[k]] = (s n, s l0)
     (State.entry_geometry: the live codes, where an entry whose bond is not active has the
     table's last row, all zeros, and is skipped) (Eqs. 18-19):
-    out[i] = sym(G_i), G_i = argmin sum_j |(f_j - f_i) - G d_ij|^2 = (sum (f_j-f_i) d^T) A_i^-1.
+    out[i] = sym(G_i), G_i = argmin sum_j w_ij |(f_j - f_i) - G d_ij|^2
+    = (sum w_ij (f_j-f_i) d^T) A_i^-1 (w_ij = bw[b], A_i as ls_inverse).
 
     ``field`` is the velocity (m/s -> strain rate, 1/s; incremental form) or the displacement
     (m -> strain; total form). Tension positive."""
@@ -214,10 +218,11 @@ def local_strain(nbr_ptr, nbr_idx, ccode, ctab, field, ainv, out):
             if g == dead:
                 continue
             j = nbr_idx[k]
+            w = bw[nbr_bond[k]]
             d0, d1, d2 = bond_vector(ctab, g)
-            g0 = field[j, 0] - f0
-            g1 = field[j, 1] - f1
-            g2 = field[j, 2] - f2
+            g0 = w * (field[j, 0] - f0)
+            g1 = w * (field[j, 1] - f1)
+            g2 = w * (field[j, 2] - f2)
             s00 += g0 * d0
             s01 += g0 * d1
             s02 += g0 * d2
@@ -353,10 +358,12 @@ def _dc_update(i, stress, packed, alpha3d, E_t, nu_t, kn_p, ks_p, kv_p, dc_flags
     dc_flags[i] = fl
 
 @numba.njit(parallel=True, **JIT)
-def volumetric_force(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, pvol, tens, vforce, vscale):
+def volumetric_force(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bw, ainv, volume, pvol, tens, vforce,
+                     vscale):
     """vforce[i] = the force on particle i of the volumetric energy sum_p 1/2 K_v,p V_p eps_v,p^2
     (N), with P_p = K_v,p eps_v,p (pvol, Pa, tension +) and eps_v,p = sum_q w_pq . (u_q - u_p),
-    w_pq = A_p^-1 d_pq: f_i = -dW/du_i = sum over i's neighbours p of T_p d_ip + T_i sum_q d_iq,
+    w_pq = bw_pq A_p^-1 d_pq (local_strain's weighted least squares): f_i = -dW/du_i = sum over
+    i's neighbours p of T_p w_ip d_ip + T_i sum_q w_iq d_iq,
     T_p = V_p P_p A_p^-1 (tens, first pass; the second term vanishes inside the solid).
     vscale[i] = the sum of the terms' 1-norms (N), the volumetric share of the
     unbalanced-force ratio's scale. A pass of its own: inlined into particle_update it cost
@@ -379,7 +386,11 @@ def volumetric_force(nbr_ptr, nbr_idx, ccode, ctab, ainv, volume, pvol, tens, vf
             g = ccode[k]
             if g == dead:
                 continue
+            w = bw[nbr_bond[k]]
             d0, d1, d2 = bond_vector(ctab, g)
+            d0 *= w
+            d1 *= w
+            d2 *= w
             c0 += d0
             c1 += d1
             c2 += d2

@@ -24,11 +24,13 @@ function) runs those and finer ones. The metrics come from the finest lattice of
 solved, that the implicit answer is the explicit one to the relaxation tolerance. The
 convergence rows and the speed-accuracy plot show both solvers and the FEM mesh sweep.
 
-What limits the accuracy: the root, where the cut cubes' scaled springs stand for the arc's
-shape; the root particle's own error does not fall with h below 2 mm (docs/measurements.md,
-"the node lattice" and "cut fractions from the surface, and what limits the root"). The
-paper's lattice (particles at cell centres, whole cells) had the staircase (converging like
-sqrt(h)) and the free faces' boundary layer (docs/measurements.md).
+What limits the accuracy: the root, where the cut cubes' solid fractions stand for the arc's
+shape; its surface value converges at order 1.6-1.8 (1.02 % at 1 mm). Two choices make it
+converge at all (docs/measurements.md, "Weighted least squares at the cut root"): the
+particles' least squares weigh each bond by the solid around it, and every cut cube above 1e-3
+of solid is kept; unweighted, or with the arc's slivers under 5 % left out, the root's error
+jumped by 1-3 % from one size to the next. The paper's lattice (particles at cell centres,
+whole cells) had the staircase (converging like sqrt(h)) and the free faces' boundary layer.
 """
 
 from __future__ import annotations
@@ -57,10 +59,10 @@ PROBLEM = paper_problem("notch")
 # thickness (all surface particles): the coarse point of the convergence study only. The
 # explicit solver (the paper's reference) runs the sizes it can afford at the level; the
 # implicit solver (one sparse solve of the same force function) runs them too, and finer
-# ones. Three sizes per solver give an observed order; each tiles the plate exactly (10/3 and
-# 10/6 mm too). "test" runs the 2.5 mm lattice alone.
+# ones (at quick down to 1 mm, 30 s). Three sizes per solver give an observed order; each tiles
+# the plate exactly (10/3 and 10/6 mm too). "test" runs the 2.5 mm lattice alone.
 EXPLICIT = {"test": (0.0025,), "quick": (0.005, 0.01 / 3, 0.0025), "full": (0.0025, 0.01 / 6, 0.001)}
-IMPLICIT = {"test": (), "quick": (0.005, 0.0025, 0.01 / 6), "full": (0.002, 0.001, 0.0005)}
+IMPLICIT = {"test": (), "quick": (0.005, 0.0025, 0.01 / 6, 0.001), "full": (0.002, 0.001, 0.0005)}
 # FEM (P2) element sizes at the notch and along the monitoring line (m), coarse to fine; the
 # finest is the reference. Refined along the line too: graded from the root alone, P2 elements
 # of 3-5 mm at y = 70-76 mm put 0.8 % errors into the sampled line (measured against a mesh
@@ -76,19 +78,27 @@ RELAXATION_SXX = 0.003  # what the explicit relaxation leaves in sigma_xx (AGREE
 
 
 def tolerances(level: str) -> dict[str, Tolerance]:
-    """3 % at quick and full (the surface value at the root converges at first order on the cut
-    node lattice: 2.0 % measured at 1.67 mm, quick's finest), carried to a coarser level's
-    finest h as h: 3 % x (2.5 / 1.67) = 4.5 % at test (4.0 % measured at 2.5 mm, implicit);
-    plus what the explicit relaxation leaves (RELAXATION_SXX)."""
-    scale = max(1.0, min(EXPLICIT[level] + IMPLICIT[level]) / min(IMPLICIT["quick"]))
-    limit = 0.03 * scale + RELAXATION_SXX
-    why = ("the cut cubes at the notch root (their scaled springs stand for the arc's shape), "
-           "first order in h: 2.0 % measured at 1.67 mm, 3 %" + (
-               f" carried to this level's h as h (x {scale:.3g})" if scale > 1 else "")
+    """1.5 % at quick (the root's surface value, the line's largest error, converges at order
+    1.6-1.8 on the cut node lattice: 1.02 % measured at 1 mm, quick's finest), carried to
+    another level's finest h at order 1.5 to a coarser h (test's 2.5 mm: 5.9 %; 5.1 %
+    measured) and at order 1 to a finer one (full's 0.5 mm: 0.75 %); plus what the explicit
+    relaxation leaves (RELAXATION_SXX). Levels with two sizes or more per solver also require
+    the error to fall with every refinement."""
+    r = min(EXPLICIT[level] + IMPLICIT[level]) / min(IMPLICIT["quick"])
+    scale = r ** 1.5 if r > 1 else r
+    limit = 0.015 * scale + RELAXATION_SXX
+    why = ("the cut cubes at the notch root (their solid fractions stand for the arc's shape), "
+           "order 1.6-1.8: 1.02 % measured at 1 mm, 1.5 %" + (
+               f" carried to this level's h (x {scale:.3g})" if scale != 1 else "")
            + ", plus the explicit relaxation's 0.3 %")
-    return {"sxx_rel_error_max": Tolerance(limit, why),
+    tols = {"sxx_rel_error_max": Tolerance(limit, why),
             "sxx_root_rel_error": Tolerance(limit, "the root's surface value (the line's largest "
                                             "error): as above")}
+    if min(len(EXPLICIT[level]), len(IMPLICIT[level])) >= 2:
+        tols["sxx_error_refinement_ratio_max"] = Tolerance(1.0, (
+            "smaller particles, higher accuracy (the paper's claim): each solver's line error at "
+            "each size over the error at the next coarser size, the largest, below 1"))
+    return tols
 
 
 # explicit relaxation stops at an unbalanced-force ratio of 1e-5; the plate's slow bending modes
@@ -208,6 +218,12 @@ def run(ctx: RunContext) -> SceneResult:
         sv: observed_order([d["size_m"] for d in dl if d["solver"] == sv],
                            [d["err_root"] for d in dl if d["solver"] == sv])
         for sv in dict.fromkeys(d["solver"] for d in dl)}
+    ratios = []  # each refinement's line error over the next coarser size's, per solver
+    for sv in dict.fromkeys(d["solver"] for d in dl):
+        errs = [d["err_max"] for d in sorted(dl, key=lambda d: -d["size_m"]) if d["solver"] == sv]
+        ratios += [fine / coarse for coarse, fine in zip(errs, errs[1:])]
+    if ratios:
+        metrics["sxx_error_refinement_ratio_max"] = float(max(ratios))
     if twins:  # the same lattices solved by both solvers: the implicit answer is the explicit one
         metrics["implicit_vs_explicit_sxx_max_rel"] = max(
             float(np.max(np.abs(a["sxx"] - b["sxx"])) / np.max(np.abs(a["fem"]))) for a, b in twins)
