@@ -67,6 +67,11 @@ class Serial:
         """How many bonds are broken (each counted once over the processes)."""
         return st.n_broken()
 
+    def first_message(self, msg: str | None) -> str | None:
+        """The first process's ``msg`` that is not None (every process gets it), or None:
+        a failure that one process finds is raised by all, none left in a collective."""
+        return msg
+
     def checkpoint_file(self, path):
         """The file this process checkpoints to, for a run's checkpoint ``path``: the path."""
         return path

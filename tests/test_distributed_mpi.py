@@ -33,6 +33,18 @@ def test_two_ranks_follow_the_serial_engine(mpi_answers, tmp_path):
         _check_pvtu(tmp_path / f"distributed_answers_2_{mode}_state.pvtu", s["u"])
 
 
+@pytest.mark.mpi
+def test_a_non_finite_part_stops_every_rank(mpi_answers):
+    """A NaN in the last rank's part only: every rank raises the same one-line FloatingPointError
+    (the first failing rank's, naming the quantity), none is left waiting in the next
+    reduction (the launch would hang until the subprocess timeout)."""
+    p = mpi_answers(2, HERE / "mpi" / "distributed_answers.py", "nonfinite")
+    assert int(p["size"]) == 2
+    msgs = [str(m) for m in p["messages"]]
+    assert len(msgs) == 2 and msgs[0] == msgs[1], msgs
+    assert "displacement of particle" in msgs[0] and "nan" in msgs[0]
+
+
 def _check_pvtu(index: Path, u: np.ndarray) -> None:
     """The parallel VTU: the index names one piece per rank and the arrays the pieces hold;
     the pieces together hold every particle once, with its displacement."""

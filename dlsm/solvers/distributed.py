@@ -223,6 +223,11 @@ class Ranks:
     def max(self, x: float) -> float:
         return allreduce(self.part, x, "max")
 
+    def first_message(self, msg: str | None) -> str | None:
+        """The lowest rank's ``msg`` that is not None, on every rank (an allgather)."""
+        got = [m for m in self.part.comm.tompi4py().allgather(msg) if m is not None]
+        return got[0] if got else None
+
     def choose_bonds(self, st: State, idx: np.ndarray, over: np.ndarray,
                      band: float) -> tuple[np.ndarray, int]:
         """The implicit driver's breakage event over the ranks: of the overloaded bonds ``idx``

@@ -94,7 +94,15 @@ _COMPONENTS = {3: "xyz", 6: ("xx", "yy", "zz", "xy", "yz", "xz")}
 
 def check_finite(st: State, where: str) -> None:
     """Raise FloatingPointError naming the step, ``where`` (increment/stage label), the particle
-    (or bond) and the quantity of the first non-finite value in the state, if any."""
+    (or bond) and the quantity of the first non-finite value in the state, if any; on a
+    distributed state every rank raises the lowest failing rank's message (collective)."""
+    msg = st.layout.first_message(_first_nonfinite(st, where))
+    if msg is not None:
+        raise FloatingPointError(msg)
+
+
+def _first_nonfinite(st: State, where: str) -> str | None:
+    """check_finite's message for this process's state, or None."""
     per_particle = (("displacement", st.u), ("velocity", st.v), ("force", st.force),
                     ("stress", st.stress), ("external force", st.fext),
                     ("tangent modulus E_t", st.E_t), ("Poisson ratio nu_t", st.nu_t),
@@ -110,16 +118,16 @@ def check_finite(st: State, where: str) -> None:
         if a.ndim == 2:
             comp = f" (component {_COMPONENTS[a.shape[1]][int(bad[1])]})"
         val = a[tuple(bad)]
-        raise FloatingPointError(f"step {st.steps}, {where}: {name} of particle {i} is {val}{comp}")
+        return f"step {st.steps}, {where}: {name} of particle {i} is {val}{comp}"
     ok = np.isfinite(st.bforce)
     if not ok.all():
         b, c = (int(x) for x in np.argwhere(~ok)[0])
         name = "normal force" if c == 0 else f"shear force (component {_AXES[c - 1]})"
-        raise FloatingPointError(
-            f"step {st.steps}, {where}: {name} of the bond between particle {int(st.bond_i[b])} "
-            f"and particle {int(st.bond_j[b])} (bond {b}) is {st.bforce[b, c]}")
+        return (f"step {st.steps}, {where}: {name} of the bond between particle "
+                f"{int(st.bond_i[b])} and particle {int(st.bond_j[b])} (bond {b}) is {st.bforce[b, c]}")
     if not (np.isfinite(st.dt) and np.isfinite(st.time)):
-        raise FloatingPointError(f"step {st.steps}, {where}: time step {st.dt} / time {st.time} not finite")
+        return f"step {st.steps}, {where}: time step {st.dt} / time {st.time} not finite"
+    return None
 
 
 def scale_masses(st: State) -> tuple[float, float]:

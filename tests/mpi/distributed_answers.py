@@ -6,7 +6,8 @@ one trajectory), displacement and stress gathered on rank 0. The second argument
 on every rank, cut to its part) or ``box`` (each rank builds its part); ``serial-quasi`` and
 ``quasi``: the quasi-static driver's increments, whole and distributed; ``serial-fracture``
 and ``fracture``: a bar pulled apart, bonds breaking; ``serial-dam`` and ``dam``: the staged
-dam; ``scene``: the bar as a scene runs it (:func:`scene`, the same code serially and on
+dam; ``nonfinite``: one rank's part made non-finite (every rank must raise its message);
+``scene``: the bar as a scene runs it (:func:`scene`, the same code serially and on
 K ranks); ``checkpointed PATH RESUME``: ``quasi`` checkpointing to PATH (resumed if RESUME is 1)."""
 
 from __future__ import annotations
@@ -231,6 +232,22 @@ def main(out: str, mode: str, *extra: str) -> None:
         explicit.scale_masses(st)
         explicit.relax(st, 1e-30, STEPS, rescale_masses=True)  # no early stop
         np.savez(out, u=st.u, stress=st.stress, size=1)
+        return
+    if mode == "nonfinite":  # the last rank's part goes non-finite: every rank must raise
+        from mpi4py import MPI
+
+        run = distributed.box_run(N, H, "cells", mat, rho, settings, conditions)
+        if run.part.rank == run.part.size - 1:  # an owned particle (a ghost's copy is overwritten)
+            own = np.nonzero(run.part.owned)[0]
+            run.state.u[own[own.size // 2], 1] = np.nan
+        try:
+            distributed.relax(run, 1e-30, 200)
+            msg = "no error"
+        except FloatingPointError as exc:
+            msg = str(exc)
+        got = MPI.COMM_WORLD.gather(msg, root=0)
+        if run.part.rank == 0:
+            np.savez(out, messages=np.array(got), size=run.part.size)
         return
     if mode == "box":  # each rank builds its part of the box
         run = distributed.box_run(N, H, "cells", mat, rho, settings, conditions)
