@@ -18,8 +18,8 @@ from dlsm.material.duncan_chang import principal_material_kpa_sym as principal_k
 def volumetric_stiffness(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bw, ainv, volume, kv_p, work,
                          out):
     """out[k] = a bound of row k's absolute sum in the volumetric energy's
-    sum_p K_v,p V_p b_p b_p^T (b_p = d eps_v,p / du: w_pq = bw_pq A_p^-1 d_pq at p's neighbours q,
-    -sum_q w_pq at p itself), N/m: sum over the centres p that reach k of
+    sum_p K_v,p V_p b_p b_p^T (b_p = d eps_v,p / du: w_pq = bw_pq A_p^-1 d_pq at p's
+    neighbours q, -sum_q w_pq at p itself), N/m: sum over the centres p that reach k of
     K_v,p V_p |b_pk|_inf |b_p|_1 (Gershgorin). work (N,) scratch: |b_p|_1. Two
     parallel passes, each particle writing its own entry: deterministic."""
     n = nbr_ptr.shape[0] - 1

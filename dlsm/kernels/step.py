@@ -362,8 +362,8 @@ def volumetric_force(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bw, ainv, volume, 
                      vscale):
     """vforce[i] = the force on particle i of the volumetric energy sum_p 1/2 K_v,p V_p eps_v,p^2
     (N), with P_p = K_v,p eps_v,p (pvol, Pa, tension +) and eps_v,p = sum_q w_pq . (u_q - u_p),
-    w_pq = bw_pq A_p^-1 d_pq (local_strain's weighted least squares): f_i = -dW/du_i = sum over
-    i's neighbours p of T_p w_ip d_ip + T_i sum_q w_iq d_iq,
+    w_pq = bw_pq A_p^-1 d_pq (local_strain's weighted least squares, bw the bond's weight):
+    f_i = -dW/du_i = sum over i's neighbours p of bw_ip T_p d_ip + T_i sum_q bw_iq d_iq,
     T_p = V_p P_p A_p^-1 (tens, first pass; the second term vanishes inside the solid).
     vscale[i] = the sum of the terms' 1-norms (N), the volumetric share of the
     unbalanced-force ratio's scale. A pass of its own: inlined into particle_update it cost
