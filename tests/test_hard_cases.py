@@ -278,28 +278,30 @@ def test_non_finite_state_stops_the_run_naming_step_increment_particle(quantity,
 
 
 def cut_lattice():
-    """A 5^3 node lattice whose corner cubes are cut: fractions from 0.05 (the smallest the
-    lattice keeps from a mesh) to 1, a few cubes left out entirely."""
-    from dlsm.lattice import regular_lattice
+    """A 5^3 node lattice whose corner cubes are cut: fractions from CUT_FRACTION_MIN (1e-3,
+    the smallest the lattice keeps from a mesh) to 1, a few cubes left out entirely."""
+    from dlsm.lattice import CUT_FRACTION_MIN, regular_lattice
 
     dims = (5, 5, 5)
     ijk = np.indices(dims, dtype=np.int64).reshape(3, -1).T
     frac = np.zeros(dims)
     o = np.indices((4, 4, 4)).sum(axis=0)  # cubes beyond the plane i + j + k = 6 are cut
     frac[:4, :4, :4] = np.clip(1.0 - 0.2 * (o - 5), 0.0, 1.0)
-    frac[frac < 0.05] = 0.0
-    frac[3, 3, 2] = 0.05
+    frac[frac < CUT_FRACTION_MIN] = 0.0
+    frac[3, 3, 2] = CUT_FRACTION_MIN
     return regular_lattice(ijk, dims, np.zeros(3), H, boundary="cells", fraction=frac)
 
 
 def test_cut_cubes_of_small_fraction_keep_the_lattice_stable():
-    # every term stays positive semi-definite when cubes carry fractions down to 0.05: the
+    # every term stays positive semi-definite when cubes carry fractions down to 1e-3: the
     # free lattice's linearised stiffness has the 6 rigid modes and no negative eigenvalue,
     # at nu 0.45 (the per-cube volumetric energy carries most of the bulk stiffness)
     from dlsm import operations as ops
 
     lat = cut_lattice()
-    assert lat.cell_fraction.min() == pytest.approx(0.05) and lat.cell_fraction.max() == 1.0
+    from dlsm.lattice import CUT_FRACTION_MIN
+
+    assert lat.cell_fraction.min() == pytest.approx(CUT_FRACTION_MIN) and lat.cell_fraction.max() == 1.0
     st = new_state(lat, ElasticMaterial(E, 0.45), 1000.0, EngineSettings(form="total"))
     K = ops.dense_stiffness(st)
     lam = np.linalg.eigvalsh(0.5 * (K + K.T))
