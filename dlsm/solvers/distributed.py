@@ -224,9 +224,11 @@ class Ranks:
         return allreduce(self.part, x, "max")
 
     def first_message(self, msg: str | None) -> str | None:
-        """The lowest rank's ``msg`` that is not None, on every rank (an allgather)."""
-        got = [m for m in self.part.comm.tompi4py().allgather(msg) if m is not None]
-        return got[0] if got else None
+        """The lowest rank's ``msg`` that is not None, on every rank: a flag's maximum, and
+        only where some rank failed, an allgather of the messages."""
+        if self.max(0.0 if msg is None else 1.0) == 0.0:
+            return None
+        return next(m for m in self.part.comm.tompi4py().allgather(msg) if m is not None)
 
     def choose_bonds(self, st: State, idx: np.ndarray, over: np.ndarray,
                      band: float) -> tuple[np.ndarray, int]:

@@ -209,19 +209,16 @@ def run(ctx: RunContext) -> SceneResult:
         "implicit_sxx_rel_error_max_by_size": {f"{d['size_m']:.4g}": d["err_max"] for d in dl
                                                if d["solver"] == "implicit"},
     }
-    # observed orders per solver over its sizes (max over the line, and the root's surface value)
-    metrics["dlsm_observed_order_by_solver"] = {
-        sv: observed_order([d["size_m"] for d in dl if d["solver"] == sv],
-                           [d["err_max"] for d in dl if d["solver"] == sv])
-        for sv in dict.fromkeys(d["solver"] for d in dl)}
-    metrics["dlsm_root_observed_order_by_solver"] = {
-        sv: observed_order([d["size_m"] for d in dl if d["solver"] == sv],
-                           [d["err_root"] for d in dl if d["solver"] == sv])
-        for sv in dict.fromkeys(d["solver"] for d in dl)}
-    ratios = []  # each refinement's line error over the next coarser size's, per solver
-    for sv in dict.fromkeys(d["solver"] for d in dl):
-        errs = [d["err_max"] for d in sorted(dl, key=lambda d: -d["size_m"]) if d["solver"] == sv]
-        ratios += [fine / coarse for coarse, fine in zip(errs, errs[1:])]
+    # per solver, its runs coarse to fine: observed orders (max over the line, and the root's
+    # surface value) and each refinement's line error over the next coarser size's
+    by_solver = {sv: sorted((d for d in dl if d["solver"] == sv), key=lambda d: -d["size_m"])
+                 for sv in dict.fromkeys(d["solver"] for d in dl)}
+    for key, err in (("dlsm_observed_order_by_solver", "err_max"),
+                     ("dlsm_root_observed_order_by_solver", "err_root")):
+        metrics[key] = {sv: observed_order([d["size_m"] for d in ds], [d[err] for d in ds])
+                        for sv, ds in by_solver.items()}
+    ratios = [fine["err_max"] / coarse["err_max"] for ds in by_solver.values()
+              for coarse, fine in zip(ds, ds[1:])]
     if ratios:
         metrics["sxx_error_refinement_ratio_max"] = float(max(ratios))
     if twins:  # the same lattices solved by both solvers: the implicit answer is the explicit one
