@@ -400,3 +400,145 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, sh
                     vals[base + 3 * a * cnt + 3 * pi + b] += v
                     vals[base + 3 * a * cnt + 3 * pc + b] -= v
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
+
+
+@numba.njit(inline="always", **JIT)
+def _bond_spring(k, i, c, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, S):
+    """The 3x3 spring block S of the CSR entry k (i -> c) of spring_stiffness_values, into S."""
+    wb = bw[nbr_bond[k]]
+    kn = 0.5 * (kn_p[i] + kn_p[c] + kv_to_kn * (kv_p[i] + kv_p[c])) * wb
+    ks = 0.5 * (ks_p[i] + ks_p[c]) * shear * wb
+    for a in range(3):
+        for b in range(3):
+            S[a, b] = (kn - ks) * cgeo[k, a] * cgeo[k, b]
+        S[a, a] += ks
+
+
+@numba.njit(parallel=True, **JIT)
+def spring_diagonal(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn,
+                    fixed, unit, out):
+    """out (N, 3): the diagonal of the spring matrix of spring_stiffness_values (N/m), fixed
+    dofs ``unit`` (the fine level's Jacobi smoother of the multigrid preconditioner)."""
+    n = nbr_ptr.shape[0] - 1
+    for i in prange(n):
+        S = np.empty((3, 3))
+        d0 = 0.0
+        d1 = 0.0
+        d2 = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if cgeo[k, 3] == 0.0:
+                continue
+            _bond_spring(k, i, np.int64(nbr_idx[k]), nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p,
+                         kv_to_kn, S)
+            d0 += S[0, 0]
+            d1 += S[1, 1]
+            d2 += S[2, 2]
+        out[i, 0] = unit if fixed[i, 0] else d0
+        out[i, 1] = unit if fixed[i, 1] else d1
+        out[i, 2] = unit if fixed[i, 2] else d2
+
+
+@numba.njit(**JIT)
+def _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo):
+    """Sorted unique coarse nodes coupled to coarse node a through the bonds of its fine
+    children (a itself included): the block row a of P^T S P."""
+    m = 1
+    for t in range(ch_ptr[a], ch_ptr[a + 1]):
+        i = ch[t]
+        m += parents.shape[1] * (1 + nbr_ptr[i + 1] - nbr_ptr[i])
+    cand = np.empty(m, dtype=np.int64)
+    cand[0] = a
+    m = 1
+    for t in range(ch_ptr[a], ch_ptr[a + 1]):
+        i = ch[t]
+        for q in range(parents.shape[1]):
+            if parents[i, q] >= 0:
+                cand[m] = parents[i, q]
+                m += 1
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            if cgeo[k, 3] == 0.0:
+                continue
+            j = nbr_idx[k]
+            for q in range(parents.shape[1]):
+                if parents[j, q] >= 0:
+                    cand[m] = parents[j, q]
+                    m += 1
+    cand = np.sort(cand[:m])
+    u = 0
+    for t in range(m):
+        if t == 0 or cand[t] != cand[t - 1]:
+            cand[u] = cand[t]
+            u += 1
+    return cand[:u]
+
+
+@numba.njit(parallel=True, **JIT)
+def coarse_spring_pattern(ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo):
+    """Block CSR pattern (ptr (Nc+1,), cols) of the Galerkin coarse spring matrix P^T S P over
+    the bonds with cgeo[k, 3] != 0: coarse node a's row holds the coarse parents of its
+    children and of their neighbours, a itself always included."""
+    nc = ch_ptr.shape[0] - 1
+    cnt = np.zeros(nc, dtype=np.int64)
+    for a in prange(nc):
+        cnt[a] = _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo).shape[0]
+    ptr = np.zeros(nc + 1, dtype=np.int64)
+    for a in range(nc):
+        ptr[a + 1] = ptr[a] + cnt[a]
+    cols = np.empty(ptr[nc], dtype=np.int64)
+    for a in prange(nc):
+        row = _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo)
+        for t in range(row.shape[0]):
+            cols[ptr[a] + t] = row[t]
+    return ptr, cols
+
+
+@numba.njit(parallel=True, **JIT)
+def coarse_spring_values(ch_ptr, ch, chw, parents, weights, live, inv, nbr_ptr, nbr_idx, nbr_bond,
+                         bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, ptr, cols, unit, vals):
+    """Values (N/m, the scalar layout of stiffness_scalar_pattern over coarse_spring_pattern)
+    of A_c = P^T S P, assembled bond by bond without S: S the spring matrix of
+    spring_stiffness_values, P the interpolation: fine particle i's component d is
+    sum over its coarse parents p of weights[i, q] live[p, d] inv[i, d] U_p,d (live: the coarse
+    dofs kept; inv: 1 / the sum of the kept weights, 0 for a fixed dof). Row (a, c) sums, over
+    the children i of a and i's bonds (i, j) with spring block S_ij, P_ia,c S_ij[c, :]
+    (P_i - P_j). A coarse dof that is not live gets ``unit`` on its diagonal and nothing else."""
+    nc = ch_ptr.shape[0] - 1
+    npar = parents.shape[1]
+    for a in prange(nc):
+        lo, hi, cnt, base, pa = _clear_row(a, ptr, cols, vals)
+        S = np.empty((3, 3))
+        wa = np.empty(3)
+        wd = np.empty(3)
+        for t in range(ch_ptr[a], ch_ptr[a + 1]):
+            i = ch[t]
+            for c in range(3):
+                wa[c] = chw[t] * inv[i, c] if live[a, c] else 0.0
+            if wa[0] == 0.0 and wa[1] == 0.0 and wa[2] == 0.0:
+                continue
+            for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+                if cgeo[k, 3] == 0.0:
+                    continue
+                j = np.int64(nbr_idx[k])
+                _bond_spring(k, i, j, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, S)
+                for side in range(2):
+                    node = i if side == 0 else j
+                    sign = 1.0 if side == 0 else -1.0
+                    for q in range(npar):
+                        p = parents[node, q]
+                        if p < 0:
+                            continue
+                        for d in range(3):
+                            wd[d] = sign * weights[node, q] * inv[node, d] if live[p, d] else 0.0
+                        pos = base + 3 * (_block_pos(cols, lo, hi, p) - lo)
+                        for c in range(3):
+                            if wa[c] == 0.0:
+                                continue
+                            rs = pos + 3 * c * cnt
+                            for d in range(3):
+                                vals[rs + d] += wa[c] * S[c, d] * wd[d]
+        for c in range(3):
+            if not live[a, c]:
+                rs = base + 3 * c * cnt
+                for t in range(3 * cnt):
+                    vals[rs + t] = 0.0
+                vals[rs + 3 * pa + c] = unit

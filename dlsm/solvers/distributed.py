@@ -356,6 +356,41 @@ def exchange_arrays(p: Partition, cols: list[np.ndarray]) -> None:
         first += c.shape[1]
 
 
+def grid_nodes(p: Partition) -> np.ndarray:
+    """(n, 3) int64 each local particle's node (i, j, k) on the whole grid."""
+    (gx0, gx1), (gy0, gy1), (gz0, _) = p.da.getGhostRanges()
+    node = p.l_off // p.width
+    nx, ny = gx1 - gx0, gy1 - gy0
+    return np.stack([gx0 + node % nx, gy0 + (node // nx) % ny, gz0 + node // (nx * ny)], axis=1)
+
+
+def exchange_at_nodes(p: Partition, own_ijk: np.ndarray, values: np.ndarray,
+                      read_ijk: np.ndarray) -> np.ndarray:
+    """Values (float64) that the ranks put at grid nodes of their own boxes (``own_ijk`` (m, 3),
+    ``values`` (m,)), read at the nodes ``read_ijk`` (r, 3) of this rank's ghosted box (a
+    particle or not); NaN where nothing was put or the node lies outside the ghosted box."""
+    if 1 not in p.twins:
+        twin = p.da.duplicate(dof=1)
+        p.twins[1] = (twin, twin.createGlobalVec(), twin.createLocalVec())
+    da, gvec, lvec = p.twins[1]
+    (ox0, ox1), (oy0, oy1), (oz0, _) = da.getRanges()
+    g = gvec.getArray()
+    g[:] = np.nan
+    o = np.asarray(own_ijk, dtype=np.int64)
+    g[((o[:, 2] - oz0) * (oy1 - oy0) + (o[:, 1] - oy0)) * (ox1 - ox0) + (o[:, 0] - ox0)] = values
+    da.globalToLocal(gvec, lvec)
+    ranges = da.getGhostRanges()
+    r = np.asarray(read_ijk, dtype=np.int64)
+    inside = np.ones(r.shape[0], dtype=bool)
+    for a, (lo, hi) in enumerate(ranges):
+        inside &= (r[:, a] >= lo) & (r[:, a] < hi)
+    (gx0, gx1), (gy0, gy1), (gz0, _) = ranges
+    off = ((r[:, 2] - gz0) * (gy1 - gy0) + (r[:, 1] - gy0)) * (gx1 - gx0) + (r[:, 0] - gx0)
+    out = np.full(r.shape[0], np.nan)
+    out[inside] = lvec.getArray(readonly=True)[off[inside]]
+    return out
+
+
 def allreduce(p: Partition, value, op: str):
     """``value`` (a number or an array) summed ("sum") or the least ("min") or largest ("max")
     over the ranks."""

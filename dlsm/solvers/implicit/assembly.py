@@ -204,6 +204,10 @@ class KOperator:
         self._work = ops.ForceWork.for_state(st)
         self.calls = 0
         self.partition = None
+        self.diagonal: np.ndarray | None = None  # (3N,) the multigrid's Jacobi diagonal
+
+    def getDiagonal(self, mat, d) -> None:  # petsc4py's protocol: the fine level's Jacobi
+        d.array[:] = self.diagonal
 
     def apply(self, v: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(3N,) A v, A the eliminated K (N/m) for v (3N,) in m."""

@@ -24,12 +24,34 @@ from __future__ import annotations
 import numpy as np
 
 from dlsm import operations as ops
+from dlsm.solvers.implicit import multigrid
 from dlsm.solvers.implicit.assembly import eliminated_unit, rigid_body_vectors
 from dlsm.solvers.implicit.linear_system import (
     LinearSystem,
     LinearSystemSettings,
     gmres_gamg,
 )
+
+
+def coarse_numbers(part, co: multigrid.Coarsening) -> tuple[np.ndarray, np.ndarray, int]:
+    """(nc,) each local coarse node's number in the distributed coarse system (-1 where this
+    rank never needs it), (nc,) bool the ones this rank owns, and the global count. A coarse
+    node is owned by the rank whose box holds its anchor (its grid position, clamped to the
+    grid); the owners number theirs rank by rank, the others read them at the anchors (the
+    ghosted box holds every anchor an owned row or an owned particle's parents reach)."""
+    from dlsm.solvers.distributed import allreduce, exchange_at_nodes
+
+    dims = np.array(part.da.getSizes())
+    anchor = np.minimum(co.pos, dims - 1)
+    owned = np.ones(co.n_coarse, dtype=bool)
+    for a, (lo, hi) in enumerate(part.da.getRanges()):
+        owned &= (anchor[:, a] >= lo) & (anchor[:, a] < hi)
+    n_own = int(np.count_nonzero(owned))
+    start = int(part.comm.tompi4py().exscan(n_own) or 0)
+    total = int(allreduce(part, float(n_own), "sum"))
+    got = exchange_at_nodes(part, anchor[owned], start + np.arange(n_own, dtype=float), anchor)
+    num = np.where(np.isnan(got), -1, np.nan_to_num(got, nan=-1.0)).astype(np.int64)
+    return num, owned, total
 
 
 def global_numbers(part) -> tuple[np.ndarray, int, int]:
@@ -61,6 +83,10 @@ class DistributedOperator:
         self._w = np.zeros((st.n_particles, 3))
         self._work = ops.ForceWork.for_state(st)
         self.calls = 0
+        self.diagonal: np.ndarray | None = None  # (3 n_owned,) the multigrid's Jacobi diagonal
+
+    def getDiagonal(self, mat, d) -> None:  # petsc4py's protocol: the fine level's Jacobi
+        d.array[:] = self.diagonal
 
     def mult(self, mat, x, y) -> None:
         from dlsm.solvers.distributed import exchange_arrays
@@ -94,6 +120,7 @@ class DistributedSystem(LinearSystem):
         self.mode = "matrix-free"
         self._numbers: tuple | None = None
         self._rows: tuple | None = None
+        self._cnum: tuple | None = None  # the multigrid: coarse_numbers of the local coarse grid
 
     def checkpoint_state(self) -> dict:
         """Nothing: a resumed distributed run sets its preconditioner up afresh."""
@@ -105,31 +132,63 @@ class DistributedSystem(LinearSystem):
             self._numbers = global_numbers(part)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
         unit = eliminated_unit(st)
-        self._spring_matrix(st, fx, unit)
+        if self._multigrid(st):
+            self._coarse_matrix(st, fx, unit)
+        else:
+            self._spring_matrix(st, fx, unit)
         if self.operator is None or self.operator.st is not st:
             self.operator = DistributedOperator(st, fx, unit)
         self.operator.fixed, self.operator.unit = fx, unit
+        if self._coarse:  # the owned rows' (given to PETSc at a set-up, _current_fine)
+            diag = multigrid.spring_diagonal(st, fx, unit, self.settings.spring_shear)
+            self._diag = diag.reshape(-1, 3)[part.owned].reshape(-1)
+
+    def _multigrid(self, st) -> bool:
+        """Whether the preconditioner is the geometric multigrid (settings.multigrid): the
+        rank's local coarse grid and its numbers over the ranks, once."""
+        if self._coarse is None:
+            self._coarse = False
+            if self.settings.multigrid:
+                from dlsm.solvers.distributed import grid_nodes
+
+                part = st.layout.part
+                ijk = grid_nodes(part)
+                h = float(st.lattice.spacing)
+                self._coarse = multigrid.coarsening(ijk, tuple(part.da.getSizes()),
+                                                    st.lattice.x0[0] - ijk[0] * h, h,
+                                                    st.lattice.plane_axis)
+                self._cnum = coarse_numbers(part, self._coarse)
+        return bool(self._coarse)
 
     def _owned_rows(self, st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The compacted spring matrix's owned rows as PETSc's CSR (offsets, global columns
-        sorted within each row, values); the structure's part kept while it stays."""
+        """The compacted preconditioner matrix's owned rows as PETSc's CSR (offsets, global
+        columns sorted within each row, values); the structure's part kept while it stays.
+        The spring matrix's rows are the owned particles', the multigrid's coarse matrix's
+        the owned coarse nodes'."""
         indptr, indices, data = self._csr
         if self._new_structure or self._rows is None:
-            self._rows = self._owned_structure(st)
+            if self._coarse:
+                num, owned, _ = self._cnum
+                self._rows = self._owned_structure(np.nonzero(owned)[0], num)
+            else:
+                self._rows = self._owned_structure(np.nonzero(st.layout.part.owned)[0],
+                                                   self._numbers[0])
         ptr, cols, take = self._rows
         return ptr, cols, data[take]
 
-    def _owned_structure(self, st) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _owned_structure(self, own: np.ndarray, num: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(offsets, sorted global columns, the positions of their values in the compacted
-        local CSR) of the owned rows."""
-        num = self._numbers[0]
+        local CSR) of the block rows ``own``, columns numbered by ``num``."""
         indptr, indices, _ = self._csr
-        own = np.nonzero(st.layout.part.owned)[0]
         rows = (3 * own[:, None] + np.arange(3)[None, :]).reshape(-1)
         counts = indptr[rows + 1] - indptr[rows]
         first = np.repeat(indptr[rows] - np.cumsum(counts) + counts, counts)
         sel = first + np.arange(int(counts.sum()))
-        cols = 3 * num[indices[sel] // 3] + indices[sel] % 3
+        far = num[indices[sel] // 3]
+        if far.size and far.min() < 0:
+            raise RuntimeError("distributed system: a column beyond the ghost layers")
+        cols = 3 * far + indices[sel] % 3
         row_of = np.repeat(np.arange(rows.size), counts)
         order = np.lexsort((cols, row_of))
         ptr = np.zeros(rows.size + 1, dtype=indptr.dtype)
@@ -137,9 +196,12 @@ class DistributedSystem(LinearSystem):
         return ptr, cols[order].astype(indices.dtype), sel[order]
 
     def _near_null_space(self, st, M):
-        """The six rigid-body modes of the owned dofs, orthonormal over the ranks."""
-        own = st.layout.part.owned
-        x = st.lattice.x0[own]
+        """The six rigid-body modes of M's owned rows (the owned particles, or coarse nodes),
+        orthonormal over the ranks."""
+        if self._coarse:
+            x = self._coarse.x[self._cnum[1]]
+        else:
+            x = st.lattice.x0[st.layout.part.owned]
         c = st.layout.sum(np.concatenate([x.sum(axis=0), [x.shape[0]]]))
         modes = rigid_body_vectors(x - c[:3] / c[3])  # about the whole lattice's centroid
         vecs = []
@@ -165,27 +227,42 @@ class DistributedSystem(LinearSystem):
         own = part.owned
         n_own = 3 * int(np.count_nonzero(own))
         sizes = (n_own, 3 * self._numbers[2])
+        msizes = (3 * int(np.count_nonzero(self._cnum[1])), 3 * self._cnum[2]) if self._coarse else sizes
         ptr, cols, vals = self._owned_rows(st)
         ps = self._petsc
         fresh = not ps or self._new_structure or self._rebuild
         if not fresh:
             ps["M"].setValuesCSR(ptr, cols, vals)
             ps["M"].assemble()
+            if "P" in ps:  # the multigrid: its fine level's diagonal and eigenvalues too
+                ps["A"].assemble()
             self.value_updates += 1
         else:
             self.close()
             self._rebuild = False
             self.preconditioners += 1
-            M = PETSc.Mat().createAIJ(size=(sizes, sizes), bsize=3, csr=(ptr, cols, vals), comm=comm)
+            M = PETSc.Mat().createAIJ(size=(msizes, msizes), bsize=3, csr=(ptr, cols, vals),
+                                      comm=comm)
             vecs = self._near_null_space(st, M)
-            ksp, null = gmres_gamg(M, vecs, comm, f"dlsm_implicit_{id(self)}_")
             A = PETSc.Mat().createPython((sizes, sizes), context=self.operator, comm=comm)
             A.setUp()
-            ps.update(M=M, ksp=ksp, null=null, vecs=vecs, A=A, rhs=M.createVecLeft(),
-                      x=M.createVecRight())
+            prefix = f"dlsm_implicit_{id(self)}_"
+            if self._coarse:
+                P = PETSc.Mat().createAIJ(size=(sizes, msizes), comm=comm,
+                                          csr=multigrid.interpolation(
+                                              self._coarse, self._mg_fixed, np.nonzero(own)[0],
+                                              self._cnum[0]))
+                ksp, null = multigrid.gmres_mg(A, P, M, vecs, comm, prefix)
+                ps.update(P=P, prefix=prefix)
+            else:
+                ksp, null = gmres_gamg(M, vecs, comm, prefix)
+            ps.update(M=M, ksp=ksp, null=null, vecs=vecs, A=A, rhs=A.createVecLeft(),
+                      x=A.createVecRight())
         M, ksp, A, rhs, x = ps["M"], ps["ksp"], ps["A"], ps["rhs"], ps["x"]
         A.setPythonContext(self.operator)
-        ksp.setOperators(A, M)
+        ksp.setOperators(A, A if "P" in ps else M)
+        if "P" in ps:  # the values are the current ones at every solve
+            self._fine_level(ksp, self._current_fine(ps))
         ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
         rhs.array[:] = b.reshape(-1, 3)[own].reshape(-1)
         if x0 is not None:

@@ -18,6 +18,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from dlsm.kernels import assembly as kassembly
+from dlsm.solvers.implicit import multigrid
 from dlsm.solvers.implicit.assembly import (DROP_BELOW, FRACTURE_MATRIX_FREE_ABOVE_BYTES,
                                             MATRIX_FREE_ABOVE_BYTES, SPRING_SHEAR, KOperator,
                                             Pattern, assembled_bytes, eliminated_unit,
@@ -101,6 +102,9 @@ class LinearSystemSettings:
         :func:`assembled_bytes` exceeds ``matrix_free_above_bytes`` (sticky runs: at least
         FRACTURE_MATRIX_FREE_ABOVE_BYTES).
     spring_shear: the shear share of the matrix-free path's spring matrix (assembly.SPRING_SHEAR).
+    multigrid: the matrix-free path's preconditioner on a grid lattice in one process is the
+        two-level geometric multigrid (dlsm.solvers.implicit.multigrid: no fine-level matrix);
+        False: GAMG on the whole one-hop spring matrix (the path of a lattice off a grid).
     """
 
     direct_below: int = 1500
@@ -109,6 +113,7 @@ class LinearSystemSettings:
     matrix_free: bool | None = None
     matrix_free_above_bytes: float = MATRIX_FREE_ABOVE_BYTES
     spring_shear: float = SPRING_SHEAR
+    multigrid: bool = True
 
 
 class LinearSystem:
@@ -158,6 +163,12 @@ class LinearSystem:
         self._setup_data: np.ndarray | None = None
         self._replay: np.ndarray | None = None
         self._restored_key: np.ndarray | None = None
+        self._coarse = None  # multigrid.Coarsening, False off a grid or with multigrid off
+        self._mg_fixed: np.ndarray | None = None  # the fixed dofs of the multigrid's P
+        self._diag: np.ndarray | None = None  # the multigrid's spring diagonal, current
+        # keep_setup: the fine level's (diagonal, bound) at the set-up and the last refresh
+        self._setup_fine: tuple | None = None
+        self._held_fine: tuple | None = None
 
     def checkpoint_state(self) -> dict:
         """What a resumed run needs to solve bit for bit as this system would: the path
@@ -173,10 +184,15 @@ class LinearSystem:
             out["ls.key"] = self.pattern.key
         if self._csr is not None:
             out["ls.indptr"], out["ls.indices"] = self._csr[0], self._csr[1]
+        if self._mg_fixed is not None:
+            out["ls.mg_fixed"] = self._mg_fixed
         if self._petsc and self._setup_data is not None:
             out["ls.setup_data"] = self._setup_data
             if self._held_data is not None:
                 out["ls.held_data"] = self._held_data
+            for name, fine in (("setup", self._setup_fine), ("held", self._held_fine)):
+                if fine is not None:
+                    out[f"ls.{name}_diag"], out[f"ls.{name}_bound"] = fine[0], float(fine[1])
         return out
 
     def restore_state(self, d: dict) -> None:
@@ -206,6 +222,10 @@ class LinearSystem:
         self._new_structure = self._csr is None
         sd = d.get("ls.setup_data")
         self._replay = np.array(sd) if sd is not None else None
+        self._mg_fixed = np.array(d["ls.mg_fixed"]) if "ls.mg_fixed" in d else None
+        self._setup_fine, self._held_fine = (
+            (np.array(d[f"ls.{k}_diag"]), float(d[f"ls.{k}_bound"])) if f"ls.{k}_diag" in d else None
+            for k in ("setup", "held"))
         self._setup_data = self._replay
         if d["ls.live"] and self._replay is None:
             self._rebuild = True  # no set-up values kept: a fresh set-up (to Krylov tolerance)
@@ -243,10 +263,44 @@ class LinearSystem:
         """The matrix-free path: the spring matrix (:meth:`_spring_matrix`) and the KOperator."""
         unit = eliminated_unit(st)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
-        self._spring_matrix(st, fx, unit)
+        if self._multigrid(st):
+            self._coarse_matrix(st, fx, unit)
+        else:
+            self._spring_matrix(st, fx, unit)
         self.operator = KOperator(st, fx, unit) if (
             self.operator is None or self.operator.st is not st) else self.operator
         self.operator.fixed, self.operator.unit = fx, unit
+        if self._coarse:  # given to PETSc at a set-up (_current_fine)
+            self._diag = multigrid.spring_diagonal(st, fx, unit, self.settings.spring_shear)
+
+    def _multigrid(self, st) -> bool:
+        """Whether the preconditioner is the geometric multigrid (decided once per system:
+        settings.multigrid, one process, a grid lattice); sets self._coarse."""
+        if self._coarse is None:
+            self._coarse = False
+            if self.settings.multigrid and self._one_process():
+                self._coarse = multigrid.lattice_coarsening(st.lattice) or False
+        return bool(self._coarse)
+
+    @staticmethod
+    def _one_process() -> bool:
+        from petsc4py import PETSc
+
+        return PETSc.COMM_WORLD.getSize() == 1
+
+    def _coarse_matrix(self, st, fx: np.ndarray, unit: float) -> None:
+        """The multigrid's coarse matrix A_c = P^T S P (multigrid.coarse_values_function),
+        compacted into self._csr as the spring matrix would be, its pattern over the placed
+        bonds in sticky runs; new fixed dofs (a new P) make a new structure."""
+        co = self._coarse
+        pat = self._use_pattern(pattern_key(st, self.sticky),
+                                lambda: multigrid.coarse_pattern(st, co, placed=self.sticky))
+        shear = float(self.settings.spring_shear)
+        values = multigrid.coarse_values_function(st, co, pat, fx, unit, shear)
+        self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
+        if self._mg_fixed is None or not np.array_equal(self._mg_fixed, fx):
+            self._new_structure = True
+            self._mg_fixed = fx.copy()
 
     def _spring_matrix(self, st, fx: np.ndarray, unit: float) -> None:
         """The one-hop spring matrix (kernels.spring_stiffness_values), compacted as the
@@ -317,14 +371,16 @@ class LinearSystem:
         """x with A x = b for the last assembled A; returns (x, iterations). ``x0``: GMRES's
         initial guess (zero if None; PETSc's test stays |r| < rtol |b|, so a good guess saves
         iterations). Raises RuntimeError if GMRES does not converge."""
-        n = self.pattern.n_dofs
         mf = self.mode == "matrix-free"
+        mg = mf and bool(self._coarse)
+        n = 3 * st.n_particles if mg else self.pattern.n_dofs
         if n <= self.settings.direct_below and not mf:
             return spla.spsolve(self.matrix().tocsc(), b), 1
         from petsc4py import PETSc
 
         comm = PETSc.COMM_WORLD
         part = Partition(n, comm)
+        mpart = Partition(self.pattern.n_dofs, comm) if mg else part  # the matrix M's rows
         indptr, indices, data = self._csr
         ps = self._petsc
         fresh = not ps or self._new_structure or self._rebuild
@@ -332,12 +388,12 @@ class LinearSystem:
         replay = self._replay if (fresh and not ps and not self._new_structure
                                   and not self._rebuild) else None
         self._replay = None
-        rows = part.csr(indptr, indices)
+        rows = mpart.csr(indptr, indices)
         # matrix-free: the preconditioner's values lag (lag_factor) unless refreshed
         take = not mf or self._refresh
         if not fresh:  # same pattern: new values, keep the aggregation
             if take:
-                self._take_values(ps["M"], rows, part.values(indptr, data), data)
+                self._take_values(ps["M"], rows, mpart.values(indptr, data), data)
             else:
                 self.lagged += 1
         else:
@@ -350,35 +406,55 @@ class LinearSystem:
                 self._held_data = None
             # a copy (createAIJ): PETSc's set-up on a matrix wrapping our arrays
             # (createAIJWithArrays) was measured 30x slower
-            M = PETSc.Mat().createAIJ(size=(part.sizes, part.sizes), bsize=3,
-                                      csr=(*rows, part.values(indptr, setup)), comm=comm)
+            M = PETSc.Mat().createAIJ(size=(mpart.sizes, mpart.sizes), bsize=3,
+                                      csr=(*rows, mpart.values(indptr, setup)), comm=comm)
             vecs = []
-            for v in rigid_body_modes(st.lattice.x0).T:
+            for v in rigid_body_modes(self._coarse.x if mg else st.lattice.x0).T:
                 pv = M.createVecRight()
-                pv.array[:] = v[part.lo:part.hi]
+                pv.array[:] = v[mpart.lo:mpart.hi]
                 vecs.append(pv)
-            ksp, null = gmres_gamg(M, vecs, comm, f"dlsm_implicit_{id(self)}_")
-            ps.update(M=M, ksp=ksp, null=null, vecs=vecs, rhs=M.createVecLeft(),
-                      x=M.createVecRight())
-            if mf:  # GMRES on the exact K, GAMG on the spring matrix
+            prefix = f"dlsm_implicit_{id(self)}_"
+            if mf:  # GMRES on the exact K
                 A = PETSc.Mat().createPython((part.sizes, part.sizes), context=self.operator,
                                              comm=comm)
                 A.setUp()
                 ps["A"] = A
+            if mg:  # the two levels: K smoothed on the fine level, M the coarse matrix
+                P = PETSc.Mat().createAIJ(size=(part.sizes, mpart.sizes), comm=comm,
+                                          csr=multigrid.interpolation(self._coarse, self._mg_fixed))
+                ksp, null = multigrid.gmres_mg(ps["A"], P, M, vecs, comm, prefix)
+                ps.update(P=P, prefix=prefix, rhs=P.createVecLeft(), x=P.createVecLeft())
+            else:  # GAMG on M (matrix-free: the spring matrix)
+                ksp, null = gmres_gamg(M, vecs, comm, prefix)
+                ps.update(rhs=M.createVecLeft(), x=M.createVecRight())
+            ps.update(M=M, ksp=ksp, null=null, vecs=vecs)
         M, ksp, rhs, x = ps["M"], ps["ksp"], ps["rhs"], ps["x"]
         if mf:
             self.operator.partition = part
             ps["A"].setPythonContext(self.operator)
-            ksp.setOperators(ps["A"], M)
+            ksp.setOperators(ps["A"], ps["A"] if mg else M)
         else:
             ksp.setOperators(M)
         ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
         if replay is not None:  # the old set-up, then the values the uninterrupted run held
+            if mg:
+                self._fine_level(ksp, self._setup_fine)
             ksp.setUp()
             held = data if take else self._held_data
             if held is not None:
-                self._take_values(M, rows, part.values(indptr, held), held)
+                self._take_values(M, rows, mpart.values(indptr, held), held)
+                if mg:
+                    self._fine_level(ksp, self._current_fine(ps) if take else self._held_fine)
+                    ksp.setUp()
             fresh = False
+        elif mg and (fresh or take):  # the fine level's diagonal and Chebyshev bound
+            fine = self._current_fine(ps)
+            self._fine_level(ksp, fine)
+            if self.keep_setup:
+                if fresh:
+                    self._setup_fine, self._held_fine = fine, None
+                else:
+                    self._held_fine = fine
         if mf:  # PETSc holds the values now
             data = held = setup = None
             self._handed_over()
@@ -391,6 +467,18 @@ class LinearSystem:
         elif mf and its > self.settings.lag_factor * self._values_its:
             self._refresh = True  # the lagged values no longer fit: the next solve takes new
         return part.gather(x.array_r), its
+
+    def _current_fine(self, ps) -> tuple[np.ndarray, float]:
+        """The multigrid's fine-level values for the current state: (the spring diagonal,
+        the bound of D^-1 K)."""
+        self.operator.diagonal = self._diag
+        return self._diag.copy(), multigrid.jacobi_bound(ps["A"], ps["A"].getComm())
+
+    def _fine_level(self, ksp, fine: tuple[np.ndarray, float]) -> None:
+        """Give the multigrid's fine level (Jacobi diagonal, Chebyshev bound) ``fine``; PETSc
+        reads the diagonal at its next set-up."""
+        self.operator.diagonal = fine[0]
+        multigrid.set_smoother_bound(ksp, self._petsc["prefix"], fine[1])
 
     def _krylov(self, ksp, rhs, x, guess: bool, n: int, fresh: bool) -> int:
         """Solve with the set-up KSP (``guess``: x holds an initial guess), raise RuntimeError
@@ -413,13 +501,15 @@ class LinearSystem:
         aggregation and sets up its coarse operators for them at the next solve)."""
         M.setValuesCSR(*rows, local)
         M.assemble()
+        if "P" in self._petsc:  # the multigrid: its fine level's diagonal and eigenvalues too
+            self._petsc["A"].assemble()
         self.value_updates += 1
         if self.keep_setup and self.mode == "matrix-free":  # (assembled: the current K's)
             self._held_data = data.copy()
 
     def close(self) -> None:
         """Free the PETSc objects (the next solve sets them up again)."""
-        for key in ("ksp", "A", "M", "null", "rhs", "x"):
+        for key in ("ksp", "A", "M", "P", "null", "rhs", "x"):
             obj = self._petsc.get(key)
             if obj is not None:
                 obj.destroy()

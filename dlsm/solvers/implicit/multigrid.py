@@ -1,0 +1,285 @@
+"""The matrix-free path's preconditioner on a grid lattice: two-level geometric multigrid.
+
+The lattice's particles sit on a regular grid (a clipped or cut lattice: a grid and a mask), so
+a coarse grid of every other node along each axis (an axis of fewer than COARSEN_MIN_NODES
+nodes, or a plane slice's axis, is not coarsened) interpolates trilinearly to the fine
+particles: fine particle i's displacement is sum over its coarse parents p (up to 8) of
+w_ip U_p. A coarse dof is kept where the fine particle at its node (its anchor) exists and is
+free in that component, and each fine dof's weights are scaled to sum to 1 over its kept
+parents (zero for a fixed dof): P then reproduces rigid-body motions and has full column rank
+(each kept dof is its anchor's only parent), so A_c is not singular next to voids, fixed faces
+and unplaced layers. The levels:
+
+- fine: the exact K (the matrix-free operator), smoothed by Chebyshev on the Jacobi diagonal
+  of the one-hop spring matrix S (:func:`dlsm.kernels.assembly.spring_diagonal`);
+- coarse: A_c = P^T S P, assembled bond by bond from the lattice's springs
+  (:func:`dlsm.kernels.assembly.coarse_spring_values`), never forming S itself, solved by one
+  GAMG V-cycle (its near-null space the rigid-body modes of the coarse nodes).
+
+So no fine-level matrix is stored: per particle the interpolation's (at most 8 entries per
+dof) and an eighth of the coarse matrix's rows. Measured against GAMG on S: docs/distributed.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from dlsm.kernels import assembly as kassembly
+from dlsm.solvers.implicit.assembly import Pattern, index_dtype, pattern_key, placed_cgeo
+
+# the Chebyshev smoother's interval, as fractions of the largest eigenvalue of D^-1 K estimated
+# by ESTIMATE_ITERATIONS of Jacobi-preconditioned GMRES (PETSc's own default transform)
+CHEBYSHEV_INTERVAL = (0.1, 1.1)
+ESTIMATE_ITERATIONS = 10
+# an axis with fewer grid nodes than this is not coarsened
+COARSEN_MIN_NODES = 3
+# how the two levels are run (PETSc options under the system's prefix; docs/distributed.md)
+MG_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "right",
+              "pc_type": "mg", "pc_mg_levels": 2,
+              "mg_levels_ksp_type": "chebyshev", "mg_levels_ksp_max_it": 2,
+              "mg_levels_pc_type": "jacobi",
+              "mg_coarse_ksp_type": "preonly", "mg_coarse_pc_type": "gamg",
+              "mg_coarse_pc_gamg_threshold": 0.02,
+              "mg_coarse_pc_gamg_reuse_interpolation": "true"}
+
+
+@dataclass
+class Coarsening:
+    """The coarse grid of a set of fine particles (a whole lattice, or a rank's local one).
+
+    parents (n, 8) int64: each fine particle's coarse nodes (local numbers, ascending, -1 for
+    none), weights (n, 8) their trilinear weights; children: the transpose as CSR (ch_ptr
+    (nc+1,), ch fine particles, chw weights). key (nc,) int64: each coarse node's number on the
+    whole coarse grid (ascending); pos (nc, 3) int64: its grid position in fine-node units
+    (may lie one node past the grid's end); x (nc, 3) its position, m; anchor (nc,) int64 the
+    fine particle at its node (clamped to the grid), -1 where there is none."""
+
+    parents: np.ndarray
+    weights: np.ndarray
+    ch_ptr: np.ndarray
+    ch: np.ndarray
+    chw: np.ndarray
+    key: np.ndarray
+    pos: np.ndarray
+    x: np.ndarray
+    anchor: np.ndarray
+
+    @property
+    def n_coarse(self) -> int:
+        return int(self.key.size)
+
+
+def coarsening(ijk: np.ndarray, dims: tuple[int, int, int], origin: np.ndarray, h: float,
+               plane_axis: int | None = None) -> Coarsening:
+    """The coarse grid of fine particles at grid nodes ``ijk`` (n, 3) of a grid of ``dims``
+    nodes with node (0, 0, 0) at ``origin`` and spacing ``h`` (m): every other node along each
+    coarsened axis; a fine node at an odd index takes half from each coarse neighbour."""
+    n = ijk.shape[0]
+    fac = [2 if (d >= COARSEN_MIN_NODES and a != plane_axis) else 1 for a, d in enumerate(dims)]
+    cdims = [(d + 2) // 2 if f == 2 else d for d, f in zip(dims, fac)]
+    opts = []  # per axis: two (coarse index, weight) options
+    for a in range(3):
+        x = ijk[:, a]
+        if fac[a] == 1:
+            opts.append(((x, np.ones(n)), (x, np.zeros(n))))
+        else:
+            odd = (x % 2) == 1
+            half = np.where(odd, 0.5, 1.0)
+            opts.append(((x // 2, half), (x // 2 + 1, np.where(odd, 0.5, 0.0))))
+    keys = np.empty((n, 8), dtype=np.int64)
+    weights = np.empty((n, 8))
+    q = 0
+    for cx, wx in opts[0]:
+        for cy, wy in opts[1]:
+            for cz, wz in opts[2]:
+                weights[:, q] = wx * wy * wz
+                keys[:, q] = (cx * cdims[1] + cy) * cdims[2] + cz
+                q += 1
+    live = weights > 0.0
+    key, inv = np.unique(keys[live], return_inverse=True)
+    parents = np.full((n, 8), -1, dtype=np.int64)
+    parents[live] = inv
+    del keys, inv
+    # ascending parents per particle (-1 last), for sorted interpolation rows
+    order = np.argsort(np.where(parents < 0, np.iinfo(np.int64).max, parents), axis=1, kind="stable")
+    parents = np.take_along_axis(parents, order, axis=1)
+    weights = np.take_along_axis(weights, order, axis=1)
+    weights[parents < 0] = 0.0
+    live = parents >= 0
+    rows = np.nonzero(live)
+    by_coarse = np.argsort(parents[rows], kind="stable")
+    ch = rows[0][by_coarse].astype(np.int64)
+    chw = weights[rows][by_coarse]
+    ch_ptr = np.zeros(key.size + 1, dtype=np.int64)
+    np.cumsum(np.bincount(parents[rows], minlength=key.size), out=ch_ptr[1:])
+    cz = key % cdims[2]
+    cy = (key // cdims[2]) % cdims[1]
+    cx = key // (cdims[1] * cdims[2])
+    pos = np.stack([cx * fac[0], cy * fac[1], cz * fac[2]], axis=1)
+    return Coarsening(parents, weights, ch_ptr, ch, chw, key, pos,
+                      np.asarray(origin, dtype=float) + pos * float(h),
+                      _anchors(ijk, dims, np.minimum(pos, np.array(dims) - 1)))
+
+
+def _anchors(ijk: np.ndarray, dims, nodes: np.ndarray) -> np.ndarray:
+    """The index of the fine particle at each grid node of ``nodes`` (m, 3), -1 for none."""
+    def flat(g):
+        return (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
+
+    fine = flat(ijk)
+    order = np.argsort(fine, kind="stable")
+    want = flat(nodes)
+    at = np.minimum(np.searchsorted(fine[order], want), fine.size - 1)
+    return np.where(fine[order][at] == want, order[at], -1).astype(np.int64)
+
+
+def kept_weights(co: Coarsening, fixed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(live (nc, 3) bool: the coarse dofs kept, those whose anchor exists and is free; inv
+    (n, 3): 1 / each fine dof's weight over its kept parents, 0 for a fixed dof or one with
+    none)."""
+    live = np.zeros((co.n_coarse, 3), dtype=np.bool_)
+    has = co.anchor >= 0
+    live[has] = ~fixed[co.anchor[has]]
+    par = np.maximum(co.parents, 0)
+    total = np.einsum("nq,nqc->nc", co.weights, live[par] & (co.parents >= 0)[:, :, None])
+    inv = np.zeros_like(total)
+    ok = (total > 0.0) & ~fixed
+    inv[ok] = 1.0 / total[ok]
+    return live, inv
+
+
+def lattice_coarsening(lat) -> Coarsening | None:
+    """The coarse grid of a whole lattice, or None where its particles are not on a grid."""
+    from dlsm.solvers.distributed import grid_index
+
+    try:
+        ijk, dims = grid_index(lat)
+    except ValueError:
+        return None
+    return coarsening(ijk, dims, lat.x0.min(axis=0), float(lat.spacing), lat.plane_axis)
+
+
+def coarse_pattern(st, co: Coarsening, placed: bool = False) -> Pattern:
+    """The block pattern of A_c over the state's active bonds (``placed``: every placed bond,
+    broken ones with zero values, so that breakage keeps it), with PETSc's integer type."""
+    cgeo = placed_cgeo(st) if placed else st.cgeo
+    ptr, cols = kassembly.coarse_spring_pattern(co.ch_ptr, co.ch, co.parents, st.nbr_ptr,
+                                                st.nbr_idx, cgeo)
+    idt = index_dtype()
+    sptr = np.empty(3 * co.n_coarse + 1, dtype=idt)
+    sidx = np.empty(9 * int(ptr[-1]), dtype=idt)
+    kassembly.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
+    return Pattern(ptr, cols, sptr, sidx, pattern_key(st, placed))
+
+
+def coarse_values_function(st, co: Coarsening, pat: Pattern, fixed: np.ndarray, unit: float,
+                           shear: float):
+    """``values(kn, ks, kv, out)``: A_c's values for spring constants kn, ks, kv (the state's
+    bonds, weights and geometry; LinearSystem._compact's protocol)."""
+    kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
+    live, inv = kept_weights(co, fixed)
+
+    def values(kn, ks, kv, out):
+        kassembly.coarse_spring_values(co.ch_ptr, co.ch, co.chw, co.parents, co.weights, live,
+                                       inv, st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
+                                       st.cgeo, kn, ks, shear, kv, kv_to_kn, pat.ptr, pat.cols,
+                                       float(unit), out)
+
+    return values
+
+
+def spring_diagonal(st, fixed: np.ndarray, unit: float, shear: float) -> np.ndarray:
+    """(3N,) the spring matrix's diagonal (N/m; fixed dofs ``unit``): the fine level's Jacobi."""
+    kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
+    out = np.empty((st.n_particles, 3))
+    ks = np.maximum(st.ks_p, 0.0) if shear else st.ks_p
+    kassembly.spring_diagonal(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, st.cgeo, st.kn_p,
+                              ks, float(shear), st.kv_p, kv_to_kn, fixed, float(unit), out)
+    return out.reshape(-1)
+
+
+def interpolation(co: Coarsening, fixed: np.ndarray, rows: np.ndarray | None = None,
+                  numbers: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """P as scalar CSR (indptr, indices, data): row 3i+c of each fine particle i of ``rows``
+    (default: all, in order), its kept parents' component c with their scaled weights
+    (:func:`kept_weights`), none where fixed[i, c]; columns 3 numbers[p] + c (``numbers``: each
+    local coarse node's number in the system, default its local one), ascending in a row."""
+    live, inv = kept_weights(co, fixed)
+    sel = slice(None) if rows is None else rows
+    par, w, inv = co.parents[sel], co.weights[sel], inv[sel]
+    num = par if numbers is None else np.where(par >= 0, numbers[np.maximum(par, 0)], -1)
+    if numbers is not None:  # ascending columns
+        order = np.argsort(np.where(par < 0, np.iinfo(np.int64).max, num), axis=1, kind="stable")
+        par, num, w = (np.take_along_axis(a, order, axis=1) for a in (par, num, w))
+    # (n, 3, 8): particle, component, parent
+    keep = (par >= 0)[:, None, :] & live[np.maximum(par, 0)].transpose(0, 2, 1) & (inv > 0)[:, :, None]
+    cols = 3 * num[:, None, :] + np.arange(3)[None, :, None]
+    idt = index_dtype()
+    indptr = np.zeros(3 * par.shape[0] + 1, dtype=idt)
+    np.cumsum(keep.sum(axis=2).reshape(-1), out=indptr[1:])
+    data = (w[:, None, :] * inv[:, :, None])[keep]
+    return indptr, cols[keep].astype(idt), np.ascontiguousarray(data)
+
+
+def gmres_mg(A, P, Ac, vecs: list, comm, prefix: str):
+    """(KSP, near-null space): GMRES on the shell operator ``A`` (its Python context gives the
+    Jacobi diagonal, getDiagonal), preconditioned by the two levels (MG_OPTIONS under
+    ``prefix``, removed again after the set-up), the interpolation ``P`` and the coarse matrix
+    ``Ac`` told the coarse rigid-body modes ``vecs``."""
+    from petsc4py import PETSc
+
+    null = PETSc.NullSpace().create(vectors=vecs, comm=comm)
+    Ac.setNearNullSpace(null)
+    opts = PETSc.Options()
+    for key, val in MG_OPTIONS.items():
+        opts[prefix + key] = val
+    ksp = PETSc.KSP().create(comm=comm)
+    ksp.setOptionsPrefix(prefix)
+    ksp.setOperators(A, A)
+    ksp.setFromOptions()
+    pc = ksp.getPC()
+    pc.setMGInterpolation(1, P)
+    coarse = pc.getMGCoarseSolve()
+    coarse.setOperators(Ac, Ac)
+    pc.getMGSmoother(1).setFromOptions()  # while the options are there
+    coarse.setFromOptions()
+    for key in MG_OPTIONS:
+        opts.delValue(prefix + key)
+    return ksp, null
+
+
+def jacobi_bound(A, comm) -> float:
+    """The largest eigenvalue (real part) of D^-1 A, D the shell operator's diagonal: the Ritz
+    values of ESTIMATE_ITERATIONS of Jacobi-preconditioned GMRES from a fixed start vector
+    (deterministic, so that a resumed run can be given the same bound it stored)."""
+    from petsc4py import PETSc
+
+    est = PETSc.KSP().create(comm=comm)
+    est.setType("gmres")
+    est.setOperators(A, A)
+    est.getPC().setType("jacobi")
+    est.setComputeEigenvalues(True)
+    est.setTolerances(rtol=1e-30, atol=0.0, max_it=ESTIMATE_ITERATIONS)
+    b, x = A.createVecRight(), A.createVecRight()
+    lo, hi = b.getOwnershipRange()
+    b.array[:] = 1.0 + 0.5 * np.sin(1.7 * np.arange(lo, hi))
+    x.set(0.0)
+    est.solve(b, x)
+    ev = est.computeEigenvalues()
+    for obj in (est, b, x):
+        obj.destroy()
+    return float(np.max(ev.real))
+
+
+def set_smoother_bound(ksp, prefix: str, lam: float) -> None:
+    """The fine level's Chebyshev interval from the bound ``lam`` of D^-1 K
+    (CHEBYSHEV_INTERVAL), through the options under ``prefix`` (removed again)."""
+    from petsc4py import PETSc
+
+    opts = PETSc.Options()
+    key = prefix + "mg_levels_ksp_chebyshev_eigenvalues"
+    opts[key] = f"{CHEBYSHEV_INTERVAL[0] * lam!r},{CHEBYSHEV_INTERVAL[1] * lam!r}"
+    ksp.getPC().getMGSmoother(1).setFromOptions()
+    opts.delValue(key)
