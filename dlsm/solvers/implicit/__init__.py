@@ -2,6 +2,7 @@
 explicit force function) solved with GMRES + GAMG, assembled or matrix-free.
 
 - :mod:`.assembly`: K's pattern and values, the spring matrix, :class:`KOperator`;
+- :mod:`.multigrid`: the matrix-free path's two-level geometric multigrid on a grid lattice;
 - :mod:`.linear_system`: :class:`LinearSystem` (PETSc, reuse between solves, MPI rows);
 - :mod:`.driver`: :func:`quasi_static`, :func:`equilibrium_step`, breakage events.
 """

@@ -36,7 +36,7 @@ DROP_BELOW = 1e-12
 # k_s / k_n of the generic values that seed the kept entries (generic_mask): any value away
 # from 0 (nu = 0.25) fills the shear term's entries
 GENERIC_KS_SHARE = 0.3
-# The matrix-free path (KOperator + GAMG on the one-hop spring matrix) takes over when the
+# The matrix-free path (KOperator, preconditioned from the one-hop springs) takes over when the
 # assembled K would need more than this (assembled_bytes; measured: docs/measurements.md,
 # implicit solver). Fracture runs (sticky patterns) keep the assembled path up to the second:
 # its kept structure and GAMG aggregation survive breakage events.

@@ -4,9 +4,12 @@ each rank solves for the dofs of the particles it owns.
 The Krylov operator is a PETSc shell matrix: the product K v of the rank's owned rows is the
 serial matrix-free product (dlsm.operations.internal_force, the same numba kernels) on the
 rank's local lattice, after the owners' v has gone to the ghosts (two layers: an owned row of
-K reaches two hops). The preconditioner is GAMG on the one-hop spring matrix, each rank
-assembling the rows of the particles it owns, with global column numbers (owned particles
-numbered rank by rank; a ghost's number comes from its owner). GMRES and GAMG are PETSc's,
+K reaches two hops). The preconditioner is the two-level multigrid of the serial path
+(dlsm.solvers.implicit.multigrid): each rank assembles the coarse rows of the coarse nodes it
+owns (their anchors in its box) and the interpolation rows of its particles, with global
+numbers (owned particles and coarse nodes numbered rank by rank, the others' numbers from
+their owners through the DMDA); with multigrid off, GAMG on the one-hop spring matrix, each
+rank assembling its particles' rows. GMRES and GAMG are PETSc's,
 over PETSc.COMM_WORLD. The solution's ghost rows are filled from their owners before it is
 returned, so the driver updates the local state as in a serial run.
 

@@ -127,14 +127,16 @@ class LinearSystem:
     a broken bond changes values only: the PETSc matrix and the GAMG aggregation are reused
     across breakage events (set up again per LinearSystemSettings.rebuild_factor).
     Matrix-free path (LinearSystemSettings.matrix_free): the Krylov operator is
-    :class:`KOperator` (exact K, never assembled), the preconditioner GAMG on the one-hop
-    spring matrix (sticky: its pattern over the placed bonds, as the assembled path's), with
-    lagged values; no direct solve. ``mode`` says which path the last
+    :class:`KOperator` (exact K, never assembled), the preconditioner on a grid lattice the
+    two-level multigrid (dlsm.solvers.implicit.multigrid: M is then its coarse matrix), off a
+    grid GAMG on the one-hop spring matrix (sticky: either pattern over the placed bonds, as
+    the assembled path's), with lagged values; no direct solve. ``mode`` says which path the last
     assembly took ("assembled" or "matrix-free").
     keep_setup (checkpointed runs; the driver sets it): keep a copy of the matrix values the
     preconditioner was last set up with (one float per kept entry), and of the values it holds
     (matrix-free: lagged), so that :meth:`checkpoint_state` / :meth:`restore_state` can rebuild,
-    after a resume, the very GAMG aggregation and values the interrupted run was using.
+    after a resume, the very GAMG aggregation and values the interrupted run was using (the
+    multigrid: also its fine level's diagonal and Chebyshev bound).
     Counters: patterns (patterns built), preconditioners (PETSc set-ups from scratch),
     value_updates (preconditioner value refreshes on a kept set-up), lagged (matrix-free solves
     on lagged values). Call :meth:`close` when done (frees PETSc objects)."""
