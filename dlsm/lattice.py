@@ -20,8 +20,10 @@ class Lattice:
     volume: (N,) particle represented volume V' (Eq. 25, or the particle's own cell volume).
     radius: (N,) particle radius.
     spacing: the particle size h the lattice was built with.
-    bond_i, bond_j: (B,) int64 particle indices, bond_i < bond_j.
-    l0: (B,) initial bond lengths; n0: (B, 3) initial unit vectors from i to j.
+    bond_i, bond_j: (B,) particle indices, bond_i < bond_j (int32 where they fit, else int64,
+    as nbr_idx and nbr_bond).
+    l0: (B,) initial bond lengths; n0: (B, 3) initial unit vectors from i to j (once a state is
+    built on the lattice: views of its bond geometry, dlsm.state.bond_geometry).
     alpha3d: Eq. 13, sum(l0^2) / V over all bonds, V the total particle volume.
     nbr_ptr: (N + 1,) int64 CSR offsets; nbr_idx: (2B,) neighbour particle; nbr_bond: (2B,) bond.
     region: (N,) int32 physical tag of the 3-D region that holds each particle.
@@ -34,8 +36,8 @@ class Lattice:
         cubic cells it belongs to (1 inside, 1/2 or 1/4 on its surface).
     boundary: "paper" (particles at cell centres, every bond 1) or "cells" (particles on the
         nodes, :func:`regular_lattice`).
-    cells: (C, 8) int64 a node lattice's cubes by their corner particles, corner a = 4 c_x +
-        2 c_y + c_z (c in {0, 1}^3, sign vector s = 2 c - 1); pcell: (N, 8) int64 the cube in
+    cells: (C, 8) int32 (int64 past 2^31) a node lattice's cubes by their corner particles, corner a = 4 c_x +
+        2 c_y + c_z (c in {0, 1}^3, sign vector s = 2 c - 1); pcell: (N, 8) the cube in
         which a particle is corner a, -1 where there is none; cell_fraction: (C,) the solid
         fraction of each cube (1 unless the solid's surface cuts it). Empty for the paper's
         lattice.
@@ -65,12 +67,18 @@ class Lattice:
     cell_fraction: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        # int32 neighbour and bond lists where they fit: the state shares them (no copy)
+        idx = np.int32 if max(self.x0.shape[0], self.nbr_idx.shape[0]) < 2**31 - 1 else np.int64
+        for name in ("bond_i", "bond_j", "nbr_idx", "nbr_bond"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name), dtype=idx))
         if self.bond_weight is None:
             self.bond_weight = np.ones(self.bond_i.shape[0])
         if self.cells is None:
-            self.cells = np.zeros((0, 8), dtype=np.int64)
+            self.cells = np.zeros((0, 8), dtype=idx)
         if self.pcell is None:
-            self.pcell = np.zeros((0, 8), dtype=np.int64)
+            self.pcell = np.zeros((0, 8), dtype=idx)
+        self.cells = np.ascontiguousarray(self.cells, dtype=idx)
+        self.pcell = np.ascontiguousarray(self.pcell, dtype=idx)
         if self.cell_fraction is None:
             self.cell_fraction = np.ones(self.cells.shape[0])
 

@@ -421,6 +421,20 @@ def reference_modulus_pa(m: ElasticMaterial | DCMaterial) -> float:
     return m.E_pa if isinstance(m, ElasticMaterial) else m.params.K * m.params.pa_kpa * 1e3
 
 
+def bond_geometry(lat: Lattice) -> np.ndarray:
+    """(B, 4) (n, l0) of the lattice's bonds (State.bgeo, read only), made once per lattice:
+    the lattice's n0 and l0 become views of it, so that the bond geometry is held once."""
+    base = lat.n0.base
+    if (isinstance(base, np.ndarray) and base.shape == (lat.n_bonds, 4) and base.dtype == float
+            and lat.l0.base is base):
+        return base
+    bgeo = np.empty((lat.n_bonds, 4))
+    bgeo[:, :3] = lat.n0
+    bgeo[:, 3] = lat.l0
+    lat.n0, lat.l0 = bgeo[:, :3], bgeo[:, 3]
+    return bgeo
+
+
 def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.ndarray,
               settings: EngineSettings = EngineSettings(), active: np.ndarray | None = None,
               alpha3d: float | None = None) -> State:
@@ -485,7 +499,7 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.nd
         kv_p=kv_p, pvol=np.zeros(N), cell_p=np.zeros(lattice.cells.shape[0]), vscale=np.zeros(N),
         dc_flags=np.zeros(N, dtype=np.int32), active=act, ainv=np.zeros((N, 6)),
         dof_fixed=np.zeros((N, 3), dtype=np.bool_), v_presc=np.zeros((N, 3)),
-        bgeo=np.ascontiguousarray(np.column_stack([lattice.n0, lattice.l0]), dtype=float),
+        bgeo=bond_geometry(lattice),
         # volume and bond_w are the state's own copies: staged placement changes them, never
         # the lattice (which other states may share)
         bond_w=np.array(lattice.bond_weight, dtype=float),

@@ -542,3 +542,61 @@ def coarse_spring_values(ch_ptr, ch, chw, parents, weights, live, inv, nbr_ptr, 
                 for t in range(3 * cnt):
                     vals[rs + t] = 0.0
                 vals[rs + 3 * pa + c] = unit
+
+
+@numba.njit(parallel=True, **JIT)
+def interpolation_counts(rows, parents, live, inv, counts):
+    """counts[3 t + c]: the kept parents of fine dof (rows[t], c) (see interpolation_fill)."""
+    for t in prange(rows.shape[0]):
+        i = rows[t]
+        for c in range(3):
+            m = 0
+            if inv[i, c] != 0.0:
+                for q in range(parents.shape[1]):
+                    p = parents[i, q]
+                    if p >= 0 and live[p, c]:
+                        m += 1
+            counts[3 * t + c] = m
+
+
+@numba.njit(parallel=True, **JIT)
+def interpolation_fill(rows, parents, weights, live, inv, numbers, indptr, indices, data):
+    """The multigrid's interpolation P as scalar CSR: row 3 t + c (fine particle rows[t],
+    component c) holds column 3 numbers[p] + c with weight weights[i, q] inv[i, c] for each
+    parent p = parents[i, q] whose dof is kept (live[p, c]), ascending by column; indptr from
+    interpolation_counts."""
+    for t in prange(rows.shape[0]):
+        i = rows[t]
+        for c in range(3):
+            o = indptr[3 * t + c]
+            start = o
+            if inv[i, c] == 0.0:
+                continue
+            for q in range(parents.shape[1]):
+                p = parents[i, q]
+                if p < 0 or not live[p, c]:
+                    continue
+                col = 3 * numbers[p] + c
+                w = weights[i, q] * inv[i, c]
+                s = o  # insertion: ascending columns
+                while s > start and indices[s - 1] > col:
+                    indices[s] = indices[s - 1]
+                    data[s] = data[s - 1]
+                    s -= 1
+                indices[s] = col
+                data[s] = w
+                o += 1
+
+
+@numba.njit(parallel=True, **JIT)
+def kept_inverse(parents, weights, live, fixed, inv):
+    """inv[i, c] = 1 / (sum of weights[i, q] over the parents p = parents[i, q] with live[p, c]),
+    0 where fixed[i, c] or no parent is kept (the multigrid's scaled interpolation weights)."""
+    for i in prange(parents.shape[0]):
+        for c in range(3):
+            s = 0.0
+            for q in range(parents.shape[1]):
+                p = parents[i, q]
+                if p >= 0 and live[p, c]:
+                    s += np.float64(weights[i, q])
+            inv[i, c] = 1.0 / s if (s > 0.0 and not fixed[i, c]) else 0.0

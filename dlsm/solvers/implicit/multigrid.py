@@ -49,8 +49,8 @@ MG_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "rig
 class Coarsening:
     """The coarse grid of a set of fine particles (a whole lattice, or a rank's local one).
 
-    parents (n, 8) int64: each fine particle's coarse nodes (local numbers, ascending, -1 for
-    none), weights (n, 8) their trilinear weights; children: the transpose as CSR (ch_ptr
+    parents (n, 8) int32 (int64 past 2^31): each fine particle's coarse nodes (local numbers,
+    ascending, -1 for none), weights (n, 8) float32 their trilinear weights (exact: 1/8 ... 1); children: the transpose as CSR (ch_ptr
     (nc+1,), ch fine particles, chw weights). key (nc,) int64: each coarse node's number on the
     whole coarse grid (ascending); pos (nc, 3) int64: its grid position in fine-node units
     (may lie one node past the grid's end); x (nc, 3) its position, m; anchor (nc,) int64 the
@@ -110,15 +110,16 @@ def coarsening(ijk: np.ndarray, dims: tuple[int, int, int], origin: np.ndarray, 
     live = parents >= 0
     rows = np.nonzero(live)
     by_coarse = np.argsort(parents[rows], kind="stable")
-    ch = rows[0][by_coarse].astype(np.int64)
-    chw = weights[rows][by_coarse]
+    idx = np.int32 if max(n, key.size) < 2**31 - 1 else np.int64  # the weights are exact in float32
+    ch = rows[0][by_coarse].astype(idx)
+    chw = weights[rows][by_coarse].astype(np.float32)
     ch_ptr = np.zeros(key.size + 1, dtype=np.int64)
     np.cumsum(np.bincount(parents[rows], minlength=key.size), out=ch_ptr[1:])
     cz = key % cdims[2]
     cy = (key // cdims[2]) % cdims[1]
     cx = key // (cdims[1] * cdims[2])
     pos = np.stack([cx * fac[0], cy * fac[1], cz * fac[2]], axis=1)
-    return Coarsening(parents, weights, ch_ptr, ch, chw, key, pos,
+    return Coarsening(parents.astype(idx), weights.astype(np.float32), ch_ptr, ch, chw, key, pos,
                       np.asarray(origin, dtype=float) + pos * float(h),
                       _anchors(ijk, dims, np.minimum(pos, np.array(dims) - 1)))
 
@@ -142,11 +143,8 @@ def kept_weights(co: Coarsening, fixed: np.ndarray) -> tuple[np.ndarray, np.ndar
     live = np.zeros((co.n_coarse, 3), dtype=np.bool_)
     has = co.anchor >= 0
     live[has] = ~fixed[co.anchor[has]]
-    par = np.maximum(co.parents, 0)
-    total = np.einsum("nq,nqc->nc", co.weights, live[par] & (co.parents >= 0)[:, :, None])
-    inv = np.zeros_like(total)
-    ok = (total > 0.0) & ~fixed
-    inv[ok] = 1.0 / total[ok]
+    inv = np.empty((co.parents.shape[0], 3))
+    kassembly.kept_inverse(co.parents, co.weights, live, np.ascontiguousarray(fixed), inv)
     return live, inv
 
 
@@ -207,20 +205,19 @@ def interpolation(co: Coarsening, fixed: np.ndarray, rows: np.ndarray | None = N
     (:func:`kept_weights`), none where fixed[i, c]; columns 3 numbers[p] + c (``numbers``: each
     local coarse node's number in the system, default its local one), ascending in a row."""
     live, inv = kept_weights(co, fixed)
-    sel = slice(None) if rows is None else rows
-    par, w, inv = co.parents[sel], co.weights[sel], inv[sel]
-    num = par if numbers is None else np.where(par >= 0, numbers[np.maximum(par, 0)], -1)
-    if numbers is not None:  # ascending columns
-        order = np.argsort(np.where(par < 0, np.iinfo(np.int64).max, num), axis=1, kind="stable")
-        par, num, w = (np.take_along_axis(a, order, axis=1) for a in (par, num, w))
-    # (n, 3, 8): particle, component, parent
-    keep = (par >= 0)[:, None, :] & live[np.maximum(par, 0)].transpose(0, 2, 1) & (inv > 0)[:, :, None]
-    cols = 3 * num[:, None, :] + np.arange(3)[None, :, None]
+    rows = np.arange(co.parents.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
+    numbers = np.arange(co.n_coarse) if numbers is None else np.asarray(numbers, dtype=np.int64)
     idt = index_dtype()
-    indptr = np.zeros(3 * par.shape[0] + 1, dtype=idt)
-    np.cumsum(keep.sum(axis=2).reshape(-1), out=indptr[1:])
-    data = (w[:, None, :] * inv[:, :, None])[keep]
-    return indptr, cols[keep].astype(idt), np.ascontiguousarray(data)
+    counts = np.empty(3 * rows.size, dtype=idt)
+    kassembly.interpolation_counts(rows, co.parents, live, inv, counts)
+    indptr = np.zeros(3 * rows.size + 1, dtype=idt)
+    np.cumsum(counts, out=indptr[1:])
+    del counts
+    indices = np.empty(int(indptr[-1]), dtype=idt)
+    data = np.empty(int(indptr[-1]))
+    kassembly.interpolation_fill(rows, co.parents, co.weights, live, inv, numbers, indptr,
+                                 indices, data)
+    return indptr, indices, data
 
 
 def gmres_mg(A, P, Ac, vecs: list, comm, prefix: str):
