@@ -282,3 +282,38 @@ def test_two_ranks_checkpoint_and_resume(quasi_ranks, tmp_path):
     r = subprocess.run([*cmd, "1"], env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     assert np.array_equal(np.load(out)["u"], ref["u"])
+
+
+@pytest.mark.mpi
+def test_two_ranks_resume_an_implicit_run_bit_for_bit(tmp_path):
+    """The implicit driver on 2 ranks (the DC cube, four increments, the multigrid's GAMG set up
+    once in the first and reused with new values after) killed in its third increment and
+    resumed from each rank's checkpoint of the second: the uninterrupted run's displacements and
+    stresses bit for bit (each rank's GAMG set up again with the checkpointed set-up values,
+    then the current ones; set up afresh instead, the answer moved by 2e-11 of its largest)."""
+    import subprocess
+    import sys
+
+    from conftest import mpirun_prefix
+    from dlsm import checkpoint as ckp
+
+    script = HERE / "mpi" / "distributed_answers.py"
+    prefix, env = mpirun_prefix(2)
+    ck = tmp_path / "cube.npz"
+
+    def run(out: str, k: int):
+        return subprocess.run([*prefix, sys.executable, str(script), str(tmp_path / out),
+                               "implicit-checkpointed", str(ck), str(k)], env=env,
+                              capture_output=True, text=True, timeout=300)
+
+    ref = run("ref.npz", -1)
+    assert ref.returncode == 0, ref.stderr[-3000:]
+    killed = run("killed.npz", 2)
+    assert killed.returncode != 0 and "simulated kill" in killed.stderr, killed.stderr[-3000:]
+    stops = [ckp.read_checkpoint(tmp_path / f"cube.rank{r}-of-2.npz") for r in range(2)]
+    assert stops[0].increment_index == stops[1].increment_index == 2
+    assert "ls.setup_data" in stops[0].aux
+    resumed = run("resumed.npz", 0)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    a, b = np.load(tmp_path / "ref.npz"), np.load(tmp_path / "resumed.npz")
+    assert np.array_equal(a["u"], b["u"]) and np.array_equal(a["stress"], b["stress"])

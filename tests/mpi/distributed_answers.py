@@ -8,7 +8,9 @@ on every rank, cut to its part) or ``box`` (each rank builds its part); ``serial
 and ``fracture``: a bar pulled apart, bonds breaking; ``serial-dam`` and ``dam``: the staged
 dam; ``nonfinite``: one rank's part made non-finite (every rank must raise its message);
 ``scene``: the bar as a scene runs it (:func:`scene`, the same code serially and on
-K ranks); ``checkpointed PATH RESUME``: ``quasi`` checkpointing to PATH (resumed if RESUME is 1)."""
+K ranks); ``checkpointed PATH RESUME``: ``quasi`` checkpointing to PATH (resumed if RESUME is 1);
+``implicit-checkpointed PATH K``: the implicit driver on that cube, checkpointing, killed in
+increment K + 1 (K > 0), resumed (K = 0) or neither (K = -1)."""
 
 from __future__ import annotations
 
@@ -85,6 +87,38 @@ def checkpointed(out: str, path: str, resume: str) -> None:
     u = distributed.gather(run, run.state.u)
     if run.part.rank == 0:
         np.savez(out, u=u, size=run.part.size)
+
+
+def implicit_checkpointed(out: str, path: str, crash_after: str) -> None:
+    """The implicit driver on the cut cube (``quasi``'s increments, the distributed system)
+    checkpointing to ``path`` after every increment; ``crash_after`` k > 0: an exception in
+    increment k + 1 before its checkpoint (kill -9: the files of increment k stay); 0: resumed
+    from ``path``; -1: neither. Rank 0 writes the gathered displacements and stresses to OUT."""
+    from dlsm.solvers import implicit
+    from dlsm.solvers.run import History
+
+    k = int(crash_after)
+    if k > 0:
+        orig = History.append
+
+        def append(hist, *args, **kwargs):
+            orig(hist, *args, **kwargs)
+            if len(hist.label) == k + 1:
+                raise RuntimeError("simulated kill")
+
+        History.append = append
+    lat, mat, rho, settings, cond = problem()
+    run = distributed.local_run(lat, mat, rho, settings, cond)
+    for name in list(run.cond.factors):
+        run.cond.factors[name] = 0.0
+    run.cond.displacement_control("axial", "z1", 2)
+    implicit.quasi_static(run.state, run.cond, shear_increments(),
+                          implicit.ImplicitSettings(tol=1e-6), measure_sets=["z1"],
+                          progress=False, checkpoint_path=path if k >= 0 else None,
+                          resume=k == 0)
+    u, stress = distributed.gather(run, run.state.u), distributed.gather(run, run.state.stress)
+    if run.part.rank == 0:
+        np.savez(out, u=u, stress=stress, size=run.part.size)
 
 
 def pulled_bar(lat):
@@ -174,6 +208,8 @@ def main(out: str, mode: str, *extra: str) -> None:
         if MPI.COMM_WORLD.rank == 0:
             np.savez(out, size=MPI.COMM_WORLD.size, **a)
         return
+    if mode == "implicit-checkpointed":
+        return implicit_checkpointed(out, *extra)
     if mode == "checkpointed":
         checkpointed(out, *extra)
         return

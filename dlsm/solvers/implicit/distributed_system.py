@@ -17,9 +17,10 @@ Scope: linear elastic and Duncan-Chang increments (the trapezoidal predictor inc
 placement and breakage events (the most overloaded bond chosen over the ranks by the layout,
 dlsm.solvers.distributed.Ranks.choose_bonds; in a fracture run the spring matrix's pattern
 covers the placed bonds, broken ones with zero values, so that an event keeps the structure
-and GAMG's aggregation). Checkpoints hold the state alone (:meth:`DistributedSystem.
-checkpoint_state` is empty): a resumed run sets GAMG up afresh, the same answer to the Krylov
-tolerance, not bit for bit.
+and GAMG's aggregation). Checkpoints (each rank its own) hold, besides the state, the
+system's kept structure and, in a checkpointed run, the values its GAMG was set up with: a
+resumed run sets GAMG up with those and then takes the current values, as the interrupted run
+did, so it solves bit for bit as that run would have.
 """
 
 from __future__ import annotations
@@ -124,10 +125,6 @@ class DistributedSystem(LinearSystem):
         self._numbers: tuple | None = None
         self._rows: tuple | None = None
         self._cnum: tuple | None = None  # the multigrid: coarse_numbers of the local coarse grid
-
-    def checkpoint_state(self) -> dict:
-        """Nothing: a resumed distributed run sets its preconditioner up afresh."""
-        return {}
 
     def assemble(self, st, fixed: np.ndarray) -> None:
         part = st.layout.part
@@ -234,6 +231,10 @@ class DistributedSystem(LinearSystem):
         ptr, cols, vals = self._owned_rows(st)
         ps = self._petsc
         fresh = not ps or self._new_structure or self._rebuild
+        # after restore_state: set up with the interrupted run's set-up values, then the current
+        replay = self._replay if (fresh and not ps and not self._new_structure
+                                  and not self._rebuild) else None
+        self._replay = None
         if not fresh:
             ps["M"].setValuesCSR(ptr, cols, vals)
             ps["M"].assemble()
@@ -244,7 +245,10 @@ class DistributedSystem(LinearSystem):
             self.close()
             self._rebuild = False
             self.preconditioners += 1
-            M = PETSc.Mat().createAIJ(size=(msizes, msizes), bsize=3, csr=(ptr, cols, vals),
+            if self.keep_setup and replay is None:
+                self._setup_data = self._csr[2].copy()
+            setup = vals if replay is None else replay[self._rows[2]]
+            M = PETSc.Mat().createAIJ(size=(msizes, msizes), bsize=3, csr=(ptr, cols, setup),
                                       comm=comm)
             vecs = self._near_null_space(st, M)
             A = PETSc.Mat().createPython((sizes, sizes), context=self.operator, comm=comm)
@@ -266,6 +270,13 @@ class DistributedSystem(LinearSystem):
         ksp.setOperators(A, A if "P" in ps else M)
         if "P" in ps:  # the values are the current ones at every solve
             self._fine_level(ksp, self._current_fine(ps))
+        if replay is not None:  # the old set-up (GAMG's aggregation), then the current values
+            ksp.setUp()
+            M.setValuesCSR(ptr, cols, vals)
+            M.assemble()
+            if "P" in ps:
+                A.assemble()
+            fresh = False
         ksp.setTolerances(rtol=rtol, atol=0.0, max_it=3000)
         rhs.array[:] = b.reshape(-1, 3)[own].reshape(-1)
         if x0 is not None:
