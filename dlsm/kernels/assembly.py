@@ -17,6 +17,18 @@ from numba import prange
 from dlsm.kernels import JIT, bond_vector, corner_sign, cube_modulus, sym_mul
 
 
+@numba.njit(inline="always", **JIT)
+def _sorted_unique(cand):
+    """The sorted distinct values of cand (sorted in place; a view of its start)."""
+    cand.sort()
+    u = 0
+    for t in range(cand.shape[0]):
+        if t == 0 or cand[t] != cand[u - 1]:
+            cand[u] = cand[t]
+            u += 1
+    return cand[:u]
+
+
 @numba.njit(**JIT)
 def two_hop(i, nbr_ptr, nbr_idx, cgeo):
     """Sorted unique particles within two active-bond hops of particle i (i included)."""
@@ -40,13 +52,7 @@ def two_hop(i, nbr_ptr, nbr_idx, cgeo):
                 continue
             cand[m] = nbr_idx[k2]
             m += 1
-    cand = np.sort(cand[:m])
-    u = 0
-    for t in range(m):
-        if t == 0 or cand[t] != cand[t - 1]:
-            cand[u] = cand[t]
-            u += 1
-    return cand[:u]
+    return _sorted_unique(cand[:m])
 
 
 @numba.njit(parallel=True, **JIT)
@@ -362,6 +368,18 @@ def spring_stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
         cols[lo:ptr[i + 1]] = np.sort(cols[lo:ptr[i + 1]])
     return ptr, cols
 
+@numba.njit(inline="always", **JIT)
+def _bond_spring(k, i, c, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, S):
+    """The 3x3 spring block S of the CSR entry k (i -> c) of spring_stiffness_values, into S."""
+    wb = bw[nbr_bond[k]]
+    kn = 0.5 * (kn_p[i] + kn_p[c] + kv_to_kn * (kv_p[i] + kv_p[c])) * wb
+    ks = 0.5 * (ks_p[i] + ks_p[c]) * shear * wb
+    for a in range(3):
+        for b in range(3):
+            S[a, b] = (kn - ks) * cgeo[k, a] * cgeo[k, b]
+        S[a, a] += ks
+
+
 @numba.njit(parallel=True, **JIT)
 def spring_stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p,
                             kv_to_kn, ptr, cols, fixed, unit, vals):
@@ -379,39 +397,18 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, sh
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
         lo, hi, cnt, base, pi = _clear_row(i, ptr, cols, vals)
+        S = np.empty((3, 3))
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
             if cgeo[k, 3] == 0.0:
                 continue
             c = np.int64(nbr_idx[k])
-            m0 = cgeo[k, 0]
-            m1 = cgeo[k, 1]
-            m2 = cgeo[k, 2]
-            wb = bw[nbr_bond[k]]
-            kn = 0.5 * (kn_p[i] + kn_p[c] + kv_to_kn * (kv_p[i] + kv_p[c])) * wb
-            ks = 0.5 * (ks_p[i] + ks_p[c]) * shear * wb
+            _bond_spring(k, i, c, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, S)
             pc = _block_pos(cols, lo, hi, c) - lo
             for a in range(3):
-                ma = m0 if a == 0 else (m1 if a == 1 else m2)
                 for b in range(3):
-                    mb = m0 if b == 0 else (m1 if b == 1 else m2)
-                    v = (kn - ks) * ma * mb
-                    if a == b:
-                        v += ks
-                    vals[base + 3 * a * cnt + 3 * pi + b] += v
-                    vals[base + 3 * a * cnt + 3 * pc + b] -= v
+                    vals[base + 3 * a * cnt + 3 * pi + b] += S[a, b]
+                    vals[base + 3 * a * cnt + 3 * pc + b] -= S[a, b]
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
-
-
-@numba.njit(inline="always", **JIT)
-def _bond_spring(k, i, c, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, S):
-    """The 3x3 spring block S of the CSR entry k (i -> c) of spring_stiffness_values, into S."""
-    wb = bw[nbr_bond[k]]
-    kn = 0.5 * (kn_p[i] + kn_p[c] + kv_to_kn * (kv_p[i] + kv_p[c])) * wb
-    ks = 0.5 * (ks_p[i] + ks_p[c]) * shear * wb
-    for a in range(3):
-        for b in range(3):
-            S[a, b] = (kn - ks) * cgeo[k, a] * cgeo[k, b]
-        S[a, a] += ks
 
 
 @numba.njit(parallel=True, **JIT)
@@ -463,13 +460,7 @@ def _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo):
                 if parents[j, q] >= 0:
                     cand[m] = parents[j, q]
                     m += 1
-    cand = np.sort(cand[:m])
-    u = 0
-    for t in range(m):
-        if t == 0 or cand[t] != cand[t - 1]:
-            cand[u] = cand[t]
-            u += 1
-    return cand[:u]
+    return _sorted_unique(cand[:m])
 
 
 @numba.njit(parallel=True, **JIT)
