@@ -27,6 +27,7 @@ import numpy as np
 from dlsm.errors import InputError
 from dlsm.kernels import diagnostics
 from dlsm.layout import mpi_rank_and_size
+from dlsm.memory import release_freed
 
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
@@ -203,20 +204,6 @@ def _distributed_step_time(st, steps: int) -> float:
     return st.layout.max(t)
 
 
-def _release() -> None:
-    """Hand the freed memory of a state back to the system before the next is built, so that
-    the peak RSS is one state's, not one state's plus the heap the last left (glibc keeps
-    freed blocks below its mmap threshold; malloc_trim returns them)."""
-    import ctypes
-    import gc
-
-    gc.collect()
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc
-        pass
-
-
 def _timed(make, step_time, steps: int) -> tuple[float, float, float, float]:
     """(DC-DLSM, central-spring, pair-springs-only DC-DLSM, node-lattice DC-DLSM) step times
     (s) of the states ``make(settings, boundary)`` builds, one at a time."""
@@ -226,11 +213,11 @@ def _timed(make, step_time, steps: int) -> tuple[float, float, float, float]:
     st = make(None, "paper")
     t_dc, t_sp = step_time(st, steps), _spring_step_time(st, steps)
     del st
-    _release()
+    release_freed()
     pair = make(DCSettings(nu_cap=NU_PAIR_MAX, nu_star=NU_PAIR_MAX), "paper")
     t_pair = step_time(pair, steps)
     del pair
-    _release()
+    release_freed()
     node = make(None, "cells")
     t_node = step_time(node, steps)
     return t_dc, t_sp, t_pair, t_node

@@ -18,6 +18,7 @@ from dlsm.errors import InputError
 from dlsm.kernels import step
 from dlsm.lattice import Lattice
 from dlsm.layout import SERIAL
+from dlsm.memory import LARGE_BUILD_PARTICLES, release_freed
 from dlsm.material.duncan_chang import pack, pack_elastic
 from dlsm.material.models import (
     DCMaterial,
@@ -514,4 +515,6 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.nd
     st.refresh_geometry()
     if dc:
         update_stress_and_tangent(st, dc=True)
+    if N >= LARGE_BUILD_PARTICLES:  # the build's temporaries
+        release_freed()
     return st

@@ -29,6 +29,7 @@ import numpy as np
 
 from dlsm.conditions import Conditions, Load
 from dlsm.lattice import Lattice, csr_neighbours
+from dlsm.memory import LARGE_BUILD_PARTICLES, release_freed
 from dlsm.solvers import explicit
 from dlsm.state import EngineSettings, State, bulk_alpha3d, new_state
 
@@ -137,6 +138,8 @@ def box_partition(n: tuple[int, int, int], h: float, boundary: str = "paper",
 
     da = grid_partition(n, comm)
     lat = cubic_box_lattice(n, h, boundary, part=da.getGhostRanges())
+    if lat.n_particles >= LARGE_BUILD_PARTICLES:  # the whole grid's index arrays
+        release_freed()
     ijk, _ = grid_index(lat)
     ijk += np.array([lo for lo, _ in da.getGhostRanges()])  # the part's first node
     glob = (ijk[:, 0] * n[1] + ijk[:, 1]) * n[2] + ijk[:, 2]
