@@ -87,9 +87,9 @@ def test_the_interpolation_keeps_translations_and_full_rank(make):
         assert np.all(moved[~free] == 0.0)
     # full column rank on the kept dofs: A_c is not singular (the unscaled weights next to the
     # unplaced layers made it so: two coarse layers interpolating to one fine layer)
-    Pl = P[:, live].toarray()
-    sv = np.linalg.svd(Pl, compute_uv=False)
-    assert sv.min() > 0.1 * sv.max()
+    Pl = P[:, live]
+    ev = np.linalg.eigvalsh((Pl.T @ Pl).toarray())  # the squared singular values of P
+    assert ev.min() > 0.01 * ev.max()
 
 
 def test_a_multigrid_solve_converges_as_fast_as_gamg_on_the_springs():

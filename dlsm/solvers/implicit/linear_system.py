@@ -363,7 +363,7 @@ class LinearSystem:
 
     def matrix(self) -> sp.csr_matrix:
         """The last assembled (eliminated, compacted) matrix: K, or on the matrix-free path
-        the preconditioner's spring matrix."""
+        the preconditioner's spring matrix (the multigrid: its coarse matrix)."""
         n = self.pattern.n_dofs
         indptr, indices, data = self._csr
         return sp.csr_matrix((data, indices, indptr), shape=(n, n))
