@@ -10,7 +10,6 @@ from __future__ import annotations
 import ctypes
 import gc
 
-
 # builds of at least this many particles hand their freed heap back (smaller ones: not worth
 # a garbage collection)
 LARGE_BUILD_PARTICLES = 100_000

@@ -7,14 +7,13 @@ on the whole spring matrix."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from test_checkpoint_implicit import dc_column
 
 from dlsm.geometry.scenes import notch_plate
 from dlsm.solvers import implicit as im
 from dlsm.solvers.implicit import multigrid
 from dlsm.solvers.implicit.assembly import solver_fixed
 from verification.scenes.notch import notch_state
-
-from test_checkpoint_implicit import dc_column  # noqa: E402
 
 pytest.importorskip("petsc4py")
 
@@ -40,7 +39,7 @@ def _notch():
 
 
 def _column():
-    st, cond, incs = dc_column()  # two layers placed of four: two unplaced (fixed) above them
+    st, cond, _ = dc_column()  # two layers placed of four: two unplaced (fixed) above them
     for layer in ("L0", "L1"):
         st.active[st.lattice.sets[layer]] = True
     st.refresh_geometry()

@@ -165,7 +165,7 @@ class DistributedSystem(LinearSystem):
         columns sorted within each row, values); the structure's part kept while it stays.
         The spring matrix's rows are the owned particles', the multigrid's coarse matrix's
         the owned coarse nodes'."""
-        indptr, indices, data = self._csr
+        data = self._csr[2]
         if self._new_structure or self._rows is None:
             if self._coarse:
                 num, owned, _ = self._cnum

@@ -19,11 +19,22 @@ import scipy.sparse.linalg as spla
 
 from dlsm.kernels import assembly as kassembly
 from dlsm.solvers.implicit import multigrid
-from dlsm.solvers.implicit.assembly import (DROP_BELOW, FRACTURE_MATRIX_FREE_ABOVE_BYTES,
-                                            MATRIX_FREE_ABOVE_BYTES, SPRING_SHEAR, KOperator,
-                                            Pattern, assembled_bytes, eliminated_unit,
-                                            generic_mask, index_dtype, pattern_key,
-                                            rigid_body_modes, spring_pattern, stiffness_pattern)
+from dlsm.solvers.implicit.assembly import (
+    DROP_BELOW,
+    FRACTURE_MATRIX_FREE_ABOVE_BYTES,
+    MATRIX_FREE_ABOVE_BYTES,
+    SPRING_SHEAR,
+    KOperator,
+    Pattern,
+    assembled_bytes,
+    eliminated_unit,
+    generic_mask,
+    index_dtype,
+    pattern_key,
+    rigid_body_modes,
+    spring_pattern,
+    stiffness_pattern,
+)
 
 PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "right",
                  "pc_type": "gamg", "pc_gamg_threshold": 0.02,

@@ -6,7 +6,7 @@ nodes, or a plane slice's axis, is not coarsened) interpolates trilinearly to th
 particles: fine particle i's displacement is sum over its coarse parents p (up to 8) of
 w_ip U_p. A coarse dof is kept where the fine particle at its node (its anchor) exists and is
 free in that component, and each fine dof's weights are scaled to sum to 1 over its kept
-parents (zero for a fixed dof): P then reproduces rigid-body motions and has full column rank
+parents (zero for a fixed dof): P then reproduces translations and has full column rank
 (each kept dof is its anchor's only parent), so A_c is not singular next to voids, fixed faces
 and unplaced layers. The levels:
 
@@ -17,7 +17,8 @@ and unplaced layers. The levels:
   GAMG V-cycle (its near-null space the rigid-body modes of the coarse nodes).
 
 So no fine-level matrix is stored: per particle the interpolation's (at most 8 entries per
-dof) and an eighth of the coarse matrix's rows. Measured against GAMG on S: docs/distributed.md.
+dof) and an eighth of the coarse matrix's rows. Measured against GAMG on S: docs/measurements.md
+(two-level multigrid) and docs/distributed.md (memory, strong scaling).
 """
 
 from __future__ import annotations
@@ -27,7 +28,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from dlsm.kernels import assembly as kassembly
-from dlsm.solvers.implicit.assembly import Pattern, index_dtype, pattern_key, placed_cgeo
+from dlsm.solvers.implicit.assembly import (
+    Pattern,
+    index_dtype,
+    pattern_key,
+    placed_cgeo,
+)
 
 # the Chebyshev smoother's interval, as fractions of the largest eigenvalue of D^-1 K estimated
 # by ESTIMATE_ITERATIONS of Jacobi-preconditioned GMRES (PETSc's own default transform)
@@ -35,7 +41,7 @@ CHEBYSHEV_INTERVAL = (0.1, 1.1)
 ESTIMATE_ITERATIONS = 10
 # an axis with fewer grid nodes than this is not coarsened
 COARSEN_MIN_NODES = 3
-# how the two levels are run (PETSc options under the system's prefix; docs/distributed.md)
+# how the two levels are run (PETSc options under the system's prefix; docs/measurements.md)
 MG_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "right",
               "pc_type": "mg", "pc_mg_levels": 2,
               "mg_levels_ksp_type": "chebyshev", "mg_levels_ksp_max_it": 2,
