@@ -26,7 +26,8 @@ both solvers at each particle size (m) and the peak settlement's error against t
 
 Notch line (``--notch-mm 1.0[,0.5]``, replaces the cases above): the notch plate solved by the
 implicit solver alone at the given particle sizes (mm), each path of ``--paths`` (auto,
-assembled, matrix-free; see dlsm.solvers.implicit.LinearSystem) in a process of its own so that
+assembled, matrix-free, matrix-free-gamg: GAMG on the whole spring matrix instead of the
+multigrid; see dlsm.solvers.implicit.LinearSystem) in a process of its own so that
 its peak memory (ru_maxrss, lattice and state included) is its own; then the FEM reference
 (P2, notch mesh ``--fem-mm``, default 0.5 mm, its finest) in another, sampled at the lattices'
 monitoring rows. Prints per run: path, particles, dofs, the estimated assembled K (GB), wall s
@@ -156,12 +157,12 @@ def _notch_child(h: float, path: str, out: str) -> None:
     t1 = time.perf_counter()
     est = im.assembled_bytes(st)
     system = im.LinearSystem(im.LinearSystemSettings(
-        matrix_free={"auto": None, "assembled": False, "matrix-free": True}[path]))
+        matrix_free=PATHS[path], multigrid=path != "matrix-free-gamg"))
     stats = im.ImplicitStats()
     hist = im.quasi_static(st, cond, [Increment(label="load")], im.ImplicitSettings(tol=1e-5),
                            progress=False, stats=stats, system=system)
     t2 = time.perf_counter()
-    mode = system.mode
+    mode = system.mode + ("" if system._coarse or system.mode != "matrix-free" else " (GAMG)")
     system.close()
     idx = lat.sets["monitor"]
     y = lat.x0[idx, 1]
@@ -189,6 +190,12 @@ def _fem_child(hn: float, points: str, out: str) -> None:
              rss=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0)
 
 
+# --paths: the linear-solver path (LinearSystemSettings.matrix_free) of each name; the
+# matrix-free path preconditioned by the two-level multigrid, or by GAMG on the whole spring
+# matrix ("matrix-free-gamg", LinearSystemSettings.multigrid False)
+PATHS = {"auto": None, "assembled": False, "matrix-free": True, "matrix-free-gamg": True}
+
+
 def _notch_line(sizes_mm: list[float], paths: list[str], fem_mm: float) -> None:
     import subprocess
     import sys
@@ -212,7 +219,7 @@ def _notch_line(sizes_mm: list[float], paths: list[str], fem_mm: float) -> None:
         subprocess.run([sys.executable, "-m", "benchmarks.bench_implicit", "--_fem",
                         f"{fem_mm * 1e-3!r},{Path(tmp) / 'pts.npy'},{fout}"], check=True)
         fem = dict(np.load(fout))
-    print(f"notch implicit: {'h mm':>5} {'path':<12}{'particles':>10}{'dofs':>9}{'K est GB':>9}"
+    print(f"notch implicit: {'h mm':>5} {'path':<20}{'particles':>10}{'dofs':>9}{'K est GB':>9}"
           f"{'build s':>8}{'solve s':>8}{'(asm':>6}{'lin)':>6}{'total s':>8}{'its':>5}"
           f"{'peak GB':>8}{'err max':>8}")
     off = 0
@@ -223,7 +230,7 @@ def _notch_line(sizes_mm: list[float], paths: list[str], fem_mm: float) -> None:
         err = float(np.max(np.abs(r["sxx"] - f)) / np.max(np.abs(f)))
         b = base.setdefault(r["size_mm"], r["sxx"])
         same = float(np.max(np.abs(r["sxx"] - b)) / np.max(np.abs(b)))
-        print(f"{'':16}{r['size_mm']:>5g} {str(r['mode']):<12}{int(r['particles']):>10}"
+        print(f"{'':16}{r['size_mm']:>5g} {str(r['mode']):<20}{int(r['particles']):>10}"
               f"{int(r['dofs']):>9}{float(r['est']) / 1e9:>9.2f}{float(r['build_s']):>8.1f}"
               f"{float(r['solve_s']):>8.1f}{float(r['asm_s']):>6.1f}{float(r['lin_s']):>6.1f}"
               f"{float(r['build_s'] + r['solve_s']):>8.1f}{int(r['its']):>5}"
@@ -349,7 +356,7 @@ def main() -> None:
     p.add_argument("--notch-mm", default="", help="notch line: implicit particle sizes (mm), "
                    "comma separated (replaces the other cases)")
     p.add_argument("--paths", default="auto", help="notch line: linear-solver paths, comma "
-                   "separated: auto, assembled, matrix-free")
+                   "separated: " + ", ".join(PATHS))
     p.add_argument("--fem-mm", type=float, default=0.5, help="notch line: FEM notch mesh (mm)")
     p.add_argument("--dam", default="", help="dam line: particle sizes (m), comma separated, "
                    "both solvers against the staged FEM (replaces the other cases)")
@@ -384,8 +391,8 @@ def main() -> None:
     if args.notch_mm:
         paths = args.paths.split(",")
         for pth in paths:
-            if pth not in ("auto", "assembled", "matrix-free"):
-                p.error(f"--paths: unknown path {pth!r} (auto, assembled, matrix-free)")
+            if pth not in PATHS:
+                p.error(f"--paths: unknown path {pth!r} ({', '.join(PATHS)})")
         _notch_line([float(x) for x in args.notch_mm.split(",")], paths, args.fem_mm)
         return
     _run(_cube_case(6), args.tol, True)  # numba compilation and PETSc start-up, not timed
