@@ -162,7 +162,8 @@ def _notch_child(h: float, path: str, out: str) -> None:
     hist = im.quasi_static(st, cond, [Increment(label="load")], im.ImplicitSettings(tol=1e-5),
                            progress=False, stats=stats, system=system)
     t2 = time.perf_counter()
-    mode = system.mode + ("" if system._coarse or system.mode != "matrix-free" else " (GAMG)")
+    mode = system.mode + (" (GAMG)" if system.mode == "matrix-free"
+                          and system.preconditioner == "gamg" else "")
     system.close()
     idx = lat.sets["monitor"]
     y = lat.x0[idx, 1]

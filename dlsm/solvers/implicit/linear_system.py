@@ -183,6 +183,12 @@ class LinearSystem:
         self._setup_fine: tuple | None = None
         self._held_fine: tuple | None = None
 
+    @property
+    def preconditioner(self) -> str:
+        """What preconditions the Krylov solves: "multigrid" (the matrix-free path on a grid
+        lattice) or "gamg" (GAMG on the assembled K or on the spring matrix)."""
+        return "multigrid" if self._coarse else "gamg"
+
     def checkpoint_state(self) -> dict:
         """What a resumed run needs to solve bit for bit as this system would: the path
         (mode), the sticky mask (kept entries, history dependent), the last compacted
