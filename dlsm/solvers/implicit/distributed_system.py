@@ -54,8 +54,7 @@ def coarse_numbers(part, co: multigrid.Coarsening) -> tuple[np.ndarray, np.ndarr
     start = int(part.comm.tompi4py().exscan(n_own) or 0)
     total = int(allreduce(part, float(n_own), "sum"))
     got = exchange_at_nodes(part, anchor[owned], start + np.arange(n_own, dtype=float), anchor)
-    num = np.where(np.isnan(got), -1, np.nan_to_num(got, nan=-1.0)).astype(np.int64)
-    return num, owned, total
+    return np.rint(np.nan_to_num(got, nan=-1.0)).astype(np.int64), owned, total
 
 
 def global_numbers(part) -> tuple[np.ndarray, int, int]:

@@ -489,9 +489,9 @@ class LinearSystem:
 
     def _current_fine(self, ps) -> tuple[np.ndarray, float]:
         """The multigrid's fine-level values for the current state: (the spring diagonal,
-        the bound of D^-1 K)."""
+        the bound of D^-1 K); each assembly makes a new diagonal, so the tuple stays valid."""
         self.operator.diagonal = self._diag
-        return self._diag.copy(), multigrid.jacobi_bound(ps["A"], ps["A"].getComm())
+        return self._diag, multigrid.jacobi_bound(ps["A"], ps["A"].getComm())
 
     def _fine_level(self, ksp, fine: tuple[np.ndarray, float]) -> None:
         """Give the multigrid's fine level (Jacobi diagonal, Chebyshev bound) ``fine``; PETSc
