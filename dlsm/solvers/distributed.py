@@ -96,24 +96,36 @@ def grid_partition(dims: tuple[int, int, int], comm=None, width: int = WIDTH,
                                stencil_type=PETSc.DMDA.StencilType.BOX, comm=comm)
 
 
+def in_box(ijk: np.ndarray, ranges) -> np.ndarray:
+    """(n,) bool: the grid nodes ``ijk`` (n, 3) with lo <= ijk[:, a] < hi on every axis of
+    ``ranges`` ((lo, hi) per axis, a DMDA's getRanges or getGhostRanges)."""
+    inside = np.ones(ijk.shape[0], dtype=bool)
+    for a, (lo, hi) in enumerate(ranges):
+        inside &= (ijk[:, a] >= lo) & (ijk[:, a] < hi)
+    return inside
+
+
+def box_offset(ijk: np.ndarray, ranges) -> np.ndarray:
+    """(n,) int64 each grid node's place in the box ``ranges`` in PETSc's order (x fastest, then
+    y, z), per value of a 1-wide DMDA (times the dof for a wider one)."""
+    (x0, x1), (y0, y1), (z0, _) = ranges
+    return (((ijk[:, 2] - z0) * (y1 - y0) + (ijk[:, 1] - y0)) * (x1 - x0)
+            + (ijk[:, 0] - x0)).astype(np.int64)
+
+
 def _partition(da, ijk: np.ndarray, glob: np.ndarray, n_global: int) -> Partition:
     """The Partition of the local particles at grid nodes ``ijk`` (all inside the DMDA's
     ghosted box) with global indices ``glob``."""
     own, ghost = da.getRanges(), da.getGhostRanges()
-    owned = np.ones(glob.size, dtype=bool)
-    for a, (lo, hi) in enumerate(own):
-        owned &= (ijk[:, a] >= lo) & (ijk[:, a] < hi)
+    owned = in_box(ijk, own)
     # PETSc's layout: dof fastest, then x (i), y (j), z (k)
-    (gx0, gx1), (gy0, gy1), (gz0, _) = ghost
-    (ox0, ox1), (oy0, oy1), (oz0, _) = own
     width = da.getDof()
-    l_off = (((ijk[:, 2] - gz0) * (gy1 - gy0) + (ijk[:, 1] - gy0)) * (gx1 - gx0) + (ijk[:, 0] - gx0)) * width
+    l_off = box_offset(ijk, ghost) * width
     near = np.zeros(glob.size, dtype=bool)  # within GHOST_LAYERS of a face of the owned box
     for a, (lo, hi) in enumerate(own):
         near |= (ijk[:, a] < lo + GHOST_LAYERS) | (ijk[:, a] >= hi - GHOST_LAYERS)
     send = np.nonzero(owned & near)[0].astype(np.int64)
-    o = ijk[send]
-    g_off = (((o[:, 2] - oz0) * (oy1 - oy0) + (o[:, 1] - oy0)) * (ox1 - ox0) + (o[:, 0] - ox0)) * width
+    g_off = box_offset(ijk[send], own) * width
     return Partition(da.getComm(), da, glob, owned, send, g_off.astype(np.int64),
                      l_off.astype(np.int64), da.createGlobalVec(), da.createLocalVec(), width, n_global)
 
@@ -123,10 +135,7 @@ def partition(lat: Lattice, comm=None) -> Partition:
     rank's particles are those in its ghosted box."""
     ijk, dims = grid_index(lat)
     da = grid_partition(dims, comm, plane_axis=lat.plane_axis)
-    inside = np.ones(lat.n_particles, dtype=bool)
-    for a, (lo, hi) in enumerate(da.getGhostRanges()):
-        inside &= (ijk[:, a] >= lo) & (ijk[:, a] < hi)
-    glob = np.nonzero(inside)[0].astype(np.int64)
+    glob = np.nonzero(in_box(ijk, da.getGhostRanges()))[0].astype(np.int64)
     return _partition(da, ijk[glob], glob, lat.n_particles)
 
 
@@ -376,21 +385,15 @@ def exchange_at_nodes(p: Partition, own_ijk: np.ndarray, values: np.ndarray,
         twin = p.da.duplicate(dof=1)
         p.twins[1] = (twin, twin.createGlobalVec(), twin.createLocalVec())
     da, gvec, lvec = p.twins[1]
-    (ox0, ox1), (oy0, oy1), (oz0, _) = da.getRanges()
     g = gvec.getArray()
     g[:] = np.nan
-    o = np.asarray(own_ijk, dtype=np.int64)
-    g[((o[:, 2] - oz0) * (oy1 - oy0) + (o[:, 1] - oy0)) * (ox1 - ox0) + (o[:, 0] - ox0)] = values
+    g[box_offset(np.asarray(own_ijk, dtype=np.int64), da.getRanges())] = values
     da.globalToLocal(gvec, lvec)
     ranges = da.getGhostRanges()
     r = np.asarray(read_ijk, dtype=np.int64)
-    inside = np.ones(r.shape[0], dtype=bool)
-    for a, (lo, hi) in enumerate(ranges):
-        inside &= (r[:, a] >= lo) & (r[:, a] < hi)
-    (gx0, gx1), (gy0, gy1), (gz0, _) = ranges
-    off = ((r[:, 2] - gz0) * (gy1 - gy0) + (r[:, 1] - gy0)) * (gx1 - gx0) + (r[:, 0] - gx0)
+    inside = in_box(r, ranges)
     out = np.full(r.shape[0], np.nan)
-    out[inside] = lvec.getArray(readonly=True)[off[inside]]
+    out[inside] = lvec.getArray(readonly=True)[box_offset(r[inside], ranges)]
     return out
 
 

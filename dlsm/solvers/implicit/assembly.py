@@ -150,6 +150,18 @@ def spring_pattern(st, placed: bool = False) -> Pattern:
     return Pattern(ptr, cols, sptr, sidx, pattern_key(st, placed))
 
 
+def spring_ks(st, shear: float) -> np.ndarray:
+    """(N,) the k_s the spring matrix takes (N/m): the particles', clipped at 0 where it has a
+    shear share (a negative shear spring would make it indefinite)."""
+    return np.maximum(st.ks_p, 0.0) if shear else st.ks_p
+
+
+def spring_kv_to_kn(st) -> float:
+    """The factor the spring matrix's normal springs take K_v by (kernels.assembly.
+    spring_stiffness_values): 3 / alpha_3D where the state has the volumetric term, else 0."""
+    return 3.0 / float(st.alpha3d) if st.volumetric else 0.0
+
+
 def rigid_body_vectors(xc: np.ndarray) -> np.ndarray:
     """(3N, 6) the rigid-body displacements of points xc (N, 3) relative to a centre, m: three
     translations and three rotations about it (not orthonormalised)."""

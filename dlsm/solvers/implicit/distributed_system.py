@@ -43,13 +43,10 @@ def coarse_numbers(part, co: multigrid.Coarsening) -> tuple[np.ndarray, np.ndarr
     node is owned by the rank whose box holds its anchor (its grid position, clamped to the
     grid); the owners number theirs rank by rank, the others read them at the anchors (the
     ghosted box holds every anchor an owned row or an owned particle's parents reach)."""
-    from dlsm.solvers.distributed import allreduce, exchange_at_nodes
+    from dlsm.solvers.distributed import allreduce, exchange_at_nodes, in_box
 
-    dims = np.array(part.da.getSizes())
-    anchor = np.minimum(co.pos, dims - 1)
-    owned = np.ones(co.n_coarse, dtype=bool)
-    for a, (lo, hi) in enumerate(part.da.getRanges()):
-        owned &= (anchor[:, a] >= lo) & (anchor[:, a] < hi)
+    anchor = np.minimum(co.pos, np.array(part.da.getSizes()) - 1)
+    owned = in_box(anchor, part.da.getRanges())
     n_own = int(np.count_nonzero(owned))
     start = int(part.comm.tompi4py().exscan(n_own) or 0)
     total = int(allreduce(part, float(n_own), "sum"))
@@ -131,16 +128,12 @@ class DistributedSystem(LinearSystem):
             self._numbers = global_numbers(part)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
         unit = eliminated_unit(st)
-        if self._multigrid(st):
-            self._coarse_matrix(st, fx, unit)
-        else:
-            self._spring_matrix(st, fx, unit)
+        self._preconditioner_matrix(st, fx, unit)
+        if self._coarse:  # PETSc's fine level holds the owned rows' diagonal
+            self._diag = self._diag.reshape(-1, 3)[part.owned].reshape(-1)
         if self.operator is None or self.operator.st is not st:
             self.operator = DistributedOperator(st, fx, unit)
         self.operator.fixed, self.operator.unit = fx, unit
-        if self._coarse:  # the owned rows' (given to PETSc at a set-up, _current_fine)
-            diag = multigrid.spring_diagonal(st, fx, unit, self.settings.spring_shear)
-            self._diag = diag.reshape(-1, 3)[part.owned].reshape(-1)
 
     def _multigrid(self, st) -> bool:
         """Whether the preconditioner is the geometric multigrid (settings.multigrid): the

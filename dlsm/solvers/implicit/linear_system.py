@@ -18,6 +18,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from dlsm.kernels import assembly as kassembly
+from dlsm.layout import mpi_size
 from dlsm.solvers.implicit import multigrid
 from dlsm.solvers.implicit.assembly import (
     DROP_BELOW,
@@ -32,6 +33,8 @@ from dlsm.solvers.implicit.assembly import (
     index_dtype,
     pattern_key,
     rigid_body_modes,
+    spring_ks,
+    spring_kv_to_kn,
     spring_pattern,
     stiffness_pattern,
 )
@@ -282,30 +285,28 @@ class LinearSystem:
         """The matrix-free path: the spring matrix (:meth:`_spring_matrix`) and the KOperator."""
         unit = eliminated_unit(st)
         fx = np.ascontiguousarray(fixed, dtype=np.bool_)
-        if self._multigrid(st):
-            self._coarse_matrix(st, fx, unit)
-        else:
-            self._spring_matrix(st, fx, unit)
+        self._preconditioner_matrix(st, fx, unit)
         self.operator = KOperator(st, fx, unit) if (
             self.operator is None or self.operator.st is not st) else self.operator
         self.operator.fixed, self.operator.unit = fx, unit
-        if self._coarse:  # given to PETSc at a set-up (_current_fine)
+
+    def _preconditioner_matrix(self, st, fx: np.ndarray, unit: float) -> None:
+        """The matrix-free path's preconditioner matrix: the multigrid's coarse matrix and
+        (self._diag, all local dofs) its fine level's diagonal, or the spring matrix."""
+        if self._multigrid(st):
+            self._coarse_matrix(st, fx, unit)
             self._diag = multigrid.spring_diagonal(st, fx, unit, self.settings.spring_shear)
+        else:
+            self._spring_matrix(st, fx, unit)
 
     def _multigrid(self, st) -> bool:
         """Whether the preconditioner is the geometric multigrid (decided once per system:
         settings.multigrid, one process, a grid lattice); sets self._coarse."""
         if self._coarse is None:
             self._coarse = False
-            if self.settings.multigrid and self._one_process():
+            if self.settings.multigrid and mpi_size() == 1:
                 self._coarse = multigrid.lattice_coarsening(st.lattice) or False
         return bool(self._coarse)
-
-    @staticmethod
-    def _one_process() -> bool:
-        from petsc4py import PETSc
-
-        return PETSc.COMM_WORLD.getSize() == 1
 
     def _coarse_matrix(self, st, fx: np.ndarray, unit: float) -> None:
         """The multigrid's coarse matrix A_c = P^T S P (multigrid.coarse_values_function),
@@ -316,7 +317,7 @@ class LinearSystem:
                                 lambda: multigrid.coarse_pattern(st, co, placed=self.sticky))
         shear = float(self.settings.spring_shear)
         values = multigrid.coarse_values_function(st, co, pat, fx, unit, shear)
-        self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
+        self._compact(st, pat, values, spring_ks(st, shear))
         if self._mg_fixed is None or not np.array_equal(self._mg_fixed, fx):
             self._new_structure = True
             self._mg_fixed = fx.copy()
@@ -329,14 +330,14 @@ class LinearSystem:
         pat = self._use_pattern(pattern_key(st, self.sticky),
                                 lambda: spring_pattern(st, placed=self.sticky))
         shear = float(self.settings.spring_shear)
-        kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
+        kv_to_kn = spring_kv_to_kn(st)
 
         def values(kn, ks, kv, out):
             kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
                                               st.cgeo, kn, ks, shear,
                                               kv, kv_to_kn, pat.ptr, pat.cols, fx, unit, out)
 
-        self._compact(st, pat, values, np.maximum(st.ks_p, 0.0) if shear else st.ks_p)
+        self._compact(st, pat, values, spring_ks(st, shear))
 
     def _use_pattern(self, key: np.ndarray, build) -> Pattern:
         """The pattern for ``key``: the current one while its key is the same, else ``build()``;

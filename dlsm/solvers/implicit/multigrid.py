@@ -33,6 +33,8 @@ from dlsm.solvers.implicit.assembly import (
     index_dtype,
     pattern_key,
     placed_cgeo,
+    spring_ks,
+    spring_kv_to_kn,
 )
 
 # the Chebyshev smoother's interval, as fractions of the largest eigenvalue of D^-1 K estimated
@@ -111,8 +113,7 @@ def coarsening(ijk: np.ndarray, dims: tuple[int, int, int], origin: np.ndarray, 
     # ascending parents per particle (-1 last), for sorted interpolation rows
     order = np.argsort(np.where(parents < 0, np.iinfo(np.int64).max, parents), axis=1, kind="stable")
     parents = np.take_along_axis(parents, order, axis=1)
-    weights = np.take_along_axis(weights, order, axis=1)
-    weights[parents < 0] = 0.0
+    weights = np.take_along_axis(weights, order, axis=1)  # 0 where there is no parent
     live = parents >= 0
     rows = np.nonzero(live)
     by_coarse = np.argsort(parents[rows], kind="stable")
@@ -182,7 +183,7 @@ def coarse_values_function(st, co: Coarsening, pat: Pattern, fixed: np.ndarray, 
                            shear: float):
     """``values(kn, ks, kv, out)``: A_c's values for spring constants kn, ks, kv (the state's
     bonds, weights and geometry; LinearSystem._compact's protocol)."""
-    kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
+    kv_to_kn = spring_kv_to_kn(st)
     live, inv = kept_weights(co, fixed)
 
     def values(kn, ks, kv, out):
@@ -196,11 +197,10 @@ def coarse_values_function(st, co: Coarsening, pat: Pattern, fixed: np.ndarray, 
 
 def spring_diagonal(st, fixed: np.ndarray, unit: float, shear: float) -> np.ndarray:
     """(3N,) the spring matrix's diagonal (N/m; fixed dofs ``unit``): the fine level's Jacobi."""
-    kv_to_kn = 3.0 / float(st.alpha3d) if st.volumetric else 0.0
     out = np.empty((st.n_particles, 3))
-    ks = np.maximum(st.ks_p, 0.0) if shear else st.ks_p
     kassembly.spring_diagonal(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, st.cgeo, st.kn_p,
-                              ks, float(shear), st.kv_p, kv_to_kn, fixed, float(unit), out)
+                              spring_ks(st, shear), float(shear), st.kv_p, spring_kv_to_kn(st),
+                              fixed, float(unit), out)
     return out.reshape(-1)
 
 
