@@ -122,7 +122,6 @@ class State:
     the mean of a particle's cubes), vscale (N,) the volumetric force terms' 1-norm sum, N (dlsm.springs; they
     only act where :attr:`volumetric`); dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
     ainv (N,6) inverse least-squares matrix; dof_fixed (N,3) bool, v_presc (N,3) m/s.
-    cgeo (2B,4): per CSR entry (s n, s l0), zero for dead bonds (kernels.step.csr_geometry).
     Bonds (B): bgeo (B,4) = (n_x, n_y, n_z, l0) initial unit vector and length (m);
     bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
     the views fn (B,) and fs (B,3); bond_state (B,)
@@ -166,7 +165,6 @@ class State:
     bgeo: np.ndarray
     bond_w: np.ndarray
     bforce: np.ndarray
-    cgeo: np.ndarray
     bond_state: np.ndarray
     un_ref: np.ndarray
     un_star: np.ndarray
@@ -258,8 +256,8 @@ class State:
     def geometry_codes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(btab (T,4), bcode (B,), ctab (2T+1,4), ccode (2B,)): the bond geometry as a table of
         its distinct rows, bgeo[b] == btab[bcode[b]] and (s n, s l0) of CSR entry k ==
-        ctab[ccode[k]] bit for bit (cgeo's values for an active bond), for the explicit step's
-        kernels (local_strain, bond_forces, particle_update); ctab's last row is zeros, the
+        ctab[ccode[k]] bit for bit, for every kernel that reads bond geometry (the explicit
+        step's, the implicit assembly's, dlsm.surface's); ctab's last row is zeros, the
         code of a dead entry in :meth:`entry_geometry`. A regular lattice has 9 distinct rows
         (uint8 codes); a geometry with more than 127 gets the rows themselves (bcode = b).
         Derived from bgeo and the CSR lists, which never change: built once, cached (not part
@@ -296,7 +294,7 @@ class State:
         """(live ccode, ctab): :meth:`geometry_codes`' entry codes with every entry whose bond
         is not active set to ctab's last row (zeros), the per-particle kernels' arguments (they
         skip that row instead of reading bond_state). Kept current by :meth:`refresh_geometry`,
-        which every change of bond_state calls (as it must for cgeo and ainv)."""
+        which every change of bond_state calls (as it must for ainv)."""
         return self._entry_codes(refill=False)
 
     def _entry_codes(self, refill: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -355,12 +353,11 @@ class State:
         return d
 
     def refresh_geometry(self) -> None:
-        """After breakage/activation: every particle's inverse least-squares matrix, cgeo, the
-        surface tables and the live entry codes (updated in place, the tables replaced)."""
+        """After breakage/activation: the live entry codes, every particle's inverse
+        least-squares matrix and the surface tables (updated in place, the tables replaced)."""
         if self.cubes:  # weights and volumes first: the surface tables read them
             self._follow_placed_cubes()
-        step.csr_geometry(self.nbr_ptr, self.nbr_idx, self.nbr_bond, self.bgeo,
-                             self.bond_state, self.cgeo)
+        self._entry_codes(refill=True)
         step.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.bond_w,
                         self.ainv)
         self.__dict__["_surface"] = surface_tables(self)
@@ -370,8 +367,6 @@ class State:
         ok = self.active.copy()
         ok[self.__dict__["_cracked"]] = False
         self.__dict__["_cell_alive"] = np.ascontiguousarray(np.all(ok[cells], axis=1))
-        if "_live_codes" in self.__dict__:
-            self._entry_codes(refill=True)
 
 
 def bulk_alpha3d(lattice: Lattice) -> float:
@@ -504,7 +499,7 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.nd
         # volume and bond_w are the state's own copies: staged placement changes them, never
         # the lattice (which other states may share)
         bond_w=np.array(lattice.bond_weight, dtype=float),
-        bforce=np.zeros((B, 4)), cgeo=np.zeros((2 * B, 4)), bond_state=bstate, un_ref=np.zeros(B),
+        bforce=np.zeros((B, 4)), bond_state=bstate, un_ref=np.zeros(B),
         un_star=un_star, just_broken=np.zeros(B, dtype=np.uint8),
         nbr_ptr=np.ascontiguousarray(lattice.nbr_ptr, dtype=np.int64),
         nbr_idx=np.ascontiguousarray(lattice.nbr_idx, dtype=idx_t),

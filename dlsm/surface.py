@@ -115,8 +115,9 @@ def surface_tables(st) -> SurfaceTables:
     N = st.n_particles
     if lat.boundary == "cells":
         return _cube_surface_tables(st)
+    ccode, ctab = st.entry_geometry()
     mask = np.empty(N, dtype=np.int64)
-    step.stencil_masks(st.nbr_ptr, st.cgeo, h, mask)
+    step.stencil_masks(st.nbr_ptr, ccode, ctab, h, mask)
     surf = mask != FULL_MASK
     uniq, inv = np.unique(mask[surf], return_inverse=True)
     code = np.zeros(N, dtype=np.int32)
@@ -129,7 +130,7 @@ def surface_tables(st) -> SurfaceTables:
     # surface particle -> its interior neighbours over live entries
     rows = np.repeat(np.arange(N), np.diff(st.nbr_ptr))
     cols = np.asarray(st.nbr_idx, dtype=np.int64)
-    ok = (st.cgeo[:, 3] != 0.0) & (code[rows] != 0) & (code[cols] == 0)
+    ok = (ccode != ctab.shape[0] - 1) & (code[rows] != 0) & (code[cols] == 0)
     tangent_to, inner_row = np.unique(rows[ok], return_inverse=True)
     inner_count = np.bincount(inner_row, minlength=tangent_to.size).astype(float)
     return SurfaceTables(code, a, b, tangent_to, inner_row.astype(np.int64), cols[ok], inner_count)
@@ -150,13 +151,15 @@ def _cube_surface_tables(st) -> SurfaceTables:
     h = float(lat.spacing)
     N = st.n_particles
     rows = np.repeat(np.arange(N), np.diff(st.nbr_ptr))
-    live = st.cgeo[:, 3] != 0.0
-    L = np.abs(st.cgeo[:, 3])
-    off = np.rint(st.cgeo[:, :3] * L[:, None] / h).astype(np.int64)
+    ccode, ctab = st.entry_geometry()
+    # each geometry row's stencil direction (-1: the dead row, or off the stencil)
+    L = np.abs(ctab[:, 3])
+    off = np.rint(ctab[:, :3] * L[:, None] / h).astype(np.int64)
     lookup = np.full(27, -1, dtype=np.int64)
     lookup[_bit(STENCIL)] = np.arange(STENCIL.shape[0])
-    d = lookup[_bit(off)]
-    ok = live & (d >= 0)
+    d_row = np.where(L > 0.0, lookup[_bit(off)], -1)
+    d = d_row[ccode]
+    ok = d >= 0
     w = np.zeros((N, STENCIL.shape[0]))
     w[rows[ok], d[ok]] = st.bond_w[np.asarray(st.nbr_bond, dtype=np.int64)[ok]]
     v = st.volume / h ** 3

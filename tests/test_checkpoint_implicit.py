@@ -24,7 +24,7 @@ from test_implicit_fracture import pulls, weak_section_bar  # noqa: E402
 from dlsm.solvers.run import History, Increment
 
 STATE_FIELDS = ("u", "v", "force", "fext", "bforce", "stress", "surface_stress", "E_t", "nu_t",
-                "kn_p", "ks_p", "dc_flags", "active", "bond_state", "un_ref", "cgeo", "ainv")
+                "kn_p", "ks_p", "dc_flags", "active", "bond_state", "un_ref", "ainv")
 
 
 def dc_column():

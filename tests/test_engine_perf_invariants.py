@@ -81,19 +81,30 @@ def test_geometry_table_of_a_regular_lattice_and_of_a_general_one():
     btab, bcode, ctab, ccode = st.geometry_codes()
     assert btab.shape == (9, 4) and bcode.dtype == np.uint8  # the 9 stencil directions
     assert np.array_equal(btab[bcode].view(np.uint64), st.bgeo.view(np.uint64))
+
+    def entry_rows(st):
+        """(s n, s l0) of every CSR entry (s = +1 at the bond's i end), zeros where the bond is
+        not active: the entry geometry from its definition."""
+        rows = np.repeat(np.arange(st.n_particles), np.diff(st.nbr_ptr))
+        sign = np.where(st.nbr_idx > rows, 1.0, -1.0)
+        live = st.bond_state[st.nbr_bond] == BOND_ACTIVE
+        return np.where(live[:, None], sign[:, None] * st.bgeo[st.nbr_bond], 0.0)
+
     live = np.repeat(st.bond_state[st.nbr_bond] == BOND_ACTIVE, 4).reshape(-1, 4)
-    assert np.array_equal(np.where(live, ctab[ccode], 0.0), st.cgeo)
-    # the live codes the gathers use: cgeo itself (dead entries on the zero row), also after
-    # more bonds break (refresh_geometry updates them in place)
+    assert np.array_equal(np.where(live, ctab[ccode], 0.0), entry_rows(st))
+    # the live codes the gathers use: dead entries on the zero row, also after more bonds
+    # break (refresh_geometry updates them in place)
     lc, _ = st.entry_geometry()
-    assert np.array_equal(ctab[lc], st.cgeo)
+    assert np.array_equal(ctab[lc], entry_rows(st))
     st.bond_state[np.flatnonzero(st.bond_state == BOND_ACTIVE)[::7]] = BOND_BROKEN
     st.refresh_geometry()
-    assert st.entry_geometry()[0] is lc and np.array_equal(ctab[lc], st.cgeo)
+    assert st.entry_geometry()[0] is lc and np.array_equal(ctab[lc], entry_rows(st))
     # a geometry with more distinct rows than a table holds: every bond its own row
     a = rough_state(ElasticMaterial(1e8, 0.2))
     jitter = 1.0 + 1e-9 * np.random.default_rng(0).uniform(size=a.n_bonds)
-    a.bgeo[:, 3] *= jitter
+    bgeo = a.bgeo.copy()  # a new array: the codes are derived once per bgeo (geometry_codes)
+    bgeo[:, 3] *= jitter
+    a.bgeo = bgeo
     a.refresh_geometry()
     ex.set_time_step(a)
     btab, bcode, _, _ = a.geometry_codes()

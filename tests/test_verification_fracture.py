@@ -45,6 +45,9 @@ def dam(tmp_path_factory):
     out = tmp_path_factory.mktemp("results")
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(ds.ex, "quasi_static", diverging)
+        # the crest's motion alone must not end the stage before that third chunk: in a
+        # collapse, the chunk at which it passes 2 % of H moves with the last bit of round-off
+        mp.setattr(ds, "COLLAPSE_FRACTION", 1.0)
         res = run_scene("dam-seismic", "test", data=None, options={}, solver="explicit", results=out)
     return res, out / "dam-seismic" / "test"
 

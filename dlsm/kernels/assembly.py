@@ -5,7 +5,9 @@ hops (the shear term couples a bond to its particles' least-squares clusters). E
 is computed by its own particle from the CSR neighbour lists in a fixed order (no scatter):
 deterministic for any thread count. The matrix-free path's preconditioner matrix: the
 lattice's springs as two-particle springs on one bond hop (block CSR, 3x3 blocks, symmetric),
-a cheap stand-in for K. Conventions: :mod:`dlsm.kernels`.
+a cheap stand-in for K. Bond geometry per CSR entry k: ctab[ccode[k]] = (s n, s l0), an
+entry whose bond is not active on ctab's zero row (State.entry_geometry). Conventions:
+:mod:`dlsm.kernels`.
 """
 
 from __future__ import annotations
@@ -30,11 +32,11 @@ def _sorted_unique(cand):
 
 
 @numba.njit(**JIT)
-def two_hop(i, nbr_ptr, nbr_idx, cgeo):
+def two_hop(i, nbr_ptr, nbr_idx, ccode, ctab):
     """Sorted unique particles within two active-bond hops of particle i (i included)."""
     m = 1
     for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-        if cgeo[k, 3] == 0.0:
+        if ctab[ccode[k], 3] == 0.0:
             continue
         j = nbr_idx[k]
         m += 1 + (nbr_ptr[j + 1] - nbr_ptr[j])
@@ -42,13 +44,13 @@ def two_hop(i, nbr_ptr, nbr_idx, cgeo):
     cand[0] = i
     m = 1
     for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-        if cgeo[k, 3] == 0.0:
+        if ctab[ccode[k], 3] == 0.0:
             continue
         j = nbr_idx[k]
         cand[m] = j
         m += 1
         for k2 in range(nbr_ptr[j], nbr_ptr[j + 1]):
-            if cgeo[k2, 3] == 0.0:
+            if ctab[ccode[k2], 3] == 0.0:
                 continue
             cand[m] = nbr_idx[k2]
             m += 1
@@ -56,20 +58,20 @@ def two_hop(i, nbr_ptr, nbr_idx, cgeo):
 
 
 @numba.njit(parallel=True, **JIT)
-def stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
+def stiffness_pattern(nbr_ptr, nbr_idx, ccode, ctab):
     """Block (3x3) CSR pattern of K over particles: (ptr (N+1,), cols (nnzb,)), row i holding
     the sorted particles within two active-bond hops of i, i itself always included (so every
-    row has its diagonal block). Active bonds: cgeo[k, 3] != 0 (kernels.csr_geometry)."""
+    row has its diagonal block). Active bonds: ctab[ccode[k], 3] != 0 (State.entry_geometry)."""
     n = nbr_ptr.shape[0] - 1
     cnt = np.zeros(n, dtype=np.int64)
     for i in prange(n):
-        cnt[i] = two_hop(i, nbr_ptr, nbr_idx, cgeo).shape[0]
+        cnt[i] = two_hop(i, nbr_ptr, nbr_idx, ccode, ctab).shape[0]
     ptr = np.zeros(n + 1, dtype=np.int64)
     for i in range(n):
         ptr[i + 1] = ptr[i] + cnt[i]
     cols = np.empty(ptr[n], dtype=np.int64)
     for i in prange(n):
-        row = two_hop(i, nbr_ptr, nbr_idx, cgeo)
+        row = two_hop(i, nbr_ptr, nbr_idx, ccode, ctab)
         for t in range(row.shape[0]):
             cols[ptr[i] + t] = row[t]
     return ptr, cols
@@ -117,7 +119,7 @@ def _find_block(cols, lo, hi, r):
 
 
 @numba.njit(inline="always", **JIT)
-def _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, volume, kv_p, cols, lo, hi,
+def _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, ccode, ctab, ainv, volume, kv_p, cols, lo, hi,
                      base, vals):
     """Add particle i's block row of the volumetric energy's stiffness
     K_v = sum_p c_p b_p b_p^T (c_p = K_v,p V_p; b_p = d eps_v,p / du: w_pq = bw_pq A_p^-1 d_pq at
@@ -129,7 +131,7 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, volume, kv_p
         if t < nbr_ptr[i]:
             p = np.int64(i)
         else:
-            if cgeo[t, 3] == 0.0:
+            if ctab[ccode[t], 3] == 0.0:
                 continue
             p = np.int64(nbr_idx[t])
         cp = kv_p[p] * volume[p]
@@ -139,9 +141,9 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, volume, kv_p
         c1 = 0.0
         c2 = 0.0
         for k2 in range(nbr_ptr[p], nbr_ptr[p + 1]):
-            if cgeo[k2, 3] == 0.0:
+            if ctab[ccode[k2], 3] == 0.0:
                 continue
-            d0, d1, d2 = bond_vector(cgeo, k2)
+            d0, d1, d2 = bond_vector(ctab, ccode[k2])
             wk = bw[nbr_bond[k2]]
             c0 += wk * d0
             c1 += wk * d1
@@ -150,7 +152,7 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, volume, kv_p
         if p == i:
             bi0, bi1, bi2 = bpp0, bpp1, bpp2
         else:  # b_pi = w A_p^-1 d_pi, d_pi = -d_ip (i's entry t, the same bond)
-            d0, d1, d2 = bond_vector(cgeo, t)
+            d0, d1, d2 = bond_vector(ctab, ccode[t])
             wt = bw[nbr_bond[t]]
             bi0, bi1, bi2 = sym_mul(ainv, p, -wt * d0, -wt * d1, -wt * d2)
         pp = _find_block(cols, lo, hi, p)
@@ -160,10 +162,10 @@ def _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, volume, kv_p
                 w0, w1, w2 = bpp0, bpp1, bpp2
                 pq = pp
             else:
-                if cgeo[k2, 3] == 0.0:
+                if ctab[ccode[k2], 3] == 0.0:
                     continue
                 q = np.int64(nbr_idx[k2])
-                d0, d1, d2 = bond_vector(cgeo, k2)
+                d0, d1, d2 = bond_vector(ctab, ccode[k2])
                 wk = bw[nbr_bond[k2]]
                 w0, w1, w2 = sym_mul(ainv, p, wk * d0, wk * d1, wk * d2)
                 pq = _find_block(cols, lo, hi, q)
@@ -233,7 +235,7 @@ def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
                     vals[rs + 3 * t + b] = 0.0
 
 @numba.njit(parallel=True, **JIT)
-def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, volume, kv_p,
+def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, ccode, ctab, ainv, kn_p, ks_p, volume, kv_p,
                      volumetric, pcell, alive, frac, cells, spacing, ptr, cols, fixed, unit, vals):
     """Values of K (N/m) in the scalar CSR layout of stiffness_scalar_pattern: f_int = -K u is
     the total-form force of bond_forces + particle_update (Eqs. 11-20) for displacements u.
@@ -254,14 +256,15 @@ def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, vol
     for i in prange(n):
         lo, hi, cnt, base, pi = _clear_row(i, ptr, cols, vals)
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            lam = cgeo[k, 3]
+            g = ccode[k]
+            lam = ctab[g, 3]
             if lam == 0.0:
                 continue
             c = np.int64(nbr_idx[k])
             L = abs(lam)
-            m0 = cgeo[k, 0]
-            m1 = cgeo[k, 1]
-            m2 = cgeo[k, 2]
+            m0 = ctab[g, 0]
+            m1 = ctab[g, 1]
+            m2 = ctab[g, 2]
             wb = bw[nbr_bond[k]]
             kn = 0.5 * (kn_p[i] + kn_p[c]) * wb
             h = 0.25 * (ks_p[i] + ks_p[c]) * L * wb  # k_s l0 / 2
@@ -277,10 +280,10 @@ def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, vol
                 p = np.int64(i) if e == 0 else c
                 pp = _block_pos(cols, lo, hi, p) - lo
                 for k2 in range(nbr_ptr[p], nbr_ptr[p + 1]):
-                    if cgeo[k2, 3] == 0.0:
+                    if ctab[ccode[k2], 3] == 0.0:
                         continue
                     q = nbr_idx[k2]
-                    d0, d1, d2 = bond_vector(cgeo, k2)
+                    d0, d1, d2 = bond_vector(ctab, ccode[k2])
                     wk = bw[nbr_bond[k2]]  # the weighted least squares (step.local_strain)
                     w0, w1, w2 = sym_mul(ainv, p, wk * d0, wk * d1, wk * d2)
                     wm = w0 * m0 + w1 * m1 + w2 * m2
@@ -300,7 +303,7 @@ def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, kn_p, ks_p, vol
         if volumetric and pcell.shape[0]:
             _cube_rows(i, pcell, alive, frac, cells, kv_p, spacing, cols, lo, hi, base, vals)
         elif volumetric:
-            _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, ainv, volume, kv_p, cols, lo,
+            _volumetric_rows(i, nbr_ptr, nbr_idx, nbr_bond, bw, ccode, ctab, ainv, volume, kv_p, cols, lo,
                              hi, base, vals)
         _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit)
 
@@ -341,15 +344,15 @@ def csr_keep_fill(sptr, sidx, vals, mask, indptr, out_idx, out_vals):
                 o += 1
 
 @numba.njit(parallel=True, **JIT)
-def spring_stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
+def spring_stiffness_pattern(nbr_ptr, nbr_idx, ccode, ctab):
     """Block CSR pattern (ptr (N+1,), cols (nnzb,)): row i holds the sorted particles {i} and
-    its active-bond neighbours (cgeo[k, 3] != 0), the one-hop stencil."""
+    its active-bond neighbours (ctab[ccode[k], 3] != 0), the one-hop stencil."""
     n = nbr_ptr.shape[0] - 1
     cnt = np.zeros(n, dtype=np.int64)
     for i in prange(n):
         c = 1
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            if cgeo[k, 3] != 0.0:
+            if ctab[ccode[k], 3] != 0.0:
                 c += 1
         cnt[i] = c
     ptr = np.zeros(n + 1, dtype=np.int64)
@@ -362,26 +365,27 @@ def spring_stiffness_pattern(nbr_ptr, nbr_idx, cgeo):
         cols[t] = i
         t += 1
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            if cgeo[k, 3] != 0.0:
+            if ctab[ccode[k], 3] != 0.0:
                 cols[t] = nbr_idx[k]
                 t += 1
         cols[lo:ptr[i + 1]] = np.sort(cols[lo:ptr[i + 1]])
     return ptr, cols
 
 @numba.njit(inline="always", **JIT)
-def _bond_spring(k, i, c, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, S):
+def _bond_spring(k, i, c, nbr_bond, bw, ccode, ctab, kn_p, ks_p, shear, kv_p, kv_to_kn, S):
     """The 3x3 spring block S of the CSR entry k (i -> c) of spring_stiffness_values, into S."""
     wb = bw[nbr_bond[k]]
     kn = 0.5 * (kn_p[i] + kn_p[c] + kv_to_kn * (kv_p[i] + kv_p[c])) * wb
     ks = 0.5 * (ks_p[i] + ks_p[c]) * shear * wb
+    g = ccode[k]
     for a in range(3):
         for b in range(3):
-            S[a, b] = (kn - ks) * cgeo[k, a] * cgeo[k, b]
+            S[a, b] = (kn - ks) * ctab[g, a] * ctab[g, b]
         S[a, a] += ks
 
 
 @numba.njit(parallel=True, **JIT)
-def spring_stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p,
+def spring_stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, ccode, ctab, kn_p, ks_p, shear, kv_p,
                             kv_to_kn, ptr, cols, fixed, unit, vals):
     """Values (N/m, scalar CSR layout of stiffness_scalar_pattern over spring_stiffness_pattern)
     of the symmetric two-particle spring matrix: per active bond (i, c), m its unit vector,
@@ -399,10 +403,10 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, sh
         lo, hi, cnt, base, pi = _clear_row(i, ptr, cols, vals)
         S = np.empty((3, 3))
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            if cgeo[k, 3] == 0.0:
+            if ctab[ccode[k], 3] == 0.0:
                 continue
             c = np.int64(nbr_idx[k])
-            _bond_spring(k, i, c, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, S)
+            _bond_spring(k, i, c, nbr_bond, bw, ccode, ctab, kn_p, ks_p, shear, kv_p, kv_to_kn, S)
             pc = _block_pos(cols, lo, hi, c) - lo
             for a in range(3):
                 for b in range(3):
@@ -412,7 +416,7 @@ def spring_stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, sh
 
 
 @numba.njit(parallel=True, **JIT)
-def spring_diagonal(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn,
+def spring_diagonal(nbr_ptr, nbr_idx, nbr_bond, bw, ccode, ctab, kn_p, ks_p, shear, kv_p, kv_to_kn,
                     fixed, unit, out):
     """out (N, 3): the diagonal of the spring matrix of spring_stiffness_values (N/m), fixed
     dofs ``unit`` (the fine level's Jacobi smoother of the multigrid preconditioner)."""
@@ -423,9 +427,9 @@ def spring_diagonal(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_
         d1 = 0.0
         d2 = 0.0
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            if cgeo[k, 3] == 0.0:
+            if ctab[ccode[k], 3] == 0.0:
                 continue
-            _bond_spring(k, i, np.int64(nbr_idx[k]), nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p,
+            _bond_spring(k, i, np.int64(nbr_idx[k]), nbr_bond, bw, ccode, ctab, kn_p, ks_p, shear, kv_p,
                          kv_to_kn, S)
             d0 += S[0, 0]
             d1 += S[1, 1]
@@ -436,7 +440,7 @@ def spring_diagonal(nbr_ptr, nbr_idx, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_
 
 
 @numba.njit(**JIT)
-def _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo):
+def _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, ccode, ctab):
     """Sorted unique coarse nodes coupled to coarse node a through the bonds of its fine
     children (a itself included): the block row a of P^T S P."""
     m = 1
@@ -453,7 +457,7 @@ def _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo):
                 cand[m] = parents[i, q]
                 m += 1
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            if cgeo[k, 3] == 0.0:
+            if ctab[ccode[k], 3] == 0.0:
                 continue
             j = nbr_idx[k]
             for q in range(parents.shape[1]):
@@ -464,20 +468,20 @@ def _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo):
 
 
 @numba.njit(parallel=True, **JIT)
-def coarse_spring_pattern(ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo):
+def coarse_spring_pattern(ch_ptr, ch, parents, nbr_ptr, nbr_idx, ccode, ctab):
     """Block CSR pattern (ptr (Nc+1,), cols) of the Galerkin coarse spring matrix P^T S P over
-    the bonds with cgeo[k, 3] != 0: coarse node a's row holds the coarse parents of its
+    the bonds with ctab[ccode[k], 3] != 0: coarse node a's row holds the coarse parents of its
     children and of their neighbours, a itself always included."""
     nc = ch_ptr.shape[0] - 1
     cnt = np.zeros(nc, dtype=np.int64)
     for a in prange(nc):
-        cnt[a] = _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo).shape[0]
+        cnt[a] = _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, ccode, ctab).shape[0]
     ptr = np.zeros(nc + 1, dtype=np.int64)
     for a in range(nc):
         ptr[a + 1] = ptr[a] + cnt[a]
     cols = np.empty(ptr[nc], dtype=np.int64)
     for a in prange(nc):
-        row = _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo)
+        row = _coarse_row(a, ch_ptr, ch, parents, nbr_ptr, nbr_idx, ccode, ctab)
         for t in range(row.shape[0]):
             cols[ptr[a] + t] = row[t]
     return ptr, cols
@@ -485,7 +489,7 @@ def coarse_spring_pattern(ch_ptr, ch, parents, nbr_ptr, nbr_idx, cgeo):
 
 @numba.njit(parallel=True, **JIT)
 def coarse_spring_values(ch_ptr, ch, chw, parents, weights, live, inv, nbr_ptr, nbr_idx, nbr_bond,
-                         bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, ptr, cols, unit, vals):
+                         bw, ccode, ctab, kn_p, ks_p, shear, kv_p, kv_to_kn, ptr, cols, unit, vals):
     """Values (N/m, the scalar layout of stiffness_scalar_pattern over coarse_spring_pattern)
     of A_c = P^T S P, assembled bond by bond without S: S the spring matrix of
     spring_stiffness_values, P the interpolation: fine particle i's component d is
@@ -507,10 +511,10 @@ def coarse_spring_values(ch_ptr, ch, chw, parents, weights, live, inv, nbr_ptr, 
             if wa[0] == 0.0 and wa[1] == 0.0 and wa[2] == 0.0:
                 continue
             for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-                if cgeo[k, 3] == 0.0:
+                if ctab[ccode[k], 3] == 0.0:
                     continue
                 j = np.int64(nbr_idx[k])
-                _bond_spring(k, i, j, nbr_bond, bw, cgeo, kn_p, ks_p, shear, kv_p, kv_to_kn, S)
+                _bond_spring(k, i, j, nbr_bond, bw, ccode, ctab, kn_p, ks_p, shear, kv_p, kv_to_kn, S)
                 for side in range(2):
                     node = i if side == 0 else j
                     sign = 1.0 if side == 0 else -1.0

@@ -66,24 +66,6 @@ def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, bw, ainv):
         ainv[i, 5] = c02 * inv
 
 @numba.njit(parallel=True, **JIT)
-def csr_geometry(nbr_ptr, nbr_idx, nbr_bond, bgeo, bond_state, cgeo):
-    """cgeo[k] = (s n, s l0) for CSR entry k of particle i (s = +1 where i is the bond's i end,
-    -1 where it is the j end), or zeros for a bond that is not active (unplaced or broken): the
-    gathers then stream through cgeo in CSR order instead of reading bond rows at random, and
-    skip dead bonds without reading their state. d_ij = x0_j - x0_i = |s l0| (s n)."""
-    n = nbr_ptr.shape[0] - 1
-    for i in prange(n):
-        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            b = nbr_bond[k]
-            if bond_state[b] != BOND_ACTIVE:
-                for c in range(4):
-                    cgeo[k, c] = 0.0
-                continue
-            sg = 1.0 if nbr_idx[k] > i else -1.0
-            for c in range(4):
-                cgeo[k, c] = sg * bgeo[b, c]
-
-@numba.njit(parallel=True, **JIT)
 def placed_cube_shares(bond_i, bond_j, l0, h, pcell, cells, frac, placed, bw, cubes):
     """A node lattice under staged construction: bw[b] = the sum of the fractions of the placed
     cubes holding bond b over the cubes holding it inside the solid (4 for an axial bond, 2 for
@@ -143,7 +125,7 @@ def geometry_table(bgeo_bits, max_rows, btab_bits, bcode):
 @numba.njit(parallel=True, **JIT)
 def csr_codes(nbr_ptr, nbr_idx, nbr_bond, bcode, n_rows, ccode):
     """ccode[k] = bcode[b] for CSR entry k of particle i at the bond's i end, bcode[b] + n_rows
-    at its j end: rows of the signed table (btab; -btab), i.e. cgeo's (s n, s l0)."""
+    at its j end: rows of the signed table (btab; -btab), the entry's (s n, s l0), s = +1 at the i end."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
@@ -519,19 +501,21 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
 # surface particles: the share of Eq. 24 of the bonds they lack
 # --------------------------------------------------------------------------------------------
 @numba.njit(parallel=True, **JIT)
-def stencil_masks(nbr_ptr, cgeo, h, mask):
+def stencil_masks(nbr_ptr, ccode, ctab, h, mask):
     """mask[i]: the bits ((o_x+1) 9 + (o_y+1) 3 + (o_z+1)) of the integer offsets o (in units of
-    the spacing h) of particle i's active bonds (dlsm.surface)."""
+    the spacing h) of particle i's active bonds (dlsm.surface; entry geometry ctab[ccode[k]] as
+    local_strain's)."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
         m = 0
         for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
-            L = abs(cgeo[k, 3])
+            g = ccode[k]
+            L = abs(ctab[g, 3])
             if L == 0.0:
                 continue
-            ox = int(np.rint(L * cgeo[k, 0] / h))
-            oy = int(np.rint(L * cgeo[k, 1] / h))
-            oz = int(np.rint(L * cgeo[k, 2] / h))
+            ox = int(np.rint(L * ctab[g, 0] / h))
+            oy = int(np.rint(L * ctab[g, 1] / h))
+            oz = int(np.rint(L * ctab[g, 2] / h))
             m |= np.int64(1) << np.int64((ox + 1) * 9 + (oy + 1) * 3 + (oz + 1))
         mask[i] = m
 

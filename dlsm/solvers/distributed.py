@@ -438,7 +438,7 @@ def write_pvtu(run: LocalRun, path) -> str:
 
 # State arrays that are the lattice's topology or its cubes', not per particle or bond: a local
 # state builds its own from its local lattice
-_TOPOLOGY = frozenset({"nbr_ptr", "nbr_idx", "nbr_bond", "bond_i", "bond_j", "cgeo", "packed",
+_TOPOLOGY = frozenset({"nbr_ptr", "nbr_idx", "nbr_bond", "bond_i", "bond_j", "packed",
                        "cell_p", "vscale"})
 
 

@@ -4,8 +4,9 @@
 
 Builds the notch plate's node lattice at particle size H_MM (default 1 mm), its state, and
 solves it once by the implicit solver (matrix-free above the size limit), printing the RSS and
-its peak after each stage, the state's and the lattice's arrays per particle (largest first)
-and the solve's peak over the state.
+its peak after each stage, the state's and the lattice's arrays per particle (largest first),
+the numpy memory the solve holds when its first Krylov solve starts (by the line that
+allocated it, tracemalloc) and the solve's peak over the state.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import resource
 import sys
 import time
+import tracemalloc
 
 import numpy as np
 
@@ -48,8 +50,27 @@ def main() -> None:
     for name, obj in (("state", st), ("lattice", st.lattice)):
         total, top = arrays(obj, n)
         print(f"  {name} arrays {total:.0f} B/particle: {top}")
+    from dlsm.solvers.implicit.linear_system import LinearSystem
+
+    krylov = LinearSystem._krylov
+
+    def itemized(self, ksp, rhs, x, guess, m, fresh):
+        if tracemalloc.is_tracing():
+            snap = tracemalloc.take_snapshot()
+            tracemalloc.stop()
+            stats = snap.statistics("lineno")
+            held = sum(s.size for s in stats)
+            print(f"  at the first Krylov solve: rss {rss() / 1e9:.2f} GB; numpy held by the solve "
+                  f"{held / n:.0f} B/particle, largest:")
+            for s in stats[:12]:
+                fr = s.traceback[0]
+                print(f"    {s.size / n:6.0f} B/particle  {fr.filename.split('dlsm/')[-1]}:{fr.lineno}")
+        return krylov(self, ksp, rhs, x, guess, m, fresh)
+
+    LinearSystem._krylov = itemized
     r0 = rss()
     t = time.perf_counter()
+    tracemalloc.start()
     solve_linear(st, cond, "implicit")
     print(f"solved: peak {peak() / 1e9:.2f} GB = {peak() / n:.0f} B/particle, "
           f"{(peak() - r0) / n:.0f} B/particle over the state ({time.perf_counter() - t:.0f} s)")

@@ -12,8 +12,8 @@ per bond (i, c) seen from i (m its unit vector from i to c), eps_p the particle'
 least-squares strain over its active bonds (Eq. 19). The shear term couples a bond to the
 neighbours of both its particles: K's pattern is particle to particle within two bond hops.
 :func:`dlsm.kernels.assembly.stiffness_values` assembles it directly in CSR (3x3 blocks, rows in
-particle order) from the state's own geometry arrays (cgeo, ainv), so K is the Jacobian of the
-explicit force function to round-off. K is not symmetric (the shear term): the Krylov method is
+particle order) from the state's own geometry arrays (State.entry_geometry, ainv), so K is
+the Jacobian of the explicit force function to round-off. K is not symmetric (the shear term): the Krylov method is
 GMRES. :class:`KOperator` applies K through the engine's own force
 (:func:`dlsm.operations.internal_force`). Sign convention: tension positive; ``f_int`` is the
 force the bonds exert on the particles.
@@ -77,25 +77,26 @@ class Pattern:
         return int(self.sptr.size - 1)
 
 
-def placed_cgeo(st) -> np.ndarray:
-    """The per-CSR-entry geometry (kernels.step.csr_geometry) with broken bonds counted as
+def placed_codes(st) -> tuple[np.ndarray, np.ndarray]:
+    """The entry geometry (ccode, ctab) of State.entry_geometry with broken bonds counted as
     active: the pattern over placed bonds, which breakage does not change."""
     broken = st.bond_state == BOND_BROKEN
     if not np.any(broken):
-        return st.cgeo
+        return st.entry_geometry()
     bs = st.bond_state.copy()
     bs[broken] = BOND_ACTIVE
-    cg = np.empty_like(st.cgeo)
-    step.csr_geometry(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bgeo, bs, cg)
-    return cg
+    _, _, ctab, ccode = st.geometry_codes()
+    live = np.empty_like(ccode)
+    step.csr_live_codes(st.nbr_bond, bs, ccode, ctab.shape[0] - 1, live)
+    return live, ctab
 
 
 def stiffness_pattern(st, index_dtype=np.int64, placed: bool = False) -> Pattern:
     """The pattern of K for the state's active bonds (:func:`dlsm.kernels.assembly.stiffness_pattern`);
     ``placed``: over the placed bonds, broken ones included (they get zero values), so that
     breakage keeps the pattern; its key is then the mask of bonds not broken-or-active."""
-    cgeo = placed_cgeo(st) if placed else st.cgeo
-    ptr, cols = assembly.stiffness_pattern(st.nbr_ptr, st.nbr_idx, cgeo)
+    codes = placed_codes(st) if placed else st.entry_geometry()
+    ptr, cols = assembly.stiffness_pattern(st.nbr_ptr, st.nbr_idx, *codes)
     nnz = 9 * int(ptr[-1])
     if nnz >= np.iinfo(index_dtype).max:
         raise OverflowError(f"stiffness pattern: {nnz} entries exceed the index type {index_dtype}")
@@ -120,11 +121,11 @@ def stiffness_values(st, pat: Pattern, fixed: np.ndarray | None = None, unit: fl
     vals = np.empty(pat.sidx.size) if out is None else out
     fx = _no_fixed(st) if fixed is None else np.ascontiguousarray(fixed, dtype=np.bool_)
     lat = st.lattice
-    assembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, st.cgeo, st.ainv,
-                              st.kn_p, st.ks_p, st.volume, st.kv_p, st.volumetric, lat.pcell,
-                              st.cell_alive, lat.cell_fraction, lat.cells, float(lat.spacing),
-                              pat.ptr, pat.cols, fx,
-                              float(unit), vals)
+    assembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
+                              *st.entry_geometry(), st.ainv, st.kn_p, st.ks_p, st.volume,
+                              st.kv_p, st.volumetric, lat.pcell, st.cell_alive,
+                              lat.cell_fraction, lat.cells, float(lat.spacing), pat.ptr,
+                              pat.cols, fx, float(unit), vals)
     return vals
 
 
@@ -141,8 +142,8 @@ def stiffness_matrix(st, fixed: np.ndarray | None = None) -> sp.csr_matrix:
 def spring_pattern(st, placed: bool = False) -> Pattern:
     """The one-hop pattern of the spring matrix over the state's active bonds (``placed``: the
     placed bonds, broken ones included with zero values, as :func:`stiffness_pattern`)."""
-    cgeo = placed_cgeo(st) if placed else st.cgeo
-    ptr, cols = assembly.spring_stiffness_pattern(st.nbr_ptr, st.nbr_idx, cgeo)
+    codes = placed_codes(st) if placed else st.entry_geometry()
+    ptr, cols = assembly.spring_stiffness_pattern(st.nbr_ptr, st.nbr_idx, *codes)
     idt = index_dtype()
     sptr = np.empty(3 * st.n_particles + 1, dtype=idt)
     sidx = np.empty(9 * int(ptr[-1]), dtype=idt)
@@ -193,8 +194,9 @@ def assembled_bytes(st, samples: int = 512) -> float:
     if N == 0:
         return 0.0
     idx = np.unique(np.linspace(0, N - 1, min(samples, N)).astype(np.int64))
-    every = np.broadcast_to(np.ones(4), (st.nbr_idx.shape[0], 4))  # every bond counts
-    mean = np.mean([assembly.two_hop(int(i), st.nbr_ptr, st.nbr_idx, every).shape[0] for i in idx])
+    every = np.zeros(st.nbr_idx.shape[0], dtype=np.uint8), np.ones((1, 4))  # every bond counts
+    mean = np.mean([assembly.two_hop(int(i), st.nbr_ptr, st.nbr_idx, *every).shape[0]
+                    for i in idx])
     isz = np.dtype(index_dtype()).itemsize
     return float(mean * N * 9 * (8 + isz) * (1.0 + 2 * 0.55))
 
@@ -203,8 +205,8 @@ class KOperator:
     """The eliminated K (the assembled path's matrix, see :func:`stiffness_values`) applied to
     a vector without assembling it: free rows (K P v), P zeroing the ``fixed`` dofs; fixed rows
     ``unit`` v. K w = -f_int(w), the total-form force (:func:`dlsm.operations.internal_force`)
-    of displacements w (m -> N) with the state's current stiffnesses, cgeo and ainv (Eqs. 11,
-    17-20), into buffers kept between calls. Holds a reference to ``st``: the values are those
+    of displacements w (m -> N) with the state's current stiffnesses, entry geometry and ainv
+    (Eqs. 11, 17-20), into buffers kept between calls. Holds a reference to ``st``: the values are those
     at the time of each call. ``partition``: the MPI rows of this rank (set by the linear
     system before each solve; None serially)."""
 

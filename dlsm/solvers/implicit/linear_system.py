@@ -273,8 +273,8 @@ class LinearSystem:
 
         def values(kn, ks, kv, out):
             lat = st.lattice
-            kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, st.cgeo,
-                                       st.ainv, kn, ks, st.volume, kv, st.volumetric, lat.pcell,
+            kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
+                                       *st.entry_geometry(), st.ainv, kn, ks, st.volume, kv, st.volumetric, lat.pcell,
                                        st.cell_alive, lat.cell_fraction, lat.cells,
                                        float(lat.spacing), pat.ptr,
                                        pat.cols, fx, unit, out)
@@ -334,7 +334,7 @@ class LinearSystem:
 
         def values(kn, ks, kv, out):
             kassembly.spring_stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
-                                              st.cgeo, kn, ks, shear,
+                                              *st.entry_geometry(), kn, ks, shear,
                                               kv, kv_to_kn, pat.ptr, pat.cols, fx, unit, out)
 
         self._compact(st, pat, values, spring_ks(st, shear))

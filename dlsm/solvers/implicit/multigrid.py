@@ -32,7 +32,7 @@ from dlsm.solvers.implicit.assembly import (
     Pattern,
     index_dtype,
     pattern_key,
-    placed_cgeo,
+    placed_codes,
     spring_ks,
     spring_kv_to_kn,
 )
@@ -169,9 +169,9 @@ def lattice_coarsening(lat) -> Coarsening | None:
 def coarse_pattern(st, co: Coarsening, placed: bool = False) -> Pattern:
     """The block pattern of A_c over the state's active bonds (``placed``: every placed bond,
     broken ones with zero values, so that breakage keeps it), with PETSc's integer type."""
-    cgeo = placed_cgeo(st) if placed else st.cgeo
+    codes = placed_codes(st) if placed else st.entry_geometry()
     ptr, cols = kassembly.coarse_spring_pattern(co.ch_ptr, co.ch, co.parents, st.nbr_ptr,
-                                                st.nbr_idx, cgeo)
+                                                st.nbr_idx, *codes)
     idt = index_dtype()
     sptr = np.empty(3 * co.n_coarse + 1, dtype=idt)
     sidx = np.empty(9 * int(ptr[-1]), dtype=idt)
@@ -189,7 +189,7 @@ def coarse_values_function(st, co: Coarsening, pat: Pattern, fixed: np.ndarray, 
     def values(kn, ks, kv, out):
         kassembly.coarse_spring_values(co.ch_ptr, co.ch, co.chw, co.parents, co.weights, live,
                                        inv, st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
-                                       st.cgeo, kn, ks, shear, kv, kv_to_kn, pat.ptr, pat.cols,
+                                       *st.entry_geometry(), kn, ks, shear, kv, kv_to_kn, pat.ptr, pat.cols,
                                        float(unit), out)
 
     return values
@@ -198,7 +198,7 @@ def coarse_values_function(st, co: Coarsening, pat: Pattern, fixed: np.ndarray, 
 def spring_diagonal(st, fixed: np.ndarray, unit: float, shear: float) -> np.ndarray:
     """(3N,) the spring matrix's diagonal (N/m; fixed dofs ``unit``): the fine level's Jacobi."""
     out = np.empty((st.n_particles, 3))
-    kassembly.spring_diagonal(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, st.cgeo, st.kn_p,
+    kassembly.spring_diagonal(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w, *st.entry_geometry(), st.kn_p,
                               spring_ks(st, shear), float(shear), st.kv_p, spring_kv_to_kn(st),
                               fixed, float(unit), out)
     return out.reshape(-1)
