@@ -56,14 +56,7 @@ def particle_pass(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.nda
     k_s, K_v, with do_integrate Eqs. 21-23 on st.v and st.u. A node lattice's volumetric force
     comes from its cubes' ``cell_p`` (default st.cell_p), and pvol is their mean per particle."""
     ccode, ctab = st.entry_geometry()
-    tens, vforce = st.volumetric_work()
-    if st.volumetric and st.cubes:
-        step.cube_force(st.lattice.pcell, st.cell_alive, st.lattice.cell_fraction,
-                        st.cell_p if cell_p is None else cell_p, float(st.lattice.spacing), vforce,
-                        vscale, pvol)
-    elif st.volumetric:
-        step.volumetric_force(st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, st.bond_w, st.ainv,
-                              st.volume, pvol, tens, vforce, vscale)
+    vforce = volumetric_force_pass(st, pvol, vscale, cell_p)
     step.particle_update(
         st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, bforce, fext, st.volume, st.active,
         st.dof_fixed, st.v_presc, st.m_inert, chi, dt, st.v, st.u, force, stress, surface,
@@ -73,6 +66,24 @@ def particle_pass(st: State, bforce: np.ndarray, fext: np.ndarray, force: np.nda
         surface_tangent(st)  # a surface particle's tangent from its interior neighbours
         if st.volumetric:
             st.kv_p[st.cracked] = 0.0  # a cracked particle's volumetric energy stays released
+
+
+def volumetric_force_pass(st: State, pvol: np.ndarray, vscale: np.ndarray,
+                          cell_p: np.ndarray | None = None) -> np.ndarray:
+    """The volumetric energy's force on each particle (N, into the state's scratch, returned):
+    from the cubes' ``cell_p`` (default st.cell_p) on a node lattice, pvol then their mean per
+    particle, or from each particle's ``pvol``; vscale its terms' 1-norm sum. Nothing where
+    the state is not volumetric (the scratch is then (0, 3))."""
+    tens, vforce = st.volumetric_work()
+    if st.volumetric and st.cubes:
+        step.cube_force(st.lattice.pcell, st.cell_alive, st.lattice.cell_fraction,
+                        st.cell_p if cell_p is None else cell_p, float(st.lattice.spacing), vforce,
+                        vscale, pvol)
+    elif st.volumetric:
+        ccode, ctab = st.entry_geometry()
+        step.volumetric_force(st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, st.bond_w, st.ainv,
+                              st.volume, pvol, tens, vforce, vscale)
+    return vforce
 
 
 def bond_pass(st: State, field: np.ndarray, strain: np.ndarray, bforce: np.ndarray,
@@ -179,38 +190,34 @@ class ForceWork:
     """Scratch arrays of :func:`internal_force` (reused between calls of one lattice)."""
 
     strain: np.ndarray
-    bforce: np.ndarray
     force: np.ndarray
-    fext: np.ndarray
-    stress: np.ndarray
-    surface: np.ndarray
     pvol: np.ndarray
     cell_p: np.ndarray
     vscale: np.ndarray
-    just_broken: np.ndarray
 
     @classmethod
     def for_state(cls, st: State) -> "ForceWork":
         N = st.n_particles
-        return cls(strain=np.zeros_like(st.strain), bforce=np.zeros_like(st.bforce),
-                   force=np.zeros((N, 3)), fext=np.zeros((N, 3)), stress=np.zeros_like(st.stress),
-                   surface=np.zeros_like(st.stress), pvol=np.zeros(N),
-                   cell_p=np.zeros_like(st.cell_p), vscale=np.zeros(N),
-                   just_broken=np.zeros_like(st.just_broken))
+        return cls(strain=np.zeros_like(st.strain), force=np.zeros((N, 3)), pvol=np.zeros(N),
+                   cell_p=np.zeros_like(st.cell_p), vscale=np.zeros(N))
 
 
 def internal_force(st: State, u: np.ndarray, work: ForceWork | None = None) -> np.ndarray:
     """(N, 3) bond force sum (N) of a displacement field u (m) in the total form with the
-    state's current stiffnesses: F_int(u) = -K u, linear in u (Eqs. 11, 17-20). The state is
-    untouched; the result lives in ``work.force`` (a new ForceWork if None)."""
+    state's current stiffnesses: F_int(u) = -K u, linear in u (Eqs. 11, 17-20), each bond's
+    force computed where it is gathered (kernels.step.gathered_force: the explicit step's bond
+    force, without a (B, 4) copy). The state is untouched; the result lives in ``work.force``
+    (a new ForceWork if None)."""
     w = ForceWork.for_state(st) if work is None else work
     u = np.ascontiguousarray(u, dtype=float)
     local_strain(st, u, w.strain)
-    w.bforce[:] = 0.0  # bonds that are not active keep zero force
-    bond_pass(st, u, w.strain, w.bforce, 1.0, False, False, w.just_broken)
     volumetric_pass(st, u, w.strain, 1.0, False, w.pvol, w.cell_p)
-    particle_pass(st, w.bforce, w.fext, w.force, w.stress, w.surface, w.pvol, w.vscale,
-                  do_stress=False, do_dc=False, do_integrate=False, cell_p=w.cell_p)
+    vforce = volumetric_force_pass(st, w.pvol, w.vscale, w.cell_p)
+    ccode, ctab = st.entry_geometry()
+    bcode, btab = st.bond_geometry()
+    step.gathered_force(st.nbr_ptr, st.nbr_idx, st.nbr_bond, ccode, ctab, st.bond_i, st.bond_j,
+                        bcode, btab, u, w.strain, st.kn_p, st.ks_p, st.bond_w, st.volumetric,
+                        vforce, w.force)
     return w.force
 
 
@@ -268,14 +275,21 @@ def min_mass_stiffness_ratio(st: State, moving_only: bool) -> float:
         moving_only))
 
 
-def unbalanced_ratio(st: State) -> float:
-    """sum over free DOFs of |net force| / sum over placed particles of (|f_b|_1 of their bonds
-    + |f_ext|_1): 0 at static equilibrium, O(1) far from it (kernels.diagnostics)."""
-    own = st.layout.owned  # a distributed state: its owned particles only, summed over ranks
+def unbalanced_sums(st: State) -> tuple[float, float]:
+    """(sum over free DOFs of |net force|, sum over placed particles of (|f_b|_1 of their bonds
+    + |f_ext|_1)), N (kernels.diagnostics.unbalanced_sums; a distributed state: over its owned
+    particles, summed over the ranks)."""
+    own = st.layout.owned
     active = st.active if own is None else st.active & own
     num, den = diagnostics.unbalanced_sums(st.nbr_ptr, st.nbr_bond, st.bforce, st.fext, st.force,
                                            st.dof_fixed, active, st.vscale, st.volumetric)
-    return ratio_of(st.layout.sum(num), st.layout.sum(den))
+    return st.layout.sum(num), st.layout.sum(den)
+
+
+def unbalanced_ratio(st: State) -> float:
+    """The unbalanced-force ratio of :func:`unbalanced_sums`: 0 at static equilibrium, O(1)
+    far from it."""
+    return ratio_of(*unbalanced_sums(st))
 
 
 def ratio_of(num: float, den: float) -> float:

@@ -312,11 +312,13 @@ class State:
 
     def volumetric_work(self) -> tuple[np.ndarray, np.ndarray]:
         """Scratch of the volumetric force pass (kernels.step.volumetric_force): T_p = V_p P_p
-        A_p^-1 (N,6) and the force (N,3); (0,6) and (0,3) where the state is not volumetric."""
+        A_p^-1 (N,6) and the force (N,3); (0,6) and (0,3) where the state is not volumetric,
+        T (0,6) on a node lattice (kernels.step.cube_force needs none)."""
         w = self.__dict__.get("_volumetric_work")
         if w is None:
             n = self.n_particles if self.volumetric else 0
-            w = self.__dict__["_volumetric_work"] = (np.zeros((n, 6)), np.zeros((n, 3)))
+            nt = 0 if self.cubes else n  # a node lattice's force comes from its cubes
+            w = self.__dict__["_volumetric_work"] = (np.zeros((nt, 6)), np.zeros((n, 3)))
         return w
 
     def _follow_placed_cubes(self) -> None:

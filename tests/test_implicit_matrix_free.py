@@ -59,7 +59,7 @@ def test_operator_is_the_assembled_matrix():
         A = im.stiffness_values(st, pat, fixed, unit)
         import scipy.sparse as sp
 
-        A = sp.csr_matrix((A, pat.sidx, pat.sptr), shape=(pat.n_dofs, pat.n_dofs))
+        A = sp.csr_matrix((A, pat.scalar_columns(), pat.sptr), shape=(pat.n_dofs, pat.n_dofs))
         op = im.KOperator(st, fixed, unit)
         for _ in range(3):
             v = rng.normal(size=pat.n_dofs)

@@ -77,21 +77,29 @@ def stiffness_pattern(nbr_ptr, nbr_idx, ccode, ctab):
     return ptr, cols
 
 @numba.njit(parallel=True, **JIT)
-def stiffness_scalar_pattern(ptr, cols, sptr, sidx):
-    """Scalar CSR pattern (3N x 3N) of a block pattern: row 3i+a holds, for each block column
-    r of row i in order, the columns 3r, 3r+1, 3r+2. sptr (3N+1,), sidx (9 nnzb,) are filled
-    (any integer dtype, e.g. PETSc's)."""
+def scalar_row_starts(ptr, sptr):
+    """The scalar CSR row starts (3N x 3N) of a block pattern: row 3i+a holds, for each block
+    column r of row i in order, the columns 3r, 3r+1, 3r+2; sptr (3N+1,) is filled (any
+    integer dtype, e.g. PETSc's)."""
+    n = ptr.shape[0] - 1
+    for i in prange(n):
+        cnt = ptr[i + 1] - ptr[i]
+        for a in range(3):
+            sptr[3 * i + a] = 9 * ptr[i] + 3 * a * cnt
+    sptr[3 * n] = 9 * ptr[n]
+
+@numba.njit(parallel=True, **JIT)
+def scalar_columns(ptr, cols, sidx):
+    """The scalar CSR columns of a block pattern (laid out as scalar_row_starts): sidx (9 nnzb,)."""
     n = ptr.shape[0] - 1
     for i in prange(n):
         cnt = ptr[i + 1] - ptr[i]
         for a in range(3):
             s = 9 * ptr[i] + 3 * a * cnt
-            sptr[3 * i + a] = s
             for t in range(cnt):
                 r = cols[ptr[i] + t]
                 for c in range(3):
                     sidx[s + 3 * t + c] = 3 * r + c
-    sptr[3 * n] = 9 * ptr[n]
 
 @numba.njit(inline="always", **JIT)
 def _block_pos(cols, lo, hi, r):
@@ -237,7 +245,7 @@ def _eliminate_fixed(i, vals, base, cnt, lo, pi, cols, fixed, unit):
 @numba.njit(parallel=True, **JIT)
 def stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, ccode, ctab, ainv, kn_p, ks_p, volume, kv_p,
                      volumetric, pcell, alive, frac, cells, spacing, ptr, cols, fixed, unit, vals):
-    """Values of K (N/m) in the scalar CSR layout of stiffness_scalar_pattern: f_int = -K u is
+    """Values of K (N/m) in the scalar CSR layout of scalar_row_starts: f_int = -K u is
     the total-form force of bond_forces + particle_update (Eqs. 11-20) for displacements u.
 
     Per bond of particle i (other end c, m = s n its unit vector seen from i, l0, k_n, k_s the
@@ -332,16 +340,23 @@ def csr_keep_mask(sptr, vals, drop, mask, counts):
     return added
 
 @numba.njit(parallel=True, **JIT)
-def csr_keep_fill(sptr, sidx, vals, mask, indptr, out_idx, out_vals):
-    """The kept entries (csr_keep_mask) of each row, in order, at indptr[r]."""
-    n = sptr.shape[0] - 1
-    for r in prange(n):
-        o = indptr[r]
-        for t in range(sptr[r], sptr[r + 1]):
-            if mask[t]:
-                out_idx[o] = sidx[t]
-                out_vals[o] = vals[t]
-                o += 1
+def csr_keep_fill(ptr, cols, sptr, vals, mask, indptr, out_idx, out_vals):
+    """The kept entries (csr_keep_mask) of each scalar row of the block pattern (ptr, cols)
+    (laid out as scalar_row_starts), in order, at indptr[r], with their scalar columns."""
+    n = ptr.shape[0] - 1
+    for i in prange(n):
+        cnt = ptr[i + 1] - ptr[i]
+        for a in range(3):
+            r = 3 * i + a
+            o = indptr[r]
+            for t in range(cnt):
+                col = 3 * cols[ptr[i] + t]
+                for c in range(3):
+                    e = sptr[r] + 3 * t + c
+                    if mask[e]:
+                        out_idx[o] = col + c
+                        out_vals[o] = vals[e]
+                        o += 1
 
 @numba.njit(parallel=True, **JIT)
 def spring_stiffness_pattern(nbr_ptr, nbr_idx, ccode, ctab):
@@ -387,7 +402,7 @@ def _bond_spring(k, i, c, nbr_bond, bw, ccode, ctab, kn_p, ks_p, shear, kv_p, kv
 @numba.njit(parallel=True, **JIT)
 def spring_stiffness_values(nbr_ptr, nbr_idx, nbr_bond, bw, ccode, ctab, kn_p, ks_p, shear, kv_p,
                             kv_to_kn, ptr, cols, fixed, unit, vals):
-    """Values (N/m, scalar CSR layout of stiffness_scalar_pattern over spring_stiffness_pattern)
+    """Values (N/m, scalar CSR layout of scalar_row_starts over spring_stiffness_pattern)
     of the symmetric two-particle spring matrix: per active bond (i, c), m its unit vector,
     k_n, k_s the means of the two particles' constants (Eqs. 12, 20) times the bond's weight bw,
         S = k_n m m^T + shear k_s (I - m m^T),   S_ii += S,  S_ic -= S
@@ -490,7 +505,7 @@ def coarse_spring_pattern(ch_ptr, ch, parents, nbr_ptr, nbr_idx, ccode, ctab):
 @numba.njit(parallel=True, **JIT)
 def coarse_spring_values(ch_ptr, ch, chw, parents, weights, live, inv, nbr_ptr, nbr_idx, nbr_bond,
                          bw, ccode, ctab, kn_p, ks_p, shear, kv_p, kv_to_kn, ptr, cols, unit, vals):
-    """Values (N/m, the scalar layout of stiffness_scalar_pattern over coarse_spring_pattern)
+    """Values (N/m, the scalar layout of scalar_row_starts over coarse_spring_pattern)
     of A_c = P^T S P, assembled bond by bond without S: S the spring matrix of
     spring_stiffness_values, P the interpolation: fine particle i's component d is
     sum over its coarse parents p of weights[i, q] live[p, d] inv[i, d] U_p,d (live: the coarse

@@ -221,8 +221,9 @@ def local_strain(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bw, field, ainv, out):
 # bond forces (Eqs. 11, 14-20) and breakage
 # --------------------------------------------------------------------------------------------
 @numba.njit(inline="always", **JIT)
-def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bw, bforce, scale, incremental):
-    """Bond b = (i, j) with geometry row geo[g] = (n, l0) (bgeo with g = b, or a geometry
+def _bond_force(b, g, i, j, geo, field, strain, kn_p, ks_p, bw, scale):
+    """(F_n, F_s) of bond b = (i, j) for ``field`` and ``strain`` (the increment, or the total
+    force; see bond_forces), with geometry row geo[g] = (n, l0) (bgeo with g = b, or a geometry
     table with g = the bond's code) and weight bw[b] (Lattice.bond_weight)."""
     nx = geo[g, 0]
     ny = geo[g, 1]
@@ -246,16 +247,23 @@ def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bw, bforce, scale, 
     # Eqs. 12, 20: bond stiffness = mean of the two particles' values, times its cell share
     kn = 0.5 * (kn_p[i] + kn_p[j]) * bw[b] * scale
     ks = 0.5 * (ks_p[i] + ks_p[j]) * bw[b] * scale
-    if incremental:  # Eqs. 11, 17
-        bforce[b, 0] += kn * dn
-        bforce[b, 1] += ks * (w0 - wn * nx)
-        bforce[b, 2] += ks * (w1 - wn * ny)
-        bforce[b, 3] += ks * (w2 - wn * nz)
+    # Eqs. 11, 17
+    return kn * dn, ks * (w0 - wn * nx), ks * (w1 - wn * ny), ks * (w2 - wn * nz)
+
+@numba.njit(inline="always", **JIT)
+def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bw, bforce, scale, incremental):
+    """bforce[b] += (incremental) or = (total) :func:`_bond_force`."""
+    fn, s0, s1, s2 = _bond_force(b, g, i, j, geo, field, strain, kn_p, ks_p, bw, scale)
+    if incremental:
+        bforce[b, 0] += fn
+        bforce[b, 1] += s0
+        bforce[b, 2] += s1
+        bforce[b, 3] += s2
     else:
-        bforce[b, 0] = kn * dn
-        bforce[b, 1] = ks * (w0 - wn * nx)
-        bforce[b, 2] = ks * (w1 - wn * ny)
-        bforce[b, 3] = ks * (w2 - wn * nz)
+        bforce[b, 0] = fn
+        bforce[b, 1] = s0
+        bforce[b, 2] = s1
+        bforce[b, 3] = s2
 
 @numba.njit(inline="always", **JIT)
 def _coded_bond(b, i, j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bw, bforce, scale,
@@ -495,6 +503,43 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
             force[i, 2] = f2
         if do_integrate and active[i]:
             _integrate(i, f0, f1, f2, dof_fixed, v_presc, m_inert, chi, dt, v, u)
+
+
+@numba.njit(parallel=True, **JIT)
+def gathered_force(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bond_i, bond_j, bcode, btab, field,
+                   strain, kn_p, ks_p, bw, volumetric, vforce, force):
+    """force[i] = sum over particle i's active bonds of (+-)(F_n n + F_s), each bond's total
+    force (:func:`_bond_force`, scale 1) computed where it is gathered, at both its ends
+    [+ vforce[i] where volumetric]: bond_forces then particle_update's force sum without the
+    (B, 4) bond forces in memory (the matrix-free product, dlsm.operations.internal_force).
+    The bond is evaluated as bond_forces does, from its own (i, j) and btab[bcode[b]]."""
+    dead = ctab.shape[0] - 1
+    for i in prange(nbr_ptr.shape[0] - 1):
+        f0 = 0.0
+        f1 = 0.0
+        f2 = 0.0
+        for k in range(nbr_ptr[i], nbr_ptr[i + 1]):
+            g = ccode[k]
+            if g == dead:
+                continue
+            b = nbr_bond[k]
+            F, s0, s1, s2 = _bond_force(b, bcode[b], bond_i[b], bond_j[b], btab, field, strain,
+                                        kn_p, ks_p, bw, 1.0)
+            if ctab[g, 3] >= 0.0:
+                f0 += F * ctab[g, 0] + s0
+                f1 += F * ctab[g, 1] + s1
+                f2 += F * ctab[g, 2] + s2
+            else:
+                f0 += F * ctab[g, 0] - s0
+                f1 += F * ctab[g, 1] - s1
+                f2 += F * ctab[g, 2] - s2
+        if volumetric:
+            f0 += vforce[i, 0]
+            f1 += vforce[i, 1]
+            f2 += vforce[i, 2]
+        force[i, 0] = f0
+        force[i, 1] = f1
+        force[i, 2] = f2
 
 
 # --------------------------------------------------------------------------------------------

@@ -58,19 +58,23 @@ def main() -> None:
         if tracemalloc.is_tracing():
             snap = tracemalloc.take_snapshot()
             tracemalloc.stop()
-            stats = snap.statistics("lineno")
-            held = sum(s.size for s in stats)
+            sites: dict[str, int] = {}
+            for s in snap.statistics("traceback"):  # by the innermost line of this project
+                fr = next((f for f in reversed(s.traceback) if "dlsm/" in f.filename), s.traceback[-1])
+                key = f"{fr.filename.split('dlsm/')[-1]}:{fr.lineno}"
+                sites[key] = sites.get(key, 0) + s.size
+            stats = sorted(sites.items(), key=lambda kv: -kv[1])
+            held = sum(sites.values())
             print(f"  at the first Krylov solve: rss {rss() / 1e9:.2f} GB; numpy held by the solve "
                   f"{held / n:.0f} B/particle, largest:")
-            for s in stats[:12]:
-                fr = s.traceback[0]
-                print(f"    {s.size / n:6.0f} B/particle  {fr.filename.split('dlsm/')[-1]}:{fr.lineno}")
+            for key, size in stats[:12]:
+                print(f"    {size / n:6.0f} B/particle  {key}")
         return krylov(self, ksp, rhs, x, guess, m, fresh)
 
     LinearSystem._krylov = itemized
     r0 = rss()
     t = time.perf_counter()
-    tracemalloc.start()
+    tracemalloc.start(12)
     solve_linear(st, cond, "implicit")
     print(f"solved: peak {peak() / 1e9:.2f} GB = {peak() / n:.0f} B/particle, "
           f"{(peak() - r0) / n:.0f} B/particle over the state ({time.perf_counter() - t:.0f} s)")

@@ -62,19 +62,43 @@ def solver_fixed(st) -> np.ndarray:
 @dataclass
 class Pattern:
     """K's sparsity over the state's active bonds: block CSR (ptr (N+1,), cols (nnzb,)) and
-    its scalar CSR (sptr (3N+1,), sidx (9 nnzb,)) with PETSc's integer type; ``key`` the
+    its scalar CSR's row starts (sptr (3N+1,), PETSc's integer type; the columns are made on
+    demand, :meth:`scalar_columns`: the kernels read the block pattern); ``key`` the
     active-bond mask it was built for (a new pattern is needed when bonds are placed or
     break)."""
 
     ptr: np.ndarray
     cols: np.ndarray
     sptr: np.ndarray
-    sidx: np.ndarray
     key: np.ndarray
+
+    @classmethod
+    def of_blocks(cls, ptr: np.ndarray, cols: np.ndarray, key: np.ndarray,
+                  idt=None) -> Pattern:
+        """The pattern of the block CSR (ptr, cols), scalar rows in the integer type ``idt``
+        (default PETSc's)."""
+        idt = index_dtype() if idt is None else idt
+        nnz = 9 * int(ptr[-1])
+        if nnz >= np.iinfo(idt).max:
+            raise OverflowError(f"stiffness pattern: {nnz} entries exceed the index type {idt}")
+        sptr = np.empty(3 * (ptr.size - 1) + 1, dtype=idt)
+        assembly.scalar_row_starts(ptr, sptr)
+        return cls(ptr, cols, sptr, key)
 
     @property
     def n_dofs(self) -> int:
         return int(self.sptr.size - 1)
+
+    @property
+    def nnz(self) -> int:
+        """Scalar entries."""
+        return int(self.sptr[-1])
+
+    def scalar_columns(self) -> np.ndarray:
+        """(nnz,) the scalar CSR's column indices (sptr's integer type)."""
+        sidx = np.empty(self.nnz, dtype=self.sptr.dtype)
+        assembly.scalar_columns(self.ptr, self.cols, sidx)
+        return sidx
 
 
 def placed_codes(st) -> tuple[np.ndarray, np.ndarray]:
@@ -97,13 +121,7 @@ def stiffness_pattern(st, index_dtype=np.int64, placed: bool = False) -> Pattern
     breakage keeps the pattern; its key is then the mask of bonds not broken-or-active."""
     codes = placed_codes(st) if placed else st.entry_geometry()
     ptr, cols = assembly.stiffness_pattern(st.nbr_ptr, st.nbr_idx, *codes)
-    nnz = 9 * int(ptr[-1])
-    if nnz >= np.iinfo(index_dtype).max:
-        raise OverflowError(f"stiffness pattern: {nnz} entries exceed the index type {index_dtype}")
-    sptr = np.empty(3 * st.n_particles + 1, dtype=index_dtype)
-    sidx = np.empty(nnz, dtype=index_dtype)
-    assembly.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
-    return Pattern(ptr, cols, sptr, sidx, pattern_key(st, placed))
+    return Pattern.of_blocks(ptr, cols, pattern_key(st, placed), index_dtype)
 
 
 def pattern_key(st, placed: bool) -> np.ndarray:
@@ -118,7 +136,7 @@ def stiffness_values(st, pat: Pattern, fixed: np.ndarray | None = None, unit: fl
     """K's values (N/m) in ``pat``'s scalar layout for the state's current k_n, k_s (Eqs. 12,
     20) and K_v; ``fixed`` (N, 3) dofs eliminated (row: ``unit`` on the diagonal; column:
     zero)."""
-    vals = np.empty(pat.sidx.size) if out is None else out
+    vals = np.empty(pat.nnz) if out is None else out
     fx = _no_fixed(st) if fixed is None else np.ascontiguousarray(fixed, dtype=np.bool_)
     lat = st.lattice
     assembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
@@ -136,7 +154,7 @@ def stiffness_matrix(st, fixed: np.ndarray | None = None) -> sp.csr_matrix:
     pat = stiffness_pattern(st)
     vals = stiffness_values(st, pat, fixed)
     n = pat.n_dofs
-    return sp.csr_matrix((vals, pat.sidx, pat.sptr), shape=(n, n))
+    return sp.csr_matrix((vals, pat.scalar_columns(), pat.sptr), shape=(n, n))
 
 
 def spring_pattern(st, placed: bool = False) -> Pattern:
@@ -144,11 +162,7 @@ def spring_pattern(st, placed: bool = False) -> Pattern:
     placed bonds, broken ones included with zero values, as :func:`stiffness_pattern`)."""
     codes = placed_codes(st) if placed else st.entry_geometry()
     ptr, cols = assembly.spring_stiffness_pattern(st.nbr_ptr, st.nbr_idx, *codes)
-    idt = index_dtype()
-    sptr = np.empty(3 * st.n_particles + 1, dtype=idt)
-    sidx = np.empty(9 * int(ptr[-1]), dtype=idt)
-    assembly.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
-    return Pattern(ptr, cols, sptr, sidx, pattern_key(st, placed))
+    return Pattern.of_blocks(ptr, cols, pattern_key(st, placed))
 
 
 def spring_ks(st, shear: float) -> np.ndarray:
@@ -252,7 +266,7 @@ def generic_mask(st, pat: Pattern, values) -> np.ndarray:
     (docs/measurements.md, implicit solver); the structural zeros (3x3 blocks of axis bonds, eliminated columns) are dropped as before."""
     i = np.arange(st.n_particles)
     kn = np.abs(st.kn_p) * (1.0 + 0.25 * np.sin(1.7 * i))  # no accidental cancellation
-    vals = np.empty(pat.sidx.size)
+    vals = np.empty(pat.nnz)
     kv = (GENERIC_KV_SHARE / st.lattice.spacing) * kn if st.volumetric else np.zeros_like(kn)
     values(kn, GENERIC_KS_SHARE * kn, kv, vals)
     mask = np.zeros(vals.size, dtype=np.bool_)

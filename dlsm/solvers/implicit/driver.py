@@ -253,14 +253,10 @@ def _trapezoidal_predictor(st, du0: np.ndarray, rtol: float, system: LinearSyste
 
 
 def force_sum(st) -> float:
-    """The denominator of the unbalanced-force ratio (kernels.diagnostics.unbalanced_sums), N:
-    over the placed particles, |f_ext|_1 plus |F_n| + |F_s|_1 of each of their bonds (plus the
-    volumetric force terms' scale)."""
-    lay = st.layout
-    act = st.active if lay.owned is None else st.active & lay.owned  # owned rows, summed
-    ends = act[st.bond_i].astype(float) + act[st.bond_j]
-    s = float(np.abs(st.fext[act]).sum() + np.abs(st.bforce).sum(axis=1) @ ends)
-    return lay.sum(s + float(st.vscale[act].sum()) if st.volumetric else s)
+    """The denominator of the unbalanced-force ratio (:func:`dlsm.operations.unbalanced_sums`),
+    N: over the placed particles, |f_ext|_1 plus |F_n| + |F_s|_1 of each of their bonds (plus
+    the volumetric force terms' scale)."""
+    return ops.unbalanced_sums(st)[1]
 
 
 def bond_normal_deformation(st) -> np.ndarray:

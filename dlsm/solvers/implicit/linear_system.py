@@ -195,7 +195,7 @@ class LinearSystem:
     def checkpoint_state(self) -> dict:
         """What a resumed run needs to solve bit for bit as this system would: the path
         (mode), the sticky mask (kept entries, history dependent), the last compacted
-        structure, the preconditioner's set-up iteration count and rebuild flag, and, if a
+        structure's row offsets (the columns follow from the pattern and the mask), the preconditioner's set-up iteration count and rebuild flag, and, if a
         PETSc preconditioner is live and keep_setup is on, the values it was set up with.
         name -> ndarray or JSON value (:func:`dlsm.checkpoint.save_checkpoint` aux)."""
         out: dict = {"ls.mode": self.mode, "ls.setup_its": int(self._setup_its),
@@ -205,7 +205,7 @@ class LinearSystem:
             out["ls.mask"] = self._mask
             out["ls.key"] = self.pattern.key
         if self._csr is not None:
-            out["ls.indptr"], out["ls.indices"] = self._csr[0], self._csr[1]
+            out["ls.indptr"] = self._csr[0]
         if self._mg_fixed is not None:
             out["ls.mg_fixed"] = self._mg_fixed
         if self._petsc and self._setup_data is not None:
@@ -239,8 +239,7 @@ class LinearSystem:
         self._held_data = np.array(hd) if hd is not None else None
         self._mask = np.array(d["ls.mask"]) if "ls.mask" in d else None
         self._restored_key = np.array(d["ls.key"]) if "ls.key" in d else None
-        self._csr = ((np.array(d["ls.indptr"]), np.array(d["ls.indices"]), None)
-                     if "ls.indptr" in d else None)
+        self._csr = (np.array(d["ls.indptr"]), None, None) if "ls.indptr" in d else None
         self._new_structure = self._csr is None
         sd = d.get("ls.setup_data")
         self._replay = np.array(sd) if sd is not None else None
@@ -361,23 +360,24 @@ class LinearSystem:
         entries of broken bonds; a new structure when the pattern is new or the kept set grew."""
         if self._mask is None:
             self._mask = generic_mask(st, pat, values)
-        vals = np.empty(pat.sidx.size)  # the pattern's values, compacted below
+        vals = np.empty(pat.nnz)  # the pattern's values, compacted below
         values(st.kn_p, ks, st.kv_p, vals)
         counts = np.empty(pat.n_dofs, dtype=pat.sptr.dtype)
         added = kassembly.csr_keep_mask(pat.sptr, vals, DROP_BELOW, self._mask, counts)
         self._new_structure = self._csr is None or added > 0
         indptr = np.zeros(pat.n_dofs + 1, dtype=pat.sptr.dtype)
         np.cumsum(counts, out=indptr[1:])
-        indices = np.empty(int(indptr[-1]), dtype=pat.sidx.dtype)
+        indices = np.empty(int(indptr[-1]), dtype=pat.sptr.dtype)
         data = np.empty(int(indptr[-1]))
-        kassembly.csr_keep_fill(pat.sptr, pat.sidx, vals, self._mask, indptr, indices, data)
+        kassembly.csr_keep_fill(pat.ptr, pat.cols, pat.sptr, vals, self._mask, indptr, indices, data)
         del vals
         self._csr = (indptr, indices, data)
 
     def _handed_over(self) -> None:
-        """The matrix-free path, after PETSc took (or lagged past) the values: drop ours (PETSc
-        holds its copy; the next assembly compacts new ones), keep the structure."""
-        self._csr = (self._csr[0], self._csr[1], None)
+        """The matrix-free path, after PETSc took (or lagged past) the values: drop ours and
+        the column indices (PETSc holds its copy; the next assembly compacts new ones), keep
+        the row offsets (that a structure exists, and its row counts)."""
+        self._csr = (self._csr[0], None, None)
 
     def matrix(self) -> sp.csr_matrix:
         """The last assembled (eliminated, compacted) matrix: K, or on the matrix-free path
@@ -475,8 +475,8 @@ class LinearSystem:
                     self._setup_fine, self._held_fine = fine, None
                 else:
                     self._held_fine = fine
-        if mf:  # PETSc holds the values now
-            data = held = setup = None
+        if mf:  # PETSc holds the values and the structure now
+            data = held = setup = rows = indices = None
             self._handed_over()
         rhs.array[:] = b[part.lo:part.hi]
         if x0 is not None:

@@ -172,11 +172,7 @@ def coarse_pattern(st, co: Coarsening, placed: bool = False) -> Pattern:
     codes = placed_codes(st) if placed else st.entry_geometry()
     ptr, cols = kassembly.coarse_spring_pattern(co.ch_ptr, co.ch, co.parents, st.nbr_ptr,
                                                 st.nbr_idx, *codes)
-    idt = index_dtype()
-    sptr = np.empty(3 * co.n_coarse + 1, dtype=idt)
-    sidx = np.empty(9 * int(ptr[-1]), dtype=idt)
-    kassembly.stiffness_scalar_pattern(ptr, cols, sptr, sidx)
-    return Pattern(ptr, cols, sptr, sidx, pattern_key(st, placed))
+    return Pattern.of_blocks(ptr, cols, pattern_key(st, placed))
 
 
 def coarse_values_function(st, co: Coarsening, pat: Pattern, fixed: np.ndarray, unit: float,
