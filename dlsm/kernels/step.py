@@ -396,6 +396,15 @@ def volumetric_force(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bw, ainv, volume, 
         vscale[i] = m + abs(a0) + abs(a1) + abs(a2)
 
 
+@numba.njit(inline="always", **JIT)
+def _entry_force(F, s0, s1, s2, ctab, g):
+    """The force (N) a bond with normal force F and shear force vector s puts on the particle
+    of CSR entry geometry ctab[g] = (s n, s l0): F n + s at the bond's i end, F (-n) - s at its j
+    end."""
+    if ctab[g, 3] >= 0.0:
+        return F * ctab[g, 0] + s0, F * ctab[g, 1] + s1, F * ctab[g, 2] + s2
+    return F * ctab[g, 0] - s0, F * ctab[g, 1] - s1, F * ctab[g, 2] - s2
+
 @numba.njit(parallel=True, **JIT)
 def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volume,
                     active, dof_fixed, v_presc, m_inert, chi, dt, v, u, force, stress,
@@ -437,20 +446,12 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
                 nx = ctab[g, 0]
                 ny = ctab[g, 1]
                 nz = ctab[g, 2]
-                lam = ctab[g, 3]
-                F = bforce[b, 0]
-                if lam >= 0.0:
-                    g0 = F * nx + bforce[b, 1]
-                    g1 = F * ny + bforce[b, 2]
-                    g2 = F * nz + bforce[b, 3]
-                else:
-                    g0 = F * nx - bforce[b, 1]
-                    g1 = F * ny - bforce[b, 2]
-                    g2 = F * nz - bforce[b, 3]
+                g0, g1, g2 = _entry_force(bforce[b, 0], bforce[b, 1], bforce[b, 2], bforce[b, 3],
+                                          ctab, g)
                 f0 += g0
                 f1 += g1
                 f2 += g2
-                L = abs(lam)  # Eq. 24
+                L = abs(ctab[g, 3])  # Eq. 24
                 g0 *= L
                 g1 *= L
                 g2 *= L
@@ -485,15 +486,11 @@ def particle_update(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bforce, fext, volum
                 if g == dead:
                     continue
                 b = nbr_bond[k]
-                F = bforce[b, 0]
-                if ctab[g, 3] >= 0.0:
-                    f0 += F * ctab[g, 0] + bforce[b, 1]
-                    f1 += F * ctab[g, 1] + bforce[b, 2]
-                    f2 += F * ctab[g, 2] + bforce[b, 3]
-                else:
-                    f0 += F * ctab[g, 0] - bforce[b, 1]
-                    f1 += F * ctab[g, 1] - bforce[b, 2]
-                    f2 += F * ctab[g, 2] - bforce[b, 3]
+                g0, g1, g2 = _entry_force(bforce[b, 0], bforce[b, 1], bforce[b, 2], bforce[b, 3],
+                                          ctab, g)
+                f0 += g0
+                f1 += g1
+                f2 += g2
             if volumetric:
                 f0 += vforce[i, 0]
                 f1 += vforce[i, 1]
@@ -525,14 +522,10 @@ def gathered_force(nbr_ptr, nbr_idx, nbr_bond, ccode, ctab, bond_i, bond_j, bcod
             b = nbr_bond[k]
             F, s0, s1, s2 = _bond_force(b, bcode[b], bond_i[b], bond_j[b], btab, field, strain,
                                         kn_p, ks_p, bw, 1.0)
-            if ctab[g, 3] >= 0.0:
-                f0 += F * ctab[g, 0] + s0
-                f1 += F * ctab[g, 1] + s1
-                f2 += F * ctab[g, 2] + s2
-            else:
-                f0 += F * ctab[g, 0] - s0
-                f1 += F * ctab[g, 1] - s1
-                f2 += F * ctab[g, 2] - s2
+            g0, g1, g2 = _entry_force(F, s0, s1, s2, ctab, g)
+            f0 += g0
+            f1 += g1
+            f2 += g2
         if volumetric:
             f0 += vforce[i, 0]
             f1 += vforce[i, 1]
