@@ -213,11 +213,11 @@ def _timed(make, step_time, steps: int) -> tuple[float, float, float, float]:
     st = make(None, "paper")
     t_dc, t_sp = step_time(st, steps), _spring_step_time(st, steps)
     del st
-    release_freed()
+    release_freed(collective=True)  # every rank, between the states
     pair = make(DCSettings(nu_cap=NU_PAIR_MAX, nu_star=NU_PAIR_MAX), "paper")
     t_pair = step_time(pair, steps)
     del pair
-    release_freed()
+    release_freed(collective=True)  # every rank, between the states
     node = make(None, "cells")
     t_node = step_time(node, steps)
     return t_dc, t_sp, t_pair, t_node

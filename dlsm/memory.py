@@ -2,23 +2,34 @@
 
 glibc keeps the freed blocks of medium-sized arrays (below its adaptive mmap threshold) in the
 process's heap; after a lattice or a state is built from many temporaries that heap can hold
-as much again as what was kept, which the peak RSS of the next stage then adds to.
+as much again as what was kept, which the peak RSS of the next stage then adds to. petsc4py
+does not destroy an object of a parallel communicator when Python lets it go (its destroy is
+collective): it waits for a collective garbage clean-up, so every distributed state's DMDA and
+ghost vectors stayed (90 MB per rank for the 1e6 bench cube's half) until one is called.
 """
 
 from __future__ import annotations
 
 import ctypes
 import gc
+import sys
 
 # builds of at least this many particles hand their freed heap back (smaller ones: not worth
 # a garbage collection)
 LARGE_BUILD_PARTICLES = 100_000
 
 
-def release_freed() -> None:
+def release_freed(collective: bool = False, comm=None) -> None:
     """Collect garbage and hand the heap's free pages back to the system (glibc's malloc_trim;
-    nothing elsewhere). Costs milliseconds: called after each large build."""
+    nothing elsewhere). Costs milliseconds: called after each large build. ``collective``: also
+    destroy the PETSc objects Python has let go on ``comm`` (PETSc.garbage_cleanup; default
+    COMM_WORLD; only where petsc4py is loaded): every rank of ``comm`` must then call it at the
+    same point."""
     gc.collect()
+    petsc = sys.modules.get("petsc4py.PETSc")
+    if collective and petsc is not None and hasattr(petsc, "garbage_cleanup"):
+        petsc.garbage_cleanup(comm)
+        gc.collect()
     try:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):  # not glibc

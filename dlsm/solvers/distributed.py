@@ -88,6 +88,7 @@ def grid_partition(dims: tuple[int, int, int], comm=None, width: int = WIDTH,
     from petsc4py import PETSc
 
     comm = PETSc.COMM_WORLD if comm is None else comm
+    release_freed(collective=True, comm=comm)  # every rank of comm: earlier DMDAs and vectors
     procs = [PETSc.DECIDE] * 3
     if plane_axis is not None:
         procs[plane_axis] = 1
