@@ -13,8 +13,8 @@ least-squares strain over its active bonds (Eq. 19). The shear term couples a bo
 neighbours of both its particles: K's pattern is particle to particle within two bond hops.
 :func:`dlsm.kernels.assembly.stiffness_values` assembles it directly in CSR (3x3 blocks, rows in
 particle order) from the state's own geometry arrays (State.entry_geometry, ainv), so K is
-the Jacobian of the explicit force function to round-off. K is not symmetric (the shear term): the Krylov method is
-GMRES. :class:`KOperator` applies K through the engine's own force
+the Jacobian of the explicit force function to round-off. K is not symmetric (the shear
+term): the Krylov method is GMRES. :class:`KOperator` applies K through the engine's own force
 (:func:`dlsm.operations.internal_force`). Sign convention: tension positive; ``f_int`` is the
 force the bonds exert on the particles.
 """
@@ -220,8 +220,8 @@ class KOperator:
     a vector without assembling it: free rows (K P v), P zeroing the ``fixed`` dofs; fixed rows
     ``unit`` v. K w = -f_int(w), the total-form force (:func:`dlsm.operations.internal_force`)
     of displacements w (m -> N) with the state's current stiffnesses, entry geometry and ainv
-    (Eqs. 11, 17-20), into buffers kept between calls. Holds a reference to ``st``: the values are those
-    at the time of each call. ``partition``: the MPI rows of this rank (set by the linear
+    (Eqs. 11, 17-20), into buffers kept between calls. Holds a reference to ``st``: the values
+    are those at the time of each call. ``partition``: the MPI rows of this rank (set by the linear
     system before each solve; None serially)."""
 
     def __init__(self, st, fixed: np.ndarray, unit: float):

@@ -195,8 +195,9 @@ class LinearSystem:
     def checkpoint_state(self) -> dict:
         """What a resumed run needs to solve bit for bit as this system would: the path
         (mode), the sticky mask (kept entries, history dependent), the last compacted
-        structure's row offsets (the columns follow from the pattern and the mask), the preconditioner's set-up iteration count and rebuild flag, and, if a
-        PETSc preconditioner is live and keep_setup is on, the values it was set up with.
+        structure's row offsets (the columns follow from the pattern and the mask), the
+        preconditioner's set-up iteration count and rebuild flag, and, if a PETSc
+        preconditioner is live and keep_setup is on, the values it was set up with.
         name -> ndarray or JSON value (:func:`dlsm.checkpoint.save_checkpoint` aux)."""
         out: dict = {"ls.mode": self.mode, "ls.setup_its": int(self._setup_its),
                      "ls.rebuild": bool(self._rebuild), "ls.live": bool(self._petsc),
@@ -273,10 +274,10 @@ class LinearSystem:
         def values(kn, ks, kv, out):
             lat = st.lattice
             kassembly.stiffness_values(st.nbr_ptr, st.nbr_idx, st.nbr_bond, st.bond_w,
-                                       *st.entry_geometry(), st.ainv, kn, ks, st.volume, kv, st.volumetric, lat.pcell,
-                                       st.cell_alive, lat.cell_fraction, lat.cells,
-                                       float(lat.spacing), pat.ptr,
-                                       pat.cols, fx, unit, out)
+                                       *st.entry_geometry(), st.ainv, kn, ks, st.volume, kv,
+                                       st.volumetric, lat.pcell, st.cell_alive,
+                                       lat.cell_fraction, lat.cells, float(lat.spacing),
+                                       pat.ptr, pat.cols, fx, unit, out)
 
         self._compact(st, pat, values, st.ks_p)
 
