@@ -119,6 +119,9 @@ def parse_column_map(text: str) -> dict[str, str]:
             raise InputError(f"--columns: {name!r} is not a column name; the names are {','.join(COLUMNS)}")
         if not header:
             raise InputError(f"--columns: empty header for {name}")
+        if not header.isprintable():  # a header is one line of the file
+            raise InputError(f"--columns: the header for {name}, {header!r}, holds a line break "
+                             "or control character")
         if name in out and out[name] != header:
             raise InputError(f"--columns: {name} is mapped twice ({out[name]!r} and {header!r})")
         out[name] = header
