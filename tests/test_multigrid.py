@@ -28,8 +28,23 @@ def _systems(st, fixed):
 
 
 def _interpolation(mg, st, fixed) -> sp.csr_matrix:
-    ip, ii, iv = multigrid.interpolation(mg._coarse, fixed)
-    return sp.csr_matrix((iv, ii, ip), shape=(3 * st.n_particles, 3 * mg._coarse.n_coarse))
+    """P as a matrix, column by column from the shell's product, and checked against its
+    transpose product (the restriction PCMG applies) on random vectors."""
+    interp = multigrid.Interpolation(mg._coarse, fixed)
+    n, nc = 3 * st.n_particles, 3 * mg._coarse.n_coarse
+    cols = []
+    for j in range(nc):
+        e, y = np.zeros(nc), np.zeros(n)
+        e[j] = 1.0
+        interp.apply(e, y)
+        cols.append(sp.csc_matrix(y[:, None]))
+    P = sp.hstack(cols).tocsr()
+    rng = np.random.default_rng(1)
+    r, xc = rng.normal(size=n), np.empty(nc)
+    interp.apply_transpose(r, xc)
+    # the same products in another order: round-off of a few terms
+    assert np.allclose(xc, P.T @ r, rtol=0, atol=1e-14 * np.abs(r).sum())
+    return P
 
 
 def _notch():

@@ -555,47 +555,38 @@ def coarse_spring_values(ch_ptr, ch, chw, parents, weights, live, inv, nbr_ptr, 
 
 
 @numba.njit(parallel=True, **JIT)
-def interpolation_counts(rows, parents, live, inv, counts):
-    """counts[3 t + c]: the kept parents of fine dof (rows[t], c) (see interpolation_fill)."""
+def interpolate_add(rows, parents, weights, live, inv, xc, y):
+    """y[3 t + c] += (P xc) of fine dof (rows[t], c): the sum over its kept parents p =
+    parents[i, q] (live[p, c]) of weights[i, q] inv[i, c] xc[3 p + c] (the multigrid's
+    interpolation, never assembled; inv 0 for a fixed dof)."""
     for t in prange(rows.shape[0]):
         i = rows[t]
         for c in range(3):
-            m = 0
-            if inv[i, c] != 0.0:
-                for q in range(parents.shape[1]):
-                    p = parents[i, q]
-                    if p >= 0 and live[p, c]:
-                        m += 1
-            counts[3 * t + c] = m
+            if inv[i, c] == 0.0:
+                continue
+            s = 0.0
+            for q in range(parents.shape[1]):
+                p = parents[i, q]
+                if p >= 0 and live[p, c]:
+                    s += (weights[i, q] * inv[i, c]) * xc[3 * p + c]
+            y[3 * t + c] += s
 
 
 @numba.njit(parallel=True, **JIT)
-def interpolation_fill(rows, parents, weights, live, inv, numbers, indptr, indices, data):
-    """The multigrid's interpolation P as scalar CSR: row 3 t + c (fine particle rows[t],
-    component c) holds column 3 numbers[p] + c with weight weights[i, q] inv[i, c] for each
-    parent p = parents[i, q] whose dof is kept (live[p, c]), ascending by column; indptr from
-    interpolation_counts."""
-    for t in prange(rows.shape[0]):
-        i = rows[t]
+def restrict(ch_ptr, ch, chw, row_of, live, inv, y, xc):
+    """xc[3 p + c] = (P^T y) of coarse dof (p, c): the sum over p's children i that are rows
+    of P (t = row_of[i] >= 0) of chw inv[i, c] y[3 t + c], 0 where the dof is not kept
+    (interpolate_add's transpose, each coarse dof summed by itself: no race)."""
+    for p in prange(ch_ptr.shape[0] - 1):
         for c in range(3):
-            o = indptr[3 * t + c]
-            start = o
-            if inv[i, c] == 0.0:
-                continue
-            for q in range(parents.shape[1]):
-                p = parents[i, q]
-                if p < 0 or not live[p, c]:
-                    continue
-                col = 3 * numbers[p] + c
-                w = weights[i, q] * inv[i, c]
-                s = o  # insertion: ascending columns
-                while s > start and indices[s - 1] > col:
-                    indices[s] = indices[s - 1]
-                    data[s] = data[s - 1]
-                    s -= 1
-                indices[s] = col
-                data[s] = w
-                o += 1
+            s = 0.0
+            if live[p, c]:
+                for k in range(ch_ptr[p], ch_ptr[p + 1]):
+                    i = ch[k]
+                    t = row_of[i]
+                    if t >= 0 and inv[i, c] != 0.0:
+                        s += (chw[k] * inv[i, c]) * y[3 * t + c]
+            xc[3 * p + c] = s
 
 
 @numba.njit(parallel=True, **JIT)

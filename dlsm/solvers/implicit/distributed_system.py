@@ -247,10 +247,9 @@ class DistributedSystem(LinearSystem):
             A.setUp()
             prefix = f"dlsm_implicit_{id(self)}_"
             if self._coarse:
-                P = PETSc.Mat().createAIJ(size=(sizes, msizes), comm=comm,
-                                          csr=multigrid.interpolation(
-                                              self._coarse, self._mg_fixed, np.nonzero(own)[0],
-                                              self._cnum[0]))
+                interp = multigrid.Interpolation(self._coarse, self._mg_fixed, np.nonzero(own)[0],
+                                                 self._cnum[0], M.createVecRight())
+                P = multigrid.interpolation_matrix(interp, sizes, msizes, comm)
                 ksp, null = multigrid.gmres_mg(A, P, M, vecs, comm, prefix)
                 ps.update(P=P, prefix=prefix)
             else:

@@ -441,8 +441,8 @@ class LinearSystem:
                 A.setUp()
                 ps["A"] = A
             if mg:  # the two levels: K smoothed on the fine level, M the coarse matrix
-                P = PETSc.Mat().createAIJ(size=(part.sizes, mpart.sizes), comm=comm,
-                                          csr=multigrid.interpolation(self._coarse, self._mg_fixed))
+                interp = multigrid.Interpolation(self._coarse, self._mg_fixed)
+                P = multigrid.interpolation_matrix(interp, part.sizes, mpart.sizes, comm)
                 ksp, null = multigrid.gmres_mg(ps["A"], P, M, vecs, comm, prefix)
                 ps.update(P=P, prefix=prefix, rhs=P.createVecLeft(), x=P.createVecLeft())
             else:  # GAMG on M (matrix-free: the spring matrix)

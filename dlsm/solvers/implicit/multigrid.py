@@ -16,8 +16,8 @@ and unplaced layers. The levels:
   (:func:`dlsm.kernels.assembly.coarse_spring_values`), never forming S itself, solved by one
   GAMG V-cycle (its near-null space the rigid-body modes of the coarse nodes).
 
-So no fine-level matrix is stored: per particle the interpolation's (at most 8 entries per
-dof) and an eighth of the coarse matrix's rows. Measured against GAMG on S: docs/measurements.md
+So no fine-level matrix is stored, nor P (a shell over the coarsening's arrays): per particle
+an eighth of the coarse matrix's rows. Measured against GAMG on S: docs/measurements.md
 (two-level multigrid) and docs/distributed.md (memory, strong scaling).
 """
 
@@ -30,7 +30,6 @@ import numpy as np
 from dlsm.kernels import assembly as kassembly
 from dlsm.solvers.implicit.assembly import (
     Pattern,
-    index_dtype,
     pattern_key,
     placed_codes,
     spring_ks,
@@ -200,26 +199,112 @@ def spring_diagonal(st, fixed: np.ndarray, unit: float, shear: float) -> np.ndar
     return out.reshape(-1)
 
 
-def interpolation(co: Coarsening, fixed: np.ndarray, rows: np.ndarray | None = None,
-                  numbers: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """P as scalar CSR (indptr, indices, data): row 3i+c of each fine particle i of ``rows``
-    (default: all, in order), its kept parents' component c with their scaled weights
-    (:func:`kept_weights`), none where fixed[i, c]; columns 3 numbers[p] + c (``numbers``: each
-    local coarse node's number in the system, default its local one), ascending in a row."""
-    live, inv = kept_weights(co, fixed)
-    rows = np.arange(co.parents.shape[0]) if rows is None else np.asarray(rows, dtype=np.int64)
-    numbers = np.arange(co.n_coarse) if numbers is None else np.asarray(numbers, dtype=np.int64)
-    idt = index_dtype()
-    counts = np.empty(3 * rows.size, dtype=idt)
-    kassembly.interpolation_counts(rows, co.parents, live, inv, counts)
-    indptr = np.zeros(3 * rows.size + 1, dtype=idt)
-    np.cumsum(counts, out=indptr[1:])
-    del counts
-    indices = np.empty(int(indptr[-1]), dtype=idt)
-    data = np.empty(int(indptr[-1]))
-    kassembly.interpolation_fill(rows, co.parents, co.weights, live, inv, numbers, indptr,
-                                 indices, data)
-    return indptr, indices, data
+class Interpolation:
+    """P, the coarse grid's interpolation to the fine particles ``rows`` (default all, in
+    order; row 3 t + c: particle rows[t], component c), as the Python context of a PETSc shell
+    matrix (mult, multTranspose and their Add forms, which PCMG calls): each fine dof takes its
+    kept parents' values with their scaled weights (:func:`kept_weights`), applied from the
+    coarsening's own arrays (kernels.assembly.interpolate_add, restrict), never assembled.
+    Distributed: ``numbers`` (nc,) each local coarse node's number in the coarse system (-1
+    where this rank never needs it) and ``coarse`` a vector of that system: the local coarse
+    values are scattered from their owners, and P^T's sums added into them."""
+
+    def __init__(self, co: Coarsening, fixed: np.ndarray, rows: np.ndarray | None = None,
+                 numbers: np.ndarray | None = None, coarse=None):
+        self.co = co
+        self.live, self.inv = kept_weights(co, fixed)
+        n = co.parents.shape[0]
+        idx = co.ch.dtype
+        self.rows = np.arange(n, dtype=idx) if rows is None else np.asarray(rows, dtype=idx)
+        self.row_of = np.full(n, -1, dtype=idx)  # each fine particle's row, -1 for none
+        self.row_of[self.rows] = np.arange(self.rows.size, dtype=idx)
+        self.scatter = self.local = None
+        if numbers is not None:
+            from petsc4py import PETSc
+
+            have = np.nonzero(numbers >= 0)[0]
+            dofs = np.arange(3)
+
+            def index_set(first):
+                return PETSc.IS().createGeneral(
+                    (first[:, None] + dofs).reshape(-1).astype(PETSc.IntType), comm=PETSc.COMM_SELF)
+
+            src, dst = index_set(3 * numbers[have]), index_set(3 * have)
+            self.local = PETSc.Vec().createSeq(3 * co.n_coarse, comm=PETSc.COMM_SELF)
+            self.scatter = PETSc.Scatter().create(coarse, src, self.local, dst)
+
+    def apply(self, xc: np.ndarray, y: np.ndarray) -> None:
+        """y += P xc: ``xc`` (3 nc,) the local coarse nodes' values, ``y`` (3 rows,)."""
+        co = self.co
+        kassembly.interpolate_add(self.rows, co.parents, co.weights, self.live, self.inv, xc, y)
+
+    def apply_transpose(self, y: np.ndarray, xc: np.ndarray) -> None:
+        """xc = P^T y (xc: the local coarse nodes' sums over this rank's rows)."""
+        co = self.co
+        kassembly.restrict(co.ch_ptr, co.ch, co.chw, self.row_of, self.live, self.inv, y, xc)
+
+    def mult(self, mat, x, y) -> None:
+        y.set(0.0)
+        self._interpolate(x, y)
+
+    def multAdd(self, mat, x, y, z) -> None:
+        if z.handle != y.handle:
+            y.copy(z)
+        self._interpolate(x, z)
+
+    def multTranspose(self, mat, x, y) -> None:
+        self._restrict(x, y, add=False)
+
+    def multTransposeAdd(self, mat, x, y, z) -> None:
+        if z.handle != y.handle:
+            y.copy(z)
+        self._restrict(x, z, add=True)
+
+    def _interpolate(self, x, y) -> None:
+        """y += P x (PETSc vectors: x the coarse system's, y the fine rows')."""
+        from petsc4py import PETSc
+
+        if self.scatter is None:
+            self.apply(x.array_r, y.array)
+            return
+        self.scatter.scatter(x, self.local, addv=PETSc.InsertMode.INSERT_VALUES,
+                             mode=PETSc.ScatterMode.FORWARD)
+        self.apply(self.local.array_r, y.array)
+
+    def _restrict(self, x, y, add: bool) -> None:
+        """y (+)= P^T x (PETSc vectors: x the fine rows', y the coarse system's)."""
+        from petsc4py import PETSc
+
+        if self.scatter is None:
+            out = y.array
+            if not add:
+                self.apply_transpose(x.array_r, out)
+                return
+            sums = np.empty_like(out)
+            self.apply_transpose(x.array_r, sums)
+            out += sums
+            return
+        self.apply_transpose(x.array_r, self.local.array)
+        if not add:
+            y.set(0.0)
+        self.scatter.scatter(self.local, y, addv=PETSc.InsertMode.ADD_VALUES,
+                             mode=PETSc.ScatterMode.REVERSE)
+
+    def destroy(self, mat=None) -> None:
+        """Free the scatter (PETSc calls this when the shell matrix is destroyed)."""
+        for obj in (self.scatter, self.local):
+            if obj is not None:
+                obj.destroy()
+
+
+def interpolation_matrix(interp: Interpolation, sizes, coarse_sizes, comm):
+    """The PETSc shell matrix of ``interp`` (rows ``sizes``, columns ``coarse_sizes``: PETSc's
+    (local, global) sizes)."""
+    from petsc4py import PETSc
+
+    P = PETSc.Mat().createPython((sizes, coarse_sizes), context=interp, comm=comm)
+    P.setUp()
+    return P
 
 
 def gmres_mg(A, P, Ac, vecs: list, comm, prefix: str):
