@@ -216,6 +216,7 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     header, a = _read(path)
     lat = _lattice(header, a)
     kw = {k[len("state."):]: v for k, v in a.items() if k.startswith("state.")}
+    kw.pop("bgeo", None)  # written when the state held a copy of the lattice's bond geometry
     kw.setdefault("bond_w", lat.bond_weight)  # written before bond weights: all 1
     kw.setdefault("cell_p", np.zeros(lat.cells.shape[0]))
     kw.setdefault("zone", np.zeros(lat.n_particles, dtype=np.int32))  # written before zones

@@ -190,7 +190,7 @@ def activate(state, idx: np.ndarray) -> int:
     state.bond_state[b] = BOND_ACTIVE
     state.fn[b] = 0.0
     state.fs[b] = 0.0
-    n0 = state.lattice.n0[b]
+    n0 = state.lattice.bond_rows(b)[:, :3]
     state.un_ref[b] = np.einsum("ij,ij->i", n0, state.u[bj[b]] - state.u[bi[b]])
     state.refresh_geometry()
     return int(b.size)

@@ -22,8 +22,10 @@ class Lattice:
     spacing: the particle size h the lattice was built with.
     bond_i, bond_j: (B,) particle indices, bond_i < bond_j (int32 where they fit, else int64,
     as nbr_idx and nbr_bond).
-    l0: (B,) initial bond lengths; n0: (B, 3) initial unit vectors from i to j (once a state is
-    built on the lattice: views of its bond geometry, dlsm.state.bond_geometry).
+    l0: (B,) initial bond lengths; n0: (B, 3) initial unit vectors from i to j. Held as the
+    table of their distinct rows and a uint8 code per bond where there are at most
+    GEOMETRY_TABLE_MAX_ROWS (a grid lattice has 9; :meth:`geometry`), so that reading n0 or l0
+    makes a new array; :meth:`bond_rows` reads some bonds' rows.
     alpha3d: Eq. 13, sum(l0^2) / V over all bonds, V the total particle volume.
     nbr_ptr: (N + 1,) int64 CSR offsets; nbr_idx: (2B,) neighbour particle; nbr_bond: (2B,) bond.
     region: (N,) int32 physical tag of the 3-D region that holds each particle.
@@ -67,6 +69,7 @@ class Lattice:
     cell_fraction: np.ndarray | None = None
 
     def __post_init__(self) -> None:
+        self._pack_geometry()
         # int32 neighbour and bond lists where they fit: the state shares them (no copy)
         idx = np.int32 if max(self.x0.shape[0], self.nbr_idx.shape[0]) < 2**31 - 1 else np.int64
         for name in ("bond_i", "bond_j", "nbr_idx", "nbr_bond"):
@@ -89,6 +92,63 @@ class Lattice:
     @property
     def n_bonds(self) -> int:
         return int(self.bond_i.shape[0])
+
+    def geometry(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """(tab, code): the bond geometry rows (n_x, n_y, n_z, l0), bond b's row tab[code[b]]
+        bit for bit, code (B,) uint8; or, for a geometry of more distinct rows than a table
+        holds, (the (B, 4) rows themselves, None)."""
+        return self.__dict__["_geometry"]
+
+    def bond_rows(self, bonds: np.ndarray) -> np.ndarray:
+        """(len(bonds), 4) the rows (n, l0) of the bonds ``bonds`` (indices or a mask)."""
+        tab, code = self.geometry()
+        return tab[bonds] if code is None else tab[code[bonds]]
+
+    def _pack_geometry(self) -> None:
+        """n0 and l0 as they were set into the table and codes of :meth:`geometry`."""
+        from dlsm.kernels import step
+
+        d = self.__dict__
+        n0, l0 = d.pop("_n0_in"), d.pop("_l0_in")
+        rows = np.empty((np.shape(l0)[0], 4))
+        rows[:, :3] = n0
+        rows[:, 3] = l0
+        bits = np.zeros((GEOMETRY_TABLE_MAX_ROWS, 4), dtype=np.uint64)
+        code = np.zeros(rows.shape[0], dtype=np.uint8)
+        t_n = step.geometry_table(rows.view(np.uint64), GEOMETRY_TABLE_MAX_ROWS, bits, code)
+        d["_geometry"] = (rows, None) if t_n < 0 else (bits[:t_n].copy().view(np.float64), code)
+
+
+# distinct bond-geometry rows a lattice's table holds (uint8 codes); more: every bond its own row
+GEOMETRY_TABLE_MAX_ROWS = 127
+
+
+def _geometry_column(cols):
+    """A Lattice property over columns ``cols`` of the bond geometry rows (a new array; set:
+    the lattice's geometry made again)."""
+    def get(self):
+        if "_geometry" not in self.__dict__:  # during the dataclass's __init__
+            return self.__dict__["_n0_in" if cols != 3 else "_l0_in"]
+        tab, code = self.geometry()
+        return tab[:, cols] if code is None else tab[code, cols]
+
+    def put(self, value):
+        d = self.__dict__
+        if "_geometry" in d:  # a new n0 or l0: the other as it is, packed again
+            rows = d.pop("_geometry")
+            tab, code = rows
+            full = tab if code is None else tab[code]
+            d["_n0_in"], d["_l0_in"] = full[:, :3], full[:, 3]
+            d["_n0_in" if cols != 3 else "_l0_in"] = np.asarray(value, dtype=np.float64)
+            self._pack_geometry()
+        else:
+            d["_n0_in" if cols != 3 else "_l0_in"] = np.asarray(value, dtype=np.float64)
+
+    return property(get, put)
+
+
+Lattice.n0 = _geometry_column(slice(0, 3))
+Lattice.l0 = _geometry_column(3)
 
 
 # --- regular simple-cubic lattice ------------------------------------------------------------

@@ -33,10 +33,6 @@ from dlsm.operations import update_stress_and_tangent
 from dlsm.springs import NU_PAIR_MAX, particle_constants
 from dlsm.surface import SurfaceTables, surface_tables
 
-# distinct bond-geometry rows a table holds (uint8 codes); more: every bond its own row
-GEOMETRY_TABLE_MAX_ROWS = 127
-
-
 
 
 @dataclass(frozen=True)
@@ -122,8 +118,8 @@ class State:
     the mean of a particle's cubes), vscale (N,) the volumetric force terms' 1-norm sum, N (dlsm.springs; they
     only act where :attr:`volumetric`); dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
     ainv (N,6) inverse least-squares matrix; dof_fixed (N,3) bool, v_presc (N,3) m/s.
-    Bonds (B): bgeo (B,4) = (n_x, n_y, n_z, l0) initial unit vector and length (m);
-    bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
+    Bonds (B): their initial unit vectors and lengths (m) are the lattice's
+    (Lattice.geometry, a table of distinct rows and a code per bond); bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
     the views fn (B,) and fs (B,3); bond_state (B,)
     int8 (dlsm.bonds); just_broken (B,) uint8, 1 for a bond broken since the last
     dlsm.operations.release_broken, 2 after it; un_ref (B,) normal deformation at placement, m; un_star (B,) m.
@@ -162,7 +158,6 @@ class State:
     ainv: np.ndarray
     dof_fixed: np.ndarray
     v_presc: np.ndarray
-    bgeo: np.ndarray
     bond_w: np.ndarray
     bforce: np.ndarray
     bond_state: np.ndarray
@@ -255,28 +250,25 @@ class State:
 
     def geometry_codes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(btab (T,4), bcode (B,), ctab (2T+1,4), ccode (2B,)): the bond geometry as a table of
-        its distinct rows, bgeo[b] == btab[bcode[b]] and (s n, s l0) of CSR entry k ==
+        its distinct rows (n, l0) of bond b == btab[bcode[b]] and (s n, s l0) of CSR entry k ==
         ctab[ccode[k]] bit for bit, for every kernel that reads bond geometry (the explicit
         step's, the implicit assembly's, dlsm.surface's); ctab's last row is zeros, the
-        code of a dead entry in :meth:`entry_geometry`. A regular lattice has 9 distinct rows
-        (uint8 codes); a geometry with more than 127 gets the rows themselves (bcode = b).
-        Derived from bgeo and the CSR lists, which never change: built once, cached (not part
-        of the saved state)."""
-        key = (self.bgeo, self.nbr_idx, self.nbr_bond)
+        code of a dead entry in :meth:`entry_geometry`. The lattice's table and uint8 codes
+        (Lattice.geometry: a regular lattice has 9 rows); a geometry with more rows than a
+        table holds gets the rows themselves (bcode = b). Derived from the lattice's geometry
+        and the CSR lists, which never change: built once, cached (not part of the saved
+        state)."""
+        geo = self.lattice.geometry()
+        key = (geo[0], self.nbr_idx, self.nbr_bond)
         cached = self.__dict__.get("_geometry_codes")
         if cached is not None and all(a is b for a, b in zip(cached[0], key)):
             return cached[1]
-        bgeo = np.ascontiguousarray(self.bgeo, dtype=np.float64)
-        max_rows = GEOMETRY_TABLE_MAX_ROWS
-        tab_bits = np.zeros((max_rows, 4), dtype=np.uint64)
-        bcode = np.zeros(bgeo.shape[0], dtype=np.uint8)
-        t_n = step.geometry_table(bgeo.view(np.uint64), max_rows, tab_bits, bcode)
-        if t_n >= 0:
-            btab = tab_bits[:t_n].copy().view(np.float64)
+        btab, bcode = geo
+        if bcode is not None:
+            t_n = btab.shape[0]
             ccode = np.zeros(self.nbr_idx.shape[0], dtype=np.uint8)
         else:  # a general geometry: every bond its own row
-            btab = bgeo
-            t_n = bgeo.shape[0]
+            t_n = btab.shape[0]
             bcode = np.arange(t_n, dtype=np.int64)
             ccode = np.zeros(self.nbr_idx.shape[0], dtype=np.int64)
         ctab = np.ascontiguousarray(np.concatenate([btab, -btab, np.zeros((1, 4))]))
@@ -360,8 +352,8 @@ class State:
         if self.cubes:  # weights and volumes first: the surface tables read them
             self._follow_placed_cubes()
         self._entry_codes(refill=True)
-        step.ls_inverse(self.nbr_ptr, self.nbr_bond, self.bgeo, self.bond_state, self.bond_w,
-                        self.ainv)
+        step.ls_inverse(self.nbr_ptr, self.nbr_bond, *self.bond_geometry(), self.bond_state,
+                        self.bond_w, self.ainv)
         self.__dict__["_surface"] = surface_tables(self)
         broken = self.bond_state == BOND_BROKEN
         self.__dict__["_cracked"] = np.union1d(self.bond_i[broken], self.bond_j[broken])
@@ -417,20 +409,6 @@ def zone_of_particles(lattice: Lattice, material: Material) -> np.ndarray:
 def reference_modulus_pa(m: ElasticMaterial | DCMaterial) -> float:
     """A zone's stiffness for choosing between zones: E, or a Duncan-Chang E_i at sigma3 = p_a."""
     return m.E_pa if isinstance(m, ElasticMaterial) else m.params.K * m.params.pa_kpa * 1e3
-
-
-def bond_geometry(lat: Lattice) -> np.ndarray:
-    """(B, 4) (n, l0) of the lattice's bonds (State.bgeo, read only), made once per lattice:
-    the lattice's n0 and l0 become views of it, so that the bond geometry is held once."""
-    base = lat.n0.base
-    if (isinstance(base, np.ndarray) and base.shape == (lat.n_bonds, 4) and base.dtype == float
-            and lat.l0.base is base):
-        return base
-    bgeo = np.empty((lat.n_bonds, 4))
-    bgeo[:, :3] = lat.n0
-    bgeo[:, 3] = lat.l0
-    lat.n0, lat.l0 = bgeo[:, :3], bgeo[:, 3]
-    return bgeo
 
 
 def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.ndarray,
@@ -497,7 +475,6 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.nd
         kv_p=kv_p, pvol=np.zeros(N), cell_p=np.zeros(lattice.cells.shape[0]), vscale=np.zeros(N),
         dc_flags=np.zeros(N, dtype=np.int32), active=act, ainv=np.zeros((N, 6)),
         dof_fixed=np.zeros((N, 3), dtype=np.bool_), v_presc=np.zeros((N, 3)),
-        bgeo=bond_geometry(lattice),
         # volume and bond_w are the state's own copies: staged placement changes them, never
         # the lattice (which other states may share)
         bond_w=np.array(lattice.bond_weight, dtype=float),

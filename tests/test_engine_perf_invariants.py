@@ -48,10 +48,10 @@ FIELDS = ("u", "v", "force", "stress", "strain", "E_t", "nu_t", "kn_p", "ks_p", 
 
 
 def per_bond_rows(monkeypatch):
-    """Make State.geometry_codes fall back to one row per bond (a table of no rows)."""
-    import dlsm.state
+    """Make the lattices built next hold one geometry row per bond (a table of no rows)."""
+    import dlsm.lattice
 
-    monkeypatch.setattr(dlsm.state, "GEOMETRY_TABLE_MAX_ROWS", 0)
+    monkeypatch.setattr(dlsm.lattice, "GEOMETRY_TABLE_MAX_ROWS", 0)
 
 
 @pytest.mark.parametrize("material,fracture,shape", [
@@ -80,7 +80,8 @@ def test_geometry_table_of_a_regular_lattice_and_of_a_general_one():
     st = rough_state(ElasticMaterial(1e8, 0.2))
     btab, bcode, ctab, ccode = st.geometry_codes()
     assert btab.shape == (9, 4) and bcode.dtype == np.uint8  # the 9 stencil directions
-    assert np.array_equal(btab[bcode].view(np.uint64), st.bgeo.view(np.uint64))
+    geo = np.column_stack([st.lattice.n0, st.lattice.l0])  # the lattice's n0 and l0
+    assert np.array_equal(btab[bcode].view(np.uint64), geo.view(np.uint64))
 
     def entry_rows(st):
         """(s n, s l0) of every CSR entry (s = +1 at the bond's i end), zeros where the bond is
@@ -88,7 +89,7 @@ def test_geometry_table_of_a_regular_lattice_and_of_a_general_one():
         rows = np.repeat(np.arange(st.n_particles), np.diff(st.nbr_ptr))
         sign = np.where(st.nbr_idx > rows, 1.0, -1.0)
         live = st.bond_state[st.nbr_bond] == BOND_ACTIVE
-        return np.where(live[:, None], sign[:, None] * st.bgeo[st.nbr_bond], 0.0)
+        return np.where(live[:, None], sign[:, None] * geo[st.nbr_bond], 0.0)
 
     live = np.repeat(st.bond_state[st.nbr_bond] == BOND_ACTIVE, 4).reshape(-1, 4)
     assert np.array_equal(np.where(live, ctab[ccode], 0.0), entry_rows(st))
@@ -102,14 +103,13 @@ def test_geometry_table_of_a_regular_lattice_and_of_a_general_one():
     # a geometry with more distinct rows than a table holds: every bond its own row
     a = rough_state(ElasticMaterial(1e8, 0.2))
     jitter = 1.0 + 1e-9 * np.random.default_rng(0).uniform(size=a.n_bonds)
-    bgeo = a.bgeo.copy()  # a new array: the codes are derived once per bgeo (geometry_codes)
-    bgeo[:, 3] *= jitter
-    a.bgeo = bgeo
+    a.lattice.l0 = a.lattice.l0 * jitter  # the lattice's geometry made again
     a.refresh_geometry()
     ex.set_time_step(a)
     btab, bcode, _, _ = a.geometry_codes()
-    assert btab.shape[0] == a.n_bonds
-    assert np.array_equal(btab[bcode].view(np.uint64), a.bgeo.view(np.uint64))
+    assert btab.shape[0] == a.n_bonds and a.lattice.geometry()[1] is None
+    rows = np.column_stack([a.lattice.n0, a.lattice.l0])
+    assert np.array_equal(btab[bcode].view(np.uint64), rows.view(np.uint64))
 
 
 def test_critical_step_equals_the_per_particle_formula():

@@ -19,9 +19,9 @@ from dlsm.springs import particle_constants
 # bond geometry: least-squares inverses, per-CSR-entry geometry, geometry tables
 # --------------------------------------------------------------------------------------------
 @numba.njit(parallel=True, **JIT)
-def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, bw, ainv):
+def ls_inverse(nbr_ptr, nbr_bond, bcode, btab, bond_state, bw, ainv):
     """ainv[i] (6 comps) = inverse of A_i = sum_j w_ij d_ij d_ij^T over particle i's ACTIVE bonds,
-    d_ij = x0_j - x0_i (m), w_ij = bw[b] the bond's weight (Lattice.bond_weight: 1 on the
+    d_ij = x0_j - x0_i = l0 n (m, btab[bcode[b]] = (n, l0)), w_ij = bw[b] the bond's weight (Lattice.bond_weight: 1 on the
     paper's lattice, the share of solid around the bond on a node lattice, so a sliver of a cut
     cube weighs what it holds). A rank-deficient A (fewer than three independent bonds, e.g. after
     fracture) gets ainv = 0: that particle contributes no local strain (documented choice)."""
@@ -37,11 +37,12 @@ def ls_inverse(nbr_ptr, nbr_bond, bgeo, bond_state, bw, ainv):
             b = nbr_bond[k]
             if bond_state[b] != BOND_ACTIVE:
                 continue
-            L = bgeo[b, 3]
+            g = bcode[b]
+            L = btab[g, 3]
             w = bw[b]
-            d0 = L * bgeo[b, 0]
-            d1 = L * bgeo[b, 1]
-            d2 = L * bgeo[b, 2]
+            d0 = L * btab[g, 0]
+            d1 = L * btab[g, 1]
+            d2 = L * btab[g, 2]
             a00 += w * d0 * d0
             a11 += w * d1 * d1
             a22 += w * d2 * d2
@@ -95,8 +96,9 @@ def placed_cube_shares(bond_i, bond_j, l0, h, pcell, cells, frac, placed, bw, cu
 
 @numba.njit(**JIT)
 def geometry_table(bgeo_bits, max_rows, btab_bits, bcode):
-    """Distinct rows of bgeo (compared bit for bit, as uint64 views) into btab_bits[:T] and
-    bcode[b] = the row of bond b; returns T, or -1 if there are more than max_rows."""
+    """Distinct rows of the bond geometry bgeo (B, 4) (compared bit for bit, as uint64 views)
+    into btab_bits[:T] and bcode[b] = the row of bond b; returns T, or -1 if there are more
+    than max_rows."""
     nb = bgeo_bits.shape[0]
     t_n = 0
     last = 0
@@ -266,15 +268,28 @@ def _bond_update(b, g, i, j, geo, field, strain, kn_p, ks_p, bw, bforce, scale, 
         bforce[b, 3] = s2
 
 @numba.njit(inline="always", **JIT)
+def _normal_deformation(b, g, i, j, btab, u, un_ref):
+    """u_n = n . (u_j - u_i) - un_ref[b] of bond b = (i, j) with geometry row btab[g] (m,
+    elongation positive; Eq. 14, small-strain form, counted from the bond's placement)."""
+    return (btab[g, 0] * (u[j, 0] - u[i, 0]) + btab[g, 1] * (u[j, 1] - u[i, 1])
+            + btab[g, 2] * (u[j, 2] - u[i, 2]) - un_ref[b])
+
+
+@numba.njit(parallel=True, **JIT)
+def normal_deformations(bond_i, bond_j, bcode, btab, u, un_ref, out):
+    """out[b] = u_n of every bond (:func:`_normal_deformation`): the breakage measure."""
+    for b in prange(bond_i.shape[0]):
+        out[b] = _normal_deformation(b, bcode[b], bond_i[b], bond_j[b], btab, u, un_ref)
+
+
+@numba.njit(inline="always", **JIT)
 def _coded_bond(b, i, j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bw, bforce, scale,
                 incremental, fracture, u, un_ref, un_star, just_broken):
     """Bond b = (i, j)'s update as :func:`bond_forces` (Eqs. 11, 14-20; breakage check first if
     fracture) with its geometry btab[bcode[b]] = (n, l0). Returns 1 if it broke, else 0."""
     g = bcode[b]
     if fracture:
-        un = (btab[g, 0] * (u[j, 0] - u[i, 0]) + btab[g, 1] * (u[j, 1] - u[i, 1])
-              + btab[g, 2] * (u[j, 2] - u[i, 2]) - un_ref[b])
-        if un >= un_star[b]:  # Eq. 11: the spring holds only while u_n < u_n*
+        if _normal_deformation(b, g, i, j, btab, u, un_ref) >= un_star[b]:  # Eq. 11: the spring holds only while u_n < u_n*
             bond_state[b] = BOND_BROKEN
             just_broken[b] = 1
             for c in range(4):

@@ -176,9 +176,10 @@ def sub_lattice(lat: Lattice, keep: np.ndarray) -> tuple[Lattice, np.ndarray]:
         cnew[csel] = np.arange(csel.size)
         old = lat.pcell[keep]
         pcell = np.where(old >= 0, cnew[np.maximum(old, 0)], -1)
+    rows = lat.bond_rows(bsel)
     out = Lattice(
         x0=lat.x0[keep], volume=lat.volume[keep], radius=lat.radius[keep], spacing=lat.spacing,
-        bond_i=bi, bond_j=bj, l0=lat.l0[bsel], n0=lat.n0[bsel], alpha3d=lat.alpha3d,
+        bond_i=bi, bond_j=bj, l0=rows[:, 3], n0=rows[:, :3], alpha3d=lat.alpha3d,
         nbr_ptr=ptr, nbr_idx=idx, nbr_bond=bond, region=lat.region[keep],
         plane_axis=lat.plane_axis, bond_weight=lat.bond_weight[bsel], boundary=lat.boundary,
         cells=cells, pcell=pcell, cell_fraction=frac)

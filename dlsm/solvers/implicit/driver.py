@@ -14,6 +14,7 @@ import numpy as np
 from dlsm import operations as ops
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 from dlsm.errors import InputError
+from dlsm.kernels import step
 from dlsm.solvers.explicit import check_finite
 from dlsm.solvers.implicit.assembly import solver_fixed
 from dlsm.solvers.implicit.linear_system import LinearSystem
@@ -262,8 +263,9 @@ def force_sum(st) -> float:
 def bond_normal_deformation(st) -> np.ndarray:
     """(B,) u_n = n . (u_j - u_i) - un_ref (m, elongation positive): the breakage measure of
     :func:`dlsm.kernels.step.bond_forces` (Eq. 14, small-strain form, counted from placement)."""
-    d = st.u[st.bond_j] - st.u[st.bond_i]
-    return np.einsum("ij,ij->i", st.bgeo[:, :3], d) - st.un_ref
+    out = np.empty(st.n_bonds)
+    step.normal_deformations(st.bond_i, st.bond_j, *st.bond_geometry(), st.u, st.un_ref, out)
+    return out
 
 
 def overloaded_bonds(st) -> tuple[np.ndarray, np.ndarray]:
