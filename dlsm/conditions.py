@@ -16,6 +16,7 @@ import numpy as np
 from dlsm.bonds import BOND_ACTIVE, BOND_INACTIVE
 from dlsm.errors import InputError
 from dlsm.lattice import Lattice
+from dlsm.memory import assign
 
 G_STANDARD = 9.81  # m/s^2
 
@@ -169,9 +170,9 @@ class Conditions:
 
     def apply(self, state) -> None:
         """Write restraints and external forces into a :class:`dlsm.state.State`."""
-        state.dof_fixed[:] = self.fixed
-        state.v_presc[:] = self.v_presc
-        state.fext[:] = self.external_force(state.mass, state.active)
+        assign(state.dof_fixed, self.fixed)
+        assign(state.v_presc, self.v_presc)
+        assign(state.fext, self.external_force(state.mass, state.active))
 
 
 def activate(state, idx: np.ndarray) -> int:

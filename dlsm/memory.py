@@ -14,6 +14,8 @@ import ctypes
 import gc
 import sys
 
+import numpy as np
+
 # builds of at least this many particles hand their freed heap back (smaller ones: not worth
 # a garbage collection)
 LARGE_BUILD_PARTICLES = 100_000
@@ -34,3 +36,15 @@ def release_freed(collective: bool = False, comm=None) -> None:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):  # not glibc
         pass
+
+
+def assign(dst: np.ndarray, src: np.ndarray) -> None:
+    """dst[...] = src, writing only the rows that differ: a page of zeros nobody has written
+    is not resident (reading it maps none), so a large lattice's zero fields (velocities,
+    prescribed velocities, most external forces) cost no memory until they hold something."""
+    src = np.broadcast_to(src, dst.shape)
+    differ = dst != src
+    if differ.ndim > 1:
+        differ = differ.reshape(differ.shape[0], -1).any(axis=1)
+    rows = np.flatnonzero(differ)
+    dst[rows] = src[rows]

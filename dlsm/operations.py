@@ -168,9 +168,11 @@ def release_broken(st: State) -> None:
 def add_increment(st: State, du: np.ndarray) -> None:
     """Move the particles by ``du`` (N, 3), m, and add the bond forces it makes with the current
     tangent stiffnesses, F += k du (Eqs. 11, 17; no breakage check), and its surface stress
-    share; the force sum and stress are left to :func:`update_stress_and_tangent`."""
+    share; the force sum and stress are left to :func:`update_stress_and_tangent`. st.strain
+    then holds the increment's local strain (an implicit run's counterpart of the explicit
+    step's strain rate)."""
     st.u += du
-    strain = local_strain(st, du, np.zeros_like(st.strain))
+    strain = local_strain(st, du, st.strain)
     surface_pass(st, strain, 1.0, True, st.surface_stress)
     volumetric_pass(st, du, strain, 1.0, True, st.pvol, st.cell_p)
     bond_pass(st, du, strain, st.bforce, 1.0, True, False, st.just_broken)

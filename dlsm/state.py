@@ -110,7 +110,8 @@ class State:
     step: the velocity that moved u to its current value); force (N,3) net force of the last step
     (bonds + external), N; fext (N,3) external force, N; mass (N,) physical mass, kg;
     m_inert (N,) inertial mass (mass-scaled in quasi-static runs), kg; volume (N,) V', m^3;
-    strain (N,6) local strain rate (1/s, incremental) or strain (total), tension +;
+    strain (N,6) local strain rate (1/s, incremental) or strain (total; the implicit solver:
+    the last increment's strain), tension +;
     stress (N,6) fabric stress (Eq. 24), Pa, tension +; E_t (N,) Pa, nu_t (N,); kn_p, ks_p (N,)
     particle spring constants (Eqs. 12, 20; a bond takes the mean of its two particles'), N/m;
     kv_p (N,) volumetric modulus K_v, Pa, pvol (N,) volumetric stress P = K_v eps_v (incremental),

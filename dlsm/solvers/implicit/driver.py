@@ -15,6 +15,7 @@ from dlsm import operations as ops
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 from dlsm.errors import InputError
 from dlsm.kernels import step
+from dlsm.memory import assign
 from dlsm.solvers.explicit import check_finite
 from dlsm.solvers.implicit.assembly import solver_fixed
 from dlsm.solvers.implicit.linear_system import LinearSystem
@@ -143,7 +144,7 @@ def refuse_indefinite(st, fixed: np.ndarray, x: np.ndarray, r: np.ndarray) -> No
 def _forces_at_rest(st, dc: bool) -> None:
     """force = f_ext + bond forces, fabric stress and (``dc``) the DC update; no motion (an
     implicit state carries no velocity)."""
-    st.v[:] = 0.0
+    assign(st.v, 0.0)
     ops.update_stress_and_tangent(st, dc)
 
 
