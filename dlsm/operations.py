@@ -198,10 +198,12 @@ class ForceWork:
     vscale: np.ndarray
 
     @classmethod
-    def for_state(cls, st: State) -> "ForceWork":
+    def for_state(cls, st: State, strain: np.ndarray | None = None) -> "ForceWork":
+        """New scratch for ``st`` (``strain``: an (N, 6) array to use as the strain's)."""
         N = st.n_particles
-        return cls(strain=np.zeros_like(st.strain), force=np.zeros((N, 3)), pvol=np.zeros(N),
-                   cell_p=np.zeros_like(st.cell_p), vscale=np.zeros(N))
+        return cls(strain=np.zeros_like(st.strain) if strain is None else strain,
+                   force=np.zeros((N, 3)), pvol=np.zeros(N), cell_p=np.zeros_like(st.cell_p),
+                   vscale=np.zeros(N))
 
 
 def internal_force(st: State, u: np.ndarray, work: ForceWork | None = None) -> np.ndarray:

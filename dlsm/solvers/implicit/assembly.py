@@ -229,7 +229,9 @@ class KOperator:
         self.fixed = np.ascontiguousarray(fixed, dtype=np.bool_)
         self.unit = float(unit)
         self._w = np.zeros((st.n_particles, 3))
-        self._work = ops.ForceWork.for_state(st)
+        # the state's strain as the product's scratch: the implicit path never reads it (the
+        # bond update writes the increment's strain there, ops.add_increment)
+        self._work = ops.ForceWork.for_state(st, strain=st.strain)
         self.calls = 0
         self.partition = None
         self.diagonal: np.ndarray | None = None  # (3N,) the multigrid's Jacobi diagonal

@@ -81,7 +81,7 @@ class DistributedOperator:
         self.fixed = fixed
         self.unit = float(unit)
         self._w = np.zeros((st.n_particles, 3))
-        self._work = ops.ForceWork.for_state(st)
+        self._work = ops.ForceWork.for_state(st, strain=st.strain)  # as KOperator's
         self.calls = 0
         self.diagonal: np.ndarray | None = None  # (3 n_owned,) the multigrid's Jacobi diagonal
 

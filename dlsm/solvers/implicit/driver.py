@@ -82,8 +82,8 @@ def equilibrium_step(st, du_prescribed: np.ndarray | None = None, rtol: float = 
         x, its = system.solve(st, r.reshape(-1), rtol, x0)
         t2 = time.perf_counter()
         refuse_indefinite(st, fixed, x, r.reshape(-1))
-        x = x.reshape(-1, 3)
-        du[~fixed] = x[~fixed]
+        np.copyto(du, x.reshape(-1, 3), where=~fixed)
+        del x, r  # before the bond update (the run's peak memory)
     finally:
         if own:
             system.close()

@@ -39,8 +39,8 @@ from dlsm.solvers.implicit.assembly import (
     stiffness_pattern,
 )
 
-PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "right",
-                 "pc_type": "gamg", "pc_gamg_threshold": 0.02,
+PETSC_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": multigrid.GMRES_RESTART,
+                 "ksp_pc_side": "right", "pc_type": "gamg", "pc_gamg_threshold": 0.02,
                  "pc_gamg_reuse_interpolation": "true", "pc_use_amat": "false"}
 
 
@@ -61,6 +61,15 @@ def gmres_gamg(M, vecs: list, comm, prefix: str):
     for key in PETSC_OPTIONS:
         opts.delValue(prefix + key)
     return ksp, null
+
+
+def release_krylov_basis(ksp) -> None:
+    """Free GMRES's basis (24 B per particle per vector, 25 vectors after 20 iterations) until
+    the next solve: a new GMRES of the same restart; the preconditioner's set-up stays (the
+    KSP's side, tolerances and PC are kept by a type change)."""
+    ksp.setType("preonly")
+    ksp.setType("gmres")
+    ksp.setGMRESRestart(multigrid.GMRES_RESTART)
 
 
 class Partition:
@@ -508,6 +517,7 @@ class LinearSystem:
         ksp.setInitialGuessNonzero(guess)
         ksp.solve(rhs, x)
         reason, its = ksp.getConvergedReason(), ksp.getIterationNumber()
+        release_krylov_basis(ksp)
         if reason <= 0:
             raise RuntimeError(f"GMRES+GAMG did not converge on {n} unknowns "
                                f"(reason {reason}, {its} iterations)")

@@ -43,7 +43,9 @@ ESTIMATE_ITERATIONS = 10
 # an axis with fewer grid nodes than this is not coarsened
 COARSEN_MIN_NODES = 3
 # how the two levels are run (PETSc options under the system's prefix; docs/measurements.md)
-MG_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": 100, "ksp_pc_side": "right",
+# GMRES's restart, both preconditioners (docs/measurements.md: GMRES(10) stagnated at rtol 1e-10)
+GMRES_RESTART = 100
+MG_OPTIONS = {"ksp_type": "gmres", "ksp_gmres_restart": GMRES_RESTART, "ksp_pc_side": "right",
               "pc_type": "mg", "pc_mg_levels": 2,
               "mg_levels_ksp_type": "chebyshev", "mg_levels_ksp_max_it": 2,
               "mg_levels_pc_type": "jacobi",
