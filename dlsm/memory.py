@@ -32,6 +32,13 @@ def release_freed(collective: bool = False, comm=None) -> None:
     if collective and petsc is not None and hasattr(petsc, "garbage_cleanup"):
         petsc.garbage_cleanup(comm)
         gc.collect()
+    trim()
+
+
+def trim() -> None:
+    """Hand the heap's free pages back to the system (glibc's malloc_trim; nothing elsewhere).
+    With MPI loaded glibc keeps even large freed blocks (PETSc's vectors) in the heap, so they
+    stay resident until this is called."""
     try:
         ctypes.CDLL("libc.so.6").malloc_trim(0)
     except (OSError, AttributeError):  # not glibc

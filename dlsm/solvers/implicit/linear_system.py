@@ -19,6 +19,7 @@ import scipy.sparse.linalg as spla
 
 from dlsm.kernels import assembly as kassembly
 from dlsm.layout import mpi_size
+from dlsm.memory import LARGE_BUILD_PARTICLES, trim
 from dlsm.solvers.implicit import multigrid
 from dlsm.solvers.implicit.assembly import (
     DROP_BELOW,
@@ -63,13 +64,17 @@ def gmres_gamg(M, vecs: list, comm, prefix: str):
     return ksp, null
 
 
-def release_krylov_basis(ksp) -> None:
+def release_krylov_basis(ksp, n: int) -> None:
     """Free GMRES's basis (24 B per particle per vector, 25 vectors after 20 iterations) until
     the next solve: a new GMRES of the same restart; the preconditioner's set-up stays (the
-    KSP's side, tolerances and PC are kept by a type change)."""
+    KSP's side, tolerances and PC are kept by a type change). A system of ``n`` unknowns from
+    a large lattice's size on also hands the freed pages back (they would stay resident
+    through the bond update, the run's peak)."""
     ksp.setType("preonly")
     ksp.setType("gmres")
     ksp.setGMRESRestart(multigrid.GMRES_RESTART)
+    if n >= 3 * LARGE_BUILD_PARTICLES:
+        trim()
 
 
 class Partition:
@@ -517,7 +522,7 @@ class LinearSystem:
         ksp.setInitialGuessNonzero(guess)
         ksp.solve(rhs, x)
         reason, its = ksp.getConvergedReason(), ksp.getIterationNumber()
-        release_krylov_basis(ksp)
+        release_krylov_basis(ksp, n)
         if reason <= 0:
             raise RuntimeError(f"GMRES+GAMG did not converge on {n} unknowns "
                                f"(reason {reason}, {its} iterations)")
