@@ -120,9 +120,9 @@ class State:
     only act where :attr:`volumetric`); dc_flags (N,) int32 the last DC call's cap flags; active (N,) bool (placed);
     ainv (N,6) inverse least-squares matrix; dof_fixed (N,3) bool, v_presc (N,3) m/s.
     Bonds (B): their initial unit vectors and lengths (m) are the lattice's
-    (Lattice.geometry, a table of distinct rows and a code per bond); bforce (B,4) = (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as
-    the views fn (B,) and fs (B,3); bond_state (B,)
-    int8 (dlsm.bonds); just_broken (B,) uint8, 1 for a bond broken since the last
+    (Lattice.geometry, a table of distinct rows and a code per bond); bforce (B,4) =
+    (F_n, F_s) normal force (N, tension +) and shear force vector (N), also as the views fn (B,)
+    and fs (B,3); bond_state (B,) int8 (dlsm.bonds); just_broken (B,) uint8, 1 for a bond broken since the last
     dlsm.operations.release_broken, 2 after it; un_ref (B,) normal deformation at placement, m; un_star (B,) m.
     surface_stress (N,6) Pa, the Eq. 24 share of the stencil bonds a surface particle lacks
     under its own strain, included in stress (dlsm.surface; zero inside the solid).

@@ -21,9 +21,9 @@ from dlsm.springs import particle_constants
 @numba.njit(parallel=True, **JIT)
 def ls_inverse(nbr_ptr, nbr_bond, bcode, btab, bond_state, bw, ainv):
     """ainv[i] (6 comps) = inverse of A_i = sum_j w_ij d_ij d_ij^T over particle i's ACTIVE bonds,
-    d_ij = x0_j - x0_i = l0 n (m, btab[bcode[b]] = (n, l0)), w_ij = bw[b] the bond's weight (Lattice.bond_weight: 1 on the
-    paper's lattice, the share of solid around the bond on a node lattice, so a sliver of a cut
-    cube weighs what it holds). A rank-deficient A (fewer than three independent bonds, e.g. after
+    d_ij = x0_j - x0_i = l0 n (m, btab[bcode[b]] = (n, l0)), w_ij = bw[b] the bond's weight
+    (Lattice.bond_weight: 1 on the paper's lattice, the share of solid around the bond on a
+    node lattice, so a sliver of a cut cube weighs what it holds). A rank-deficient A (fewer than three independent bonds, e.g. after
     fracture) gets ainv = 0: that particle contributes no local strain (documented choice)."""
     n = nbr_ptr.shape[0] - 1
     for i in prange(n):
@@ -289,7 +289,8 @@ def _coded_bond(b, i, j, bcode, btab, bond_state, field, strain, kn_p, ks_p, bw,
     fracture) with its geometry btab[bcode[b]] = (n, l0). Returns 1 if it broke, else 0."""
     g = bcode[b]
     if fracture:
-        if _normal_deformation(b, g, i, j, btab, u, un_ref) >= un_star[b]:  # Eq. 11: the spring holds only while u_n < u_n*
+        # Eq. 11: the spring holds only while u_n < u_n*
+        if _normal_deformation(b, g, i, j, btab, u, un_ref) >= un_star[b]:
             bond_state[b] = BOND_BROKEN
             just_broken[b] = 1
             for c in range(4):
