@@ -25,7 +25,7 @@ class Lattice:
     l0: (B,) initial bond lengths; n0: (B, 3) initial unit vectors from i to j. Held as the
     table of their distinct rows and a uint8 code per bond where there are at most
     GEOMETRY_TABLE_MAX_ROWS (a grid lattice has 9; :meth:`geometry`), so that reading n0 or l0
-    makes a new array; :meth:`bond_rows` reads some bonds' rows.
+    makes a new array (read only, in effect); :meth:`bond_rows` reads some bonds' rows.
     alpha3d: Eq. 13, sum(l0^2) / V over all bonds, V the total particle volume.
     nbr_ptr: (N + 1,) int64 CSR offsets; nbr_idx: (2B,) neighbour particle; nbr_bond: (2B,) bond.
     region: (N,) int32 physical tag of the 3-D region that holds each particle.
@@ -123,32 +123,32 @@ class Lattice:
 GEOMETRY_TABLE_MAX_ROWS = 127
 
 
-def _geometry_column(cols):
-    """A Lattice property over columns ``cols`` of the bond geometry rows (a new array; set:
-    the lattice's geometry made again)."""
+def _geometry_column(cols, key: str):
+    """A Lattice property over columns ``cols`` of the bond geometry rows (a new array, or a
+    view of the rows where there is no table; set: the lattice's geometry made again). ``key``:
+    where the dataclass's __init__ leaves the value for _pack_geometry."""
     def get(self):
         if "_geometry" not in self.__dict__:  # during the dataclass's __init__
-            return self.__dict__["_n0_in" if cols != 3 else "_l0_in"]
+            return self.__dict__[key]
         tab, code = self.geometry()
         return tab[:, cols] if code is None else tab[code, cols]
 
     def put(self, value):
         d = self.__dict__
-        if "_geometry" in d:  # a new n0 or l0: the other as it is, packed again
-            rows = d.pop("_geometry")
-            tab, code = rows
+        packed = "_geometry" in d
+        if packed:  # a new n0 or l0: the other one as it is
+            tab, code = d.pop("_geometry")
             full = tab if code is None else tab[code]
             d["_n0_in"], d["_l0_in"] = full[:, :3], full[:, 3]
-            d["_n0_in" if cols != 3 else "_l0_in"] = np.asarray(value, dtype=np.float64)
+        d[key] = np.asarray(value, dtype=np.float64)
+        if packed:
             self._pack_geometry()
-        else:
-            d["_n0_in" if cols != 3 else "_l0_in"] = np.asarray(value, dtype=np.float64)
 
     return property(get, put)
 
 
-Lattice.n0 = _geometry_column(slice(0, 3))
-Lattice.l0 = _geometry_column(3)
+Lattice.n0 = _geometry_column(slice(0, 3), "_n0_in")
+Lattice.l0 = _geometry_column(3, "_l0_in")
 
 
 # --- regular simple-cubic lattice ------------------------------------------------------------
