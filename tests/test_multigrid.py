@@ -30,7 +30,7 @@ def _systems(st, fixed):
 def _interpolation(mg, st, fixed) -> sp.csr_matrix:
     """P as a matrix, column by column from the shell's product, and checked against its
     transpose product (the restriction PCMG applies) on random vectors."""
-    interp = multigrid.Interpolation(mg._coarse, fixed)
+    interp = multigrid.Interpolation(mg._coarse, multigrid.kept_weights(mg._coarse, fixed))
     n, nc = 3 * st.n_particles, 3 * mg._coarse.n_coarse
     cols = []
     for j in range(nc):

@@ -4,8 +4,9 @@ A regular (or clipped) lattice is a structured grid with a mask, so a PETSc DMDA
 width 2) partitions it: each rank owns the particles whose grid node lies in its DMDA box and
 holds two ghost layers around it. The step is the serial one (dlsm.operations.explicit_step,
 the same numba kernels) on the rank's local lattice (owned + ghost particles); after every step
-the owners' displacement, velocity and spring constants overwrite the ghosts' (DMDA
-globalToLocal). Why two layers: an owned particle's force needs the bonds to its neighbours
+the owners' displacement, velocity and spring constants overwrite the ghosts' (a PETSc
+scatter of the owned particles near the box's faces into the ghosts; the DMDA only chose the
+boxes and keeps no vectors). Why two layers: an owned particle's force needs the bonds to its neighbours
 (ghost layer 1), whose forces need the strain of those neighbours, whose least squares need
 their own neighbours (layer 2). Values the rank computes in the ghost layers themselves are
 not used (an outer ghost lacks some of its bonds). Reductions (the unbalanced-force ratio, the
@@ -15,7 +16,7 @@ through the state's layout (dlsm.layout; here :class:`Ranks`): one driver for bo
 
 Scope of this first layout: the explicit quasi-static driver (dlsm.solvers.explicit: load
 ramps, displacement controls, the Duncan-Chang schemes, measured sets, fracture, staged
-placement) and the relaxation under fixed loads (:func:`relax`); no checkpoints yet. A box
+placement) and the relaxation under fixed loads (:func:`relax`); checkpoints per rank. A box
 lattice is built by parts (:func:`box_run`: each rank its owned box and ghosts); any other
 lattice is built whole on every rank and then cut (:func:`local_run`).
 """
@@ -51,21 +52,21 @@ def grid_index(lat: Lattice) -> tuple[np.ndarray, tuple[int, int, int]]:
 @dataclass
 class Partition:
     """One rank's share: ``glob`` (n,) the global index of each local particle (sorted), ``owned``
-    (n,) bool, the DMDA and its vectors, and the local particles' offsets in the DMDA's global
-    (owned) and ghosted local arrays."""
+    (n,) bool, the DMDA that chose the boxes (one value per node; no vectors kept), each local
+    particle's node offset in the ghosted box (``l_off``), and the ghost exchange: the owned
+    particles other ranks hold as ghosts (``send``), the ghosts (``ghost``) and each ghost's slot
+    in the ranks' joined send lists (``source``)."""
 
     comm: object
     da: object
     glob: np.ndarray
     owned: np.ndarray
     send: np.ndarray  # the owned local particles other ranks hold as ghosts (near the box's faces)
-    g_off: np.ndarray  # each of them -> offset in the global vector's local part
-    l_off: np.ndarray  # local particle -> offset in the ghosted local vector
-    gvec: object
-    lvec: object
-    width: int
+    ghost: np.ndarray  # the local particles this rank does not own
+    source: np.ndarray  # each ghost -> its owner's send slot (numbered rank by rank)
+    l_off: np.ndarray  # local particle -> its node's offset in the ghosted box (PETSc's order)
     n_global: int
-    twins: dict = field(default_factory=dict)  # width -> (DMDA, global, local vector) of that width
+    scatters: dict = field(default_factory=dict)  # width -> (Scatter, send Vec, ghost Vec)
 
     @property
     def rank(self) -> int:
@@ -76,15 +77,14 @@ class Partition:
         return self.comm.getSize()
 
 
-WIDTH = 9  # the DMDA's dof: the EXCHANGED fields' components, 3 + 3 + 1 + 1 + 1
+WIDTH = 9  # values exchanged per ghost each step: the EXCHANGED fields' components, 3 + 3 + 1 + 1 + 1
 
 
-def grid_partition(dims: tuple[int, int, int], comm=None, width: int = WIDTH,
-                   plane_axis: int | None = None):
-    """The DMDA over a grid of ``dims`` nodes (box stencil, GHOST_LAYERS wide, ``width``
-    values per node) on ``comm`` (default PETSc.COMM_WORLD): PETSc chooses each rank's box. A
-    plane slice (``plane_axis``, bonds wrapped around it) is not split along that axis, so
-    every rank holds whole columns and the wrapped bonds stay within it."""
+def grid_partition(dims: tuple[int, int, int], comm=None, plane_axis: int | None = None):
+    """The DMDA over a grid of ``dims`` nodes (box stencil, GHOST_LAYERS wide, one value per
+    node) on ``comm`` (default PETSc.COMM_WORLD): PETSc chooses each rank's box. A plane slice
+    (``plane_axis``, bonds wrapped around it) is not split along that axis, so every rank holds
+    whole columns and the wrapped bonds stay within it."""
     from petsc4py import PETSc
 
     comm = PETSc.COMM_WORLD if comm is None else comm
@@ -92,7 +92,7 @@ def grid_partition(dims: tuple[int, int, int], comm=None, width: int = WIDTH,
     procs = [PETSc.DECIDE] * 3
     if plane_axis is not None:
         procs[plane_axis] = 1
-    return PETSc.DMDA().create(dim=3, dof=width, sizes=tuple(int(d) for d in dims),
+    return PETSc.DMDA().create(dim=3, dof=1, sizes=tuple(int(d) for d in dims),
                                proc_sizes=tuple(procs), stencil_width=GHOST_LAYERS,
                                stencil_type=PETSc.DMDA.StencilType.BOX, comm=comm)
 
@@ -108,7 +108,7 @@ def in_box(ijk: np.ndarray, ranges) -> np.ndarray:
 
 def box_offset(ijk: np.ndarray, ranges) -> np.ndarray:
     """(n,) int64 each grid node's place in the box ``ranges`` in PETSc's order (x fastest, then
-    y, z), per value of a 1-wide DMDA (times the dof for a wider one)."""
+    y, z)."""
     (x0, x1), (y0, y1), (z0, _) = ranges
     return (((ijk[:, 2] - z0) * (y1 - y0) + (ijk[:, 1] - y0)) * (x1 - x0)
             + (ijk[:, 0] - x0)).astype(np.int64)
@@ -116,19 +116,39 @@ def box_offset(ijk: np.ndarray, ranges) -> np.ndarray:
 
 def _partition(da, ijk: np.ndarray, glob: np.ndarray, n_global: int) -> Partition:
     """The Partition of the local particles at grid nodes ``ijk`` (all inside the DMDA's
-    ghosted box) with global indices ``glob``."""
-    own, ghost = da.getRanges(), da.getGhostRanges()
+    ghosted box) with global indices ``glob``. The owners number their send lists rank by rank
+    and the ghosts read their slots once through the DMDA (one value per node); the exchange
+    itself moves the send lists only."""
+    own, ghosted = da.getRanges(), da.getGhostRanges()
     owned = in_box(ijk, own)
-    # PETSc's layout: dof fastest, then x (i), y (j), z (k)
-    width = da.getDof()
-    l_off = box_offset(ijk, ghost) * width
     near = np.zeros(glob.size, dtype=bool)  # within GHOST_LAYERS of a face of the owned box
     for a, (lo, hi) in enumerate(own):
         near |= (ijk[:, a] < lo + GHOST_LAYERS) | (ijk[:, a] >= hi - GHOST_LAYERS)
     send = np.nonzero(owned & near)[0].astype(np.int64)
-    g_off = box_offset(ijk[send], own) * width
-    return Partition(da.getComm(), da, glob, owned, send, g_off.astype(np.int64),
-                     l_off.astype(np.int64), da.createGlobalVec(), da.createLocalVec(), width, n_global)
+    ghost = np.nonzero(~owned)[0].astype(np.int64)
+    l_off = box_offset(ijk, ghosted)
+    start = int(da.getComm().tompi4py().exscan(send.size) or 0)
+    slots = _values_at_nodes(da, box_offset(ijk[send], own), start + np.arange(send.size, dtype=float),
+                             l_off[ghost])
+    if np.isnan(slots).any():
+        raise RuntimeError("distributed: a ghost particle that its owner does not send")
+    return Partition(da.getComm(), da, glob, owned, send, ghost, np.rint(slots).astype(np.int64),
+                     l_off, n_global)
+
+
+def _values_at_nodes(da, own_off: np.ndarray, values: np.ndarray, read_off: np.ndarray) -> np.ndarray:
+    """The values (float64) the ranks put at the owned-box offsets ``own_off`` of the DMDA
+    ``da`` (one value per node), read at this rank's ghosted-box offsets ``read_off``; NaN
+    where nothing was put. The two vectors live for this call only. Collective."""
+    gvec, lvec = da.createGlobalVec(), da.createLocalVec()
+    g = gvec.getArray()
+    g[:] = np.nan
+    g[own_off] = values
+    da.globalToLocal(gvec, lvec)
+    out = lvec.getArray(readonly=True)[read_off].copy()
+    gvec.destroy()
+    lvec.destroy()
+    return out
 
 
 def partition(lat: Lattice, comm=None) -> Partition:
@@ -339,41 +359,45 @@ def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_
 
 
 def exchange(st: State, p: Partition) -> None:
-    """The owners' u, v, k_n, k_s, K_v into every rank's ghost copies (DMDA globalToLocal):
-    only the owned particles near the box's faces are written (the others are nobody's ghost).
-    Bond states need no exchange: a bond breaks on its u_n (Eq. 11), from the displacements of
-    its two ends, which every rank holding the bond has from its owners."""
+    """The owners' u, v, k_n, k_s, K_v into every rank's ghost copies. Bond states need no
+    exchange: a bond breaks on its u_n (Eq. 11), from the displacements of its two ends, which
+    every rank holding the bond has from its owners."""
     exchange_arrays(p, [getattr(st, k).reshape(st.n_particles, -1) for k in EXCHANGED])
 
 
 def exchange_arrays(p: Partition, cols: list[np.ndarray]) -> None:
-    """The owners' rows of each (n, k) local array into the ghosts' rows, in place (one
-    globalToLocal of a DMDA with the arrays' total width: the partition's own for WIDTH, else
-    a twin of it with the same boxes, made once)."""
+    """The owners' rows of each (n, k) local array into the ghosts' rows, in place: the rows
+    of the owned particles near the box's faces, side by side, go to the ghosts by one PETSc
+    scatter (made once per total width, over vectors of the send and ghost rows only)."""
     width = sum(c.shape[1] for c in cols)
-    if width == p.width:
-        da, gvec, lvec = p.da, p.gvec, p.lvec
-    else:
-        if width not in p.twins:
-            twin = p.da.duplicate(dof=width)
-            p.twins[width] = (twin, twin.createGlobalVec(), twin.createLocalVec())
-        da, gvec, lvec = p.twins[width]
-    g_off, l_off = p.g_off // p.width * width, p.l_off // p.width * width
-    g = gvec.getArray()  # a view of the vector's owned part
-    g[g_off[:, None] + np.arange(width)[None, :]] = np.concatenate([c[p.send] for c in cols], axis=1)
-    da.globalToLocal(gvec, lvec)
-    ghost = np.nonzero(~p.owned)[0]
-    loc = lvec.getArray(readonly=True)[l_off[ghost, None] + np.arange(width)[None, :]]
+    if width not in p.scatters:
+        p.scatters[width] = _ghost_scatter(p, width)
+    scatter, sendvec, ghostvec = p.scatters[width]
+    sendvec.getArray()[:] = np.concatenate([c[p.send] for c in cols], axis=1).reshape(-1)
+    scatter.scatter(sendvec, ghostvec)  # INSERT, FORWARD
+    loc = ghostvec.getArray(readonly=True).reshape(-1, width)
     first = 0
     for c in cols:
-        c[ghost] = loc[:, first:first + c.shape[1]]
+        c[p.ghost] = loc[:, first:first + c.shape[1]]
         first += c.shape[1]
+
+
+def _ghost_scatter(p: Partition, width: int):
+    """(scatter, send vector, ghost vector) of ``width`` values per particle: the send vector
+    holds this rank's send rows (distributed over the ranks in rank order), the ghost vector
+    (this rank's alone) its ghosts' rows, filled from the send slots ``p.source``."""
+    from petsc4py import PETSc
+
+    sendvec = PETSc.Vec().createMPI((width * p.send.size, PETSc.DECIDE), comm=p.comm)
+    ghostvec = PETSc.Vec().createSeq(width * p.ghost.size, comm=PETSc.COMM_SELF)
+    src = PETSc.IS().createBlock(width, p.source.astype(PETSc.IntType), comm=PETSc.COMM_SELF)
+    return PETSc.Scatter().create(sendvec, src, ghostvec, None), sendvec, ghostvec
 
 
 def grid_nodes(p: Partition) -> np.ndarray:
     """(n, 3) int64 each local particle's node (i, j, k) on the whole grid."""
     (gx0, gx1), (gy0, gy1), (gz0, _) = p.da.getGhostRanges()
-    node = p.l_off // p.width
+    node = p.l_off
     nx, ny = gx1 - gx0, gy1 - gy0
     return np.stack([gx0 + node % nx, gy0 + (node // nx) % ny, gz0 + node // (nx * ny)], axis=1)
 
@@ -383,19 +407,13 @@ def exchange_at_nodes(p: Partition, own_ijk: np.ndarray, values: np.ndarray,
     """Values (float64) that the ranks put at grid nodes of their own boxes (``own_ijk`` (m, 3),
     ``values`` (m,)), read at the nodes ``read_ijk`` (r, 3) of this rank's ghosted box (a
     particle or not); NaN where nothing was put or the node lies outside the ghosted box."""
-    if 1 not in p.twins:
-        twin = p.da.duplicate(dof=1)
-        p.twins[1] = (twin, twin.createGlobalVec(), twin.createLocalVec())
-    da, gvec, lvec = p.twins[1]
-    g = gvec.getArray()
-    g[:] = np.nan
-    g[box_offset(np.asarray(own_ijk, dtype=np.int64), da.getRanges())] = values
-    da.globalToLocal(gvec, lvec)
-    ranges = da.getGhostRanges()
+    ranges = p.da.getGhostRanges()
     r = np.asarray(read_ijk, dtype=np.int64)
     inside = in_box(r, ranges)
     out = np.full(r.shape[0], np.nan)
-    out[inside] = lvec.getArray(readonly=True)[box_offset(r[inside], ranges)]
+    out[inside] = _values_at_nodes(p.da, box_offset(np.asarray(own_ijk, dtype=np.int64),
+                                                    p.da.getRanges()),
+                                   values, box_offset(r[inside], ranges))
     return out
 
 

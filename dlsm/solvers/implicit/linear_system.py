@@ -195,6 +195,7 @@ class LinearSystem:
         self._restored_key: np.ndarray | None = None
         self._coarse = None  # multigrid.Coarsening, False off a grid or with multigrid off
         self._mg_fixed: np.ndarray | None = None  # the fixed dofs of the multigrid's P
+        self._kept: tuple | None = None  # (_mg_fixed, live, inv): see _kept_weights
         self._diag: np.ndarray | None = None  # the multigrid's spring diagonal, current
         # keep_setup: the fine level's (diagonal, bound) at the set-up and the last refresh
         self._setup_fine: tuple | None = None
@@ -330,11 +331,20 @@ class LinearSystem:
         pat = self._use_pattern(pattern_key(st, self.sticky),
                                 lambda: multigrid.coarse_pattern(st, co, placed=self.sticky))
         shear = float(self.settings.spring_shear)
-        values = multigrid.coarse_values_function(st, co, pat, fx, unit, shear)
-        self._compact(st, pat, values, spring_ks(st, shear))
-        if self._mg_fixed is None or not np.array_equal(self._mg_fixed, fx):
-            self._new_structure = True
+        new_fixed = self._mg_fixed is None or not np.array_equal(self._mg_fixed, fx)
+        if new_fixed:
             self._mg_fixed = fx.copy()
+        values = multigrid.coarse_values_function(st, co, pat, self._kept_weights(), unit, shear)
+        self._compact(st, pat, values, spring_ks(st, shear))
+        if new_fixed:
+            self._new_structure = True
+
+    def _kept_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """multigrid.kept_weights of the coarsening for the fixed dofs ``_mg_fixed``, made once
+        per fixed set and shared by the coarse matrix's values and the interpolation."""
+        if self._kept is None or self._kept[0] is not self._mg_fixed:
+            self._kept = (self._mg_fixed, *multigrid.kept_weights(self._coarse, self._mg_fixed))
+        return self._kept[1], self._kept[2]
 
     def _spring_matrix(self, st, fx: np.ndarray, unit: float) -> None:
         """The one-hop spring matrix (kernels.spring_stiffness_values), compacted as the
@@ -455,7 +465,7 @@ class LinearSystem:
                 A.setUp()
                 ps["A"] = A
             if mg:  # the two levels: K smoothed on the fine level, M the coarse matrix
-                interp = multigrid.Interpolation(self._coarse, self._mg_fixed)
+                interp = multigrid.Interpolation(self._coarse, self._kept_weights())
                 P = multigrid.interpolation_matrix(interp, part.sizes, mpart.sizes, comm)
                 ksp, null = multigrid.gmres_mg(ps["A"], P, M, vecs, comm, prefix)
                 ps.update(P=P, prefix=prefix, rhs=P.createVecLeft(), x=P.createVecLeft())

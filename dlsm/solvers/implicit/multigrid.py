@@ -176,12 +176,13 @@ def coarse_pattern(st, co: Coarsening, placed: bool = False) -> Pattern:
     return Pattern.of_blocks(ptr, cols, pattern_key(st, placed))
 
 
-def coarse_values_function(st, co: Coarsening, pat: Pattern, fixed: np.ndarray, unit: float,
-                           shear: float):
+def coarse_values_function(st, co: Coarsening, pat: Pattern, kept: tuple[np.ndarray, np.ndarray],
+                           unit: float, shear: float):
     """``values(kn, ks, kv, out)``: A_c's values for spring constants kn, ks, kv (the state's
-    bonds, weights and geometry; LinearSystem._compact's protocol)."""
+    bonds, weights and geometry; LinearSystem._compact's protocol), ``kept`` the fixed dofs'
+    :func:`kept_weights`."""
     kv_to_kn = spring_kv_to_kn(st)
-    live, inv = kept_weights(co, fixed)
+    live, inv = kept
 
     def values(kn, ks, kv, out):
         kassembly.coarse_spring_values(co.ch_ptr, co.ch, co.chw, co.parents, co.weights, live,
@@ -211,10 +212,10 @@ class Interpolation:
     where this rank never needs it) and ``coarse`` a vector of that system: the local coarse
     values are scattered from their owners, and P^T's sums added into them."""
 
-    def __init__(self, co: Coarsening, fixed: np.ndarray, rows: np.ndarray | None = None,
-                 numbers: np.ndarray | None = None, coarse=None):
+    def __init__(self, co: Coarsening, kept: tuple[np.ndarray, np.ndarray],
+                 rows: np.ndarray | None = None, numbers: np.ndarray | None = None, coarse=None):
         self.co = co
-        self.live, self.inv = kept_weights(co, fixed)
+        self.live, self.inv = kept  # kept_weights for the fixed dofs
         n = co.parents.shape[0]
         idx = co.ch.dtype
         self.rows = np.arange(n, dtype=idx) if rows is None else np.asarray(rows, dtype=idx)
