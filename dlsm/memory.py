@@ -11,6 +11,7 @@ ghost vectors stayed (90 MB per rank for the 1e6 bench cube's half) until one is
 from __future__ import annotations
 
 import ctypes
+import functools
 import gc
 import sys
 
@@ -35,14 +36,43 @@ def release_freed(collective: bool = False, comm=None) -> None:
     trim()
 
 
+M_MMAP_MAX = -4  # glibc's mallopt parameter: how many blocks it may serve by mmap
+GLIBC_MMAP_MAX = 65536  # glibc's default for it
+
+
+@functools.cache
+def _libc():
+    try:
+        return ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc
+        return None
+
+
+def allow_mmap() -> None:
+    """Let glibc serve large blocks by mmap again (its default), so that a freed array goes
+    back to the system at once. Debian's PETSc links SuperLU_DIST, whose library constructor
+    sets M_MMAP_MAX to 0 as PETSc loads: from then on every freed temporary stays in the heap
+    and a build's peak stays resident. Called once PETSc has loaded (:func:`load_petsc`)."""
+    libc = _libc()
+    if libc is not None and hasattr(libc, "mallopt"):
+        libc.mallopt(M_MMAP_MAX, GLIBC_MMAP_MAX)
+
+
+def load_petsc():
+    """petsc4py.PETSc, with glibc's mmap of large blocks allowed again (:func:`allow_mmap`)."""
+    from petsc4py import PETSc
+
+    allow_mmap()
+    return PETSc
+
+
 def trim() -> None:
     """Hand the heap's free pages back to the system (glibc's malloc_trim; nothing elsewhere).
     With MPI loaded glibc keeps even large freed blocks (PETSc's vectors) in the heap, so they
     stay resident until this is called."""
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc
-        pass
+    libc = _libc()
+    if libc is not None and hasattr(libc, "malloc_trim"):
+        libc.malloc_trim(0)
 
 
 def assign(dst: np.ndarray, src: np.ndarray) -> None:

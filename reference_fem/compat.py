@@ -19,6 +19,10 @@ import dolfinx.fem.petsc  # noqa: F401  (0.9 needs the explicit import; harmless
 import dolfinx.geometry
 import dolfinx.io
 
+from dlsm.memory import allow_mmap
+
+allow_mmap()  # dolfinx has loaded PETSc, which turns glibc's mmap of large blocks off
+
 DOLFINX_VERSION: tuple[int, int, int] = tuple(int(p) for p in dolfinx.__version__.split(".")[:3])  # type: ignore[assignment]
 #: True from dolfinx 0.7 on (fem.functionspace with shape tuples, ndarray dofmaps, petsc_vec ...)
 NEW_API: bool = DOLFINX_VERSION >= (0, 7, 0)

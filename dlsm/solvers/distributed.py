@@ -30,7 +30,7 @@ import numpy as np
 
 from dlsm.conditions import Conditions, Load
 from dlsm.lattice import Lattice, csr_neighbours
-from dlsm.memory import LARGE_BUILD_PARTICLES, release_freed
+from dlsm.memory import LARGE_BUILD_PARTICLES, load_petsc, release_freed
 from dlsm.solvers import explicit
 from dlsm.state import EngineSettings, State, bulk_alpha3d, new_state
 
@@ -85,8 +85,7 @@ def grid_partition(dims: tuple[int, int, int], comm=None, plane_axis: int | None
     node) on ``comm`` (default PETSc.COMM_WORLD): PETSc chooses each rank's box. A plane slice
     (``plane_axis``, bonds wrapped around it) is not split along that axis, so every rank holds
     whole columns and the wrapped bonds stay within it."""
-    from petsc4py import PETSc
-
+    PETSc = load_petsc()
     comm = PETSc.COMM_WORLD if comm is None else comm
     release_freed(collective=True, comm=comm)  # every rank of comm: earlier DMDAs and vectors
     procs = [PETSc.DECIDE] * 3
@@ -386,8 +385,7 @@ def _ghost_scatter(p: Partition, width: int):
     """(scatter, send vector, ghost vector) of ``width`` values per particle: the send vector
     holds this rank's send rows (distributed over the ranks in rank order), the ghost vector
     (this rank's alone) its ghosts' rows, filled from the send slots ``p.source``."""
-    from petsc4py import PETSc
-
+    PETSc = load_petsc()
     sendvec = PETSc.Vec().createMPI((width * p.send.size, PETSc.DECIDE), comm=p.comm)
     ghostvec = PETSc.Vec().createSeq(width * p.ghost.size, comm=PETSc.COMM_SELF)
     src = PETSc.IS().createBlock(width, p.source.astype(PETSc.IntType), comm=PETSc.COMM_SELF)

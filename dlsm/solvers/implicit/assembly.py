@@ -27,6 +27,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from dlsm import operations as ops
+from dlsm.memory import load_petsc
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN, BOND_INACTIVE
 from dlsm.kernels import assembly, step
 
@@ -289,8 +290,6 @@ def index_dtype():
     """PETSc's integer type where petsc4py is there (the pattern is handed over without a
     cast), int64 otherwise (serial scipy solves only)."""
     try:
-        from petsc4py import PETSc
-
-        return PETSc.IntType
+        return load_petsc().IntType
     except ImportError:
         return np.int64

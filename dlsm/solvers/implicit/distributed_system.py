@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from dlsm import operations as ops
+from dlsm.memory import load_petsc
 from dlsm.solvers.implicit import multigrid
 from dlsm.solvers.implicit.assembly import eliminated_unit, rigid_body_vectors
 from dlsm.solvers.implicit.linear_system import (
@@ -210,10 +211,9 @@ class DistributedSystem(LinearSystem):
               x0: np.ndarray | None = None) -> tuple[np.ndarray, int]:
         """The local x (3n: owned rows solved, ghost rows from their owners) with A x = b on
         the owned rows of ``b`` (3n, local); returns (x, iterations)."""
-        from petsc4py import PETSc
-
         from dlsm.solvers.distributed import exchange_arrays
 
+        PETSc = load_petsc()
         part = st.layout.part
         comm = part.comm
         own = part.owned

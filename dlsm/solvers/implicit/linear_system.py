@@ -19,7 +19,7 @@ import scipy.sparse.linalg as spla
 
 from dlsm.kernels import assembly as kassembly
 from dlsm.layout import mpi_size
-from dlsm.memory import LARGE_BUILD_PARTICLES, trim
+from dlsm.memory import LARGE_BUILD_PARTICLES, load_petsc, trim
 from dlsm.solvers.implicit import multigrid
 from dlsm.solvers.implicit.assembly import (
     DROP_BELOW,
@@ -49,8 +49,7 @@ def gmres_gamg(M, vecs: list, comm, prefix: str):
     """(KSP, near-null space) for the preconditioner matrix ``M``: PETSC_OPTIONS under the
     options ``prefix`` (removed again after the set-up, so that nothing leaks into other
     solvers), GAMG told the rigid-body modes ``vecs`` (PETSc vectors)."""
-    from petsc4py import PETSc
-
+    PETSc = load_petsc()
     null = PETSc.NullSpace().create(vectors=vecs, comm=comm)
     M.setNearNullSpace(null)
     ksp = PETSc.KSP().create(comm=comm)
@@ -421,8 +420,7 @@ class LinearSystem:
         n = 3 * st.n_particles if mg else self.pattern.n_dofs
         if n <= self.settings.direct_below and not mf:
             return spla.spsolve(self.matrix().tocsc(), b), 1
-        from petsc4py import PETSc
-
+        PETSc = load_petsc()
         comm = PETSc.COMM_WORLD
         part = Partition(n, comm)
         mpart = Partition(self.pattern.n_dofs, comm) if mg else part  # the matrix M's rows

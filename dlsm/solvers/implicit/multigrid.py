@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dlsm.kernels import assembly as kassembly
+from dlsm.memory import load_petsc
 from dlsm.solvers.implicit.assembly import (
     Pattern,
     pattern_key,
@@ -223,8 +224,7 @@ class Interpolation:
         self.row_of[self.rows] = np.arange(self.rows.size, dtype=idx)
         self.scatter = self.local = None
         if numbers is not None:
-            from petsc4py import PETSc
-
+            PETSc = load_petsc()
             have = np.nonzero(numbers >= 0)[0]
             dofs = np.arange(3)
 
@@ -265,8 +265,7 @@ class Interpolation:
 
     def _interpolate(self, x, y) -> None:
         """y += P x (PETSc vectors: x the coarse system's, y the fine rows')."""
-        from petsc4py import PETSc
-
+        PETSc = load_petsc()
         if self.scatter is None:
             self.apply(x.array_r, y.array)
             return
@@ -276,8 +275,7 @@ class Interpolation:
 
     def _restrict(self, x, y, add: bool) -> None:
         """y (+)= P^T x (PETSc vectors: x the fine rows', y the coarse system's)."""
-        from petsc4py import PETSc
-
+        PETSc = load_petsc()
         if self.scatter is None:
             out = y.array
             if not add:
@@ -303,8 +301,7 @@ class Interpolation:
 def interpolation_matrix(interp: Interpolation, sizes, coarse_sizes, comm):
     """The PETSc shell matrix of ``interp`` (rows ``sizes``, columns ``coarse_sizes``: PETSc's
     (local, global) sizes)."""
-    from petsc4py import PETSc
-
+    PETSc = load_petsc()
     P = PETSc.Mat().createPython((sizes, coarse_sizes), context=interp, comm=comm)
     P.setUp()
     return P
@@ -315,8 +312,7 @@ def gmres_mg(A, P, Ac, vecs: list, comm, prefix: str):
     Jacobi diagonal, getDiagonal), preconditioned by the two levels (MG_OPTIONS under
     ``prefix``, removed again after the set-up), the interpolation ``P`` and the coarse matrix
     ``Ac`` told the coarse rigid-body modes ``vecs``."""
-    from petsc4py import PETSc
-
+    PETSc = load_petsc()
     null = PETSc.NullSpace().create(vectors=vecs, comm=comm)
     Ac.setNearNullSpace(null)
     opts = PETSc.Options()
@@ -341,8 +337,7 @@ def jacobi_bound(A, comm) -> float:
     """The largest eigenvalue (real part) of D^-1 A, D the shell operator's diagonal: the Ritz
     values of ESTIMATE_ITERATIONS of Jacobi-preconditioned GMRES from a fixed start vector
     (deterministic, so that a resumed run can be given the same bound it stored)."""
-    from petsc4py import PETSc
-
+    PETSc = load_petsc()
     est = PETSc.KSP().create(comm=comm)
     est.setType("gmres")
     est.setOperators(A, A)
@@ -363,8 +358,7 @@ def jacobi_bound(A, comm) -> float:
 def set_smoother_bound(ksp, prefix: str, lam: float) -> None:
     """The fine level's Chebyshev interval from the bound ``lam`` of D^-1 K
     (CHEBYSHEV_INTERVAL), through the options under ``prefix`` (removed again)."""
-    from petsc4py import PETSc
-
+    PETSc = load_petsc()
     opts = PETSc.Options()
     key = prefix + "mg_levels_ksp_chebyshev_eigenvalues"
     opts[key] = f"{CHEBYSHEV_INTERVAL[0] * lam!r},{CHEBYSHEV_INTERVAL[1] * lam!r}"
