@@ -5,7 +5,8 @@ process's heap; after a lattice or a state is built from many temporaries that h
 as much again as what was kept, which the peak RSS of the next stage then adds to. petsc4py
 does not destroy an object of a parallel communicator when Python lets it go (its destroy is
 collective): it waits for a collective garbage clean-up, so every distributed state's DMDA and
-ghost vectors stayed (90 MB per rank for the 1e6 bench cube's half) until one is called.
+ghost vectors stayed (90 MB per rank for the 1e6 bench cube's half) until one is called. And
+loading PETSc turns glibc's mmap of large blocks off (:func:`allow_mmap` turns it back on).
 """
 
 from __future__ import annotations
@@ -67,9 +68,9 @@ def load_petsc():
 
 
 def trim() -> None:
-    """Hand the heap's free pages back to the system (glibc's malloc_trim; nothing elsewhere).
-    With MPI loaded glibc keeps even large freed blocks (PETSc's vectors) in the heap, so they
-    stay resident until this is called."""
+    """Hand the heap's free pages back to the system (glibc's malloc_trim; nothing elsewhere):
+    the freed blocks below glibc's mmap threshold, and any block freed while mmap was off
+    (:func:`allow_mmap`), stay resident until this is called."""
     libc = _libc()
     if libc is not None and hasattr(libc, "malloc_trim"):
         libc.malloc_trim(0)
