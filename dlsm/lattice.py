@@ -315,6 +315,24 @@ def cube_tables(ijk: np.ndarray, dims: tuple[int, int, int], periodic_axis: int 
     return cells, pcell, np.ascontiguousarray(frac[keep])
 
 
+def _window(ijk: np.ndarray, dims: tuple[int, int, int], plane_axis: int | None,
+            fraction: np.ndarray | None) -> tuple[np.ndarray, tuple[int, int, int], np.ndarray | None]:
+    """(ijk, dims, fraction) over the bounding box of the grid nodes ``ijk`` instead of the
+    whole grid ``dims``: the same bonds, cubes and weights among those nodes (a neighbour or a
+    cube corner outside the box is none of them), in the same order. A plane slice's wrapped
+    axis (``plane_axis``) keeps the grid's whole extent, so that its bonds still wrap."""
+    dims = tuple(int(d) for d in dims)
+    if ijk.shape[0] == 0:
+        return ijk, dims, fraction
+    lo = ijk.min(axis=0)
+    hi = ijk.max(axis=0) + 1
+    if plane_axis is not None:
+        lo[plane_axis], hi[plane_axis] = 0, dims[plane_axis]
+    if fraction is not None:
+        fraction = np.asarray(fraction)[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+    return ijk - lo, tuple(int(v) for v in hi - lo), fraction
+
+
 def regular_lattice(
     ijk: np.ndarray,
     dims: tuple[int, int, int],
@@ -346,10 +364,13 @@ def regular_lattice(
     if plane_axis is not None and dims[plane_axis] < 3:
         raise InputError(f"a plane slice needs at least 3 particles through its thickness, got "
                          f"{dims[plane_axis]} (particle size {h} m)")
-    bi, bj, off = regular_bonds(ijk, dims, plane_axis)
+    # the grid's arrays span the particles' bounding box (a part of a grid: its own window, not
+    # the whole grid); a plane slice's wrapped axis stays whole
+    win_ijk, win_dims, win_fraction = _window(ijk, dims, plane_axis, fraction)
+    bi, bj, off = regular_bonds(win_ijk, win_dims, plane_axis)
     weight = None
     if boundary == "cells":
-        cubes, weight = cell_weights(ijk, dims, bi, off, plane_axis, fraction)
+        cubes, weight = cell_weights(win_ijk, win_dims, bi, off, plane_axis, win_fraction)
         keep = cubes > 0
         if not np.all(keep):  # particles in no cube: drop them and renumber
             new = np.cumsum(keep) - 1
@@ -373,8 +394,11 @@ def regular_lattice(
     wl2 = l0**2 if weight is None else weight * l0**2
     alpha3d = float(np.sum(wl2) / np.sum(volume)) if n else 0.0  # Eq. 13 (weighted bonds)
     ptr, idx, bond = csr_neighbours(n, bi, bj)
-    tables = (cube_tables(ijk, dims, plane_axis, fraction) if boundary == "cells"
-              else (None, None, None))
+    if boundary == "cells":  # the window of the particles kept
+        win_ijk, win_dims, win_fraction = _window(ijk, dims, plane_axis, fraction)
+        tables = cube_tables(win_ijk, win_dims, plane_axis, win_fraction)
+    else:
+        tables = (None, None, None)
     if region is None:
         region = np.ones(n, dtype=np.int32)
     return Lattice(
@@ -408,10 +432,10 @@ def cubic_box_lattice(n: tuple[int, int, int], h: float, boundary: str = "paper"
         raise InputError(f"cubic_box_lattice: particle size h must be > 0, got {h}")
     if boundary == "cells" and min(n) < 2:
         raise InputError(f"cubic_box_lattice: a node lattice needs 2 or more particles per axis, got {n}")
-    ijk = np.indices(n, dtype=np.int64).reshape(3, -1).T  # C order
-    if part is not None:
-        inside = np.all([(ijk[:, a] >= lo) & (ijk[:, a] < hi) for a, (lo, hi) in enumerate(part)], axis=0)
-        ijk = ijk[inside]
+    # the nodes of the box, or of the part (clipped to the box) alone, in C order
+    lo = np.array([0, 0, 0] if part is None else [max(0, int(a)) for a, _ in part])
+    hi = np.array(n if part is None else [min(m, int(b)) for m, (_, b) in zip(n, part)])
+    ijk = np.indices(tuple(np.maximum(hi - lo, 0)), dtype=np.int64).reshape(3, -1).T + lo
     lat = regular_lattice(ijk, n, np.zeros(3), h, boundary=boundary)
     lat.sets["solid"] = np.arange(lat.n_particles, dtype=np.int64)
     for axis, name in enumerate("xyz"):

@@ -76,6 +76,43 @@ def test_box_deterministic():
         assert np.array_equal(getattr(a, f), getattr(b, f))
 
 
+@pytest.mark.parametrize("boundary", ["paper", "cells"])
+def test_a_part_of_a_box_is_the_box_cut_to_it(boundary):
+    """A part built alone (a rank's ghosted box: its grid arrays span the part only, never the
+    whole grid) has the whole box's particles, coordinates, bonds in the same order, face sets
+    and areas, cut to the part. Its particles and bonds away from the part's cut faces have the
+    whole box's volumes and bond weights; at those faces the node lattice lacks the cubes beyond
+    (exact integer counting: equality)."""
+    from dlsm.solvers.distributed import sub_lattice
+
+    n, h = (9, 7, 8), 1e-3
+    part = ((2, 7), (0, 7), (3, 9))  # cut at x = 2, 7 and z = 3; reaches past the box in z
+    whole = cubic_box_lattice(n, h, boundary)
+    lat = cubic_box_lattice(n, h, boundary, part=part)
+    ijk = np.rint(whole.x0 / h - (0.5 if boundary == "paper" else 0.0)).astype(np.int64)
+    lo = np.array([a for a, _ in part])
+    hi = np.minimum([b for _, b in part], n)
+    keep = np.nonzero(np.all((ijk >= lo) & (ijk < hi), axis=1))[0]
+    cut, _ = sub_lattice(whole, keep)
+    assert lat.n_particles == keep.size == 5 * 7 * 5
+    for f in ("x0", "bond_i", "bond_j", "l0", "n0", "nbr_ptr", "nbr_idx", "nbr_bond"):
+        assert np.array_equal(getattr(lat, f), getattr(cut, f)), f
+    for name in whole.sets:
+        assert np.array_equal(lat.sets[name], cut.sets[name]), name
+        if name in whole.set_area:
+            assert np.array_equal(lat.set_area[name], cut.set_area[name]), name
+    pk = ijk[keep]
+    inner = (pk[:, 0] > lo[0]) & (pk[:, 0] < hi[0] - 1) & (pk[:, 2] > lo[2])
+    assert np.array_equal(lat.volume[inner], cut.volume[inner])
+    both = inner[lat.bond_i] & inner[lat.bond_j]
+    assert np.array_equal(lat.bond_weight[both], cut.bond_weight[both])
+    if boundary == "paper":
+        assert np.array_equal(lat.volume, cut.volume)
+        assert np.array_equal(lat.bond_weight, cut.bond_weight)
+    else:
+        assert np.array_equal(lat.cells, cut.cells) and np.array_equal(lat.pcell, cut.pcell)
+
+
 def test_box_bad_input():
     with pytest.raises(InputError):
         cubic_box_lattice((0, 2, 2), 0.1)
