@@ -65,7 +65,7 @@ class Level:
 
 
 LEVELS = {
-    "test": Level(large=((6.0, 1.0), (8.0, 1.0)), n_small=7, n_shear=24),
+    "test": Level(large=((6.0, 1.0), (5.0, 1.0)), n_small=7, n_shear=24),
     # quick: 10 m of 1 m and 20 m of 2 m particles (both n = 10, the small cube's n). With the old
     # fixed 100-step displacement ramp the error grew with n (n = 16: 6.5 %, n = 40: 6.4 % at full;
     # relaxation tol 1e-6 changed nothing, implicit gave 3.0 % and 1.26 %): the platen increment
