@@ -110,17 +110,29 @@ class Lattice:
 
         d = self.__dict__
         n0, l0 = d.pop("_n0_in"), d.pop("_l0_in")
-        rows = np.empty((np.shape(l0)[0], 4))
-        rows[:, :3] = n0
-        rows[:, 3] = l0
+        n_b = np.shape(l0)[0]
         bits = np.zeros((GEOMETRY_TABLE_MAX_ROWS, 4), dtype=np.uint64)
-        code = np.zeros(rows.shape[0], dtype=np.uint8)
-        t_n = step.geometry_table(rows.view(np.uint64), GEOMETRY_TABLE_MAX_ROWS, bits, code)
-        d["_geometry"] = (rows, None) if t_n < 0 else (bits[:t_n].copy().view(np.float64), code)
+        code = np.zeros(n_b, dtype=np.uint8)
+        t_n, rows = 0, np.empty((min(n_b, GEOMETRY_CHUNK_BONDS), 4))
+        for first in range(0, n_b, GEOMETRY_CHUNK_BONDS):  # in chunks: no (B, 4) temporary
+            last = min(n_b, first + GEOMETRY_CHUNK_BONDS)
+            chunk = rows[:last - first]
+            chunk[:, :3] = n0[first:last]
+            chunk[:, 3] = l0[first:last]
+            t_n = step.geometry_table(chunk.view(np.uint64), GEOMETRY_TABLE_MAX_ROWS, bits, t_n,
+                                      code[first:last])
+            if t_n < 0:  # more distinct rows than a table holds: every bond its own row
+                rows = np.empty((n_b, 4))
+                rows[:, :3] = n0
+                rows[:, 3] = l0
+                d["_geometry"] = (rows, None)
+                return
+        d["_geometry"] = (bits[:t_n].copy().view(np.float64), code)
 
 
 # distinct bond-geometry rows a lattice's table holds (uint8 codes); more: every bond its own row
 GEOMETRY_TABLE_MAX_ROWS = 127
+GEOMETRY_CHUNK_BONDS = 1 << 18  # bonds packed at a time (an 8 MB temporary)
 
 
 def _geometry_column(cols, key: str):
@@ -384,12 +396,16 @@ def regular_lattice(
     n = ijk.shape[0]
     shift = 0.0 if boundary == "cells" else 0.5
     x0 = np.asarray(origin, dtype=np.float64)[None, :] + (ijk.astype(np.float64) + shift) * h
-    d = HALF_OFFSETS_18[off].astype(np.float64) * h  # exact bond vectors of the regular lattice
+    # the 9 stencil directions' exact vectors, lengths and unit vectors, read per bond
+    d_tab = HALF_OFFSETS_18.astype(np.float64) * h
+    l_tab = np.sqrt(np.einsum("ij,ij->i", d_tab, d_tab))
+    n_tab = d_tab / l_tab[:, None]
     swap = bi > bj  # wrapped bonds: keep bond_i < bond_j, the vector still from i to j
-    bi, bj = np.where(swap, bj, bi), np.where(swap, bi, bj)
-    d[swap] *= -1.0
-    l0 = np.sqrt(np.einsum("ij,ij->i", d, d))
-    n0 = d / l0[:, None]
+    if np.any(swap):
+        bi, bj = np.where(swap, bj, bi), np.where(swap, bi, bj)
+    l0 = l_tab[off]
+    n0 = n_tab[off]
+    n0[swap] *= -1.0  # -(d / l) = (-d) / l bit for bit
     volume = np.full(n, h**3, dtype=np.float64) if weight is None else cubes * (h**3 / 8.0)
     wl2 = l0**2 if weight is None else weight * l0**2
     alpha3d = float(np.sum(wl2) / np.sum(volume)) if n else 0.0  # Eq. 13 (weighted bonds)

@@ -95,12 +95,13 @@ def placed_cube_shares(bond_i, bond_j, l0, h, pcell, cells, frac, placed, bw, cu
 
 
 @numba.njit(**JIT)
-def geometry_table(bgeo_bits, max_rows, btab_bits, bcode):
+def geometry_table(bgeo_bits, max_rows, btab_bits, t_start, bcode):
     """Distinct rows of the bond geometry bgeo (B, 4) (compared bit for bit, as uint64 views)
-    into btab_bits[:T] and bcode[b] = the row of bond b; returns T, or -1 if there are more
-    than max_rows."""
+    into btab_bits[:T], after the ``t_start`` rows it holds already (a table made chunk by
+    chunk), and bcode[b] = the row of bond b; returns T, or -1 if there are more than
+    max_rows."""
     nb = bgeo_bits.shape[0]
-    t_n = 0
+    t_n = t_start
     last = 0
     for b in range(nb):
         hit = -1
