@@ -198,7 +198,7 @@ def test_dlsm_run_under_two_ranks(tmp_path, solver):
 # how close two ranks come to one with the implicit solver, of each field's largest value: GMRES
 # to a residual of 1e-10 on both sides (the serial run on the same matrix-free path), which the
 # lattices' condition numbers (1e2-1e3) leave as up to 1e-7 (measured: cube 3e-9, notch 2e-10,
-# dam 6e-12, the 14 x 5 x 6 bar after 338 solves 4e-11; the bar against a serial LU drifted to 1e-5, each
+# dam 6e-12, the bar after 338 solves 4e-11; the bar against a serial LU drifted to 1e-5, each
 # solve's error kept in the incremental bond forces)
 IMPLICIT_AGREEMENT = 1e-7
 

@@ -130,7 +130,7 @@ def pulled_bar(lat):
     return cond
 
 
-BAR, BAR_H = (14, 4, 4), 0.0025
+BAR, BAR_H = (14, 5, 6), 0.0025
 
 
 def weaken(st) -> None:
