@@ -328,7 +328,8 @@ def cube_tables(ijk: np.ndarray, dims: tuple[int, int, int], periodic_axis: int 
 
 
 def _window(ijk: np.ndarray, dims: tuple[int, int, int], plane_axis: int | None,
-            fraction: np.ndarray | None) -> tuple[np.ndarray, tuple[int, int, int], np.ndarray | None]:
+            fraction: np.ndarray | None
+            ) -> tuple[np.ndarray, tuple[int, int, int], np.ndarray | None]:
     """(ijk, dims, fraction) over the bounding box of the grid nodes ``ijk`` instead of the
     whole grid ``dims``: the same bonds, cubes and weights among those nodes (a neighbour or a
     cube corner outside the box is none of them), in the same order. A plane slice's wrapped

@@ -6,10 +6,10 @@ holds two ghost layers around it. The step is the serial one (dlsm.operations.ex
 the same numba kernels) on the rank's local lattice (owned + ghost particles); after every step
 the owners' displacement, velocity and spring constants overwrite the ghosts' (a PETSc
 scatter of the owned particles near the box's faces into the ghosts; the DMDA only chose the
-boxes and keeps no vectors). Why two layers: an owned particle's force needs the bonds to its neighbours
-(ghost layer 1), whose forces need the strain of those neighbours, whose least squares need
-their own neighbours (layer 2). Values the rank computes in the ghost layers themselves are
-not used (an outer ghost lacks some of its bonds). Reductions (the unbalanced-force ratio, the
+boxes and keeps no vectors). Why two layers: an owned particle's force needs the bonds to its
+neighbours (ghost layer 1), whose forces need the strain of those neighbours, whose least
+squares need their own neighbours (layer 2). Values the rank computes in the ghost layers
+themselves are not used (an outer ghost lacks some of its bonds). Reductions (the unbalanced-force ratio, the
 time step) run over the owned particles with MPI sums and minima; results are gathered only
 when asked for (:func:`gather`). The serial driver (dlsm.solvers.explicit) does all of it
 through the state's layout (dlsm.layout; here :class:`Ranks`): one driver for both.
@@ -77,7 +77,7 @@ class Partition:
         return self.comm.getSize()
 
 
-WIDTH = 9  # values exchanged per ghost each step: the EXCHANGED fields' components, 3 + 3 + 1 + 1 + 1
+WIDTH = 9  # values exchanged per ghost each step: the EXCHANGED fields, 3 + 3 + 1 + 1 + 1
 
 
 def grid_partition(dims: tuple[int, int, int], comm=None, plane_axis: int | None = None):
@@ -127,15 +127,16 @@ def _partition(da, ijk: np.ndarray, glob: np.ndarray, n_global: int) -> Partitio
     ghost = np.nonzero(~owned)[0].astype(np.int64)
     l_off = box_offset(ijk, ghosted)
     start = int(da.getComm().tompi4py().exscan(send.size) or 0)
-    slots = _values_at_nodes(da, box_offset(ijk[send], own), start + np.arange(send.size, dtype=float),
-                             l_off[ghost])
+    slots = _values_at_nodes(da, box_offset(ijk[send], own),
+                             start + np.arange(send.size, dtype=float), l_off[ghost])
     if np.isnan(slots).any():
         raise RuntimeError("distributed: a ghost particle that its owner does not send")
     return Partition(da.getComm(), da, glob, owned, send, ghost, np.rint(slots).astype(np.int64),
                      l_off, n_global)
 
 
-def _values_at_nodes(da, own_off: np.ndarray, values: np.ndarray, read_off: np.ndarray) -> np.ndarray:
+def _values_at_nodes(da, own_off: np.ndarray, values: np.ndarray,
+                     read_off: np.ndarray) -> np.ndarray:
     """The values (float64) the ranks put at the owned-box offsets ``own_off`` of the DMDA
     ``da`` (one value per node), read at this rank's ghosted-box offsets ``read_off``; NaN
     where nothing was put. The two vectors live for this call only. Collective."""

@@ -247,7 +247,8 @@ class DistributedSystem(LinearSystem):
             A.setUp()
             prefix = f"dlsm_implicit_{id(self)}_"
             if self._coarse:
-                interp = multigrid.Interpolation(self._coarse, self._kept_weights(), np.nonzero(own)[0],
+                interp = multigrid.Interpolation(self._coarse, self._kept_weights(),
+                                                 np.nonzero(own)[0],
                                                  self._cnum[0], M.createVecRight())
                 P = multigrid.interpolation_matrix(interp, sizes, msizes, comm)
                 ksp, null = multigrid.gmres_mg(A, P, M, vecs, comm, prefix)
