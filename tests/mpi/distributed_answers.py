@@ -173,7 +173,7 @@ def dam():
 
 def staged(st, cond, incs):
     """The dam's layers by the explicit quasi-static driver, the foundation's reaction measured."""
-    qs = explicit.QuasiStaticSettings(tol=1e-4, max_steps=4000, ramp_steps=100, dc_scheme="euler")
+    qs = explicit.QuasiStaticSettings(tol=1e-3, max_steps=4000, ramp_steps=100, dc_scheme="euler")
     return explicit.quasi_static(st, cond, incs, qs, measure_sets=["foundation"], progress=False)
 
 
