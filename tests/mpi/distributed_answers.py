@@ -56,15 +56,20 @@ def shear_increments():
     return incs
 
 
-def quasi_static(st, cond):
+# the cube's relaxation: the checks compare trajectories (serial and parts, interrupted and
+# not), which any tolerance shows; 1e-3 keeps them short
+QUASI = explicit.QuasiStaticSettings(tol=1e-3, max_steps=6000, ramp_steps=100)
+
+
+def quasi_static(st, cond, **checkpoint):
     """The explicit quasi-static driver (trapezoidal DC scheme: two phases per increment, the
-    tangent updated between them) on a state, whole or a part, with measured sets."""
+    tangent updated between them) on a state, whole or a part, with measured sets; the
+    ``checkpoint`` arguments go to the driver."""
     for name in list(cond.factors):
         cond.factors[name] = 0.0
     cond.displacement_control("axial", "z1", 2)
-    qs = explicit.QuasiStaticSettings(tol=1e-4, max_steps=6000, ramp_steps=100)
-    return explicit.quasi_static(st, cond, shear_increments(), qs, measure_sets=["z1", "x1"],
-                                 progress=False)
+    return explicit.quasi_static(st, cond, shear_increments(), QUASI, measure_sets=["z1", "x1"],
+                                 progress=False, **checkpoint)
 
 
 def checkpointed(out: str, path: str, resume: str) -> None:
@@ -77,13 +82,8 @@ def checkpointed(out: str, path: str, resume: str) -> None:
     run = distributed.local_run(lat, mat, rho, settings, cond)
     with open(f"{out}.pid{run.part.rank}", "w") as fh:  # for the test to signal this rank
         fh.write(str(os.getpid()))
-    for name in list(run.cond.factors):
-        run.cond.factors[name] = 0.0
-    run.cond.displacement_control("axial", "z1", 2)
-    qs = explicit.QuasiStaticSettings(tol=1e-4, max_steps=6000, ramp_steps=100)
-    explicit.quasi_static(run.state, run.cond, shear_increments(), qs, measure_sets=["z1", "x1"],
-                          progress=False, checkpoint_path=path, checkpoint_every_steps=100,
-                          resume=resume == "1")
+    quasi_static(run.state, run.cond, checkpoint_path=path, checkpoint_every_steps=100,
+                 resume=resume == "1")
     u = distributed.gather(run, run.state.u)
     if run.part.rank == 0:
         np.savez(out, u=u, size=run.part.size)
