@@ -118,6 +118,8 @@ def _partition(da, ijk: np.ndarray, glob: np.ndarray, n_global: int) -> Partitio
     ghosted box) with global indices ``glob``. The owners number their send lists rank by rank
     and the ghosts read their slots once through the DMDA (one value per node); the exchange
     itself moves the send lists only."""
+    from mpi4py import MPI
+
     own, ghosted = da.getRanges(), da.getGhostRanges()
     owned = in_box(ijk, own)
     near = np.zeros(glob.size, dtype=bool)  # within GHOST_LAYERS of a face of the owned box
@@ -126,10 +128,11 @@ def _partition(da, ijk: np.ndarray, glob: np.ndarray, n_global: int) -> Partitio
     send = np.nonzero(owned & near)[0].astype(np.int64)
     ghost = np.nonzero(~owned)[0].astype(np.int64)
     l_off = box_offset(ijk, ghosted)
-    start = int(da.getComm().tompi4py().exscan(send.size) or 0)
+    comm = da.getComm().tompi4py()
+    start = int(comm.exscan(send.size) or 0)
     slots = _values_at_nodes(da, box_offset(ijk[send], own),
                              start + np.arange(send.size, dtype=float), l_off[ghost])
-    if np.isnan(slots).any():
+    if comm.allreduce(bool(np.isnan(slots).any()), op=MPI.LOR):  # every rank raises
         raise RuntimeError("distributed: a ghost particle that its owner does not send")
     return Partition(da.getComm(), da, glob, owned, send, ghost, np.rint(slots).astype(np.int64),
                      l_off, n_global)
