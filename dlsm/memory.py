@@ -59,8 +59,10 @@ def allow_mmap() -> None:
         libc.mallopt(M_MMAP_MAX, GLIBC_MMAP_MAX)
 
 
+@functools.cache
 def load_petsc():
-    """petsc4py.PETSc, with glibc's mmap of large blocks allowed again (:func:`allow_mmap`)."""
+    """petsc4py.PETSc, with glibc's mmap of large blocks allowed again (:func:`allow_mmap`) the
+    first time (the library constructors run once, when PETSc loads)."""
     from petsc4py import PETSc
 
     allow_mmap()
