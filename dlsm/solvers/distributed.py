@@ -9,10 +9,11 @@ scatter of the owned particles near the box's faces into the ghosts; the DMDA on
 boxes and keeps no vectors). Why two layers: an owned particle's force needs the bonds to its
 neighbours (ghost layer 1), whose forces need the strain of those neighbours, whose least
 squares need their own neighbours (layer 2). Values the rank computes in the ghost layers
-themselves are not used (an outer ghost lacks some of its bonds). Reductions (the unbalanced-force ratio, the
-time step) run over the owned particles with MPI sums and minima; results are gathered only
-when asked for (:func:`gather`). The serial driver (dlsm.solvers.explicit) does all of it
-through the state's layout (dlsm.layout; here :class:`Ranks`): one driver for both.
+themselves are not used (an outer ghost lacks some of its bonds). Reductions (the
+unbalanced-force ratio, the time step) run over the owned particles with MPI sums and minima;
+results are gathered only when asked for (:func:`gather`). The serial driver
+(dlsm.solvers.explicit) does all of it through the state's layout (dlsm.layout; here
+:class:`Ranks`): one driver for both.
 
 Scope of this first layout: the explicit quasi-static driver (dlsm.solvers.explicit: load
 ramps, displacement controls, the Duncan-Chang schemes, measured sets, fracture, staged
@@ -372,17 +373,18 @@ def exchange_arrays(p: Partition, cols: list[np.ndarray]) -> None:
     """The owners' rows of each (n, k) local array into the ghosts' rows, in place: the rows
     of the owned particles near the box's faces, side by side, go to the ghosts by one PETSc
     scatter (made once per total width, over vectors of the send and ghost rows only)."""
-    width = sum(c.shape[1] for c in cols)
+    edges = np.cumsum([0] + [c.shape[1] for c in cols])  # each array's columns in a row
+    width = int(edges[-1])
     if width not in p.scatters:
         p.scatters[width] = _ghost_scatter(p, width)
     scatter, sendvec, ghostvec = p.scatters[width]
-    sendvec.getArray()[:] = np.concatenate([c[p.send] for c in cols], axis=1).reshape(-1)
+    rows = sendvec.getArray().reshape(-1, width)  # a view: written in place
+    for c, a, b in zip(cols, edges[:-1], edges[1:]):
+        rows[:, a:b] = c[p.send]
     scatter.scatter(sendvec, ghostvec)  # INSERT, FORWARD
-    loc = ghostvec.getArray(readonly=True).reshape(-1, width)
-    first = 0
-    for c in cols:
-        c[p.ghost] = loc[:, first:first + c.shape[1]]
-        first += c.shape[1]
+    rows = ghostvec.getArray(readonly=True).reshape(-1, width)
+    for c, a, b in zip(cols, edges[:-1], edges[1:]):
+        c[p.ghost] = rows[:, a:b]
 
 
 def _ghost_scatter(p: Partition, width: int):
