@@ -328,21 +328,25 @@ def cube_tables(ijk: np.ndarray, dims: tuple[int, int, int], periodic_axis: int 
 
 
 def _window(ijk: np.ndarray, dims: tuple[int, int, int], plane_axis: int | None,
-            fraction: np.ndarray | None
+            fraction: np.ndarray | None, fraction_lo=(0, 0, 0)
             ) -> tuple[np.ndarray, tuple[int, int, int], np.ndarray | None]:
     """(ijk, dims, fraction) over the bounding box of the grid nodes ``ijk`` instead of the
     whole grid ``dims``: the same bonds, cubes and weights among those nodes (a neighbour or a
     cube corner outside the box is none of them), in the same order. A plane slice's wrapped
-    axis (``plane_axis``) keeps the grid's whole extent, so that its bonds still wrap."""
+    axis (``plane_axis``) keeps the grid's whole extent, so that its bonds still wrap.
+    ``fraction`` holds the cubes from node ``fraction_lo`` on (a part's window of the grid)."""
     dims = tuple(int(d) for d in dims)
     if ijk.shape[0] == 0:
         return ijk, dims, fraction
     lo = ijk.min(axis=0)
     hi = ijk.max(axis=0) + 1
+    if fraction is not None:  # the cubes below the first particles too (a part's edge)
+        lo = np.minimum(lo, fraction_lo)
     if plane_axis is not None:
         lo[plane_axis], hi[plane_axis] = 0, dims[plane_axis]
     if fraction is not None:
-        fraction = np.asarray(fraction)[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+        a, b = lo - np.asarray(fraction_lo), hi - np.asarray(fraction_lo)
+        fraction = np.asarray(fraction)[a[0]:b[0], a[1]:b[1], a[2]:b[2]]
     return ijk - lo, tuple(int(v) for v in hi - lo), fraction
 
 
@@ -355,6 +359,7 @@ def regular_lattice(
     plane_axis: int | None = None,
     boundary: str = "paper",
     fraction: np.ndarray | None = None,
+    fraction_lo=(0, 0, 0),
 ) -> Lattice:
     """Simple-cubic 18-neighbour lattice on the occupied cells ``ijk`` of a grid.
 
@@ -364,8 +369,8 @@ def regular_lattice(
     (:func:`cell_weights`): volume (cubes at p) / 8 h^3, bonds weighted by their cubes' share,
     bonds and particles in no cube dropped; ``fraction`` (dims-shaped, by a cube's origin node)
     the solid fraction of each cube where the solid cuts the grid (default: 1 for a cube with
-    all 8 corners among ``ijk``, else 0). Radius h/2. Sets are left empty (the caller adds
-    them).
+    all 8 corners among ``ijk``, else 0), or of a window of it from node ``fraction_lo`` on
+    that spans ``ijk``. Radius h/2. Sets are left empty (the caller adds them).
     With ``plane_axis`` (a slice that is plane in nature, at least 3 cells thick, every column
     full along that axis) the bonds wrap around it: the slice is one period of the infinite
     body, so its out-of-plane faces carry no surface error (plane strain, with u = 0 along the
@@ -379,7 +384,7 @@ def regular_lattice(
                          f"{dims[plane_axis]} (particle size {h} m)")
     # the grid's arrays span the particles' bounding box (a part of a grid: its own window, not
     # the whole grid); a plane slice's wrapped axis stays whole
-    win_ijk, win_dims, win_fraction = _window(ijk, dims, plane_axis, fraction)
+    win_ijk, win_dims, win_fraction = _window(ijk, dims, plane_axis, fraction, fraction_lo)
     bi, bj, off = regular_bonds(win_ijk, win_dims, plane_axis)
     weight = None
     if boundary == "cells":
@@ -412,7 +417,7 @@ def regular_lattice(
     alpha3d = float(np.sum(wl2) / np.sum(volume)) if n else 0.0  # Eq. 13 (weighted bonds)
     ptr, idx, bond = csr_neighbours(n, bi, bj)
     if boundary == "cells":  # the window of the particles kept
-        win_ijk, win_dims, win_fraction = _window(ijk, dims, plane_axis, fraction)
+        win_ijk, win_dims, win_fraction = _window(ijk, dims, plane_axis, fraction, fraction_lo)
         tables = cube_tables(win_ijk, win_dims, plane_axis, win_fraction)
     else:
         tables = (None, None, None)
@@ -646,25 +651,27 @@ def _surface_facets(mesh: SceneMesh) -> tuple[np.ndarray, np.ndarray]:
 
 def _refine_cut_fractions(frac: np.ndarray, inside: np.ndarray,
                           facets: tuple[np.ndarray, np.ndarray], origin: np.ndarray, h: float,
-                          m: int) -> None:
+                          m: int, start: np.ndarray) -> None:
     """Replace, in place, the sampled fraction of every cube the surface enters by the sum of
     its sub-cubes' shares of solid under the nearest surface facet's plane
     (geometry.raster.cut_cube_fractions): a count of inside sub-cube centres steps by 1/m along
-    a surface nearly parallel to the grid (the notch's root), the planes' shares do not."""
+    a surface nearly parallel to the grid (the notch's root), the planes' shares do not.
+    ``frac`` is the window of cubes from cube ``start`` of the grid from ``origin``."""
     from dlsm.geometry.raster import cut_cube_fractions, facet_cubes
 
     tri, l1_normal = facets
     cdims = np.array(frac.shape, dtype=np.int64)
-    cube, fac = facet_cubes(tri, origin, h, cdims)
+    cube, fac = facet_cubes(tri, origin, h, cdims, start)
     if cube.size == 0:
         return
     order = np.argsort(cube, kind="stable")
     cube, fac = cube[order], fac[order]
-    cubes, start = np.unique(cube, return_index=True)
-    ptr = np.append(start, cube.size).astype(np.int64)
+    cubes, first = np.unique(cube, return_index=True)
+    ptr = np.append(first, cube.size).astype(np.int64)
     flat_inside = inside.reshape(-1, m ** 3)
     share = cut_cube_fractions(cubes, ptr, fac, tri, l1_normal,
-                               np.ascontiguousarray(flat_inside[cubes]), origin, h, cdims, m)
+                               np.ascontiguousarray(flat_inside[cubes]), origin, h, cdims, m,
+                               start)
     share[share < 1e-9] = 0.0  # a sum of shares at round-off from whole or empty
     share[share > 1.0 - 1e-9] = 1.0
     frac.reshape(-1)[cubes] = share
@@ -676,12 +683,13 @@ SAMPLES_PER_SLAB = 1 << 24
 
 
 def _sample_cubes(mesh: SceneMesh, origin: np.ndarray, cdims: tuple[int, int, int], h: float,
-                  m: int) -> tuple[np.ndarray, np.ndarray]:
-    """(fraction, region) of every grid cube of size h from ``origin`` (cdims per axis): the
+                  m: int, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(fraction, region) of every cube of the window of cdims cubes per axis from cube
+    ``start`` of the grid of size h from ``origin``: the
     solid fraction from its m^3 sub-cube centres (refined where the surface enters it,
     :func:`_refine_cut_fractions`) and the region tag of its first inside sample's
     tetrahedron (0 for none). Sampled by slabs of whole cube layers along x, so that memory
-    does not grow with the grid."""
+    does not grow with the grid; a window's cubes are the whole grid's bit for bit."""
     from dlsm.geometry.raster import rasterise_tets
 
     pts = np.ascontiguousarray(mesh.points, dtype=np.float64)
@@ -691,24 +699,104 @@ def _sample_cubes(mesh: SceneMesh, origin: np.ndarray, cdims: tuple[int, int, in
     region = np.empty(cdims, dtype=np.int32)
     layer = cdims[1] * cdims[2] * m ** 3
     step = max(1, SAMPLES_PER_SLAB // layer)
+    start = np.asarray(start, dtype=np.int64)
     for i0 in range(0, cdims[0], step):
         nx = min(step, cdims[0] - i0)
-        o = origin.copy()
-        o[0] += i0 * h
-        sub = rasterise_tets(pts, tets, o, h / m, nx * m, cdims[1] * m, cdims[2] * m, 1e-9)
+        first = start + np.array([i0, 0, 0])  # the slab's first cube in the grid
+        sub = rasterise_tets(pts, tets, origin, h / m, nx * m, cdims[1] * m, cdims[2] * m, 1e-9,
+                             first * m)
         sub = sub.reshape(nx, m, cdims[1], m, cdims[2], m).transpose(0, 2, 4, 1, 3, 5)
         sub = sub.reshape((nx, cdims[1], cdims[2], m ** 3))
         inside = sub >= 0
         f = inside.mean(axis=-1)
-        _refine_cut_fractions(f, inside, facets, o, h, m)
-        first = np.take_along_axis(sub, inside.argmax(axis=-1)[..., None], axis=-1)[..., 0]
+        _refine_cut_fractions(f, inside, facets, origin, h, m, first)
+        tet = np.take_along_axis(sub, inside.argmax(axis=-1)[..., None], axis=-1)[..., 0]
         frac[i0:i0 + nx] = f
-        region[i0:i0 + nx] = np.where(first >= 0, mesh.cell_tags[np.maximum(first, 0)], 0)
+        region[i0:i0 + nx] = np.where(tet >= 0, mesh.cell_tags[np.maximum(tet, 0)], 0)
     return frac, region
 
 
-def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int], h: float) -> Lattice:
-    """The node lattice of a scene (boundary "cells"): the grid cubes of size h from ``lo``, each
+@dataclass(frozen=True)
+class GridPart:
+    """A rank's part of a lattice's grid (:func:`lattice_grid`): the particles at grid indices
+    lo <= ijk < hi of ``ghosted`` ((lo, hi) per axis), those in ``owned`` its own."""
+
+    owned: tuple
+    ghosted: tuple
+
+
+def lattice_grid(mesh: SceneMesh, particle_size_m: float,
+                 boundary: str) -> tuple[np.ndarray, tuple[int, int, int]]:
+    """(origin (3,) m, dims) of :func:`build_lattice`'s grid: the particle at grid index ijk
+    sits at origin + ijk h (the nodes for "cells", the cell centres for "paper"), dims per
+    axis."""
+    h = float(particle_size_m)
+    lo = mesh.points.min(axis=0).astype(np.float64)
+    dims = _grid_dims(mesh.points.max(axis=0) - lo, h)
+    pa = mesh.plane_axis
+    if boundary == "cells":
+        origin = lo.copy()
+        if pa is not None:
+            origin[pa] += 0.5 * h
+        return origin, tuple(d if a == pa else d + 1 for a, d in enumerate(dims))
+    return lo + 0.5 * h, dims
+
+
+def _part_range(dims, part: GridPart | None, plane_axis: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) the grid indices of the part's particles (the whole grid without one; a plane
+    slice's wrapped axis is never split)."""
+    lo, hi = np.zeros(3, dtype=np.int64), np.array(dims, dtype=np.int64)
+    if part is not None:
+        lo = np.maximum(lo, [int(a) for a, _ in part.ghosted])
+        hi = np.minimum(hi, [int(b) for _, b in part.ghosted])
+    if plane_axis is not None:
+        lo[plane_axis], hi[plane_axis] = 0, dims[plane_axis]
+    return lo, hi
+
+
+def _complete_cells(ijk: np.ndarray, solid: np.ndarray, w_lo: np.ndarray, ndims,
+                    pa: int | None) -> np.ndarray:
+    """(N,) bool: the node lattice's particles at grid nodes ``ijk`` that have all 18 stencil
+    bonds (a bond is there when one of the cubes that hold it is solid; ``solid`` the cubes
+    by origin node from ``w_lo``, spanning the origins ijk - 1 to ijk)."""
+    pad = np.pad(solid, 1)
+
+    def at(o: np.ndarray) -> np.ndarray:
+        o = o - w_lo + 1
+        if pa is not None:
+            o[:, pa] = (o[:, pa] - 1) % ndims[pa] + 1
+        return pad[o[:, 0], o[:, 1], o[:, 2]]
+
+    ok = np.ones(ijk.shape[0], dtype=bool)
+    for e in np.concatenate([HALF_OFFSETS_18, -HALF_OFFSETS_18]):
+        choices = [(0,) if d == 1 else (-1,) if d == -1 else (-1, 0) for d in e]
+        held = np.zeros(ijk.shape[0], dtype=bool)
+        for c in np.array(np.meshgrid(*choices, indexing="ij")).reshape(3, -1).T:
+            held |= at(ijk + c)
+        ok &= held
+    return ok
+
+
+def _complete_cells_occupied(ijk: np.ndarray, occ: np.ndarray, w_lo: np.ndarray, dims,
+                             pa: int | None) -> np.ndarray:
+    """(N,) bool: the paper lattice's particles at cells ``ijk`` whose 18 stencil neighbours are
+    all particles (``occ`` the occupied cells from ``w_lo``, spanning ijk - 1 to ijk + 1)."""
+    pad = np.pad(occ, 1)
+    ok = np.ones(ijk.shape[0], dtype=bool)
+    for e in np.concatenate([HALF_OFFSETS_18, -HALF_OFFSETS_18]):
+        q = ijk + e
+        if pa is not None:
+            q[:, pa] %= dims[pa]
+        inside = np.all((q >= 0) & (q < np.asarray(dims)), axis=1)
+        o = np.clip(q - w_lo + 1, 0, np.array(pad.shape) - 1)
+        ok &= inside & pad[o[:, 0], o[:, 1], o[:, 2]]
+    return ok
+
+
+def _cut_node_lattice(mesh: SceneMesh, h: float,
+                      part: GridPart | None = None) -> tuple[Lattice, np.ndarray]:
+    """The node lattice of a scene (boundary "cells") and (N,) which of its particles have all
+    18 stencil bonds: the grid cubes of size h (:func:`lattice_grid`), each
     with the fraction of its volume inside the solid (CUT_SAMPLES^3 sub-cube centres tested
     against the tetrahedra), the cubes above CUT_FRACTION_MIN kept with all their corners as
     particles (some lie outside the solid: they carry the cut cube's share). A particle takes
@@ -716,30 +804,39 @@ def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int
     of layers belong to the lower, as a finite element's nodes are placed with it), a cube
     that of its first inside sample. A
     plane slice's periodic axis keeps the cells' count of nodes (its period), and its cubes the
-    fraction of the slice's section."""
+    fraction of the slice's section. With ``part``: the particles of its ghosted box only, from
+    the cubes that touch them (no array of the whole grid)."""
 
     pa = mesh.plane_axis
     m = CUT_SAMPLES
-    ndims = tuple(d if a == pa else d + 1 for a, d in enumerate(dims))  # nodes per axis
-    cdims = tuple(1 if a == pa else d for a, d in enumerate(dims))  # cubes sampled per axis
-    origin = lo.astype(np.float64).copy()
+    node_origin, ndims = lattice_grid(mesh, h, "cells")
+    cdims = np.array([1 if a == pa else d - 1 for a, d in enumerate(ndims)])  # cubes sampled
+    a_lo, a_hi = _part_range(ndims, part, pa)
+    # the cubes that touch the part's nodes (origins a_lo - 1 to a_hi - 1); the window of nodes
+    # from w_lo holds them by origin
+    w_lo = np.maximum(a_lo - 1, 0)
+    c_hi = np.minimum(a_hi, cdims)
+    if pa is not None:
+        w_lo[pa], c_hi[pa] = 0, 1
+    origin = mesh.points.min(axis=0).astype(np.float64)
     if pa is not None:  # the slice's nodes at its cells' centres (its section does not vary)
         origin[pa] += 0.5 * h
-    frac, cube_region = _sample_cubes(mesh, origin, cdims, h, m)
+    frac, cube_region = _sample_cubes(mesh, origin, tuple(int(v) for v in c_hi - w_lo), h, m, w_lo)
     frac[frac < CUT_FRACTION_MIN] = 0.0
     if pa is not None:  # the same section all through the slice
         reps = [1, 1, 1]
         reps[pa] = ndims[pa]
         frac, cube_region = np.tile(frac, reps), np.tile(cube_region, reps)
-    fr = np.zeros(ndims)
-    reg = np.zeros(ndims, dtype=np.int32)
-    sl = tuple(slice(0, c if a != pa else ndims[a]) for a, c in enumerate(frac.shape))
+    w_dims = tuple(int(v) for v in a_hi - w_lo)
+    fr = np.zeros(w_dims)
+    reg = np.zeros(w_dims, dtype=np.int32)
+    sl = tuple(slice(0, c) for c in frac.shape)
     fr[sl], reg[sl] = frac, cube_region
-    if not np.any(fr > 0):
+    if part is None and not np.any(fr > 0):
         raise InputError(f"scene {mesh.name}: particle size {h} m leaves no grid cube inside the solid")
     # particles: the corners of the kept cubes, each with its first cube's region
-    node = np.zeros(ndims, dtype=bool)
-    node_reg = np.zeros(ndims, dtype=np.int32)
+    node = np.zeros(w_dims, dtype=bool)
+    node_reg = np.zeros(w_dims, dtype=np.int32)
     for c in np.ndindex(2, 2, 2):  # corner 7 last: the cube below wins (a layer's top nodes)
         keep = fr > 0
         sh = np.roll(keep, shift=c, axis=(0, 1, 2))
@@ -751,16 +848,118 @@ def _cut_node_lattice(mesh: SceneMesh, lo: np.ndarray, dims: tuple[int, int, int
                 sh[tuple(idx)] = False
         node |= sh
         node_reg = np.where(sh, rg, node_reg)
-    ijk = np.argwhere(node).astype(np.int64)  # C order
-    region = node_reg[node]
-    node_origin = lo.astype(np.float64).copy()
+    mine = tuple(slice(int(a - w), None) for a, w in zip(a_lo, w_lo))  # the part's nodes
+    ijk = np.argwhere(node[mine]).astype(np.int64) + a_lo  # C order
+    region = node_reg[mine][node[mine]]
+    lat = regular_lattice(ijk, ndims, node_origin, h, region=region, plane_axis=pa,
+                          boundary="cells", fraction=fr, fraction_lo=w_lo)
+    assert lat.n_particles == ijk.shape[0]  # every node is a corner of a cube the window holds
+    return lat, _complete_cells(ijk, fr > 0, w_lo, ndims, pa)
+
+
+def _clipped_cell_lattice(mesh: SceneMesh, h: float,
+                          part: GridPart | None = None) -> tuple[Lattice, np.ndarray]:
+    """The paper's lattice of a scene (boundary "paper") and (N,) which of its particles have
+    all 18 stencil neighbours: a particle at every cell centre inside a tetrahedron (the first
+    containing tetrahedron wins) with that tetrahedron's region tag. With ``part``: the cells
+    of its ghosted box only (rasterised with one more layer, for the stencil)."""
+    from dlsm.geometry.raster import rasterise_tets
+
+    pa = mesh.plane_axis
+    lo = mesh.points.min(axis=0).astype(np.float64)
+    _, dims = lattice_grid(mesh, h, "paper")
+    a_lo, a_hi = _part_range(dims, part, pa)
+    w_lo = np.maximum(a_lo - 1, 0)
+    w_hi = np.minimum(a_hi + 1, dims)
     if pa is not None:
-        node_origin[pa] += 0.5 * h
-    return regular_lattice(ijk, ndims, node_origin, h, region=region, plane_axis=pa,
-                           boundary="cells", fraction=fr)
+        w_lo[pa], w_hi[pa] = 0, dims[pa]
+    w_dims = tuple(int(v) for v in w_hi - w_lo)
+    owner = rasterise_tets(np.ascontiguousarray(mesh.points, dtype=np.float64),
+                           np.ascontiguousarray(mesh.tetra, dtype=np.int64),
+                           lo, h, w_dims[0], w_dims[1], w_dims[2], 1e-9, w_lo).reshape(w_dims)
+    occ = owner >= 0
+    mine = tuple(slice(int(a - w), int(b - w)) for a, b, w in zip(a_lo, a_hi, w_lo))
+    cells = np.argwhere(occ[mine]).astype(np.int64)
+    if part is None and cells.shape[0] == 0:
+        raise InputError(f"scene {mesh.name}: particle size {h} m leaves no particle inside the solid")
+    region = mesh.cell_tags[owner[mine][occ[mine]]].astype(np.int32)
+    ijk = cells + a_lo
+    lat = regular_lattice(ijk, dims, lo, h, region=region, plane_axis=pa)
+    return lat, _complete_cells_occupied(ijk, occ, w_lo, dims, pa)
 
 
-def build_lattice(mesh: SceneMesh, particle_size_m: float, boundary: str = "paper") -> Lattice:
+def _nearest_lowest(tree, ids: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(the nearest of the points ``ids`` in ``tree`` to each of ``xs``, its distance); of
+    points at the same distance (bit for bit) the lowest id, whatever points the tree holds
+    (a part's tree is a subset of the whole's)."""
+    k = min(TIES_HELD, ids.size)
+    dist, nearest = tree.query(xs, k=k)
+    dist, nearest = dist.reshape(len(xs), k), nearest.reshape(len(xs), k)
+    tie = dist == dist[:, :1]
+    pid = np.where(tie, ids[np.minimum(nearest, ids.size - 1)], np.iinfo(np.int64).max).min(axis=1)
+    return pid, dist[:, 0]
+
+
+TIES_HELD = 8  # points at one distance a face sample chooses among (at most a cube's 8 corners)
+
+
+def _face_sets(lat: Lattice, mesh: SceneMesh, complete: np.ndarray, h: float,
+               part: GridPart | None) -> None:
+    """The 2-D groups' particle sets, tributary areas and normals into ``lat``: each area sample
+    of a group's triangles (:func:`_face_samples`) goes to its nearest particle among those
+    lacking stencil bonds (a plane slice's out-of-plane faces are none of the lattice's
+    surfaces: their sets are empty). A part takes the samples near its particles; its own particles'
+    shares are the whole lattice's when no particle beyond the ghosted box can be nearer (an
+    InputError where one could: the ghost layers are too thin for that surface)."""
+    from scipy.spatial import cKDTree
+
+    lo = mesh.points.min(axis=0)
+    outer = np.nonzero(~complete)[0]
+    area_vec = _tri_normals_outward(mesh.points, mesh.tetra, mesh.triangles)
+    unit = area_vec / np.linalg.norm(area_vec, axis=1)[:, None]
+    tree = cKDTree(lat.x0[outer]) if outer.size else None
+    if part is not None:
+        origin, dims = lattice_grid(mesh, h, lat.boundary)
+        g_lo, g_hi = _part_range(dims, part, lat.plane_axis)
+        o_lo, o_hi = _part_range(dims, GridPart(part.owned, part.owned), lat.plane_axis)
+        # beyond the ghosted box: from these planes on (a side at the grid's edge: nothing)
+        below = np.where(g_lo > 0, origin + (g_lo - 1) * h, -np.inf)
+        above = np.where(g_hi < np.asarray(dims), origin + g_hi * h, np.inf)
+        own_lo, own_hi = origin + o_lo * h - 0.5 * h, origin + (o_hi - 1) * h + 0.5 * h
+    for gname, (dim, tag) in mesh.groups.items():
+        if dim != 2:
+            continue
+        tri_ids = np.nonzero(mesh.facet_tags == tag)[0]
+        if lat.plane_axis is not None:  # a plane slice's bonds wrap across its out-of-plane faces
+            tri_ids = tri_ids[np.abs(unit[tri_ids, lat.plane_axis]) < 1.0 - 1e-9]
+        xs, w, t = _face_samples(mesh.points, mesh.triangles[tri_ids], unit[tri_ids], lo, h)
+        if part is not None:  # the samples within reach of the part's particles
+            near = np.all((xs >= below - 2 * h) & (xs <= above + 2 * h), axis=1)
+            xs, w, t = xs[near], w[near], t[near]
+        if tree is None or xs.shape[0] == 0:
+            lat.sets[gname] = np.zeros(0, dtype=np.int64)
+            lat.set_area[gname] = np.zeros(0)
+            lat.set_normal[gname] = np.zeros((0, 3))
+            continue
+        pid, dist = _nearest_lowest(tree, outer, xs)
+        if part is not None:
+            x = lat.x0[pid]
+            own = np.all((x >= own_lo) & (x <= own_hi), axis=1)
+            reach = np.minimum(np.min(xs - below, axis=1), np.min(above - xs, axis=1))
+            if np.any(own & (dist >= reach)):
+                raise InputError(f"scene {mesh.name}: a sample of face group {gname} lies "
+                                 f"{float(dist[own].max()):.3g} m from its nearest surface "
+                                 f"particle, beyond the ghost layers; run on fewer ranks")
+        ids, inv = np.unique(pid, return_inverse=True)
+        lat.sets[gname] = ids.astype(np.int64)
+        lat.set_area[gname] = np.bincount(inv, weights=w, minlength=ids.size)
+        nv = np.stack([np.bincount(inv, weights=w * unit[tri_ids[t], k], minlength=ids.size)
+                       for k in range(3)], axis=1)
+        lat.set_normal[gname] = nv / np.linalg.norm(nv, axis=1)[:, None]
+
+
+def build_lattice(mesh: SceneMesh, particle_size_m: float, boundary: str = "paper",
+                  part: GridPart | None = None) -> Lattice:
     """The default DLSM lattice of a scene: regular simple cubic (18 neighbours), clipped by the
     scene's tetrahedral mesh.
 
@@ -773,62 +972,42 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float, boundary: str = "pape
     triangles, sampled finer than h, each with its tributary area, m^2 — the areas sum to the
     group's area exactly — and the area-weighted outward normal); one per monitoring line
     (particles whose cell the line crosses); one per ``mesh.meta["points"]`` entry (the nearest
-    particle). Deterministic: the same mesh and size give the same lattice bit for bit.
+    particle); of particles at one distance, the lowest index. Deterministic: the same mesh and
+    size give the same lattice bit for bit.
+
+    ``part`` (a rank's box of :func:`lattice_grid`): the particles of its ghosted box only, in
+    the whole lattice's order, built without an array of the whole grid; its own particles'
+    bonds, weights, volumes and sets are the whole lattice's bit for bit, a ghost's only where
+    the box holds all it needs (the outermost layer lacks bonds and cubes beyond the box).
+    alpha3d is the part's own, and the points sets are left to the caller (the nearest over
+    the ranks).
     """
-    from scipy.spatial import cKDTree
-
-    from dlsm.geometry.raster import rasterise_tets
-
     h = float(particle_size_m)
     if not (np.isfinite(h) and h > 0):
         raise InputError(f"particle size must be a positive length in metres, got {particle_size_m!r}")
+    if boundary not in ("paper", "cells"):
+        raise InputError(f"lattice boundary must be 'paper' or 'cells', got {boundary!r}")
     if mesh.tetra.shape[0] == 0:
         raise InputError(f"scene {mesh.name}: the mesh has no tetrahedra")
-    lo = mesh.points.min(axis=0)
-    hi = mesh.points.max(axis=0)
-    dims = _grid_dims(hi - lo, h)
+    dims = _grid_dims(mesh.points.max(axis=0) - mesh.points.min(axis=0), h)
     n_cells = dims[0] * dims[1] * dims[2]
     if n_cells > 400_000_000:
         raise InputError(f"--size {h} m gives a grid of {n_cells} cells for scene {mesh.name}: too fine")
-    if boundary == "cells":
-        lat = _cut_node_lattice(mesh, lo, dims, h)
-    else:
-        owner = rasterise_tets(np.ascontiguousarray(mesh.points, dtype=np.float64),
-                               np.ascontiguousarray(mesh.tetra, dtype=np.int64),
-                               lo.astype(np.float64), h, dims[0], dims[1], dims[2], 1e-9)
-        cells = np.nonzero(owner >= 0)[0]
-        if cells.size == 0:
-            raise InputError(f"scene {mesh.name}: particle size {h} m leaves no particle inside the solid")
-        ijk = np.stack(np.unravel_index(cells, dims), axis=1).astype(np.int64)
-        region = mesh.cell_tags[owner[cells]].astype(np.int32)
-        lat = regular_lattice(ijk, dims, lo, h, region=region, plane_axis=mesh.plane_axis)
+    build = _cut_node_lattice if boundary == "cells" else _clipped_cell_lattice
+    lat, complete = build(mesh, h, part)
     for gname, (dim, tag) in mesh.groups.items():
         if dim == 3:
             lat.sets[gname] = np.nonzero(lat.region == tag)[0].astype(np.int64)
-    # faces: boundary particles only (fewer than 18 neighbours) are candidates
-    outer = np.nonzero(np.diff(lat.nbr_ptr) < HALF_OFFSETS_18.shape[0] * 2)[0]
-    tree = cKDTree(lat.x0[outer])
-    area_vec = _tri_normals_outward(mesh.points, mesh.tetra, mesh.triangles)
-    unit = area_vec / np.linalg.norm(area_vec, axis=1)[:, None]
-    for gname, (dim, tag) in mesh.groups.items():
-        if dim != 2:
-            continue
-        tri_ids = np.nonzero(mesh.facet_tags == tag)[0]
-        xs, w, t = _face_samples(mesh.points, mesh.triangles[tri_ids], unit[tri_ids], lo, h)
-        _, nearest = tree.query(xs)
-        pid = outer[nearest]
-        ids, inv = np.unique(pid, return_inverse=True)
-        lat.sets[gname] = ids.astype(np.int64)
-        lat.set_area[gname] = np.bincount(inv, weights=w, minlength=ids.size)
-        nv = np.stack([np.bincount(inv, weights=w * unit[tri_ids[t], k], minlength=ids.size)
-                       for k in range(3)], axis=1)
-        lat.set_normal[gname] = nv / np.linalg.norm(nv, axis=1)[:, None]
+    _face_sets(lat, mesh, complete, h, part)
     for lname, ends in mesh.lines.items():
         lat.sets[lname] = _line_set(lat.x0, np.asarray(ends, dtype=np.float64), h)
-    full = cKDTree(lat.x0)
-    for pname, xyz in mesh.meta.get("points", {}).items():
-        _, p = full.query(np.asarray(xyz, dtype=np.float64))
-        lat.sets[pname] = np.array([int(p)], dtype=np.int64)
+    if part is None:
+        from scipy.spatial import cKDTree
+
+        full = cKDTree(lat.x0)
+        for pname, xyz in mesh.meta.get("points", {}).items():
+            _, p = full.query(np.asarray(xyz, dtype=np.float64))
+            lat.sets[pname] = np.array([int(p)], dtype=np.int64)
     return lat
 
 

@@ -223,3 +223,85 @@ def test_crack_picture_from_a_script_without_a_main_guard(tmp_path):
 
     img = mpimg.imread(png)
     assert img.reshape(-1, img.shape[-1]).std(axis=0).max() > 0.01
+
+
+def _owned_boxes(dims, plane_axis):
+    """Four owned boxes that split the grid at its middle along two axes other than the plane
+    slice's (as a DMDA of 4 ranks would), each with its ghosted box (2 layers, clipped)."""
+    from dlsm.lattice import GridPart
+
+    axes = [a for a in range(3) if a != plane_axis][:2]
+    cuts = {a: (0, dims[a] // 2, dims[a]) for a in axes}
+    parts = []
+    for lo0, hi0 in zip(cuts[axes[0]][:-1], cuts[axes[0]][1:]):
+        for lo1, hi1 in zip(cuts[axes[1]][:-1], cuts[axes[1]][1:]):
+            own = [(0, d) for d in dims]
+            own[axes[0]], own[axes[1]] = (lo0, hi0), (lo1, hi1)
+            ghost = [(max(0, a - 2), min(d, b + 2)) if k in axes else (a, b)
+                     for k, ((a, b), d) in enumerate(zip(own, dims))]
+            parts.append(GridPart(tuple(own), tuple(ghost)))
+    return parts
+
+
+@pytest.mark.parametrize("scene,boundary", [("notch", "cells"), ("notch", "paper"),
+                                            ("dam", "cells"), ("dam", "paper")])
+def test_a_part_of_a_scene_lattice_is_the_whole_cut_to_it(scene, boundary):
+    """A rank's part of a clipped lattice, built alone (only the cubes and cells that touch its
+    ghosted box are sampled), has the whole lattice's particles in its box; its own particles
+    have the whole's coordinates, volumes, regions, neighbour lists in the same order, bond
+    weights and geometry, cubes, and face, line and region sets with their areas and normals,
+    bit for bit (the same sums in the same order: equality, no tolerance). Four parts cover the
+    whole, each owned particle once."""
+    from dlsm.lattice import lattice_grid
+
+    if scene == "notch":
+        mesh, h = notch_plate(mesh_size_m=0.008, notch_mesh_size_m=0.004), 0.004
+    else:
+        h = 4.0
+        mesh = dam_settlement(particle_size_m=h)
+    whole = build_lattice(mesh, h, boundary=boundary)
+    origin, dims = lattice_grid(mesh, h, boundary)
+    w_ijk = np.rint((whole.x0 - origin) / h).astype(np.int64)
+    w_lin = np.ravel_multi_index(w_ijk.T, dims)
+    assert np.all(np.diff(w_lin) > 0)  # C order
+    seen = np.zeros(whole.n_particles, dtype=int)
+    for part in _owned_boxes(dims, mesh.plane_axis):
+        lat = build_lattice(mesh, h, boundary=boundary, part=part)
+        ijk = np.rint((lat.x0 - origin) / h).astype(np.int64)
+        g = np.searchsorted(w_lin, np.ravel_multi_index(ijk.T, dims))
+        assert np.array_equal(w_lin[g], np.ravel_multi_index(ijk.T, dims))
+        inbox = np.all([(w_ijk[:, a] >= lo) & (w_ijk[:, a] < hi)
+                        for a, (lo, hi) in enumerate(part.ghosted)], axis=0)
+        assert np.array_equal(g, np.nonzero(inbox)[0])  # every particle of the box, in order
+        own = np.all([(ijk[:, a] >= lo) & (ijk[:, a] < hi) for a, (lo, hi) in enumerate(part.owned)],
+                     axis=0)
+        p = np.nonzero(own)[0]
+        seen[g[p]] += 1
+        for f in ("x0", "volume", "region"):
+            assert np.array_equal(getattr(lat, f)[p], getattr(whole, f)[g[p]]), f
+        wt, wc = whole.geometry()
+        lt, lc = lat.geometry()
+        for q, P in zip(p, g[p]):
+            a, b = lat.nbr_ptr[q], lat.nbr_ptr[q + 1]
+            A, B = whole.nbr_ptr[P], whole.nbr_ptr[P + 1]
+            assert np.array_equal(g[lat.nbr_idx[a:b]], whole.nbr_idx[A:B])
+            lb, wb = lat.nbr_bond[a:b], whole.nbr_bond[A:B]
+            assert np.array_equal(lat.bond_weight[lb], whole.bond_weight[wb])
+            assert np.array_equal(lt[lc[lb]], wt[wc[wb]])
+        if boundary == "cells":
+            for q, P in zip(p, g[p]):
+                has = lat.pcell[q] >= 0
+                assert np.array_equal(has, whole.pcell[P] >= 0)
+                c, C = lat.pcell[q][has], whole.pcell[P][has]
+                assert np.array_equal(g[lat.cells[c]], whole.cells[C])
+                assert np.array_equal(lat.cell_fraction[c], whole.cell_fraction[C])
+        for name, ids in whole.sets.items():
+            if name in mesh.meta.get("points", {}):
+                continue  # the nearest over the ranks: dlsm.solvers.distributed
+            mine = own[lat.sets[name]]
+            assert np.array_equal(g[lat.sets[name][mine]], np.intersect1d(ids, g[p])), name
+            if name in whole.set_area:
+                at = np.searchsorted(ids, g[lat.sets[name][mine]])
+                assert np.array_equal(lat.set_area[name][mine], whole.set_area[name][at]), name
+                assert np.array_equal(lat.set_normal[name][mine], whole.set_normal[name][at]), name
+    assert np.all(seen == 1)

@@ -13,8 +13,10 @@ import numpy as np
 
 @numba.njit(cache=True)
 def rasterise_tets(points: np.ndarray, tetra: np.ndarray, origin: np.ndarray, h: float,
-                   nx: int, ny: int, nz: int, rel_tol: float) -> np.ndarray:
-    """Owner tetrahedron of every voxel centre ``origin + (i + 1/2, j + 1/2, k + 1/2) h``.
+                   nx: int, ny: int, nz: int, rel_tol: float, start: np.ndarray) -> np.ndarray:
+    """Owner tetrahedron of every voxel centre ``origin + (start + (i, j, k) + 1/2) h`` of a
+    window of nx x ny x nz voxels starting at voxel ``start`` (3,) int64 of the grid from
+    ``origin`` (a window's centres are the whole grid's bit for bit).
 
     points (N, 3) m, tetra (M, 4) node indices; returns (nx*ny*nz,) int64 in C order of (i, j, k),
     -1 for centres outside every tetrahedron. A centre is inside when all four barycentric
@@ -41,17 +43,17 @@ def rasterise_tets(points: np.ndarray, tetra: np.ndarray, origin: np.ndarray, h:
         for ax in range(3):
             cmin = min(points[tetra[t, 0], ax], points[tetra[t, 1], ax], points[tetra[t, 2], ax], points[tetra[t, 3], ax])
             cmax = max(points[tetra[t, 0], ax], points[tetra[t, 1], ax], points[tetra[t, 2], ax], points[tetra[t, 3], ax])
-            lo[ax] = max(0, int(np.ceil((cmin - origin[ax]) / h - 0.5 - 1e-9)))
-            hi[ax] = min(dims[ax] - 1, int(np.floor((cmax - origin[ax]) / h - 0.5 + 1e-9)))
+            lo[ax] = max(0, int(np.ceil((cmin - origin[ax]) / h - 0.5 - 1e-9)) - start[ax])
+            hi[ax] = min(dims[ax] - 1, int(np.floor((cmax - origin[ax]) / h - 0.5 + 1e-9)) - start[ax])
         for i in range(lo[0], hi[0] + 1):
-            px = origin[0] + (i + 0.5) * h - a[0]
+            px = origin[0] + (start[0] + i + 0.5) * h - a[0]
             for j in range(lo[1], hi[1] + 1):
-                py = origin[1] + (j + 0.5) * h - a[1]
+                py = origin[1] + (start[1] + j + 0.5) * h - a[1]
                 for k in range(lo[2], hi[2] + 1):
                     lin = (i * ny + j) * nz + k
                     if owner[lin] >= 0:
                         continue
-                    pz = origin[2] + (k + 0.5) * h - a[2]
+                    pz = origin[2] + (start[2] + k + 0.5) * h - a[2]
                     l1 = i00 * px + i01 * py + i02 * pz
                     l2 = i10 * px + i11 * py + i12 * pz
                     l3 = i20 * px + i21 * py + i22 * pz
@@ -105,10 +107,11 @@ def _point_triangle_dist2(px, py, pz, t):
 
 
 @numba.njit(cache=True)
-def facet_cubes(tri: np.ndarray, origin: np.ndarray, h: float,
-                cdims: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(cube, facet) pairs: every grid cube of size h from ``origin`` (cdims cubes per axis)
-    whose open interior a facet's bounding box enters. tri (F, 3, 3) m. A facet lying on a
+def facet_cubes(tri: np.ndarray, origin: np.ndarray, h: float, cdims: np.ndarray,
+                start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cube, facet) pairs: every cube of a window of cdims cubes per axis from cube ``start``
+    (3,) of the grid of size h from ``origin`` whose open interior a facet's bounding box
+    enters; cubes by their linear index in the window. tri (F, 3, 3) m. A facet lying on a
     grid plane touches no cube."""
     F = tri.shape[0]
     lo = np.empty((F, 3), dtype=np.int64)
@@ -119,8 +122,8 @@ def facet_cubes(tri: np.ndarray, origin: np.ndarray, h: float,
         for a in range(3):
             cmin = min(tri[f, 0, a], tri[f, 1, a], tri[f, 2, a])
             cmax = max(tri[f, 0, a], tri[f, 1, a], tri[f, 2, a])
-            lo[f, a] = max(0, int(np.floor((cmin - origin[a]) / h + 1e-9)))
-            hi[f, a] = min(cdims[a] - 1, int(np.ceil((cmax - origin[a]) / h - 1e-9)) - 1)
+            lo[f, a] = max(0, int(np.floor((cmin - origin[a]) / h + 1e-9)) - start[a])
+            hi[f, a] = min(cdims[a] - 1, int(np.ceil((cmax - origin[a]) / h - 1e-9)) - 1 - start[a])
             n *= max(0, hi[f, a] - lo[f, a] + 1)
         count += n
     cube = np.empty(count, dtype=np.int64)
@@ -139,8 +142,9 @@ def facet_cubes(tri: np.ndarray, origin: np.ndarray, h: float,
 @numba.njit(cache=True, parallel=True)
 def cut_cube_fractions(cubes: np.ndarray, ptr: np.ndarray, fac: np.ndarray, tri: np.ndarray,
                        l1_normal: np.ndarray, inside: np.ndarray, origin: np.ndarray, h: float,
-                       cdims: np.ndarray, m: int) -> np.ndarray:
-    """The solid fraction of each of ``cubes`` (linear indices) from its m^3 sub-cubes: a
+                       cdims: np.ndarray, m: int, start: np.ndarray) -> np.ndarray:
+    """The solid fraction of each of ``cubes`` (linear indices in the window of cdims cubes
+    from cube ``start`` of the grid from ``origin``, :func:`facet_cubes`) from its m^3 sub-cubes: a
     sub-cube whose centre lies within half its plane-swept width w = (h/m) |n|_1 of the nearest
     facet (among the cube's facets fac[ptr[c]:ptr[c+1]]) holds 1/2 + s d / w of solid (the
     share a plane at distance d cuts off, exact for a plane along the grid), s = +1 where the
@@ -149,9 +153,9 @@ def cut_cube_fractions(cubes: np.ndarray, ptr: np.ndarray, fac: np.ndarray, tri:
     out = np.empty(cubes.shape[0])
     for c in numba.prange(cubes.shape[0]):
         lin = cubes[c]
-        ci = lin // (cdims[1] * cdims[2])
-        cj = (lin // cdims[2]) % cdims[1]
-        ck = lin % cdims[2]
+        ci = lin // (cdims[1] * cdims[2]) + start[0]
+        cj = (lin // cdims[2]) % cdims[1] + start[1]
+        ck = lin % cdims[2] + start[2]
         total = 0.0
         for s in range(m * m * m):
             si, sj, sk = s // (m * m), (s // m) % m, s % m
