@@ -119,19 +119,26 @@ def jsonable(obj):
 
 def run_summary(state, history=None, extra: dict | None = None) -> dict:
     """The facts of a run: sizes, alpha_3D, time step, mass scaling, caps hit, breakage, and
-    the quasi-static history (if given)."""
-    flags = state.dc_flags
+    the quasi-static history (if given). A distributed state's counts are over the ranks
+    (each particle and bond counted by its owner). Collective under mpirun."""
+    lay = state.layout
+    own = np.ones(state.n_particles, dtype=bool) if lay.owned is None else lay.owned
+    flags = state.dc_flags[own]
+
+    def count(mask) -> int:
+        return int(lay.sum(float(np.count_nonzero(mask))))
+
     out = {
-        "particles": state.n_particles, "bonds": state.n_bonds,
-        "active_particles": int(np.count_nonzero(state.active)),
+        "particles": count(own), "bonds": count(own[state.bond_i]),
+        "active_particles": count(state.active & own),
         "material": type(state.material).__name__,
         "form": state.settings.form, "chi": state.settings.chi,
         "alpha3d_m_inv": state.alpha3d, "alpha_mode": state.settings.alpha_mode,
         "lattice_alpha3d_m_inv": float(state.lattice.alpha3d),
         "dt_s": state.dt, "steps": state.steps, "time_s": state.time,
         "mass_scaling_max": state.mass_scaling,
-        "broken_bonds": state.n_broken(), "fracture": state.settings.fracture,
-        "dc_flag_counts": {str(b): int(np.count_nonzero(flags & b)) for b in (1, 2, 4, 8)},
+        "broken_bonds": lay.broken_bonds(state), "fracture": state.settings.fracture,
+        "dc_flag_counts": {str(b): count(flags & b) for b in (1, 2, 4, 8)},
     }
     if history is not None:
         out["history"] = history.to_dict()

@@ -1005,9 +1005,10 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float, boundary: str = "pape
         from scipy.spatial import cKDTree
 
         full = cKDTree(lat.x0)
+        every = np.arange(lat.n_particles, dtype=np.int64)
         for pname, xyz in mesh.meta.get("points", {}).items():
-            _, p = full.query(np.asarray(xyz, dtype=np.float64))
-            lat.sets[pname] = np.array([int(p)], dtype=np.int64)
+            p, _ = _nearest_lowest(full, every, np.asarray(xyz, dtype=np.float64)[None, :])
+            lat.sets[pname] = p.astype(np.int64)
     return lat
 
 

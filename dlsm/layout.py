@@ -72,6 +72,11 @@ class Serial:
         a failure that one process finds is raised by all, none left in a collective."""
         return msg
 
+    def nearest(self, x0: np.ndarray, xyz) -> np.ndarray:
+        """The index (1,) of the particle of positions ``x0`` nearest to ``xyz`` (of equal
+        distances the lowest)."""
+        return np.array([int(np.argmin(np.linalg.norm(x0 - np.asarray(xyz, dtype=float), axis=1)))])
+
     def checkpoint_file(self, path):
         """The file this process checkpoints to, for a run's checkpoint ``path``: the path."""
         return path

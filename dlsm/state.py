@@ -365,16 +365,18 @@ class State:
 
 
 def bulk_alpha3d(lattice: Lattice) -> float:
-    """Eq. 13 for a fully coordinated particle: mean over the particles with the lattice's
-    largest bond count of sum over their bonds of w l0^2 / (2 V'), 1/m (w the bond's weight: 1
-    on the paper's lattice; on the node lattice every particle's own sum is the bulk value)."""
-    s = np.zeros(lattice.n_particles)
-    wl2 = lattice.bond_weight * lattice.l0 ** 2
-    np.add.at(s, lattice.bond_i, wl2)
-    np.add.at(s, lattice.bond_j, wl2)
-    deg = np.diff(lattice.nbr_ptr)
-    full = deg == deg.max()
-    return float(np.mean(s[full] / (2.0 * lattice.volume[full])))
+    """Eq. 13 for a fully coordinated particle of ``lattice``'s kind (18-neighbour simple
+    cubic, its spacing and boundary), 1/m: the sum over the bonds of the centre particle of a
+    3^3 box of w l0^2 / (2 V') (15/h to round-off). One particle's sum, not a mean over the
+    lattice's interior, so that a whole lattice and every rank's part of it give the same
+    value bit for bit."""
+    from dlsm.lattice import cubic_box_lattice
+
+    box = cubic_box_lattice((3, 3, 3), lattice.spacing, lattice.boundary)
+    wl2 = box.bond_weight * box.l0 ** 2
+    centre = 13  # (1, 1, 1) in C order
+    s = np.sum(wl2[box.bond_i == centre]) + np.sum(wl2[box.bond_j == centre])
+    return float(s / (2.0 * box.volume[centre]))
 
 
 def zone_of_particles(lattice: Lattice, material: Material) -> np.ndarray:
@@ -413,15 +415,15 @@ def reference_modulus_pa(m: ElasticMaterial | DCMaterial) -> float:
 
 
 def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.ndarray,
-              settings: EngineSettings = EngineSettings(), active: np.ndarray | None = None,
-              alpha3d: float | None = None) -> State:
+              settings: EngineSettings = EngineSettings(), active: np.ndarray | None = None) -> State:
     """A state at rest (u = v = 0, no forces) on ``lattice``.
 
     material: one material, or :class:`dlsm.material.models.Zoned` (one per region).
     density_kg_m3: a number or (N,) per particle; mass of particle i = density_i * V'_i.
     active: (N,) bool, particles placed at the start (default all); bonds to unplaced particles
-    wait (staged construction). alpha3d: the alpha_3D of Eq. 13 (1/m), default the lattice's
-    (EngineSettings.alpha_mode); a rank's part of a distributed lattice takes the whole's."""
+    wait (staged construction). The alpha_3D of Eq. 13 (1/m) follows EngineSettings.alpha_mode:
+    a lone particle's ("bulk") or the lattice's alpha3d ("global"; a rank's part of a
+    distributed lattice holds the whole's), so a part's state has the whole's."""
     N = lattice.n_particles
     B = lattice.n_bonds
     rho = np.broadcast_to(np.asarray(density_kg_m3, dtype=float), (N,))
@@ -438,10 +440,7 @@ def new_state(lattice: Lattice, material: Material, density_kg_m3: float | np.nd
     bj = np.ascontiguousarray(lattice.bond_j, dtype=idx_t)
     act = np.ones(N, dtype=np.bool_) if active is None else np.asarray(active, dtype=np.bool_).copy()
     bstate = np.where(act[bi] & act[bj], BOND_ACTIVE, BOND_INACTIVE).astype(np.int8)
-    if alpha3d is not None:
-        alpha = float(alpha3d)
-    else:
-        alpha = bulk_alpha3d(lattice) if settings.alpha_mode == "bulk" else float(lattice.alpha3d)
+    alpha = bulk_alpha3d(lattice) if settings.alpha_mode == "bulk" else float(lattice.alpha3d)
     mass = rho * np.asarray(lattice.volume, dtype=float)
     E = np.zeros(N)
     nu = np.zeros(N)

@@ -25,7 +25,7 @@ import numpy as np
 
 from dlsm.errors import InputError
 from dlsm.io import atomic_write, jsonable, run_summary, write_snapshot, write_summary
-from dlsm.layout import mpi_rank_and_size
+from dlsm.layout import SERIAL, mpi_rank_and_size
 from dlsm.problem.read import read_problem
 from dlsm.problem.spec import LEVELS
 from dlsm.solvers.solve import SOLVERS
@@ -165,10 +165,17 @@ def run_run(args: argparse.Namespace) -> int:
 
         fem = fem_problem.run(problem, args.level)
         cmp = compare_lines(run.first_lines if fem.first_increment_only else run.lines, fem)
-    if rank != 0:  # under mpirun every rank holds the whole answer; rank 0 writes
+    st = run.state
+    engine = run_summary(st, run.history)  # collective: counts over the ranks
+    if st.layout is SERIAL:
+        state_file = write_snapshot(out / "state.vtu", st).name
+    else:  # each rank its piece, rank 0 the index
+        from dlsm.solvers.distributed import write_pvtu
+
+        state_file = Path(write_pvtu(st, out / "state.vtu")).name
+    if rank != 0:  # rank 0 writes the rest (the read-outs are every rank's)
         return 0 if all(run.history.converged) else 1
-    files = ["summary.json", "curves.csv", "lines.csv", "state.vtu", "report.md", "report.html"]
-    write_snapshot(out / "state.vtu", run.state)
+    files = ["summary.json", "curves.csv", "lines.csv", state_file, "report.md", "report.html"]
     header, rows = _curves(run)
     _write_csv(out / "curves.csv", header, rows)
     lrows = []
@@ -179,7 +186,6 @@ def run_run(args: argparse.Namespace) -> int:
     _write_csv(out / "lines.csv", ["line", "s_m", "x_m", "y_m", "z_m", "dlsm_ux_m", "dlsm_uy_m",
                                    "dlsm_uz_m", "fem_ux_m", "fem_uy_m", "fem_uz_m"], lrows)
     files += _plots(out, run, cmp, fem)
-    st = run.state
     summary = {
         "problem": problem.name, "description": problem.description, "file": str(problem.source),
         "level": args.level, "solver": args.solver,
@@ -187,12 +193,13 @@ def run_run(args: argparse.Namespace) -> int:
         "materials": [{"groups": list(m.groups), "model": type(m.material).__name__,
                        "source": m.source, "density_kg_m3": m.density_kg_m3,
                        "un_star_m": m.un_star_m} for m in problem.materials],
-        "dlsm": {"particles": st.n_particles, "bonds": st.n_bonds, "wall_s": run.wall_s,
-                 "converged": bool(all(run.history.converged)), "broken_bonds": st.n_broken(),
+        "dlsm": {"particles": engine["particles"], "bonds": engine["bonds"], "wall_s": run.wall_s,
+                 "converged": bool(all(run.history.converged)),
+                 "broken_bonds": engine["broken_bonds"],
                  "increments": len(run.history.label),
                  "line_peak_m": {n: float(np.max(np.linalg.norm(r["u"], axis=1))) for n, r in run.lines.items()},
                  "points_u_m": {n: v.tolist() for n, v in run.points.items()}},
-        "engine": run_summary(st, run.history),
+        "engine": engine,
         "files": files,
     }
     if fem is not None:
@@ -203,7 +210,7 @@ def run_run(args: argparse.Namespace) -> int:
     summary["wall_s"] = time.perf_counter() - t0
     _page(out, jsonable(summary), files)
     write_summary(out / "summary.json", summary)
-    print(f"{problem.name} ({args.level}, {args.solver}): {st.n_particles} particles, "
+    print(f"{problem.name} ({args.level}, {args.solver}): {engine['particles']} particles, "
           f"{run.wall_s:.1f} s" + (f"; FEM {fem.result.dofs} unknowns, {fem.wall_s:.1f} s" if fem else ""))
     for name, c in summary.get("comparison", {}).items():
         print(f"  {name}: peak {c['dlsm_peak_m'] * 1e3:.3f} mm (FEM {c['fem_peak_m'] * 1e3:.3f}), "

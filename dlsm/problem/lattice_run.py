@@ -5,7 +5,9 @@ particle size; a plane slice holds u_z = 0 everywhere. Stages place particles st
 rest (displacements count from placement) and ramp their weight in ``increments_per_stage``
 steps; then every other load and prescribed displacement is ramped in ``load_increments``
 steps. A particle's stage is that of its region and elevation (the nodes on a layer's top
-belong to that layer, as a finite element's nodes do).
+belong to that layer, as a finite element's nodes do). Under mpirun every rank builds, solves
+and reads out its own part of the lattice (dlsm.solvers.distributed.lattice_partition): the
+line and point read-outs gather their sets' rows alone.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from dlsm.conditions import Conditions
 from dlsm.errors import InputError
 from dlsm.geometry.mesh import SceneMesh
 from dlsm.lattice import Lattice, build_lattice
+from dlsm.layout import SERIAL, mpi_size
 from dlsm.problem.geometry import build_geometry, cell_stage
 from dlsm.problem.spec import Problem
 from dlsm.solvers import explicit, implicit
@@ -56,15 +59,16 @@ def _per_particle(lat: Lattice, problem: Problem, attr: str, missing: float) -> 
     return out
 
 
-def restrain(cond: Conditions, problem: Problem) -> dict[str, float]:
+def restrain(cond: Conditions, problem: Problem, layout=SERIAL) -> dict[str, float]:
     """Apply the problem's restraints to ``cond``: fixed components of face groups, point
-    restraints at the particle nearest each point, and a displacement control per prescribed
-    component (returned: control name -> full displacement, m)."""
+    restraints at the particle nearest each point (over the ranks of a distributed
+    ``layout``), and a displacement control per prescribed component (returned: control
+    name -> full displacement, m)."""
     lat = cond.lattice
     controls: dict[str, float] = {}
     for r in problem.restraints:
         if r.point is not None:
-            cond.fix_particles([int(np.argmin(np.linalg.norm(lat.x0 - np.asarray(r.point), axis=1)))], r.fixed)
+            cond.fix_particles(layout.nearest(lat.x0, r.point), r.fixed)
         elif r.fixed:
             cond.fix(r.group, r.fixed)
         for c, value in r.displacement_m.items():
@@ -94,36 +98,57 @@ def apply_loads(cond: Conditions, problem: Problem) -> list[str]:
     return names
 
 
-def particle_stage(problem: Problem, mesh: SceneMesh, lat: Lattice) -> np.ndarray:
-    """(N,) each particle's stage; InputError if the stages leave particles unplaced."""
+def particle_stage(problem: Problem, mesh: SceneMesh, lat: Lattice, layout=SERIAL) -> np.ndarray:
+    """(N,) each particle's stage; InputError (on every rank) if the stages leave particles
+    unplaced."""
     st = cell_stage(problem, mesh, lat.x0, lat.region)
-    if np.any(st < 0):
-        top = lat.x0[st < 0, problem.vertical].max()
-        raise InputError(f"stage: the stages leave {int(np.count_nonzero(st < 0))} particles "
-                         f"unplaced (up to elevation {top:.4g} m)", path=problem.source)
+    unplaced = (st < 0) & _owned(lat, layout)
+    n = int(layout.sum(float(np.count_nonzero(unplaced))))
+    if n:
+        top = layout.max(float(lat.x0[unplaced, problem.vertical].max()) if unplaced.any() else -np.inf)
+        raise InputError(f"stage: the stages leave {n} particles unplaced (up to elevation "
+                         f"{top:.4g} m)", path=problem.source)
     return st
 
 
+def _owned(lat: Lattice, layout) -> np.ndarray:
+    """(N,) bool the particles this process owns (all of them in one process)."""
+    return np.ones(lat.n_particles, dtype=bool) if layout.owned is None else layout.owned
+
+
+def _lattice(mesh: SceneMesh, h: float):
+    """(lattice, layout): the whole lattice in one process; under mpirun this rank's part,
+    built alone (dlsm.solvers.distributed.lattice_partition), with its layout."""
+    if mpi_size() == 1:
+        return build_lattice(mesh, h, boundary="cells"), SERIAL
+    from dlsm.solvers import distributed
+
+    lat, part = distributed.lattice_partition(mesh, h, "cells")
+    return lat, distributed.Ranks(part, distributed.bond_numbers(lat, part.glob))
+
+
 def build(problem: Problem, level: str) -> tuple[State, Conditions, list[Increment], list[str], SceneMesh]:
-    """The state, conditions, increments and measured sets of ``problem`` at ``level``."""
+    """The state, conditions, increments and measured sets of ``problem`` at ``level``; under
+    mpirun each rank's part of them (its particles and one ghost layer, never the whole)."""
     h = problem.sizes.particle_m[level]
     mesh = build_geometry(problem, problem.sizes.mesh_m[level], particle_size_m=h)
-    lat = build_lattice(mesh, h, boundary="cells")
-    stage = particle_stage(problem, mesh, lat)
+    lat, layout = _lattice(mesh, h)
+    stage = particle_stage(problem, mesh, lat, layout)
     n_stages = max(len(problem.stages), 1)
     for k in range(n_stages):
         lat.sets[f"stage_{k + 1}"] = np.nonzero(stage == k)[0].astype(np.int64)
     un = _per_particle(lat, problem, "un_star_m", np.inf)
     settings = EngineSettings(fracture=problem.fracture,
-                              un_star_m=float(np.min(un)) if problem.fracture else None)
+                              un_star_m=layout.min(float(np.min(un))) if problem.fracture else None)
     st = new_state(lat, problem.material(), _per_particle(lat, problem, "density_kg_m3", 0.0),
                    settings, active=np.zeros(lat.n_particles, bool))
+    st.layout = layout
     if problem.fracture:  # each bond breaks at the smaller u_n* of its two particles' materials
         st.un_star[:] = np.minimum(un[st.bond_i], un[st.bond_j])
     cond = Conditions(lat)
     if mesh.plane_axis is not None:
         cond.fix_particles(np.arange(lat.n_particles), (mesh.plane_axis,))
-    controls = restrain(cond, problem)
+    controls = restrain(cond, problem, layout)
     g = problem.gravity
     incs: list[Increment] = []
     for k in range(n_stages):
@@ -151,17 +176,28 @@ def build(problem: Problem, level: str) -> tuple[State, Conditions, list[Increme
     return st, cond, incs, measured, mesh
 
 
-def line_rows(lat: Lattice, cen: np.ndarray, u: np.ndarray, a: np.ndarray, b: np.ndarray,
-              idx: np.ndarray) -> dict[str, np.ndarray]:
-    """A line's particle set as rows across it: the coordinate s along a -> b (m), where each
-    row is read (the mean of its particles' points ``cen``, measure.displacement_point) and its
-    mean displacement."""
+def line_rows(x0: np.ndarray, cen: np.ndarray, u: np.ndarray, a: np.ndarray, b: np.ndarray,
+              h: float) -> dict[str, np.ndarray]:
+    """A line's particles (positions ``x0``, displacements ``u``, (n, 3) in the lattice's
+    order) as rows across it, h apart: the coordinate s along a -> b (m), where each row is
+    read (the mean of its particles' points ``cen``, measure.displacement_point) and its mean
+    displacement."""
     t = (b - a) / np.linalg.norm(b - a)
-    s = (lat.x0[idx] - a) @ t
-    key = np.round((s - s.min()) / lat.spacing).astype(np.int64)
-    rows = [idx[key == k] for k in np.unique(key)]
+    s = (x0 - a) @ t
+    key = np.round((s - s.min()) / h).astype(np.int64)
+    rows = [np.nonzero(key == k)[0] for k in np.unique(key)]
     x = np.array([cen[r].mean(axis=0) for r in rows])
     return {"s": (x - a) @ t, "x": x, "u": np.array([u[r].mean(axis=0) for r in rows])}
+
+
+def set_rows(st: State, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` of the particles ``idx`` (a set) over the ranks, in the whole lattice's order,
+    on every rank (the set's rows alone travel)."""
+    if st.layout is SERIAL:
+        return np.asarray(values)[idx]
+    from dlsm.solvers.distributed import gather_rows
+
+    return gather_rows(st.layout.part, values, idx[st.layout.owned[idx]])
 
 
 def run(problem: Problem, level: str, solver: str, progress: bool = True,
@@ -171,13 +207,19 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
     st, cond, incs, measured, mesh = build(problem, level)
     lat = st.lattice
     qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=100_000,
-                                      ramp_steps=explicit.ramp_for(lat, axis=problem.vertical))
+                                      ramp_steps=explicit.ramp_for(lat, axis=problem.vertical,
+                                                                   layout=st.layout))
 
     cen = measure.displacement_point(lat)  # where each particle's displacement is read
 
     def read_lines() -> dict[str, dict[str, np.ndarray]]:
-        return {name: line_rows(lat, cen, st.u, ends[0], ends[1], lat.sets[name])
-                for name, ends in mesh.lines.items() if lat.sets[name].size}
+        out = {}
+        for name, ends in mesh.lines.items():
+            rows = set_rows(st, lat.sets[name], np.hstack([lat.x0, cen, st.u]))
+            if rows.shape[0]:
+                out[name] = line_rows(rows[:, :3], rows[:, 3:6], rows[:, 6:], ends[0], ends[1],
+                                      lat.spacing)
+        return out
 
     # a fracture problem stops after the loading's first increment to read the lines there
     n_load = problem.load_increments if problem.has_loading else 0
@@ -188,7 +230,7 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
         if not chunk:
             continue
         ck = None if checkpoint_path is None else f"{checkpoint_path}.{part}.npz"
-        # under mpirun each rank solves its part, and every rank's st holds the answer
+        # under mpirun each rank solves its part
         h = solve(st, cond, chunk, solver, explicit_settings=qs,
                   implicit_settings=implicit.ImplicitSettings(tol=1e-5), measure_sets=measured,
                   progress=progress, checkpoint_path=ck,
@@ -200,5 +242,5 @@ def run(problem: Problem, level: str, solver: str, progress: bool = True,
     out.lines = read_lines()
     out.first_lines = first
     for name in problem.points:
-        out.points[name] = st.u[lat.sets[name][0]].copy()
+        out.points[name] = set_rows(st, lat.sets[name], st.u)[0].copy()
     return out

@@ -33,7 +33,7 @@ from dlsm.conditions import Conditions, Load
 from dlsm.lattice import Lattice, csr_neighbours
 from dlsm.memory import LARGE_BUILD_PARTICLES, load_petsc, release_freed
 from dlsm.solvers import explicit
-from dlsm.state import EngineSettings, State, bulk_alpha3d, new_state
+from dlsm.state import EngineSettings, State, new_state
 
 GHOST_LAYERS = 2  # see the module docstring
 # what the owners send to the ghosts after every step: u, v and the particle spring constants
@@ -167,7 +167,7 @@ def partition(lat: Lattice, comm=None) -> Partition:
 def box_partition(n: tuple[int, int, int], h: float, boundary: str = "paper",
                   comm=None) -> tuple[Lattice, Partition]:
     """This rank's part of the box lattice dlsm.lattice.cubic_box_lattice(n, h, boundary),
-    built alone (never the whole lattice), and its Partition."""
+    built alone (never the whole lattice; its alpha3d the whole's), and its Partition."""
     from dlsm.lattice import cubic_box_lattice
 
     da = grid_partition(n, comm)
@@ -177,7 +177,92 @@ def box_partition(n: tuple[int, int, int], h: float, boundary: str = "paper",
     ijk, _ = grid_index(lat)
     ijk += np.array([lo for lo, _ in da.getGhostRanges()])  # the part's first node
     glob = (ijk[:, 0] * n[1] + ijk[:, 1]) * n[2] + ijk[:, 2]
-    return lat, _partition(da, ijk, glob, int(np.prod(n)))
+    part = _partition(da, ijk, glob, int(np.prod(n)))
+    lat.alpha3d = _whole_alpha3d(lat, part)
+    return lat, part
+
+
+def lattice_partition(mesh, h: float, boundary: str, comm=None) -> tuple[Lattice, Partition]:
+    """This rank's part of the scene lattice dlsm.lattice.build_lattice(mesh, h, boundary),
+    built alone (never the whole lattice: dlsm.lattice.GridPart), and its Partition. A
+    particle's global index is its grid node's (C order: the whole lattice's order, with
+    gaps). The points sets are the nearest particle over the ranks. An InputError of any
+    rank's build is raised by every rank, as is a rank's box that holds no particle."""
+    from dlsm.errors import InputError
+    from dlsm.lattice import GridPart, build_lattice, lattice_grid
+
+    origin, dims = lattice_grid(mesh, h, boundary)
+    da = grid_partition(dims, comm, plane_axis=mesh.plane_axis)
+    part = GridPart(tuple(da.getRanges()), tuple(da.getGhostRanges()))
+    comm = da.getComm().tompi4py()
+    msg, lat = None, None
+    try:
+        lat = build_lattice(mesh, h, boundary, part=part)
+        if not np.any(in_box(_grid_ijk(lat, origin), part.owned)):
+            msg = (f"scene {mesh.name}: rank {comm.rank}'s box of the grid holds no particle "
+                   f"of the solid; run on fewer ranks")
+    except InputError as e:
+        msg = str(e)
+    msg = first_message(comm, msg)
+    if msg is not None:
+        raise InputError(msg)
+    if lat.n_particles >= LARGE_BUILD_PARTICLES:
+        release_freed()
+    ijk = _grid_ijk(lat, origin)
+    glob = np.ravel_multi_index(tuple(ijk.T), dims).astype(np.int64)
+    n = int(comm.allreduce(int(np.count_nonzero(in_box(ijk, part.owned)))))
+    p = _partition(da, ijk, glob, n)
+    _nearest_points(lat, p, mesh.meta.get("points", {}))
+    lat.alpha3d = _whole_alpha3d(lat, p)
+    return lat, p
+
+
+def _grid_ijk(lat: Lattice, origin: np.ndarray) -> np.ndarray:
+    """(n, 3) int64 the grid index of each particle of a lattice on the grid from ``origin``."""
+    return np.rint((lat.x0 - origin) / lat.spacing).astype(np.int64)
+
+
+def _nearest_points(lat: Lattice, p: Partition, points: dict) -> None:
+    """The points sets of a part (name -> (3,) m): the particle nearest to each point over all
+    ranks (of equal distances the lowest global index, as the whole lattice's build), in the
+    set of every rank that holds it."""
+    from scipy.spatial import cKDTree
+
+    from dlsm.lattice import _nearest_lowest
+
+    own = np.nonzero(p.owned)[0]
+    tree = cKDTree(lat.x0[own])
+    comm = p.comm.tompi4py()
+    for name, xyz in points.items():
+        pid, d = _nearest_lowest(tree, own, np.asarray(xyz, dtype=np.float64)[None, :])
+        best = min(comm.allgather((float(d[0]), int(p.glob[pid[0]]))))
+        lat.sets[name] = np.nonzero(p.glob == best[1])[0].astype(np.int64)
+
+
+def bond_numbers(lat: Lattice, glob: np.ndarray) -> np.ndarray:
+    """(B,) int64 each bond's number in the whole regular lattice's order: 9 g + k for the bond
+    from the particle of global index g along stencil offset k (dlsm.lattice.HALF_OFFSETS_18;
+    the whole lattice orders its bonds by (particle, offset)), so that two layouts choose the
+    same bond of equal overloads."""
+    from dlsm.lattice import HALF_OFFSETS_18
+
+    tab, code = lat.geometry()
+    d = np.rint(tab[:, :3] * tab[:, 3:4] / lat.spacing).astype(np.int64)  # offset of each row
+    key = {tuple(o): k for k, o in enumerate(HALF_OFFSETS_18)}
+    forward = np.array([tuple(o) in key for o in d])
+    k_row = np.array([key[tuple(o)] if f else key[tuple(-o)] for o, f in zip(d, forward)])
+    f = forward[code]
+    start = np.where(f, lat.bond_i, lat.bond_j)  # the particle the offset leaves from
+    return glob[start] * HALF_OFFSETS_18.shape[0] + k_row[code]
+
+
+def _whole_alpha3d(lat: Lattice, part: Partition) -> float:
+    """Eq. 13 over the whole lattice from the parts: each bond summed by its first particle's
+    owner, each volume by its owner (a part's Lattice.alpha3d; its state's alpha_3D is then the
+    whole's in either alpha_mode, the "bulk" one being a lone particle's). Collective."""
+    own = part.owned
+    return (allreduce(part, float(np.sum((lat.bond_weight * lat.l0 ** 2)[own[lat.bond_i]])), "sum")
+            / allreduce(part, float(np.sum(lat.volume[own])), "sum"))
 
 
 def sub_lattice(lat: Lattice, keep: np.ndarray) -> tuple[Lattice, np.ndarray]:
@@ -231,6 +316,20 @@ def sub_conditions(cond: Conditions, lat: Lattice, keep: np.ndarray) -> Conditio
     return out
 
 
+def first_message(comm, msg: str | None) -> str | None:
+    """The lowest rank's ``msg`` that is not None, on every rank of the mpi4py ``comm``: a
+    flag's maximum, and only where some rank failed, an allgather of the messages."""
+    if not comm.allreduce(msg is not None, op=_mpi().LOR):
+        return None
+    return next(m for m in comm.allgather(msg) if m is not None)
+
+
+def _mpi():
+    from mpi4py import MPI
+
+    return MPI
+
+
 @dataclass(frozen=True)
 class Ranks:
     """The layout (dlsm.layout) of a rank's part: after every step the owners' fields go to
@@ -262,11 +361,7 @@ class Ranks:
         return allreduce(self.part, x, "max")
 
     def first_message(self, msg: str | None) -> str | None:
-        """The lowest rank's ``msg`` that is not None, on every rank: a flag's maximum, and
-        only where some rank failed, an allgather of the messages."""
-        if self.max(0.0 if msg is None else 1.0) == 0.0:
-            return None
-        return next(m for m in self.part.comm.tompi4py().allgather(msg) if m is not None)
+        return first_message(self.part.comm.tompi4py(), msg)
 
     def choose_bonds(self, st: State, idx: np.ndarray, over: np.ndarray,
                      band: float) -> tuple[np.ndarray, int]:
@@ -290,6 +385,15 @@ class Ranks:
             first = float(g[o == top].min()) if np.any(o == top) else np.inf
             chosen = np.array([int(self.min(first))])
         return np.nonzero(np.isin(self.bond_ids, chosen))[0], int(chosen.size)
+
+    def nearest(self, x0: np.ndarray, xyz) -> np.ndarray:
+        """The local index of the particle nearest to ``xyz`` over the ranks (of equal
+        distances the lowest global index), on every rank that holds it (else empty)."""
+        own = np.nonzero(self.part.owned)[0]
+        d = np.linalg.norm(x0[own] - np.asarray(xyz, dtype=float), axis=1)
+        i = int(np.argmin(d))
+        best = min(self.part.comm.tompi4py().allgather((float(d[i]), int(self.part.glob[own[i]]))))
+        return np.nonzero(self.part.glob == best[1])[0]
 
     def checkpoint_file(self, path):
         """This rank's checkpoint for a run's ``path``: STEM.rankR-of-K.SUFFIX beside it (a run
@@ -319,11 +423,6 @@ class LocalRun:
     bonds: np.ndarray | None = None
 
 
-def whole_alpha3d(lat: Lattice, settings: EngineSettings) -> float:
-    """The alpha_3D (Eq. 13) a serial state on the whole lattice ``lat`` would use."""
-    return bulk_alpha3d(lat) if settings.alpha_mode == "bulk" else float(lat.alpha3d)
-
-
 def local_run(lat: Lattice, material, density_kg_m3, settings: EngineSettings,
               cond: Conditions, comm=None, active: np.ndarray | None = None) -> LocalRun:
     """Partition ``lat`` (held whole), build this rank's state on its local lattice (the same
@@ -333,8 +432,7 @@ def local_run(lat: Lattice, material, density_kg_m3, settings: EngineSettings,
     sub, bonds = sub_lattice(lat, part.glob)
     rho = np.asarray(density_kg_m3, dtype=float)
     st = new_state(sub, material, rho[part.glob] if rho.ndim else float(rho), settings,
-                   active=None if active is None else np.asarray(active)[part.glob],
-                   alpha3d=whole_alpha3d(lat, settings))
+                   active=None if active is None else np.asarray(active)[part.glob])
     st.layout = Ranks(part, bonds)
     local = sub_conditions(cond, sub, part.glob)
     local.apply(st)
@@ -346,16 +444,8 @@ def box_run(n: tuple[int, int, int], h: float, boundary: str, material, density_
     """A box lattice built by parts (:func:`box_partition`): this rank's state, with
     ``conditions(local_lattice)`` (the Conditions, built on the local lattice's own sets and
     face areas, as on the whole box)."""
-    from dlsm.lattice import cubic_box_lattice
-
     lat, part = box_partition(n, h, boundary, comm)
-    if settings.alpha_mode == "bulk":  # any interior particle's value (a 3^3 box has one)
-        alpha = bulk_alpha3d(cubic_box_lattice((3, 3, 3), h, boundary))
-    else:  # Eq. 13 over the whole box: each bond summed by its first particle's owner
-        own = part.owned
-        alpha = (allreduce(part, float(np.sum((lat.bond_weight * lat.l0 ** 2)[own[lat.bond_i]])), "sum")
-                 / allreduce(part, float(np.sum(lat.volume[own])), "sum"))
-    st = new_state(lat, material, density_kg_m3, settings, alpha3d=alpha)
+    st = new_state(lat, material, density_kg_m3, settings)
     st.layout = Ranks(part)
     cond = conditions(lat)
     cond.apply(st)
@@ -427,8 +517,11 @@ def allreduce(p: Partition, value, op: str):
     from mpi4py import MPI
 
     ops_ = {"sum": MPI.SUM, "min": MPI.MIN, "max": MPI.MAX}
-    if np.ndim(value):
-        return p.comm.tompi4py().allreduce(np.asarray(value), op=ops_[op])
+    if np.ndim(value):  # elementwise, by the buffer interface
+        mine = np.ascontiguousarray(value, dtype=float)
+        out = np.empty_like(mine)
+        p.comm.tompi4py().Allreduce(mine, out, op=ops_[op])
+        return out
     return float(p.comm.tompi4py().allreduce(value, op=ops_[op]))
 
 
@@ -441,22 +534,23 @@ def relax(run: LocalRun, tol: float, max_steps: int) -> explicit.RelaxResult:
     return explicit.relax(run.state, tol, max_steps, rescale_masses=True)
 
 
-def write_pvtu(run: LocalRun, path) -> str:
-    """Parallel VTU: each rank writes its owned particles as ``STEM_RANK.vtu`` beside ``path``
-    (dlsm.io.write_snapshot), rank 0 the ``.pvtu`` index of the pieces (the state is never
-    gathered). Broken bonds between two ranks' particles are not drawn."""
+def write_pvtu(st: State, path) -> str:
+    """Parallel VTU of a rank's state ``st`` (layout :class:`Ranks`): each rank writes its owned
+    particles as ``STEM_RANK.vtu`` beside ``path`` (dlsm.io.write_snapshot), rank 0 the
+    ``.pvtu`` index of the pieces (the state is never gathered). Broken bonds between two
+    ranks' particles are not drawn. Collective."""
     from pathlib import Path
 
     from dlsm.io import write_pvtu as index
     from dlsm.io import write_snapshot
 
     path = Path(path)
-    p = run.part
+    p = st.layout.part
     pieces = [f"{path.stem}_{r}.vtu" for r in range(p.size)]
-    write_snapshot(path.with_name(pieces[p.rank]), run.state, np.nonzero(p.owned)[0])
+    write_snapshot(path.with_name(pieces[p.rank]), st, np.nonzero(p.owned)[0])
     p.comm.tompi4py().Barrier()  # the index after every piece
     if p.rank == 0:
-        index(path.with_suffix(".pvtu"), pieces, run.state)
+        index(path.with_suffix(".pvtu"), pieces, st)
     return str(path.with_suffix(".pvtu"))
 
 
@@ -538,15 +632,19 @@ def solve_cut(whole: State, cond: Conditions, run_solver) -> object:
 def gather(run: LocalRun, values: np.ndarray) -> np.ndarray | None:
     """The owned rows of a per-particle array from every rank, in global order, on rank 0
     (None on the others)."""
-    p = run.part
+    return gather_rows(run.part, values, np.nonzero(run.part.owned)[0], root=0)
+
+
+def gather_rows(p: Partition, values: np.ndarray, rows: np.ndarray, root: int | None = None):
+    """``values[rows]`` of every rank (rows: local particles, each owned by this rank), in
+    global order: on rank ``root`` (None on the others), or with root None on every rank."""
     comm = p.comm.tompi4py()
-    parts = comm.gather((p.glob[p.owned], np.asarray(values)[p.owned]), root=0)
-    if p.rank != 0:
+    mine = (p.glob[rows], np.asarray(values)[rows])
+    parts = comm.allgather(mine) if root is None else comm.gather(mine, root=root)
+    if parts is None:
         return None
-    out = np.zeros((p.n_global,) + np.asarray(values).shape[1:], dtype=np.asarray(values).dtype)
-    for idx, v in parts:
-        out[idx] = v
-    return out
+    idx = np.concatenate([g for g, _ in parts])
+    return np.concatenate([v for _, v in parts])[np.argsort(idx, kind="stable")]
 
 
 # the model's network: latency per message (s) and bandwidth (bytes/s) of a commodity cluster

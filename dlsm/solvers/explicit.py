@@ -19,6 +19,7 @@ import numpy as np
 from dlsm import operations as ops
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
+from dlsm.layout import SERIAL
 from dlsm.material.models import ElasticMaterial, zones
 from dlsm.solvers.run import (History, Increment, Interrupts, Progress, RunCheckpoint,
                               check_run_arguments, place_and_check, run_id)
@@ -280,12 +281,13 @@ LOAD_RAMP_LEVELS = 20
 RAMP_STEPS_PER_PARTICLE = 40
 
 
-def ramp_for(lattice, axis: int | None = None, minimum: int = 100) -> int:
+def ramp_for(lattice, axis: int | None = None, minimum: int = 100, layout=SERIAL) -> int:
     """Ramp length (steps) for a lattice: RAMP_STEPS_PER_PARTICLE per particle across its extent
     along ``axis`` (the loading direction; None: the widest extent), at least ``minimum`` (see
-    QuasiStaticSettings)."""
+    QuasiStaticSettings); the whole lattice's extent over the ranks of a distributed
+    ``layout``."""
     x0 = lattice.x0
-    ext = x0.max(axis=0) - x0.min(axis=0)
+    ext = layout.max(x0.max(axis=0)) + layout.max(-x0.min(axis=0))
     across = float(ext[axis] if axis is not None else np.max(ext)) / lattice.spacing + 1.0
     return max(int(minimum), int(np.ceil(RAMP_STEPS_PER_PARTICLE * across)))
 

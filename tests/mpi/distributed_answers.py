@@ -159,7 +159,8 @@ def fracture(st, cond):
 
 def dam():
     """The paper's staged dam (dlsm/problem/paper/dam-settlement.toml) on 4.5 m particles: its
-    state, conditions and ten layers' increments as `dlsm run` builds them (serial)."""
+    state, conditions and ten layers' increments as `dlsm run` builds them (under mpirun each
+    rank's part, built alone)."""
     from dataclasses import replace
 
     from dlsm.problem import paper_problem
@@ -220,8 +221,7 @@ def main(out: str, mode: str, *extra: str) -> None:
             np.savez(out, u=st.u, stress=st.stress, reaction=np.array(h.reaction["foundation"]),
                      steps=np.array(h.steps), size=1)
             return
-        run = distributed.local_run(st.lattice, st.material, st.density, st.settings, cond,
-                                    active=st.active)
+        run = distributed.LocalRun(st, cond, st.layout.part, st.layout.bond_ids)
         h = staged(run.state, run.cond, incs)
         u = distributed.gather(run, run.state.u)
         s = distributed.gather(run, run.state.stress)
@@ -291,7 +291,7 @@ def main(out: str, mode: str, *extra: str) -> None:
         run = distributed.local_run(lat, mat, rho, settings, cond)
     # a tolerance no run reaches, so every run takes STEPS steps
     distributed.relax(run, 1e-30, STEPS)
-    distributed.write_pvtu(run, out.replace(".npz", "_state.pvtu"))  # one piece per rank
+    distributed.write_pvtu(run.state, out.replace(".npz", "_state.pvtu"))  # one piece per rank
     u = distributed.gather(run, run.state.u)
     s = distributed.gather(run, run.state.stress)
     if run.part.rank == 0:

@@ -13,6 +13,7 @@ import sys
 import numpy as np
 
 from dlsm.bonds import BOND_BROKEN
+from dlsm.layout import SERIAL
 from dlsm.solvers import distributed
 from dlsm.solvers import implicit as im
 from dlsm.state import new_state
@@ -109,8 +110,12 @@ def one(kind: str, serial: bool) -> dict:
         return {"u": st.u, "stress": st.stress, "reaction": np.array(h.reaction[name]),
                 "steps": np.array(h.steps), "broken": np.array(h.broken),
                 "broken_ids": np.nonzero(st.bond_state == BOND_BROKEN)[0], "size": 1}
-    run = distributed.local_run(st.lattice, st.material, st.density, st.settings, cond,
-                                active=active)
+    if st.layout is SERIAL:  # a whole lattice on every rank, cut
+        run = distributed.local_run(st.lattice, st.material, st.density, st.settings, cond,
+                                    active=active)
+    else:  # the dam: each rank's part, as `dlsm run` builds it (its bond numbers, not indices:
+        # it breaks none)
+        run = distributed.LocalRun(st, cond, st.layout.part, st.layout.bond_ids)
     h, name = solve(run.state, run.cond, kind)
     u = distributed.gather(run, run.state.u)
     s = distributed.gather(run, run.state.stress)
