@@ -677,9 +677,10 @@ def _refine_cut_fractions(frac: np.ndarray, inside: np.ndarray,
     frac.reshape(-1)[cubes] = share
 
 
-# sub-cube samples held at once while the cubes are sampled (slabs of cubes along x): 16 M
-# (128 MB of owners) whatever the lattice's size
-SAMPLES_PER_SLAB = 1 << 24
+# sub-cube samples held at once while the cubes are sampled (slabs of cubes along x): 4 M
+# (32 MB of owners, about 80 MB with the slab's copies) whatever the lattice's size; every
+# process pays it, so it is kept small (a slab costs one pass over the tetrahedra)
+SAMPLES_PER_SLAB = 1 << 22
 
 
 def _sample_cubes(mesh: SceneMesh, origin: np.ndarray, cdims: tuple[int, int, int], h: float,
@@ -888,7 +889,7 @@ def _clipped_cell_lattice(mesh: SceneMesh, h: float,
     return lat, _complete_cells_occupied(ijk, occ, w_lo, dims, pa)
 
 
-def _nearest_lowest(tree, ids: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def nearest_lowest(tree, ids: np.ndarray, xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(the nearest of the points ``ids`` in ``tree`` to each of ``xs``, its distance); of
     points at the same distance (bit for bit) the lowest id, whatever points the tree holds
     (a part's tree is a subset of the whole's)."""
@@ -941,7 +942,7 @@ def _face_sets(lat: Lattice, mesh: SceneMesh, complete: np.ndarray, h: float,
             lat.set_area[gname] = np.zeros(0)
             lat.set_normal[gname] = np.zeros((0, 3))
             continue
-        pid, dist = _nearest_lowest(tree, outer, xs)
+        pid, dist = nearest_lowest(tree, outer, xs)
         if part is not None:
             x = lat.x0[pid]
             own = np.all((x >= own_lo) & (x <= own_hi), axis=1)
@@ -1007,7 +1008,7 @@ def build_lattice(mesh: SceneMesh, particle_size_m: float, boundary: str = "pape
         full = cKDTree(lat.x0)
         every = np.arange(lat.n_particles, dtype=np.int64)
         for pname, xyz in mesh.meta.get("points", {}).items():
-            p, _ = _nearest_lowest(full, every, np.asarray(xyz, dtype=np.float64)[None, :])
+            p, _ = nearest_lowest(full, every, np.asarray(xyz, dtype=np.float64)[None, :])
             lat.sets[pname] = p.astype(np.int64)
     return lat
 

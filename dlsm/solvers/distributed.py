@@ -18,8 +18,10 @@ results are gathered only when asked for (:func:`gather`). The serial driver
 Scope of this first layout: the explicit quasi-static driver (dlsm.solvers.explicit: load
 ramps, displacement controls, the Duncan-Chang schemes, measured sets, fracture, staged
 placement) and the relaxation under fixed loads (:func:`relax`); checkpoints per rank. A box
-lattice is built by parts (:func:`box_run`: each rank its owned box and ghosts); any other
-lattice is built whole on every rank and then cut (:func:`local_run`).
+lattice (:func:`box_run`) and a scene's clipped lattice (:func:`lattice_partition`, as
+`dlsm run` builds a problem) are built by parts, each rank its owned box and ghosts alone; a
+whole lattice that every rank already holds (a verification scene's) is cut
+(:func:`local_run`, :func:`solve_cut`).
 """
 
 from __future__ import annotations
@@ -228,13 +230,13 @@ def _nearest_points(lat: Lattice, p: Partition, points: dict) -> None:
     set of every rank that holds it."""
     from scipy.spatial import cKDTree
 
-    from dlsm.lattice import _nearest_lowest
+    from dlsm.lattice import nearest_lowest
 
     own = np.nonzero(p.owned)[0]
     tree = cKDTree(lat.x0[own])
     comm = p.comm.tompi4py()
     for name, xyz in points.items():
-        pid, d = _nearest_lowest(tree, own, np.asarray(xyz, dtype=np.float64)[None, :])
+        pid, d = nearest_lowest(tree, own, np.asarray(xyz, dtype=np.float64)[None, :])
         best = min(comm.allgather((float(d[0]), int(p.glob[pid[0]]))))
         lat.sets[name] = np.nonzero(p.glob == best[1])[0].astype(np.int64)
 
