@@ -250,9 +250,11 @@ def test_a_part_of_a_scene_lattice_is_the_whole_cut_to_it(scene, boundary):
     ghosted box are sampled), has the whole lattice's particles in its box; its own particles
     have the whole's coordinates, volumes, regions, neighbour lists in the same order, bond
     weights and geometry, cubes, and face, line and region sets with their areas and normals,
-    bit for bit (the same sums in the same order: equality, no tolerance). Four parts cover the
-    whole, each owned particle once."""
+    bit for bit (the same sums in the same order: equality, no tolerance), and the same bond
+    numbers (the breakage events' tie order: increasing in the whole's bond order, wrapped
+    bonds of the plane slice too). Four parts cover the whole, each owned particle once."""
     from dlsm.lattice import lattice_grid
+    from dlsm.solvers.distributed import bond_numbers
 
     if scene == "notch":
         mesh, h = notch_plate(mesh_size_m=0.008, notch_mesh_size_m=0.004), 0.004
@@ -264,6 +266,8 @@ def test_a_part_of_a_scene_lattice_is_the_whole_cut_to_it(scene, boundary):
     w_ijk = np.rint((whole.x0 - origin) / h).astype(np.int64)
     w_lin = np.ravel_multi_index(w_ijk.T, dims)
     assert np.all(np.diff(w_lin) > 0)  # C order
+    w_keys = bond_numbers(whole, w_lin)
+    assert np.all(np.diff(w_keys) > 0)
     seen = np.zeros(whole.n_particles, dtype=int)
     for part in _owned_boxes(dims, mesh.plane_axis):
         lat = build_lattice(mesh, h, boundary=boundary, part=part)
@@ -281,6 +285,7 @@ def test_a_part_of_a_scene_lattice_is_the_whole_cut_to_it(scene, boundary):
             assert np.array_equal(getattr(lat, f)[p], getattr(whole, f)[g[p]]), f
         wt, wc = whole.geometry()
         lt, lc = lat.geometry()
+        keys = bond_numbers(lat, w_lin[g])
         for q, P in zip(p, g[p]):
             a, b = lat.nbr_ptr[q], lat.nbr_ptr[q + 1]
             A, B = whole.nbr_ptr[P], whole.nbr_ptr[P + 1]
@@ -288,6 +293,7 @@ def test_a_part_of_a_scene_lattice_is_the_whole_cut_to_it(scene, boundary):
             lb, wb = lat.nbr_bond[a:b], whole.nbr_bond[A:B]
             assert np.array_equal(lat.bond_weight[lb], whole.bond_weight[wb])
             assert np.array_equal(lt[lc[lb]], wt[wc[wb]])
+            assert np.array_equal(keys[lb], w_keys[wb])
         if boundary == "cells":
             for q, P in zip(p, g[p]):
                 has = lat.pcell[q] >= 0
