@@ -121,15 +121,18 @@ def run_summary(state, history=None, extra: dict | None = None) -> dict:
     """The facts of a run: sizes, alpha_3D, time step, mass scaling, caps hit, breakage, and
     the quasi-static history (if given). A distributed state's counts are over the ranks
     (each particle and bond counted by its owner). Collective under mpirun."""
+    from dlsm.layout import global_sizes, owned
+
     lay = state.layout
-    own = np.ones(state.n_particles, dtype=bool) if lay.owned is None else lay.owned
+    own = owned(state)
     flags = state.dc_flags[own]
 
     def count(mask) -> int:
         return int(lay.sum(float(np.count_nonzero(mask))))
 
+    particles, bonds = global_sizes(state)
     out = {
-        "particles": count(own), "bonds": count(own[state.bond_i]),
+        "particles": particles, "bonds": bonds,
         "active_particles": count(state.active & own),
         "material": type(state.material).__name__,
         "form": state.settings.form, "chi": state.settings.chi,

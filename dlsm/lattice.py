@@ -477,13 +477,18 @@ def cubic_box_lattice(n: tuple[int, int, int], h: float, boundary: str = "paper"
     return lat
 
 
-def cube_lattice(n: int, side_m: float, boundary: str = "cells") -> Lattice:
-    """n^3 particles filling the cube [0, side_m]^3 (:func:`cubic_box_lattice`): spacing
-    side_m / (n - 1) with the outer particles on the faces ("cells"), or side_m / n with the
-    particles at the cell centres ("paper")."""
+def cube_spacing(n: int, side_m: float, boundary: str = "cells") -> float:
+    """The spacing of n^3 particles filling the cube [0, side_m]^3: side_m / (n - 1) with the
+    outer particles on the faces ("cells"), or side_m / n with the particles at the cell
+    centres ("paper")."""
     n = int(n)
-    h = side_m / (n - 1) if boundary == "cells" and n > 1 else side_m / n
-    return cubic_box_lattice((n, n, n), h, boundary=boundary)
+    return side_m / (n - 1) if boundary == "cells" and n > 1 else side_m / n
+
+
+def cube_lattice(n: int, side_m: float, boundary: str = "cells") -> Lattice:
+    """n^3 particles filling the cube [0, side_m]^3 (:func:`cubic_box_lattice`, spacing
+    :func:`cube_spacing`)."""
+    return cubic_box_lattice((int(n),) * 3, cube_spacing(n, side_m, boundary), boundary=boundary)
 
 
 # --- a regular lattice clipped by a scene's tetrahedral mesh ---------------------------------

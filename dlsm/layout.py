@@ -83,3 +83,18 @@ class Serial:
 
 
 SERIAL = Serial()
+
+
+def owned(st) -> np.ndarray:
+    """(N,) bool the particles of state ``st`` that this process owns (all in one process)."""
+    own = st.layout.owned
+    return np.ones(st.n_particles, dtype=bool) if own is None else own
+
+
+def global_sizes(st) -> tuple[int, int]:
+    """(particles, bonds) of state ``st`` over the processes, each counted by its owner (a
+    bond by its first particle's)."""
+    own = owned(st)
+    lay = st.layout
+    return (int(lay.sum(float(np.count_nonzero(own)))),
+            int(lay.sum(float(np.count_nonzero(own[st.bond_i])))))

@@ -13,6 +13,7 @@ import numpy as np
 
 from dlsm.errors import InputError
 from dlsm.lattice import Lattice
+from dlsm.layout import SERIAL
 
 
 def face_pair(axis: int) -> tuple[str, str]:
@@ -21,10 +22,20 @@ def face_pair(axis: int) -> tuple[str, str]:
     return f"{c}0", f"{c}1"
 
 
-def effective_length(lattice: Lattice, axis: int) -> float:
-    """L* (m): distance between the mean positions of the two faces' particles along axis."""
+def effective_length(lattice: Lattice, axis: int, layout=SERIAL) -> float:
+    """L* (m): distance between the mean positions of the two faces' particles along axis (over
+    the ranks of a distributed ``layout``, each particle counted by its owner)."""
     a, b = face_pair(axis)
-    return float(lattice.x0[lattice.sets[b], axis].mean() - lattice.x0[lattice.sets[a], axis].mean())
+    return _set_mean(lattice, b, axis, layout) - _set_mean(lattice, a, axis, layout)
+
+
+def _set_mean(lattice: Lattice, name: str, axis: int, layout) -> float:
+    """The mean initial coordinate ``axis`` of a set's particles over the processes."""
+    idx = lattice.sets[name]
+    if layout.owned is not None:
+        idx = idx[layout.owned[idx]]
+    x = lattice.x0[idx, axis]
+    return float(layout.sum(float(x.sum())) / layout.sum(float(x.size)))
 
 
 def face_strains(lattice: Lattice, u: np.ndarray) -> np.ndarray:
@@ -39,11 +50,15 @@ def face_strains(lattice: Lattice, u: np.ndarray) -> np.ndarray:
     return eps
 
 
-def face_area(lattice: Lattice, face: str) -> float:
-    """Area of a face set (m^2): the sum of its particles' tributary areas (L^2 for a cube)."""
+def face_area(lattice: Lattice, face: str, layout=SERIAL) -> float:
+    """Area of a face set (m^2): the sum of its particles' tributary areas (L^2 for a cube;
+    over the ranks of a distributed ``layout``, each particle's by its owner)."""
     if face not in lattice.set_area:
         raise InputError(f"measure: set {face!r} has no tributary areas")
-    return float(np.sum(lattice.set_area[face]))
+    area = lattice.set_area[face]
+    if layout.owned is not None:
+        area = area[layout.owned[lattice.sets[face]]]
+    return float(layout.sum(float(np.sum(area))))
 
 
 def face_stress(lattice: Lattice, face: str, reaction_n: np.ndarray) -> np.ndarray:

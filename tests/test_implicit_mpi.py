@@ -1,6 +1,5 @@
-"""MPI: the triaxial scene's implicit runs under ``mpirun -n 2`` (``solve`` cuts the scene's whole
-state into the ranks' parts, dlsm.solvers.distributed.solve_cut) give the serial answer to
-solver tolerance."""
+"""MPI: the triaxial scene's implicit runs under ``mpirun -n 2`` (each rank builds and solves
+its part of the cube, dlsm.layout.box_part) give the serial answer to solver tolerance."""
 
 from __future__ import annotations
 

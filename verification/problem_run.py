@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from dlsm.errors import InputError
-from dlsm.io import atomic_write, jsonable, run_summary, write_snapshot, write_summary
-from dlsm.layout import SERIAL, mpi_rank_and_size
+from dlsm.io import atomic_write, jsonable, run_summary, write_summary
+from dlsm.layout import mpi_rank_and_size
+from dlsm.solvers.distributed import write_state
 from dlsm.problem.read import read_problem
 from dlsm.problem.spec import LEVELS
 from dlsm.solvers.solve import SOLVERS
@@ -167,12 +168,7 @@ def run_run(args: argparse.Namespace) -> int:
         cmp = compare_lines(run.first_lines if fem.first_increment_only else run.lines, fem)
     st = run.state
     engine = run_summary(st, run.history)  # collective: counts over the ranks
-    if st.layout is SERIAL:
-        state_file = write_snapshot(out / "state.vtu", st).name
-    else:  # each rank its piece, rank 0 the index
-        from dlsm.solvers.distributed import write_pvtu
-
-        state_file = Path(write_pvtu(st, out / "state.vtu")).name
+    state_file = write_state(out / "state.vtu", st).name  # under mpirun state.pvtu and pieces
     if rank != 0:  # rank 0 writes the rest (the read-outs are every rank's)
         return 0 if all(run.history.converged) else 1
     files = ["summary.json", "curves.csv", "lines.csv", state_file, "report.md", "report.html"]

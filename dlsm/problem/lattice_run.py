@@ -21,8 +21,9 @@ from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
 from dlsm.geometry.mesh import SceneMesh
-from dlsm.lattice import Lattice, build_lattice
-from dlsm.layout import SERIAL, mpi_size
+from dlsm.lattice import Lattice
+from dlsm.layout import SERIAL
+from dlsm.solvers.distributed import scene_part, set_rows
 from dlsm.problem.geometry import build_geometry, cell_stage
 from dlsm.problem.spec import Problem
 from dlsm.solvers import explicit, implicit
@@ -102,7 +103,7 @@ def particle_stage(problem: Problem, mesh: SceneMesh, lat: Lattice, layout=SERIA
     """(N,) each particle's stage; InputError (on every rank) if the stages leave particles
     unplaced."""
     st = cell_stage(problem, mesh, lat.x0, lat.region)
-    unplaced = (st < 0) & _owned(lat, layout)
+    unplaced = (st < 0) & (np.ones(lat.n_particles, bool) if layout.owned is None else layout.owned)
     n = int(layout.sum(float(np.count_nonzero(unplaced))))
     if n:
         top = layout.max(float(lat.x0[unplaced, problem.vertical].max()) if unplaced.any() else -np.inf)
@@ -111,28 +112,12 @@ def particle_stage(problem: Problem, mesh: SceneMesh, lat: Lattice, layout=SERIA
     return st
 
 
-def _owned(lat: Lattice, layout) -> np.ndarray:
-    """(N,) bool the particles this process owns (all of them in one process)."""
-    return np.ones(lat.n_particles, dtype=bool) if layout.owned is None else layout.owned
-
-
-def _lattice(mesh: SceneMesh, h: float):
-    """(lattice, layout): the whole lattice in one process; under mpirun this rank's part,
-    built alone (dlsm.solvers.distributed.lattice_partition), with its layout."""
-    if mpi_size() == 1:
-        return build_lattice(mesh, h, boundary="cells"), SERIAL
-    from dlsm.solvers import distributed
-
-    lat, part = distributed.lattice_partition(mesh, h, "cells")
-    return lat, distributed.Ranks(part, distributed.bond_numbers(lat, part.glob))
-
-
 def build(problem: Problem, level: str) -> tuple[State, Conditions, list[Increment], list[str], SceneMesh]:
     """The state, conditions, increments and measured sets of ``problem`` at ``level``; under
     mpirun each rank's part of them (its particles and one ghost layer, never the whole)."""
     h = problem.sizes.particle_m[level]
     mesh = build_geometry(problem, problem.sizes.mesh_m[level], particle_size_m=h)
-    lat, layout = _lattice(mesh, h)
+    lat, layout = scene_part(mesh, h, "cells")  # under mpirun this rank's part alone
     stage = particle_stage(problem, mesh, lat, layout)
     n_stages = max(len(problem.stages), 1)
     for k in range(n_stages):
@@ -188,16 +173,6 @@ def line_rows(x0: np.ndarray, cen: np.ndarray, u: np.ndarray, a: np.ndarray, b: 
     rows = [np.nonzero(key == k)[0] for k in np.unique(key)]
     x = np.array([cen[r].mean(axis=0) for r in rows])
     return {"s": (x - a) @ t, "x": x, "u": np.array([u[r].mean(axis=0) for r in rows])}
-
-
-def set_rows(st: State, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """``values`` of the particles ``idx`` (a set) over the ranks, in the whole lattice's order,
-    on every rank (the set's rows alone travel)."""
-    if st.layout is SERIAL:
-        return np.asarray(values)[idx]
-    from dlsm.solvers.distributed import gather_rows
-
-    return gather_rows(st.layout.part, values, idx[st.layout.owned[idx]])
 
 
 def run(problem: Problem, level: str, solver: str, progress: bool = True,

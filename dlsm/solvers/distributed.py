@@ -33,6 +33,7 @@ import numpy as np
 
 from dlsm.conditions import Conditions, Load
 from dlsm.lattice import Lattice, csr_neighbours
+from dlsm.layout import SERIAL, mpi_size
 from dlsm.memory import LARGE_BUILD_PARTICLES, load_petsc, release_freed
 from dlsm.solvers import explicit
 from dlsm.state import EngineSettings, State, new_state
@@ -647,6 +648,61 @@ def gather_rows(p: Partition, values: np.ndarray, rows: np.ndarray, root: int | 
         return None
     idx = np.concatenate([g for g, _ in parts])
     return np.concatenate([v for _, v in parts])[np.argsort(idx, kind="stable")]
+
+
+# --- either layout: what a scene or problem calls, serial or under mpirun -----------------
+
+def _ranks(lat, part):
+    """The layout of a rank's part built alone (its bonds numbered as the whole lattice's)."""
+    return Ranks(part, bond_numbers(lat, part.glob))
+
+
+def box_part(n: tuple[int, int, int], h: float, boundary: str):
+    """(lattice, layout) of dlsm.lattice.cubic_box_lattice(n, h, boundary): the whole box in
+    one process (dlsm.layout.SERIAL); under mpirun this rank's part, built alone
+    (:func:`box_partition`), and its layout."""
+    if mpi_size() == 1:
+        from dlsm.lattice import cubic_box_lattice
+
+        return cubic_box_lattice(n, h, boundary), SERIAL
+    lat, part = box_partition(n, h, boundary)
+    return lat, _ranks(lat, part)
+
+
+def scene_part(mesh, h: float, boundary: str):
+    """(lattice, layout) of dlsm.lattice.build_lattice(mesh, h, boundary): the whole lattice in
+    one process; under mpirun this rank's part, built alone
+    (:func:`lattice_partition`), and its layout."""
+    if mpi_size() == 1:
+        from dlsm.lattice import build_lattice
+
+        return build_lattice(mesh, h, boundary=boundary), SERIAL
+    lat, part = lattice_partition(mesh, h, boundary)
+    return lat, _ranks(lat, part)
+
+
+def set_rows(st, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` of the particles ``idx`` of state ``st`` (a set; all of them:
+    ``np.arange(st.n_particles)``) over the processes, in the whole lattice's order, on every
+    process (only those rows travel). Collective under mpirun."""
+    if st.layout.owned is None:
+        return np.asarray(values)[idx]
+    return gather_rows(st.layout.part, values, idx[st.layout.owned[idx]])
+
+
+def write_state(path, state):
+    """The state for ParaView at ``path`` (.vtu): one file (dlsm.io.write_snapshot); a
+    distributed state's (under mpirun) as a .pvtu index and one piece of owned particles per
+    rank, all beside rank 0's ``path`` (:func:`write_pvtu`). Collective.
+    Returns the file to open."""
+    from pathlib import Path
+
+    from dlsm.io import write_snapshot
+
+    if state.layout is SERIAL:
+        return write_snapshot(path, state)
+    path = state.layout.part.comm.tompi4py().bcast(str(path), root=0)  # rank 0's folder
+    return Path(write_pvtu(state, path))
 
 
 # the model's network: latency per message (s) and bandwidth (bytes/s) of a commodity cluster

@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dlsm.io import write_snapshot
 from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import failure_q_kpa, pack
 from dlsm.problem import paper_problem
+from dlsm.solvers.distributed import write_state
 from verification.plots import line_plot
 from verification.scene import MethodStats, RunContext, SceneResult, Tolerance
 from verification.scenes.triaxial import (INCREMENT_Q_TOL, NU_CAP_NOTE, SCENE_SETTINGS, compare,
@@ -182,8 +182,7 @@ def run(ctx: RunContext) -> SceneResult:
               "large triaxial: volumetric strain")
     files += ["large_triaxial_q.png", "large_triaxial_ev.png"]
     last = list(runs.values())[-1]["curve"]
-    write_snapshot(out / "large_triaxial_last.vtu", last["state"])
-    files.append("large_triaxial_last.vtu")
+    files.append(write_state(out / "large_triaxial_last.vtu", last["state"]).name)
     conv = [{"method": f"dlsm-{ctx.solver}", "size_m": r["particle_size_m"], "side_m": s,
              "particles": r["curve"]["particles"], "steps": r["curve"]["steps"],
              "wall_s": r["curve"]["wall_s"], "error": r["q_rms_rel"]} for s, r in runs.items()]

@@ -46,13 +46,14 @@ import numpy as np
 
 from dlsm import measure
 from dlsm.conditions import Conditions
-from dlsm.io import write_snapshot
-from dlsm.lattice import cube_lattice
+from dlsm.lattice import cube_spacing
+from dlsm.layout import global_sizes
 from dlsm.material.calibration import fit_dc
 from dlsm.material.driver import predict_curves
 from dlsm.material.duncan_chang import DCParams, DCSettings, failure_q_kpa, pack
 from dlsm.material.triaxial_data import TriaxialTest, read_triaxial_csv
 from dlsm.solvers import explicit, implicit
+from dlsm.solvers.distributed import box_part, write_state
 from dlsm.solvers.solve import SOLVERS, solve
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial
@@ -166,7 +167,8 @@ def shear_targets(eps_max: float, n: int, grading: float = 1.5) -> np.ndarray:
 
 def _qs(solver: str, cond: Conditions, st, incs, tol: float, sets: list[str], checkpoint: dict | None = None):
     """The cube's increments by ``solver``; checkpoint: RunContext.checkpoint kwargs."""
-    qs = explicit.QuasiStaticSettings(tol=tol, max_steps=20000, ramp_steps=explicit.ramp_for(st.lattice))
+    qs = explicit.QuasiStaticSettings(tol=tol, max_steps=20000,
+                                      ramp_steps=explicit.ramp_for(st.lattice, layout=st.layout))
     return solve(st, cond, incs, solver, explicit_settings=qs,
                  implicit_settings=implicit.ImplicitSettings(tol=tol, max_iterations=40),
                  measure_sets=sets, progress=False, **(checkpoint or {}))
@@ -185,10 +187,11 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
     density (default the triaxial problem)."""
     problem = PROBLEM if problem is None else problem
     t0 = time.perf_counter()
-    lat = cube_lattice(n, side_m, boundary)
+    lat, layout = box_part((n, n, n), cube_spacing(n, side_m, boundary), boundary)  # mpirun: a part
     st = new_state(lat, DCMaterial(params, settings), problem.materials[0].density_kg_m3, EngineSettings())
+    st.layout = layout
     cond = Conditions(lat)
-    restrain(cond, problem)  # the rollers
+    restrain(cond, problem, layout)  # the rollers
     cell = [ld.group for ld in problem.loads if ld.kind == "pressure"]  # the cell-pressure faces
     for face in cell:
         cond.pressure(face, 1.0, name=face)  # 1 Pa, scaled by the increments' factors
@@ -205,13 +208,13 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
         tag += f"_{solver}"
     h1 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_consolidation"))
     u0 = {f: np.array(h1.mean_u[f][-1]) for f in faces}
-    L = [measure.effective_length(lat, a) for a in range(3)]
+    L = [measure.effective_length(lat, a, layout) for a in range(3)]
     cond.displacement_control("axial", AXIAL_FACE, 2)
     uz0 = u0["z1"][2]
     incs = [Increment(factors={AXIAL_FACE: 0.0}, displacements_m={"axial": uz0 - e * L[2]},
                                label=f"shear {100 * e:.2f} %") for e in eps_targets]
     h2 = _qs(solver, cond, st, incs, tol, faces, ck(f"{tag}_shear"))
-    area = measure.face_area(lat, "z1")
+    area = measure.face_area(lat, "z1", layout)
     ea, q, ev = [0.0], [0.0], [0.0]
     for k in range(len(eps_targets)):
         eps = np.array([(h2.mean_u[f"{c}1"][k][a] - u0[f"{c}1"][a]) - (h2.mean_u[f"{c}0"][k][a] - u0[f"{c}0"][a])
@@ -221,10 +224,10 @@ def dlsm_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, n: 
         q.append(s1 - sigma3_kpa)
         ev.append(-eps.sum())
     conv = all(h1.converged) and all(h2.converged)
+    particles, bonds = global_sizes(st)
     return {"eps_axial": np.array(ea), "q_kpa": np.array(q), "eps_vol": np.array(ev), "state": st,
             "steps": int(sum(h1.steps) + sum(h2.steps)), "wall_s": time.perf_counter() - t0,
-            "converged": conv, "particles": lat.n_particles, "bonds": lat.n_bonds,
-            "size_m": lat.spacing}
+            "converged": conv, "particles": particles, "bonds": bonds, "size_m": lat.spacing}
 
 
 def fem_triaxial(params: DCParams, settings: DCSettings, sigma3_kpa: float, eps_max: float,
@@ -447,7 +450,7 @@ def run(ctx: RunContext) -> SceneResult:
     dl_wall = fem_wall = 0.0
     steps = 0
     fem_dofs = 0
-    st_last = None
+    d_last = None
     all_conv = True
     for t in tests:
         s3 = float(t.sigma3_kpa)
@@ -470,7 +473,7 @@ def run(ctx: RunContext) -> SceneResult:
         steps += d["steps"]
         fem_dofs = f["dofs"]
         all_conv &= d["converged"]
-        st_last = d["state"]
+        d_last = d
         conv.append(_row(f"dlsm-{ctx.solver}", SIDE_M / lv.n, d["particles"], None, d["steps"], lv.n_shear,
                          d["wall_s"], q_rel, s3, bonds=d["bonds"]))
         conv.append(_row("fem-P1", SIDE_M / 2, None, f["dofs"], None, lv.n_fem, f["wall_s"], fq_rel, s3))
@@ -533,13 +536,11 @@ def run(ctx: RunContext) -> SceneResult:
         else:
             speed_accuracy(out / "triaxial_speed_accuracy.png", conv, "triaxial: q_rms_rel vs material point")
     files.append("triaxial_speed_accuracy.png")
-    if st_last is not None:
-        write_snapshot(out / "triaxial_last.vtu", st_last)
-        files.append("triaxial_last.vtu")
+    files.append(write_state(out / "triaxial_last.vtu", d_last["state"]).name)
     return SceneResult(
         scene=NAME, level=ctx.level, metrics=metrics,
-        methods={"dlsm": MethodStats(wall_s=dl_wall, particles=st_last.n_particles, bonds=st_last.n_bonds,
-                                     steps=steps),
+        methods={"dlsm": MethodStats(wall_s=dl_wall, particles=d_last["particles"],
+                                     bonds=d_last["bonds"], steps=steps),
                  "fem": MethodStats(wall_s=fem_wall, dofs=fem_dofs)},
         tolerances={**tolerances(ctx.level), **({"implicit_vs_explicit_beyond_tolerance": AGREEMENT}
                                      if "implicit_vs_explicit_beyond_tolerance" in metrics else {})},
