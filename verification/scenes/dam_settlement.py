@@ -53,8 +53,9 @@ import numpy as np
 from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import dam_settlement
-from dlsm.lattice import build_lattice
+from dlsm.layout import global_sizes
 from dlsm.solvers import explicit, implicit
+from dlsm.solvers.distributed import scene_part, set_rows, write_state
 from dlsm.solvers.solve import solve
 from dlsm.state import EngineSettings, new_state
 from dlsm.material.models import DCMaterial, ElasticMaterial
@@ -137,18 +138,18 @@ def _log(msg: str) -> None:
     sys.stderr.flush()
 
 
-def _rows(lat, name: str, along: int, below_y: float | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Rows of a line's particle set: coordinate along the line (m) and the particles per row.
-    ``below_y``: keep only the particles with y <= below_y (a line on a layer interface: see
-    LINES)."""
-    idx = lat.sets[name]
-    h = lat.spacing
+def _rows(x0: np.ndarray, h: float, along: int,
+          below_y: float | None = None) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Rows of a line's particles (their positions ``x0`` (n, 3), in the lattice's order):
+    coordinate along the line (m) and the rows of ``x0`` per row of the line. ``below_y``:
+    keep only the particles with y <= below_y (a line on a layer interface: see LINES)."""
+    idx = np.arange(x0.shape[0])
     if below_y is not None:
-        idx = idx[lat.x0[idx, 1] <= below_y + 1e-9 * h]
-    c = lat.x0[idx, along]
+        idx = idx[x0[idx, 1] <= below_y + 1e-9 * h]
+    c = x0[idx, along]
     key = np.round((c - c.min()) / h).astype(np.int64)  # rows lie h apart on either lattice
     groups = [idx[key == k] for k in np.unique(key)]
-    return np.array([lat.x0[g, along].mean() for g in groups]), groups
+    return np.array([x0[g, along].mean() for g in groups]), groups
 
 
 LINES = {"vertical_1": (1, 1), "vertical_2": (1, 1), "horizontal_1": (0, 0)}  # name: (along, component)
@@ -171,11 +172,12 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
     scene = dam_settlement(particle_size_m=h, mesh_size_m=max(h, 3.0), thickness_m=n_slice * h)
     # the node lattice with cut cubes: the slopes conform, a layer's nodes on its top interface
     # are placed with it (as a finite element's), and its cubes count from their placement
-    lat = build_lattice(scene, h, boundary=BOUNDARY)
+    lat, layout = scene_part(scene, h, BOUNDARY)  # under mpirun this rank's part alone
     mat = ElasticMaterial(E_LE_PA, NU_LE) if elastic else DCMaterial(MATERIAL, DC_SETTINGS)
     st = new_state(lat, mat, RHO, EngineSettings(), active=np.zeros(lat.n_particles, bool))
+    st.layout = layout
     cond = Conditions(lat)
-    restrain(cond, PROBLEM)
+    restrain(cond, PROBLEM, layout)
     cond.fix_particles(np.arange(lat.n_particles), (2,))  # plane strain: u_z = 0 everywhere
     for k, layer in enumerate(LAYERS, 1):
         cond.body_acceleration((0.0, -G, 0.0), f"weight_{k}", layer)
@@ -186,17 +188,20 @@ def dlsm_run(h: float, elastic: bool, solver: str, n_slice: int, ck: Checkpoints
                       activate=[layer] if j == 1 else [], label=f"layer {k} ({j}/{n_sub})")
             for k, layer in enumerate(LAYERS, 1) for j in range(1, n_sub + 1)]
     tag = f"{'le' if elastic else 'dc'}_h{h:g}m" + (sub_tag if solver == "explicit" else "_implicit")
-    qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000, ramp_steps=explicit.ramp_for(lat, axis=1))
+    qs = explicit.QuasiStaticSettings(tol=1e-5, max_steps=50_000, ramp_steps=explicit.ramp_for(lat, axis=1,
+                                                                                             layout=layout))
     hist = solve(st, cond, incs, solver, explicit_settings=qs,
                  implicit_settings=implicit.ImplicitSettings(tol=1e-5), **ck(tag))
     prof = {}
     cen = measure.tributary_centroid(lat)  # where each particle's displacement is read
     for name, (along, comp) in LINES.items():
         y_line = float(scene.lines[name][0, 1]) if name in ON_INTERFACE else None
-        s, groups = _rows(lat, name, along, y_line)
-        prof[name] = {"s": s, "xy": np.array([cen[g, :2].mean(axis=0) for g in groups]),
-                      "u": np.array([st.u[g, comp].mean() for g in groups])}
-    return {"size_m": h, "profiles": prof, "particles": lat.n_particles, "bonds": lat.n_bonds,
+        rows = set_rows(st, lat.sets[name], np.hstack([lat.x0, cen, st.u]))  # over the ranks
+        s, groups = _rows(rows[:, :3], lat.spacing, along, y_line)
+        prof[name] = {"s": s, "xy": np.array([rows[g, 3:5].mean(axis=0) for g in groups]),
+                      "u": np.array([rows[g, 6 + comp].mean() for g in groups])}
+    particles, bonds = global_sizes(st)
+    return {"size_m": h, "profiles": prof, "particles": particles, "bonds": bonds,
             "steps": int(sum(hist.steps)), "converged": all(hist.converged),
             "wall_s": time.perf_counter() - t0, "state": st, "scene": scene}
 
@@ -421,10 +426,7 @@ def run(ctx: RunContext) -> SceneResult:
                            f"dam settlement: peak settlement error against the finest P{degree} "
                            "FEM (DLSM: both solvers)")
         files.append("dam_speed_accuracy.png")
-    from dlsm.io import write_snapshot
-
-    write_snapshot(ctx.out_dir / "dam_dlsm.vtu", last["state"])
-    files.append("dam_dlsm.vtu")
+    files.append(write_state(ctx.out_dir / "dam_dlsm.vtu", last["state"]).name)
     return SceneResult(
         scene=NAME, level=ctx.level, metrics=metrics,
         methods={"dlsm": MethodStats(wall_s=last["wall_s"], particles=last["particles"],
