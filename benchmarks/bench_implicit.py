@@ -244,25 +244,24 @@ def _notch_line(sizes_mm: list[float], paths: list[str], fem_mm: float) -> None:
 
 def _ranks_child(h: float, out: str) -> None:
     """The notch at particle size h (m) solved implicitly by this process's ranks (under mpirun:
-    dlsm.solvers.distributed.local_run and the distributed system; else serial, matrix-free as
+    each rank's part, built alone by notch_state, and the distributed system; else serial, matrix-free as
     the distributed path always is) after the same solve at 5 mm (numba, PETSc start-up);
     rank 0 writes the solve's wall s, iterations, the root row's sigma_xx and the largest peak
     RSS over the ranks to ``out`` (npz)."""
     import resource
 
     from dlsm.geometry.scenes import notch_plate
-    from dlsm.layout import mpi_size
+    from dlsm.layout import global_sizes, mpi_size
     from dlsm.solvers import distributed
     from dlsm.solvers import implicit as im
     from verification.scenes.notch import notch_state
 
     ranks = mpi_size()
     for size in (0.005, h):
-        st, cond = notch_state(notch_plate(), size)
+        st, cond = notch_state(notch_plate(), size)  # under mpirun this rank's part
         work, wcond = st, cond
         if ranks > 1:
-            run = distributed.local_run(st.lattice, st.material, st.density, st.settings, cond)
-            work, wcond = run.state, run.cond
+            run = distributed.LocalRun(st, cond, st.layout.part, st.layout.bond_ids)
             run.part.comm.tompi4py().Barrier()
         system = (im.LinearSystem(im.LinearSystemSettings(matrix_free=True)) if ranks == 1
                   else im.linear_system_for(work))
@@ -273,6 +272,7 @@ def _ranks_child(h: float, out: str) -> None:
         wall = time.perf_counter() - t0
         system.close()
     u = distributed.gather(run, work.u) if ranks > 1 else work.u
+    particles = global_sizes(st)[0]  # collective
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024.0
     if ranks > 1:
         from mpi4py import MPI
@@ -281,7 +281,7 @@ def _ranks_child(h: float, out: str) -> None:
         rss = MPI.COMM_WORLD.allreduce(rss, op=MPI.MAX)
         if run.part.rank != 0:
             return
-    np.savez(out, wall=wall, its=stats.iterations, particles=st.n_particles, dofs=stats.dofs,
+    np.savez(out, wall=wall, its=stats.iterations, particles=particles, dofs=stats.dofs,
              rss=rss, u_max=float(np.abs(u).max()), ranks=ranks)
 
 

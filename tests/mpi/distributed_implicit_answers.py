@@ -113,8 +113,8 @@ def one(kind: str, serial: bool) -> dict:
     if st.layout is SERIAL:  # a whole lattice on every rank, cut
         run = distributed.local_run(st.lattice, st.material, st.density, st.settings, cond,
                                     active=active)
-    else:  # the dam: each rank's part, as `dlsm run` builds it (its bond numbers, not indices:
-        # it breaks none)
+    else:  # the notch and the dam: each rank's part, built alone as their scene and `dlsm run`
+        # build it (bond numbers, not the whole's indices: neither breaks a bond)
         run = distributed.LocalRun(st, cond, st.layout.part, st.layout.bond_ids)
     h, name = solve(run.state, run.cond, kind)
     u = distributed.gather(run, run.state.u)

@@ -42,10 +42,11 @@ import numpy as np
 from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notch_plate
-from dlsm.lattice import build_lattice
+from dlsm.layout import SERIAL, global_sizes
 from dlsm.state import EngineSettings, State, new_state
 from dlsm.problem import paper_problem
 from dlsm.problem.lattice_run import apply_loads, restrain
+from dlsm.solvers.distributed import scene_part, set_rows, write_state
 from verification.convergence import observed_order
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
@@ -110,23 +111,25 @@ AGREEMENT = Tolerance(0.01, "the explicit run's own relaxation error (unbalanced
 TOLERANCES = tolerances("quick")
 
 
-def notch_conditions(lat, problem=PROBLEM) -> Conditions:
+def notch_conditions(lat, problem=PROBLEM, layout=SERIAL) -> Conditions:
     """The plate's restraints and its traction on the right face (module docstring)."""
     cond = Conditions(lat)
-    restrain(cond, problem)
+    restrain(cond, problem, layout)
     apply_loads(cond, problem)
     return cond
 
 
 def notch_state(scene, h: float, problem=PROBLEM) -> tuple[State, Conditions]:
-    """The scene's lattice at particle size h (m), its state and conditions, unsolved."""
-    lat = build_lattice(scene, h, boundary="cells")
+    """The scene's lattice at particle size h (m), its state and conditions, unsolved (under
+    mpirun this rank's part, built alone)."""
+    lat, layout = scene_part(scene, h, "cells")
     # the paper's springs (Eqs. 12, 20; k_s < 0 at nu 0.3): linear elastic, one modulus and no
     # fracture, where they are stable (docs/measurements.md: uniform-stiffness limits), the
     # paper's own model of its own scene
     st = new_state(lat, problem.material(), problem.materials[0].density_kg_m3,
                    EngineSettings(shear_model="paper"))
-    return st, notch_conditions(lat, problem)
+    st.layout = layout
+    return st, notch_conditions(lat, problem, layout)
 
 
 def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints,
@@ -137,18 +140,21 @@ def dlsm_profile(scene, h: float, solver: str, ck: Checkpoints = no_checkpoints,
     lat = st.lattice
     res = solve_linear(st, cond, solver,
                        **ck(f"h{h * 1e3:.4g}mm" + ("" if solver == "explicit" else "_implicit")))
-    idx = lat.sets["monitor"]
-    y = lat.x0[idx, 1]
+    # the line's particles over the ranks: y, where each is read (tributary centroid), sigma_xx
+    line = set_rows(st, lat.sets["monitor"],
+                    np.column_stack([lat.x0[:, 1], measure.tributary_centroid(lat)[:, 1],
+                                     st.stress[:, 0]]))
+    y, yc, s_xx = line.T
     row = np.round(y / (0.5 * h)).astype(np.int64)
     rows = np.unique(row)
-    yc = measure.tributary_centroid(lat)[idx, 1]
     ys = np.array([np.mean(yc[row == r]) for r in rows])
-    sxx = np.array([np.mean(st.stress[idx[row == r], 0]) for r in rows])
+    sxx = np.array([np.mean(s_xx[row == r]) for r in rows])
     top = float(np.max(scene.lines["monitor"][:, 1]))  # the line ends at the notch root
     if ys.size >= 2 and ys[-1] < top - 1e-9 * h:  # the root row read under the surface
         sxx[-1] = measure.surface_extrapolation(ys[-1], sxx[-1], ys[-2], sxx[-2], top)
         ys[-1] = top
-    return {"size_m": h, "y": ys, "sxx": sxx, "particles": lat.n_particles, "bonds": lat.n_bonds,
+    particles, bonds = global_sizes(st)
+    return {"size_m": h, "y": ys, "sxx": sxx, "particles": particles, "bonds": bonds,
             "steps": res.steps, "wall_s": time.perf_counter() - t0, "state": st, "solver": solver}
 
 
@@ -253,10 +259,7 @@ def run(ctx: RunContext) -> SceneResult:
         if name != "notch_line.csv":
             files.append(name)
     files.append("notch_line.csv")
-    from dlsm.io import write_snapshot
-
-    write_snapshot(ctx.out_dir / "notch_dlsm.vtu", last["state"])
-    files.append("notch_dlsm.vtu")
+    files.append(write_state(ctx.out_dir / "notch_dlsm.vtu", last["state"]).name)
     return SceneResult(
         scene=NAME, level=ctx.level, metrics=metrics,
         methods={"dlsm": MethodStats(wall_s=last["wall_s"], particles=last["particles"],
