@@ -32,12 +32,15 @@ The rules, kept simple:
 - ``summary.json`` is written atomically, and only then are the scene's checkpoints removed
   (``--keep-checkpoints``: kept, only ``run.json`` goes). Both solvers checkpoint.
 
-Under ``mpirun -n K`` (either solver): every rank runs the scene's code; each DLSM solve
-(``dlsm.solvers.solve.solve``) is cut into parts, one per rank (its owned particles and two
-ghost layers), and every rank's whole state holds the answer after it; the FEM references
-are distributed by dolfinx. Rank 0 writes results/ and reports/ and prints, the other ranks
-keep their files under ``results/.rank<r>/`` (their own checkpoints, so ``--resume`` works
-under the same ``mpirun``).
+Under ``mpirun -n K`` (either solver): every rank runs the scene's code. The triaxial scenes,
+the staged dam and the notch plate build each rank's part of their lattice alone (its owned
+particles and two ghost layers, dlsm.solvers.distributed.box_part / scene_part) and read out
+over the ranks; the others build the whole lattice on every rank and each DLSM solve
+(``dlsm.solvers.solve.solve``) is cut into parts, every rank's whole state holding the answer
+after it. The FEM references are distributed by dolfinx. Rank 0 writes results/ and reports/
+and prints (a scene's last state as a .pvtu with one piece per rank where it ran by parts),
+the other ranks keep their files under ``results/.rank<r>/`` (their own checkpoints, so
+``--resume`` works under the same ``mpirun``).
 """
 
 from __future__ import annotations
