@@ -88,3 +88,16 @@ def assign(dst: np.ndarray, src: np.ndarray) -> None:
         differ = differ.reshape(differ.shape[0], -1).any(axis=1)
     rows = np.flatnonzero(differ)
     dst[rows] = src[rows]
+
+
+def process_status(key: str) -> int:
+    """A size field of this process's /proc/self/status in bytes ("VmRSS": resident now,
+    "VmHWM": the peak so far); 0 where the system has none (not Linux)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0

@@ -19,15 +19,8 @@ from dataclasses import replace
 from pathlib import Path
 
 
-def status(key: str) -> int:
-    with open("/proc/self/status") as fh:
-        for line in fh:
-            if line.startswith(key):
-                return int(line.split()[1]) * 1024
-    return 0
-
-
 def main() -> None:
+    from dlsm.memory import process_status
     import numpy as np
 
     from dlsm.conditions import activate
@@ -41,7 +34,7 @@ def main() -> None:
     rank, size = mpi_rank_and_size()
     p = read_problem(name) if Path(name).exists() else paper_problem(name)
     p = replace(p, sizes=replace(p.sizes, particle_m=dict.fromkeys(p.sizes.particle_m, h)))
-    start = status("VmRSS:")
+    start = process_status("VmRSS")
     t0 = time.perf_counter()
     st, cond, incs, _, _ = build(p, "test")
     t_build = time.perf_counter() - t0
@@ -51,7 +44,7 @@ def main() -> None:
     cond.apply(st)
     ex.scale_masses(st)
     ex.advance(st, 3)
-    hwm = status("VmHWM:")
+    hwm = process_status("VmHWM")
     total = int(st.layout.sum(float(st.n_particles if st.layout.owned is None
                                     else st.layout.owned.sum())))
     time.sleep(0.2 * rank)  # one line per rank, in order

@@ -17,22 +17,15 @@ import sys
 import time
 
 
-def status(key: str) -> int:
-    with open("/proc/self/status") as fh:
-        for line in fh:
-            if line.startswith(key):
-                return int(line.split()[1]) * 1024
-    return 0
-
-
 def main() -> None:
+    from dlsm.memory import process_status
     from dlsm import bench
     from dlsm.layout import mpi_rank_and_size
     from dlsm.solvers import explicit as ex
 
     n = int(sys.argv[1])
     rank, size = mpi_rank_and_size()
-    start = status("VmRSS:")
+    start = process_status("VmRSS")
     if size == 1:
         st = bench._dc_state(n)
         bench._bench_conditions(st.lattice).apply(st)
@@ -41,7 +34,7 @@ def main() -> None:
     else:
         st = bench._distributed_run(n).state
     time.sleep(0.2 * rank)  # one line per rank, in order
-    hwm = status("VmHWM:")
+    hwm = process_status("VmHWM")
     print(f"rank {rank} of {size}: {st.n_particles} local particles, start {start / 1e6:.0f} MB, "
           f"peak {hwm / 1e6:.0f} MB, {(hwm - start) / st.n_particles:.0f} B per local particle "
           "over the start", flush=True)
