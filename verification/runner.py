@@ -33,7 +33,7 @@ The rules, kept simple:
   (``--keep-checkpoints``: kept, only ``run.json`` goes). Both solvers checkpoint.
 
 Under ``mpirun -n K`` (either solver): every rank runs the scene's code. The triaxial scenes,
-the staged dam and the notch plate build each rank's part of their lattice alone (its owned
+the staged dam, the notch plate and notched tension build each rank's part of their lattice alone (its owned
 particles and two ghost layers, dlsm.solvers.distributed.box_part / scene_part) and read out
 over the ranks; the others build the whole lattice on every rank and each DLSM solve
 (``dlsm.solvers.solve.solve``) is cut into parts, every rank's whole state holding the answer

@@ -690,6 +690,26 @@ def set_rows(st, idx: np.ndarray, values: np.ndarray) -> np.ndarray:
     return gather_rows(st.layout.part, values, idx[st.layout.owned[idx]])
 
 
+def bond_rows(st, bonds: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``values`` (one row per bond of ``bonds``, each owned by this process: a bond by its
+    first particle's owner) over the processes, in the whole lattice's bond order, on every
+    process. Collective under mpirun."""
+    if st.layout.owned is None:
+        return np.asarray(values)
+    parts = st.layout.part.comm.tompi4py().allgather((st.layout.bond_ids[bonds], np.asarray(values)))
+    keys = np.concatenate([k for k, _ in parts])
+    return np.concatenate([v for _, v in parts])[np.argsort(keys, kind="stable")]
+
+
+def unique_values(st, values: np.ndarray) -> np.ndarray:
+    """The sorted distinct ``values`` (a per-particle array's) over the processes, on every
+    process. Collective under mpirun."""
+    mine = np.unique(values)
+    if st.layout.owned is None:
+        return mine
+    return np.unique(np.concatenate(st.layout.part.comm.tompi4py().allgather(mine)))
+
+
 def write_state(path, state):
     """The state for ParaView at ``path`` (.vtu): one file (dlsm.io.write_snapshot); a
     distributed state's (under mpirun) as a .pvtu index and one piece of owned particles per

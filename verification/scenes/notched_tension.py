@@ -48,11 +48,12 @@ import time
 import numpy as np
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import notched_tension
-from dlsm.lattice import build_lattice
+from dlsm.layout import SERIAL, global_sizes
 from dlsm.material.duncan_chang import PA_KPA, DCSettings
 from dlsm.errors import InputError
 from dlsm.solvers import explicit as ex
 from dlsm.solvers import implicit as im
+from dlsm.solvers.distributed import bond_rows, scene_part, unique_values, write_state
 from dlsm.solvers.solve import solve
 from dlsm.state import EngineSettings, new_state
 from dlsm.problem import paper_problem
@@ -138,9 +139,13 @@ def dc_tensile_strength_pa(h: float, un_star_m: float = UN_STAR_M,
 
 
 def _broken_midpoints(st) -> np.ndarray:
-    b = np.nonzero(st.bond_state == BOND_BROKEN)[0]
+    """(n, 3) the broken bonds' midpoints (m) over the ranks, in the lattice's bond order."""
+    mine = st.bond_state == BOND_BROKEN
+    if st.layout.owned is not None:  # each bond by its first particle's owner
+        mine &= st.layout.owned[st.bond_i]
+    b = np.nonzero(mine)[0]
     x0 = st.lattice.x0
-    return 0.5 * (x0[st.bond_i[b]] + x0[st.bond_j[b]])
+    return bond_rows(st, b, 0.5 * (x0[st.bond_i[b]] + x0[st.bond_j[b]]))
 
 
 def _crack_png(path, mid, meta, h, first) -> None:
@@ -173,12 +178,13 @@ def run(ctx: RunContext) -> SceneResult:
     scene = notched_tension(notch_width_m=2 * h, mesh_size_m=max(h, 0.002))
     meta = scene.meta
     L, W, T, d = meta["length_m"], meta["width_m"], meta["thickness_m"], meta["notch_depth_m"]
-    lat = build_lattice(scene, h, boundary=BOUNDARY)
+    lat, layout = scene_part(scene, h, BOUNDARY)  # under mpirun this rank's part alone
     st = new_state(lat, PROBLEM.material(), RHO, EngineSettings(fracture=True, un_star_m=UN_STAR_M))
+    st.layout = layout
     cond = Conditions(lat)
     # the grips: "left" held in x, its corner particles against the rigid motions, and the
     # control "right:x" that pulls "right" (its displacement set per increment below)
-    restrain(cond, PROBLEM)
+    restrain(cond, PROBLEM, layout)
     pull = f"{PULLED.group}:x"
     sigma_t, eps_star = dc_tensile_strength_pa(h)
     f_net = sigma_t * (W - d) * T
@@ -187,7 +193,7 @@ def run(ctx: RunContext) -> SceneResult:
     u_hist, f_hist, nb_hist, steps, conv = [0.0], [0.0], [0], 0, []
     first = np.zeros((0, 3))
     stats = im.ImplicitStats()
-    system = im.LinearSystem(sticky=True) if solver == "implicit" else None
+    system = im.linear_system_for(st, sticky=True) if solver == "implicit" else None
     for k in range(1, n_inc + 1):
         u = k * du
         incr = [Increment(displacements_m={pull: u}, label=f"u={u:.3e}")]
@@ -199,11 +205,12 @@ def run(ctx: RunContext) -> SceneResult:
         conv.append(bool(hist.converged[0]))
         u_hist.append(u)
         f_hist.append(float(hist.reaction[PULLED.group][0][0]))
-        nb_hist.append(st.n_broken())
+        nb_hist.append(layout.broken_bonds(st))
         if nb_hist[-1] > 0 and first.size == 0:
             first = _broken_midpoints(st)
-        print(f"notched-tension: u = {u * 1e3:.4f} mm, F = {f_hist[-1]:.2f} N, broken {nb_hist[-1]}",
-              file=sys.stderr)
+        if layout.root:
+            print(f"notched-tension: u = {u * 1e3:.4f} mm, F = {f_hist[-1]:.2f} N, broken "
+                  f"{nb_hist[-1]}", file=sys.stderr)
         fpk = max(f_hist)
         if fpk > 0 and f_hist[-1] < PARTED * fpk and nb_hist[-1] > 0:
             break
@@ -227,7 +234,7 @@ def run(ctx: RunContext) -> SceneResult:
         # within 2 h of the notch plane: a bond's midpoint counts for the row whose band
         # [y_r - h/2, y_r + h/2) holds it (a node lattice's rows lie on the tip face and on y = W)
         near = crack[np.abs(crack[:, 0] - xn) <= 2 * h]
-        rows = np.unique(np.round(lat.x0[:, 1] / (0.5 * h)).astype(np.int64)) * (0.5 * h)
+        rows = unique_values(st, np.round(lat.x0[:, 1] / (0.5 * h)).astype(np.int64)) * (0.5 * h)
         rows = rows[rows >= d - 1e-9 * h]
         crossed = np.array([np.any((near[:, 1] >= y - 0.5 * h - 1e-12 * h)
                                    & (near[:, 1] < y + 0.5 * h - 1e-12 * h)) for y in rows])
@@ -239,12 +246,13 @@ def run(ctx: RunContext) -> SceneResult:
     else:
         rms, crossed_frac, dist_tip = float("nan"), 0.0, float("nan")
     ratio = f_peak / f_net
+    particles, bonds = global_sizes(st)
     metrics = {
         "peak_force_n": f_peak, "peak_displacement_m": float(u_arr[ipk]),
         "net_section_force_n": f_net, "tensile_strength_pa": sigma_t, "bond_strain_at_break": eps_star,
         "peak_over_net": ratio,
         "peak_over_net_excess": max(0.0, ratio - 1.0), "peak_below_net_shortfall": max(0.0, 1.0 - ratio),
-        "broken_bonds": int(nb_hist[-1]), "broken_fraction": nb_hist[-1] / lat.n_bonds,
+        "broken_bonds": int(nb_hist[-1]), "broken_fraction": nb_hist[-1] / bonds,
         "crack_rms_offset_m": rms, "crack_rms_offset_h": rms / h, "crack_rms_offset_over_width": rms / W,
         "grip_broken_fraction": grip_frac,
         "ligament_crossed_fraction": crossed_frac, "ligament_uncrossed_fraction": 1.0 - crossed_frac,
@@ -275,18 +283,18 @@ def run(ctx: RunContext) -> SceneResult:
     files.append("crack.png")
     from dlsm.geometry.plot import plot_cracks
 
-    if plot_cracks(lat, st.bond_state == BOND_BROKEN, st.u, str(ctx.out_dir / "crack_3d.png"),
-                   "notched tension (DC-DLSM)", view="isometric"):
+    # the 3-D picture draws the whole lattice: one process only (a distributed run has the
+    # crack's midpoints in crack.png and broken_bonds.csv, and the .pvtu)
+    if layout is SERIAL and plot_cracks(lat, st.bond_state == BOND_BROKEN, st.u,
+                                        str(ctx.out_dir / "crack_3d.png"),
+                                        "notched tension (DC-DLSM)", view="isometric"):
         files.append("crack_3d.png")
     with open(ctx.out_dir / "broken_bonds.csv", "w") as fh:
         fh.write("x_m,y_m,z_m\n")
         for p in mid:
             fh.write(f"{p[0]:.6g},{p[1]:.6g},{p[2]:.6g}\n")
     files.append("broken_bonds.csv")
-    from dlsm.io import write_snapshot
-
-    write_snapshot(ctx.out_dir / "notched_tension_dlsm.vtu", st)
-    files.append("notched_tension_dlsm.vtu")
+    files.append(write_state(ctx.out_dir / "notched_tension_dlsm.vtu", st).name)
     notes = [
         "explicit quasi-static displacement control, breakage during the damped relaxation"
         if solver == "explicit" else
@@ -300,10 +308,10 @@ def run(ctx: RunContext) -> SceneResult:
         notes.append(f"{len(conv) - sum(conv)} increment(s) hit the step cap (see stderr)")
     return SceneResult(
         scene=NAME, level=ctx.level, metrics=metrics,
-        methods={"dlsm": MethodStats(wall_s=wall, particles=lat.n_particles, bonds=lat.n_bonds, steps=steps,
+        methods={"dlsm": MethodStats(wall_s=wall, particles=particles, bonds=bonds, steps=steps,
                                      dofs=stats.dofs if solver == "implicit" else None)},
         tolerances=_tolerances(ctx.level), files=files, notes=notes,
-        convergence=[{"method": f"dlsm-{solver}", "size_m": h, "particles": lat.n_particles,
-                      "bonds": lat.n_bonds, "steps": steps, "wall_s": wall,
+        convergence=[{"method": f"dlsm-{solver}", "size_m": h, "particles": particles,
+                      "bonds": bonds, "steps": steps, "wall_s": wall,
                       "error": rms / W if np.isfinite(rms) else float("nan")}],
     )
