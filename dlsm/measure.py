@@ -26,27 +26,30 @@ def effective_length(lattice: Lattice, axis: int, layout=SERIAL) -> float:
     """L* (m): distance between the mean positions of the two faces' particles along axis (over
     the ranks of a distributed ``layout``, each particle counted by its owner)."""
     a, b = face_pair(axis)
-    return _set_mean(lattice, b, axis, layout) - _set_mean(lattice, a, axis, layout)
+    return (_set_mean(lattice, lattice.x0, b, axis, layout)
+            - _set_mean(lattice, lattice.x0, a, axis, layout))
 
 
-def _set_mean(lattice: Lattice, name: str, axis: int, layout) -> float:
-    """The mean initial coordinate ``axis`` of a set's particles over the processes."""
+def _set_mean(lattice: Lattice, values: np.ndarray, name: str, axis: int, layout) -> float:
+    """The mean of column ``axis`` of a per-particle array over a set's particles, over the
+    processes (each particle counted by its owner)."""
     idx = lattice.sets[name]
     if layout.owned is not None:
         idx = idx[layout.owned[idx]]
-    x = lattice.x0[idx, axis]
+    x = values[idx, axis]
     return float(layout.sum(float(x.sum())) / layout.sum(float(x.size)))
 
 
-def face_strains(lattice: Lattice, u: np.ndarray) -> np.ndarray:
-    """(3,) boundary strains eps_x, eps_y, eps_z (Eqs. 28-30), tension positive."""
+def face_strains(lattice: Lattice, u: np.ndarray, layout=SERIAL) -> np.ndarray:
+    """(3,) boundary strains eps_x, eps_y, eps_z (Eqs. 28-30), tension positive (over the ranks
+    of a distributed ``layout``)."""
     eps = np.zeros(3)
     for axis in range(3):
         a, b = face_pair(axis)
         if a not in lattice.sets or b not in lattice.sets:
             raise InputError(f"measure: lattice has no face sets {a!r}/{b!r}")
-        du = u[lattice.sets[b], axis].mean() - u[lattice.sets[a], axis].mean()
-        eps[axis] = du / effective_length(lattice, axis)
+        du = _set_mean(lattice, u, b, axis, layout) - _set_mean(lattice, u, a, axis, layout)
+        eps[axis] = du / effective_length(lattice, axis, layout)
     return eps
 
 
@@ -61,9 +64,10 @@ def face_area(lattice: Lattice, face: str, layout=SERIAL) -> float:
     return float(layout.sum(float(np.sum(area))))
 
 
-def face_stress(lattice: Lattice, face: str, reaction_n: np.ndarray) -> np.ndarray:
-    """(3,) traction (Pa) the support exerts on a face, reaction / area (Eq. 31)."""
-    return np.asarray(reaction_n, dtype=float) / face_area(lattice, face)
+def face_stress(lattice: Lattice, face: str, reaction_n: np.ndarray, layout=SERIAL) -> np.ndarray:
+    """(3,) traction (Pa) the support exerts on a face, reaction / area (Eq. 31; the area over
+    the ranks of a distributed ``layout``)."""
+    return np.asarray(reaction_n, dtype=float) / face_area(lattice, face, layout)
 
 
 def reaction(force: np.ndarray, idx: np.ndarray) -> np.ndarray:

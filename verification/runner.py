@@ -32,10 +32,10 @@ The rules, kept simple:
 - ``summary.json`` is written atomically, and only then are the scene's checkpoints removed
   (``--keep-checkpoints``: kept, only ``run.json`` goes). Both solvers checkpoint.
 
-Under ``mpirun -n K`` (either solver): every rank runs the scene's code. The triaxial scenes,
-the staged dam, the notch plate and notched tension build each rank's part of their lattice alone (its owned
+Under ``mpirun -n K`` (either solver): every rank runs the scene's code. Every scene but the
+seismic dam builds each rank's part of their lattice alone (its owned
 particles and two ghost layers, dlsm.solvers.distributed.box_part / scene_part) and read out
-over the ranks; the others build the whole lattice on every rank and each DLSM solve
+over the ranks; the seismic dam builds the whole lattice on every rank and each DLSM solve
 (``dlsm.solvers.solve.solve``) is cut into parts, every rank's whole state holding the answer
 after it. The FEM references are distributed by dolfinx. Rank 0 writes results/ and reports/
 and prints (a scene's last state as a .pvtu with one piece per rank where it ran by parts),

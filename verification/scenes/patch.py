@@ -18,11 +18,13 @@ import numpy as np
 from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
-from dlsm.lattice import cube_lattice
+from dlsm.lattice import cube_spacing
+from dlsm.layout import global_sizes
 from dlsm.state import NU_STABLE_MAX, EngineSettings, new_state
 from dlsm.material.models import ElasticMaterial
 from dlsm.problem import paper_problem
 from dlsm.problem.lattice_run import apply_loads, restrain
+from dlsm.solvers.distributed import box_part
 from dlsm.solvers.solve import SOLVERS
 from verification.plots import line_plot, speed_accuracy
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
@@ -62,20 +64,22 @@ TOLERANCES = {
 def apparent(n: int, nu: float, solver: str, ck: Checkpoints = no_checkpoints,
              boundary: str = BOUNDARY) -> dict:
     """Apparent E (Pa) and nu of an n^3 cube; also particles, bonds, steps, wall time."""
-    lat = cube_lattice(n, SIDE_M, boundary)
-    h = lat.spacing
+    h = cube_spacing(n, SIDE_M, boundary)
+    lat, layout = box_part((n, n, n), h, boundary)  # under mpirun this rank's part alone
     t0 = time.perf_counter()
     st = new_state(lat, ElasticMaterial(E_PA, nu), _ELASTIC.density_kg_m3, EngineSettings())
+    st.layout = layout
     cond = Conditions(lat)
-    restrain(cond, PROBLEM)
+    restrain(cond, PROBLEM, layout)
     apply_loads(cond, PROBLEM)
     res = solve_linear(st, cond, solver, measure_sets=["x0"],
                        **ck(f"n{n}" if boundary == BOUNDARY else f"n{n}_{boundary}"))
-    eps = measure.face_strains(lat, st.u)  # Eqs. 28-30
-    sigma = measure.face_stress(lat, "x0", res.reaction["x0"])[0]  # Eq. 31
+    eps = measure.face_strains(lat, st.u, layout)  # Eqs. 28-30
+    sigma = measure.face_stress(lat, "x0", res.reaction["x0"], layout)[0]  # Eq. 31
     wall = time.perf_counter() - t0
+    particles, bonds = global_sizes(st)
     return {"n": n, "size_m": h, "E_app": -sigma / eps[0], "nu_app": -eps[1] / eps[0],
-            "particles": lat.n_particles, "bonds": lat.n_bonds, "steps": res.steps, "wall_s": wall}
+            "particles": particles, "bonds": bonds, "steps": res.steps, "wall_s": wall}
 
 
 def run(ctx: RunContext) -> SceneResult:
