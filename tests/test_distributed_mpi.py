@@ -117,7 +117,9 @@ def test_two_ranks_break_the_same_bonds(mpi_answers):
     the same bonds break in the same increments (counted once over the ranks, by the owner of
     each bond's first particle) and the displacements and reactions are the serial run's to
     round-off. Every rank decides a bond's breakage from the displacements of its two ends
-    (Eq. 11), which it holds from their owners: no bond state is exchanged."""
+    (Eq. 11), which it holds from their owners: no bond state is exchanged. Its pieces (the
+    connected components once two planes are cut, distributed.component_labels) are the
+    serial run's."""
     script = HERE / "mpi" / "distributed_answers.py"
     s = mpi_answers(1, script, "serial-fracture")
     p = mpi_answers(2, script, "fracture")
@@ -125,6 +127,10 @@ def test_two_ranks_break_the_same_bonds(mpi_answers):
     assert s["broken"].sum() > 0 and np.array_equal(p["broken"], s["broken"])
     rx = s["reaction"][:, 0]
     assert rx[int(np.argmax(rx)) + 1] < 0.5 * rx.max()  # the crack through: the force drops
+    # the bar cut into three pieces (distributed_answers.pieces), the middle one on both ranks:
+    # each labelled by its least global index, the ranks' graphs merged across the boxes round
+    # by round, as the serial labels
+    assert np.unique(s["labels"]).size >= 3 and np.array_equal(p["labels"], s["labels"])
     for key in ("u", "reaction"):
         scale = np.abs(s[key]).max()
         assert np.abs(p[key] - s[key]).max() <= 1e-12 * scale, key

@@ -32,14 +32,11 @@ The rules, kept simple:
 - ``summary.json`` is written atomically, and only then are the scene's checkpoints removed
   (``--keep-checkpoints``: kept, only ``run.json`` goes). Both solvers checkpoint.
 
-Under ``mpirun -n K`` (either solver): every rank runs the scene's code. Every scene but the
-seismic dam builds each rank's part of their lattice alone (its owned
-particles and two ghost layers, dlsm.solvers.distributed.box_part / scene_part) and read out
-over the ranks; the seismic dam builds the whole lattice on every rank and each DLSM solve
-(``dlsm.solvers.solve.solve``) is cut into parts, every rank's whole state holding the answer
-after it. The FEM references are distributed by dolfinx. Rank 0 writes results/ and reports/
-and prints (a scene's last state as a .pvtu with one piece per rank where it ran by parts),
-the other ranks keep their files under ``results/.rank<r>/`` (their own checkpoints, so
+Under ``mpirun -n K`` (either solver): every rank runs the scene's code, and every scene builds
+each rank's part of its lattice alone (its owned particles and two ghost layers,
+dlsm.solvers.distributed.box_part / scene_part) and reads out over the ranks. The FEM
+references are distributed by dolfinx. Rank 0 writes results/ and reports/ and prints (a
+scene's states as a .pvtu, one piece per rank, beside rank 0's results), the other ranks keep their files under ``results/.rank<r>/`` (their own checkpoints, so
 ``--resume`` works under the same ``mpirun``).
 """
 

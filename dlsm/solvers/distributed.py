@@ -710,6 +710,35 @@ def unique_values(st, values: np.ndarray) -> np.ndarray:
     return np.unique(np.concatenate(st.layout.part.comm.tompi4py().allgather(mine)))
 
 
+def component_labels(st, live: np.ndarray) -> np.ndarray:
+    """(N,) float64 each local particle's connected component over the bonds ``live`` (B,)
+    bool, over the ranks: the least global index of the particles it joins (in one process,
+    the least particle index). A rank labels its own graph's components, hands its owned
+    labels to the ghosts, and repeats until no label changes on any rank (a component crosses
+    the ranks in as many rounds as it crosses boxes). Collective under mpirun."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = st.n_particles
+    g = coo_matrix((np.ones(int(np.count_nonzero(live))), (st.bond_i[live], st.bond_j[live])),
+                   shape=(n, n))
+    _, comp = connected_components(g, directed=False)
+    lay = st.layout
+    label = (np.arange(n) if lay.owned is None else lay.part.glob).astype(np.float64)
+    while True:
+        least = np.full(int(comp.max()) + 1 if n else 0, np.inf)
+        np.minimum.at(least, comp, label)
+        new = least[comp]
+        if lay.owned is None:
+            return new
+        changed = bool(np.any(new[lay.owned] != label[lay.owned]))
+        label = new[:, None].copy()
+        exchange_arrays(lay.part, [label])  # the ghosts take their owners' labels
+        label = label[:, 0]
+        if not lay.part.comm.tompi4py().allreduce(changed, op=_mpi().LOR):
+            return label
+
+
 def write_state(path, state):
     """The state for ParaView at ``path`` (.vtu): one file (dlsm.io.write_snapshot); a
     distributed state's (under mpirun) as a .pvtu index and one piece of owned particles per

@@ -18,6 +18,7 @@ import sys
 
 import numpy as np
 
+from dlsm.bonds import BOND_ACTIVE
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1
@@ -141,6 +142,15 @@ def weaken(st) -> None:
     st.un_star[(np.abs(mid[:, 0] - 5.5) < 0.01) & (mid[:, 1] < 1.01)] *= 0.5
 
 
+def pieces(st) -> np.ndarray:
+    """(B,) the intact bonds but those across x = 3.5 h and x = 11.5 h: the bar in three pieces,
+    the middle one (nodes 4-11) on both ranks (7 + 7 along x), its least node (4) beyond the
+    second rank's ghost layers (nodes 5, 6): that rank learns the label by the exchange."""
+    mid = 0.5 * (st.lattice.x0[st.bond_i, 0] + st.lattice.x0[st.bond_j, 0]) / BAR_H
+    cut = (np.abs(mid - 3.5) < 0.01) | (np.abs(mid - 11.5) < 0.01)
+    return (st.bond_state == BOND_ACTIVE) & ~cut
+
+
 def bar_loading(st) -> tuple[list[Increment], explicit.QuasiStaticSettings]:
     """The bar's 8 increments to 1.5 times the strain at which a bond along x breaks (u_n* / h),
     and the driver's settings."""
@@ -236,13 +246,16 @@ def main(out: str, mode: str, *extra: str) -> None:
             st = new_state(lat, mat, 2500.0, settings)
             h = fracture(st, pulled_bar(lat))
             np.savez(out, u=st.u, broken=np.array(h.broken), reaction=np.array(h.reaction["x1"]),
-                     size=1)
+                     labels=distributed.component_labels(st, pieces(st)), size=1)
             return
         run = distributed.box_run(BAR, BAR_H, "cells", mat, 2500.0, settings, pulled_bar)
         h = fracture(run.state, run.cond)
         u = distributed.gather(run, run.state.u)
+        st = run.state  # the pieces left, labelled over the ranks
+        labels = distributed.gather(run, distributed.component_labels(st, pieces(st)))
         if run.part.rank == 0:
             np.savez(out, u=u, broken=np.array(h.broken), reaction=np.array(h.reaction["x1"]),
+                     labels=labels,
                      size=run.part.size, local=run.state.n_particles)
         return
     lat, mat, rho, settings, cond = problem()

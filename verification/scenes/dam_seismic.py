@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 from dlsm.conditions import Conditions
 from dlsm.geometry.scenes import dam_seismic
-from dlsm.lattice import build_lattice
+from dlsm.layout import SERIAL, global_sizes, owned
 from dlsm.solvers import explicit as ex
 from dlsm.state import EngineSettings, new_state
 from dlsm.problem import paper_problem
@@ -48,6 +48,8 @@ from dlsm.problem.lattice_run import restrain
 from verification.plots import line_plot
 from verification.scene import Checkpoints, MethodStats, RunContext, SceneResult, Tolerance, no_checkpoints
 from dlsm.solvers.run import Increment
+from dlsm.solvers.distributed import (bond_rows, component_labels, scene_part, set_rows, unique_values,
+                                     write_state)
 from dlsm.solvers.solve import solve
 from dlsm.bonds import BOND_ACTIVE, BOND_BROKEN
 
@@ -103,59 +105,84 @@ TOLERANCES = {
 }
 
 
+def _owned_bonds(st) -> np.ndarray:
+    """(B,) bool the bonds this process counts (a bond by its first particle's owner)."""
+    return owned(st)[st.bond_i]
+
+
 def _broken(st) -> np.ndarray:
-    return st.bond_state == BOND_BROKEN
+    """(B,) bool the broken bonds this process counts."""
+    return (st.bond_state == BOND_BROKEN) & _owned_bonds(st)
 
 
 def _attached(st, foundation: np.ndarray) -> np.ndarray:
-    """(N,) bool: particles joined to a foundation particle by a path of intact bonds."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    """(N,) bool: particles joined to a foundation particle by a path of intact bonds (over the
+    ranks: distributed.component_labels)."""
+    label = component_labels(st, st.bond_state == BOND_ACTIVE)
+    mine = label[foundation[owned(st)[foundation]]]
+    return np.isin(label, unique_values(st, mine))
 
-    live = st.bond_state == BOND_ACTIVE
-    n = st.n_particles
-    g = coo_matrix((np.ones(int(live.sum())), (st.bond_i[live], st.bond_j[live])), shape=(n, n))
-    _, comp = connected_components(g, directed=False)
-    return np.isin(comp, np.unique(comp[foundation]))
+
+def _max(st, x: np.ndarray) -> float:
+    return st.layout.max(float(x.max()) if x.size else -np.inf)
 
 
 def stretch(st, bonds: np.ndarray | None = None) -> tuple[float, np.ndarray, np.ndarray]:
-    """The most stretched intact bond (of ``bonds``, default all): (u_n / u_n*, its midpoint
-    (3,) m, its unit vector (3,)); u_n counted from the bond's placement (Eq. 14)."""
+    """The most stretched intact bond (of ``bonds``, default all) over the ranks: (u_n / u_n*,
+    its midpoint (3,) m, its unit vector (3,)); u_n counted from the bond's placement (Eq. 14);
+    of equal stretches the first bond of the lattice."""
     lat = st.lattice
     un = np.einsum("ij,ij->i", lat.n0, st.u[st.bond_j] - st.u[st.bond_i]) - st.un_ref
-    ok = st.bond_state == BOND_ACTIVE
+    ok = (st.bond_state == BOND_ACTIVE) & _owned_bonds(st)
     if bonds is not None:
         ok &= bonds
     r = np.where(ok, un / st.un_star, -np.inf)
     k = int(np.argmax(r))
-    return float(r[k]), 0.5 * (lat.x0[st.bond_i[k]] + lat.x0[st.bond_j[k]]), lat.n0[k]
+    top = (float(r[k]), 0.5 * (lat.x0[st.bond_i[k]] + lat.x0[st.bond_j[k]]), lat.n0[k])
+    if st.layout.owned is None:
+        return top
+    key = int(st.layout.bond_ids[k])
+    best = min(st.layout.part.comm.tompi4py().allgather((-top[0], key, top[1], top[2])),
+               key=lambda c: (c[0], c[1]))
+    return -best[0], best[2], best[3]
 
 
 def section_heel_stress_kpa(st, foundation: np.ndarray, lam: float, g: float = 9.81) -> float:
     """The heel's vertical stress (kPa, compression +) of the section taken as a rigid block on
     its base (beam statics, N/B - 6 M/B^2 per unit thickness): weight W of the placed particles,
-    the pseudo-static lam W at their centroid's height, moments about the base's centre."""
-    lat = st.lattice
-    m = st.mass * st.active
-    W = float(m.sum()) * g
-    xc, yc = (m @ lat.x0[:, :2]) / m.sum()
-    xb = lat.x0[foundation, 0]
-    B, x_mid = float(xb.max() - xb.min()), 0.5 * float(xb.max() + xb.min())
-    t = float(np.ptp(lat.x0[:, 2])) + lat.spacing  # the slice's thickness (plane_axis 2)
-    M = W * (xc - x_mid) + lam * W * (yc - float(lat.x0[foundation, 1].mean()))
+    the pseudo-static lam W at their centroid's height, moments about the base's centre (sums
+    and extremes over the ranks)."""
+    lat, lay, own = st.lattice, st.layout, owned(st)
+    m = st.mass * (st.active & own)
+    msum = float(lay.sum(float(m.sum())))
+    W = msum * g
+    xc, yc = lay.sum(m @ lat.x0[:, :2]) / msum
+    xb = lat.x0[foundation[own[foundation]], 0]
+    hi, lo = _max(st, xb), -_max(st, -xb)
+    B, x_mid = float(hi - lo), 0.5 * float(hi + lo)
+    z = lat.x0[own, 2]
+    t = float(_max(st, z) - (-_max(st, -z))) + lat.spacing  # the slice's thickness (plane_axis 2)
+    yb = lat.x0[foundation[own[foundation]], 1]
+    M = W * (xc - x_mid) + lam * W * (yc - float(lay.sum(float(yb.sum())) / lay.sum(float(yb.size))))
     return (W / B - 6.0 * M / B ** 2) / t / 1e3
 
 
-def _chunk_files(path: Path) -> list[tuple[int, int, Path]]:
+def _chunk_files(path: Path, layout) -> list[tuple[int, int, Path]]:
     """The chunk checkpoints of one stage's tag path: (chunk index, steps before the chunk,
-    file), in chunk order. File names: ``TAG_chunkJ_fromS.npz``."""
+    file), in chunk order. File names: ``TAG_chunkJ_fromS.npz`` (a rank's: with the layout's
+    suffix, ``TAG_chunkJ_fromS.rankR-of-K.npz``)."""
     out = []
-    for f in path.parent.glob(f"{path.stem}_chunk*_from*.npz"):
-        m = re.fullmatch(re.escape(path.stem) + r"_chunk(\d+)_from(\d+)\.npz", f.name)
+    tail = Path(layout.checkpoint_file("x.npz")).name[1:]  # ".npz" or ".rankR-of-K.npz"
+    for f in path.parent.glob(f"{path.stem}_chunk*_from*{tail}"):
+        m = re.fullmatch(re.escape(path.stem) + r"_chunk(\d+)_from(\d+)" + re.escape(tail), f.name)
         if m:
             out.append((int(m.group(1)), int(m.group(2)), f))
     return sorted(out)
+
+
+def crest_u(st, crest: np.ndarray) -> np.ndarray:
+    """(3,) the displacement of the crest's particle (the set ``crest``), from its owner."""
+    return set_rows(st, crest, st.u)[0].copy()
 
 
 def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, label: str,
@@ -173,14 +200,14 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
     j, steps = 0, 0
     resume = False
     if path is not None and kw.get("resume"):
-        found = _chunk_files(Path(path))
+        found = _chunk_files(Path(path), st.layout)
         if found:
             j, steps, _ = found[-1]
             resume = True
     conv, collapsed, ratio = False, False, float("nan")
     diverged = None
-    u_start = st.u[crest].copy()  # the stage's start (on resume: restored by the previous stage)
-    broken_start = st.n_broken()
+    u_start = crest_u(st, crest)  # the stage's start (on resume: restored by the previous stage)
+    broken_start = st.layout.broken_bonds(st)
     while steps < budget:
         inc = Increment(factors=factors if j == 0 else {}, label=label)
         n = min(CHUNK, budget - steps)
@@ -196,28 +223,31 @@ def _relax_stage(st, cond, factors: dict, budget: int, crest: int, H: float, lab
             # a mechanism under way (bonds breaking in this stage, far from equilibrium): its
             # fast motion outran the mass-scaled step; the stage is a collapse, reported from
             # the last finite state (the end of the previous chunk). Anything else is an error.
-            if not (j > 0 and st.n_broken() > broken_start and ratio > COLLAPSE_RATIO):
+            if not (j > 0 and st.layout.broken_bonds(st) > broken_start and ratio > COLLAPSE_RATIO):
                 raise
             for name, val in last.items():
                 getattr(st, name)[...] = val
             st.refresh_geometry()
             diverged = str(exc)
             collapsed = True
-            print(f"dam-seismic: {label}: the state diverged during the collapse ({exc}); "
-                  f"reported from the end of chunk {j}", file=sys.stderr)
+            if st.layout.root:
+                print(f"dam-seismic: {label}: the state diverged during the collapse ({exc}); "
+                      f"reported from the end of chunk {j}", file=sys.stderr)
             break
         resume = False
         if path is not None:  # chunk j has finished and is checkpointed: drop the older ones
-            for jj, _, f in _chunk_files(Path(path)):
+            for jj, _, f in _chunk_files(Path(path), st.layout):
                 if jj < j:
                     f.unlink(missing_ok=True)
         j += 1
         steps += hist.steps[0]
         ratio = float(hist.ratio[0])
         conv = bool(hist.converged[0])
-        moved = float(np.linalg.norm(st.u[crest] - u_start))
-        print(f"dam-seismic: {label}: {steps} steps, ratio {ratio:.2e}, broken {st.n_broken()}, "
-              f"crest moved {moved:.3g} m", file=sys.stderr)
+        moved = float(np.linalg.norm(crest_u(st, crest) - u_start))
+        broken = st.layout.broken_bonds(st)
+        if st.layout.root:
+            print(f"dam-seismic: {label}: {steps} steps, ratio {ratio:.2e}, broken {broken}, "
+                  f"crest moved {moved:.3g} m", file=sys.stderr)
         if conv:
             break
         if moved > COLLAPSE_FRACTION * H:
@@ -235,21 +265,24 @@ def run(ctx: RunContext) -> SceneResult:
     scene = dam_seismic(particle_size_m=h, heel_size_m=max(3.0, HEEL_PARTICLES * h))
     meta = scene.meta
     H = meta["height_m"]
-    lat = build_lattice(scene, h, boundary=BOUNDARY)
+    lat, layout = scene_part(scene, h, BOUNDARY)  # under mpirun this rank's part alone
     st = new_state(lat, PROBLEM.material(), RHO, EngineSettings(fracture=True, un_star_m=UN_STAR_M))
+    st.layout = layout
     cond = Conditions(lat)
-    restrain(cond, PROBLEM)
+    restrain(cond, PROBLEM, layout)
     cond.fix_particles(np.arange(lat.n_particles), (2,))  # plane strain: the slice
     cond.gravity(PROBLEM.gravity, axis=PROBLEM.vertical)
     cond.pseudo_static(1.0, axis=_SEISMIC.axis, g_m_s2=PROBLEM.g_pseudo_static)
     cond.factors["gravity"] = 0.0
     cond.factors["seismic"] = 0.0
-    crest = int(lat.sets["crest_centre"][0])
+    crest = lat.sets["crest_centre"]  # one particle, on the ranks that hold it
     line = lat.sets["vertical_1"]
     heel = lat.sets["heel"]
     in_heel = np.zeros(lat.n_particles, dtype=bool)
     in_heel[heel] = True
     heel_bonds = in_heel[st.bond_i] | in_heel[st.bond_j]
+    n_heel = layout.sum(float(np.count_nonzero(heel_bonds & _owned_bonds(st))))
+    n_bonds = global_sizes(st)[1]
     budget = STAGE_STEPS[ctx.level]
     stages = [("gravity", {"gravity": 1.0, "seismic": 0.0}, None)] + \
              [(f"lambda={lam:g}", {"seismic": lam}, lam) for lam in LAMBDAS]
@@ -265,22 +298,29 @@ def run(ctx: RunContext) -> SceneResult:
             r = _relax_stage(st, cond, factors, budget, crest, H, label, ctx.checkpoint)
             total_steps += r["steps"]
             b = _broken(st)
-            mid = 0.5 * (lat.x0[st.bond_i[b]] + lat.x0[st.bond_j[b]])
+            bb = np.nonzero(b)[0]
+            mid = bond_rows(st, bb, 0.5 * (lat.x0[st.bond_i[bb]] + lat.x0[st.bond_j[bb]]))
             bonded = _attached(st, lat.sets["foundation"])
-            line_disp = np.linalg.norm(st.u[line[bonded[line]]], axis=1)
+            # the centre line's rows over the ranks: y, u, attached
+            rows_l = set_rows(st, line, np.column_stack([lat.x0[:, 1], st.u, bonded]))
+            attached = rows_l[:, 4] > 0.5
+            line_disp = np.linalg.norm(rows_l[attached, 1:4], axis=1)
+            n_broken = int(layout.sum(float(np.count_nonzero(b))))
+            heel_broken = int(layout.sum(float(np.count_nonzero(b & heel_bonds))))
+            cu = crest_u(st, crest)
             r.update({
                 "label": label, "lambda": 0.0 if lam is None else lam, "skipped": False,
-                "broken": int(b.sum()), "broken_fraction": float(b.mean()),
-                "heel_broken": int(np.count_nonzero(b & heel_bonds)),
-                "heel_broken_fraction": float(np.count_nonzero(b & heel_bonds) / max(1, heel_bonds.sum())),
+                "broken": n_broken, "broken_fraction": n_broken / n_bonds,
+                "heel_broken": heel_broken,
+                "heel_broken_fraction": float(heel_broken / max(1, n_heel)),
                 "broken_centroid_m": mid.mean(axis=0).tolist() if mid.size else None,
-                "crest_u_m": st.u[crest].tolist(),
-                "crest_disp_m": float(np.linalg.norm(st.u[crest])),
+                "crest_u_m": cu.tolist(),
+                "crest_disp_m": float(np.linalg.norm(cu)),
                 # over the centre-line particles still attached to the foundation by intact
                 # bonds: a detached block (cut off in a collapse) has no support and drifts
                 # without bound in the mass-scaled relaxation (221 km at full, 0.8 g)
                 "centre_line_mean_disp_m": float(np.mean(line_disp)),
-                "centre_line_detached": int(np.count_nonzero(~bonded[line])),
+                "centre_line_detached": int(np.count_nonzero(~attached)),
                 # a collapse's mean is the sliding block's (hundreds of m at full, 0.8 g: no
                 # equilibrium, shear springs never break); the median is the line's own
                 "centre_line_median_disp_m": float(np.median(line_disp)),
@@ -292,18 +332,14 @@ def run(ctx: RunContext) -> SceneResult:
                       "statics_heel_sigma_v_kpa": section_heel_stress_kpa(
                           st, lat.sets["foundation"], 0.0 if lam is None else lam)})
             rows.append(r)
-            order = np.argsort(lat.x0[line, 1])
-            profiles.append((label, lat.x0[line[order], 1], st.u[line[order]].copy()))
+            order = np.argsort(rows_l[:, 0])
+            profiles.append((label, rows_l[order, 0], rows_l[order, 1:4].copy()))
             if r["collapsed"]:
                 ok_before_collapse = False  # no equilibrium: later stages cannot be defined
             if label == "lambda=0.5":
-                from dlsm.io import write_snapshot
-
-                write_snapshot(ctx.out_dir / "dam_seismic_0.5g.vtu", st)
+                snap_05 = write_state(ctx.out_dir / "dam_seismic_0.5g.vtu", st).name
     wall = time.perf_counter() - t0
-    from dlsm.io import write_snapshot
-
-    write_snapshot(ctx.out_dir / "dam_seismic_final.vtu", st)
+    snap = write_state(ctx.out_dir / "dam_seismic_final.vtu", st).name
     done = [r for r in rows if not r["skipped"]]
     seis = [r for r in done if r["label"] != "gravity"]
     disp = [r["crest_disp_m"] for r in seis]
@@ -391,19 +427,22 @@ def run(ctx: RunContext) -> SceneResult:
               "lambda (horizontal acceleration / g)", "displacement (m)",
               "dam-seismic: crest displacement against lambda", logy=True)
     files.append("crest_vs_lambda.png")
-    files += ["dam_seismic_final.vtu"] + (["dam_seismic_0.5g.vtu"] if r05 is not None else [])
+    files += [snap] + ([snap_05] if r05 is not None else [])
     from dlsm.geometry.plot import plot_cracks
 
     last = done[-1]["label"] if done else "gravity"
-    if plot_cracks(lat, st.bond_state == BOND_BROKEN, st.u, str(ctx.out_dir / "cracks.png"),
-                   f"dam-seismic after {last}"):
+    # the picture draws the whole lattice: one process only (a distributed run has the .pvtu)
+    if layout is SERIAL and plot_cracks(lat, st.bond_state == BOND_BROKEN, st.u,
+                                        str(ctx.out_dir / "cracks.png"),
+                                        f"dam-seismic after {last}"):
         files.append("cracks.png")
+    particles = global_sizes(st)[0]
     return SceneResult(
         scene=NAME, level=ctx.level, metrics=metrics,
-        methods={"dlsm": MethodStats(wall_s=wall, particles=lat.n_particles, bonds=lat.n_bonds,
+        methods={"dlsm": MethodStats(wall_s=wall, particles=particles, bonds=n_bonds,
                                      steps=total_steps)},
         tolerances=TOLERANCES, files=files, notes=notes,
-        convergence=[{"method": "dlsm-explicit", "size_m": h, "particles": lat.n_particles,
-                      "bonds": lat.n_bonds, "steps": total_steps, "wall_s": wall,
+        convergence=[{"method": "dlsm-explicit", "size_m": h, "particles": particles,
+                      "bonds": n_bonds, "steps": total_steps, "wall_s": wall,
                       "error": float("nan")}],
     )
