@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from dlsm import io, measure
+from dlsm import io
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
 from dlsm.lattice import cubic_box_lattice

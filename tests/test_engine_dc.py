@@ -2,7 +2,6 @@
 cube against the material-point integration (dlsm.material.driver)."""
 
 import numpy as np
-import pytest
 
 from dlsm import measure
 from dlsm.conditions import Conditions

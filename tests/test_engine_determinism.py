@@ -4,7 +4,6 @@ import numba
 import numpy as np
 import pytest
 
-from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.lattice import cubic_box_lattice
 from dlsm.material.duncan_chang import TABLE1, DCSettings

@@ -385,7 +385,6 @@ def run(ctx: RunContext) -> SceneResult:
                       "reported from the last finite chunk)")
         notes.append(f"{r['label']}: {state}; broken {r['broken']} ({100 * r['broken_fraction']:.2f} %), "
                      f"{r['heel_broken']} near the heel; crest |u| {r['crest_disp_m']:.3g} m")
-    first_break = next((r for r in seis if r["broken"] > 0), None)
     r05 = next((r for r in seis if r["lambda"] == 0.5), None)
     if r05 is not None and r05["heel_broken"] == 0:
         notes.append(

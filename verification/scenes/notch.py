@@ -202,7 +202,6 @@ def run(ctx: RunContext) -> SceneResult:
                      if f is not fem[-1] else 0.0})
     # the metrics come from the finest lattice of the run (the chosen solver's on a tie)
     last = min(dl, key=lambda d: (d["size_m"], d["solver"] != ctx.solver))
-    main = [d for d in dl if d["solver"] == last["solver"]]
     ref_runs = {d["size_m"]: d for d in dl if d["solver"] == "explicit"}
     twins = [(ref_runs[d["size_m"]], d) for d in dl if d["solver"] == "implicit" and d["size_m"] in ref_runs]
     metrics = {

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from dlsm import measure
 from dlsm.conditions import Conditions
 from dlsm.errors import InputError
