@@ -824,10 +824,10 @@ def _cut_node_lattice(mesh: SceneMesh, h: float,
     c_hi = np.minimum(a_hi, cdims)
     if pa is not None:
         w_lo[pa], c_hi[pa] = 0, 1
-    origin = mesh.points.min(axis=0).astype(np.float64)
-    if pa is not None:  # the slice's nodes at its cells' centres (its section does not vary)
-        origin[pa] += 0.5 * h
-    frac, cube_region = _sample_cubes(mesh, origin, tuple(int(v) for v in c_hi - w_lo), h, m, w_lo)
+    # the cubes start at the first node (a slice's at its cells' centres: its section does not
+    # vary along the plane axis)
+    frac, cube_region = _sample_cubes(mesh, node_origin, tuple(int(v) for v in c_hi - w_lo), h, m,
+                                      w_lo)
     frac[frac < CUT_FRACTION_MIN] = 0.0
     if pa is not None:  # the same section all through the slice
         reps = [1, 1, 1]

@@ -641,13 +641,18 @@ def gather(run: LocalRun, values: np.ndarray) -> np.ndarray | None:
 def gather_rows(p: Partition, values: np.ndarray, rows: np.ndarray, root: int | None = None):
     """``values[rows]`` of every rank (rows: local particles, each owned by this rank), in
     global order: on rank ``root`` (None on the others), or with root None on every rank."""
+    return _in_key_order(p, p.glob[rows], np.asarray(values)[rows], root)
+
+
+def _in_key_order(p: Partition, keys: np.ndarray, values: np.ndarray, root: int | None = None):
+    """Every rank's ``values`` (one row per key), joined and sorted by ``keys`` (global
+    numbers): on rank ``root`` (None on the others), or with root None on every rank."""
     comm = p.comm.tompi4py()
-    mine = (p.glob[rows], np.asarray(values)[rows])
-    parts = comm.allgather(mine) if root is None else comm.gather(mine, root=root)
+    parts = comm.allgather((keys, values)) if root is None else comm.gather((keys, values), root=root)
     if parts is None:
         return None
-    idx = np.concatenate([g for g, _ in parts])
-    return np.concatenate([v for _, v in parts])[np.argsort(idx, kind="stable")]
+    order = np.argsort(np.concatenate([k for k, _ in parts]), kind="stable")
+    return np.concatenate([v for _, v in parts])[order]
 
 
 # --- either layout: what a scene or problem calls, serial or under mpirun -----------------
@@ -696,9 +701,7 @@ def bond_rows(st, bonds: np.ndarray, values: np.ndarray) -> np.ndarray:
     process. Collective under mpirun."""
     if st.layout.owned is None:
         return np.asarray(values)
-    parts = st.layout.part.comm.tompi4py().allgather((st.layout.bond_ids[bonds], np.asarray(values)))
-    keys = np.concatenate([k for k, _ in parts])
-    return np.concatenate([v for _, v in parts])[np.argsort(keys, kind="stable")]
+    return _in_key_order(st.layout.part, st.layout.bond_ids[bonds], np.asarray(values))
 
 
 def unique_values(st, values: np.ndarray) -> np.ndarray:
